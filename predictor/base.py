@@ -1,0 +1,121 @@
+"""The shared predictor interface: the prediction record, the per-frame context and the Predictor protocol."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Protocol, runtime_checkable
+
+import numpy as np
+
+from sim.types import FRAME_DT, Policy
+
+if TYPE_CHECKING:
+    from sim.lanemap import LaneMap
+
+N_POLICIES = len(Policy)
+
+
+def validate_history(history: np.ndarray, min_frames: int = 2) -> np.ndarray:
+    """Check an observed history and return it as a float64 (T_obs, 4) array.
+
+    Args:
+        history: (T_obs, 4) rows (x [m], y [m], yaw [rad], v [m/s]) at 0.1 s, oldest first, world frame.
+        min_frames: the fewest rows accepted.
+
+    Returns:
+        The history as a contiguous float64 array.
+
+    Raises:
+        ValueError: on a wrong shape, too few rows, or a NaN/inf entry (naming the row and column).
+    """
+    arr = np.asarray(history, dtype=np.float64)
+    if arr.ndim != 2 or arr.shape[1] != 4:
+        raise ValueError(f"history has shape {arr.shape}; expected (T_obs, 4) rows (x, y, yaw, v)")
+    if arr.shape[0] < min_frames:
+        raise ValueError(f"history has {arr.shape[0]} rows; expected at least {min_frames}")
+    bad = ~np.isfinite(arr)
+    if bad.any():
+        r, c = np.argwhere(bad)[0]
+        col = ("x", "y", "yaw", "v")[c]
+        raise ValueError(f"history[{r}, {c}] ({col}) = {arr[r, c]!r}; expected finite values (NaN/inf rejected)")
+    return np.ascontiguousarray(arr)
+
+
+@dataclass(frozen=True)
+class Prediction:
+    """One predicted future trajectory of one vehicle.
+
+    Attributes:
+        method: the predictor's name ("ours", "poly", "rnn", "cv", "ctrv", ...).
+        points: (H, 2) [m] world frame, at t+0.1 .. t+H*0.1.
+        policy: the chosen high-level policy, or None for policy-free methods.
+        policy_probs: (6,) probabilities indexed by Policy, or None.
+        info: free-form diagnostics (costs, iterations, status, ...).
+    """
+
+    method: str
+    points: np.ndarray  # (H, 2) [m], world frame
+    policy: Policy | None = None
+    policy_probs: np.ndarray | None = None  # (6,)
+    info: dict = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        pts = np.asarray(self.points, dtype=np.float64)
+        if pts.ndim != 2 or pts.shape[1] != 2:
+            raise ValueError(f"Prediction.points has shape {pts.shape}; expected (H, 2)")
+        object.__setattr__(self, "points", pts)
+        if self.policy_probs is not None:
+            probs = np.asarray(self.policy_probs, dtype=np.float64)
+            if probs.shape != (N_POLICIES,):
+                raise ValueError(f"Prediction.policy_probs has shape {probs.shape}; expected ({N_POLICIES},)")
+            object.__setattr__(self, "policy_probs", probs)
+        if self.policy is not None and not isinstance(self.policy, Policy):
+            raise ValueError(f"Prediction.policy = {self.policy!r}; expected a Policy or None")
+
+
+@dataclass(frozen=True)
+class PredictContext:
+    """What a predictor may know at one frame besides the vehicle's own history.
+
+    Attributes:
+        lanemap: the road map, or None where none is known.
+        frame: the snapshot frame index.
+        light_phases: LightPhase per TrafficLight.light_id.
+        obstacles: static obstacle footprints, each a (4, 2) [m] world polygon.
+        others: other agents' previous-round predictions {agent_id: (H, 2) [m] world}.
+        others_pos: other agents' current positions {agent_id: (2,) [m] world}.
+        dt: the frame period [s].
+    """
+
+    lanemap: LaneMap | None = None
+    frame: int = 0
+    light_phases: tuple = ()
+    obstacles: tuple = ()
+    others: dict = field(default_factory=dict)
+    others_pos: dict = field(default_factory=dict)
+    dt: float = FRAME_DT  # [s]
+
+    def __post_init__(self) -> None:
+        if not self.dt > 0:
+            raise ValueError(f"PredictContext.dt = {self.dt!r}; expected a positive period [s]")
+        for i, poly in enumerate(self.obstacles):
+            if np.shape(poly) != (4, 2):
+                raise ValueError(f"PredictContext.obstacles[{i}] has shape {np.shape(poly)}; expected (4, 2)")
+
+
+@runtime_checkable
+class Predictor(Protocol):
+    """A trajectory predictor: observed history in, world-frame future points out."""
+
+    name: str
+
+    def predict(self, history: np.ndarray, horizon: int, ctx: PredictContext) -> Prediction:
+        """Predict `horizon` future points (t+dt .. t+horizon*dt) from a (T_obs, 4) world-frame history."""
+        ...
+
+
+def check_horizon(horizon: int) -> int:
+    """Return `horizon` as an int, raising ValueError unless it is a positive integer."""
+    if isinstance(horizon, bool) or int(horizon) != horizon or horizon < 1:
+        raise ValueError(f"horizon = {horizon!r}; expected a positive integer number of frames")
+    return int(horizon)
