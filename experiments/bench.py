@@ -1,0 +1,41 @@
+"""`trajpred bench sim|predictor`: the benchmarks, printed as one JSON object."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+
+
+def run_bench(target: str) -> dict:
+    """Run benchmark `target` ("sim" or "predictor") and return its measurements plus the machine."""
+    if target == "sim":
+        from sim.bench import bench_sim
+
+        result = bench_sim()
+    elif target == "predictor":
+        from predictor.bench import bench_predictor
+
+        result = bench_predictor()
+    else:
+        raise ValueError(f"bench target = {target!r}; expected 'sim' or 'predictor'")
+    result["machine"] = f"{platform.machine()} {platform.processor() or ''} {platform.python_version()}".strip()
+    return result
+
+
+def _cmd(args: argparse.Namespace) -> int:
+    result = run_bench(args.target)
+    if args.json:
+        print(json.dumps(result, sort_keys=True))
+    else:
+        for k, v in sorted(result.items()):
+            print(f"{k:28s} {v}")
+    return 0
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    """Add the `bench` subcommand."""
+    p = sub.add_parser("bench", help="benchmarks: sim (physics, rendering, town build) or predictor")
+    p.add_argument("target", choices=["sim", "predictor"])
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=_cmd)
