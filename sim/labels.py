@@ -60,8 +60,15 @@ class LabelParams:
             v = getattr(self, name)
             if not isinstance(v, int) or v < 1:
                 raise ValueError(f"LabelParams.{name} = {v!r}; expected an integer >= 1 [frames]")
-        for name in ("turn_min_yaw", "turn_yaw_rate", "turn_min_yaw_no_map", "lc_heading", "stop_speed",
-                     "yield_decel", "frame_dt"):
+        for name in (
+            "turn_min_yaw",
+            "turn_yaw_rate",
+            "turn_min_yaw_no_map",
+            "lc_heading",
+            "stop_speed",
+            "yield_decel",
+            "frame_dt",
+        ):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ValueError(f"LabelParams.{name} = {v!r}; expected a finite number > 0")

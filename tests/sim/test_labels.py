@@ -73,8 +73,12 @@ def _drive(path: np.ndarray, speed: np.ndarray, lanemap: LaneMap | None):
 def _turn_path(kind: str) -> np.ndarray:
     approach = _line((-120, 0), (0, 0), 600)
     if kind == "left":
-        return np.concatenate([approach, _arc((0, 10), 10, -math.pi / 2, 0, 200)[1:], _line((10, 10), (10, 140), 600)[1:]])
-    return np.concatenate([approach, _arc((0, -10), 10, math.pi / 2, 0, 200)[1:], _line((10, -10), (10, -140), 600)[1:]])
+        return np.concatenate(
+            [approach, _arc((0, 10), 10, -math.pi / 2, 0, 200)[1:], _line((10, 10), (10, 140), 600)[1:]]
+        )
+    return np.concatenate(
+        [approach, _arc((0, -10), 10, math.pi / 2, 0, 200)[1:], _line((10, -10), (10, -140), 600)[1:]]
+    )
 
 
 @pytest.mark.parametrize("kind,policy", [("left", Policy.TURN_LEFT), ("right", Policy.TURN_RIGHT)])

@@ -1,0 +1,101 @@
+"""Atomic file output: every file is written under a temporary name in its folder, then renamed into place."""
+
+from __future__ import annotations
+
+import io
+import os
+import tempfile
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+
+def _temp_path(path: Path, suffix: str = "") -> Path:
+    """A fresh temporary name next to `path` (same filesystem, so `os.replace` is atomic)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=suffix + ".tmp", dir=path.parent)
+    os.close(fd)
+    return Path(name)
+
+
+def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:
+    """Write `data` to `path` atomically (temp file, fsync, rename); returns the path."""
+    path = Path(path)
+    tmp = _temp_path(path)
+    try:
+        with open(tmp, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    return path
+
+
+def atomic_write_text(path: str | os.PathLike, text: str) -> Path:
+    """Write UTF-8 `text` to `path` atomically; returns the path."""
+    return atomic_write_bytes(path, text.encode("utf-8"))
+
+
+def atomic_savez(path: str | os.PathLike, **arrays: np.ndarray) -> Path:
+    """Save arrays as a compressed `.npz` at `path` atomically; returns the path."""
+    buf = io.BytesIO()
+    np.savez_compressed(buf, **arrays)
+    return atomic_write_bytes(path, buf.getvalue())
+
+
+class AtomicVideoWriter:
+    """An mp4 (codec 'mp4v') written under a temporary name and renamed to `path` on `close()`.
+
+    Use as a context manager: on an exception the temporary file is deleted and nothing appears at
+    `path`. Frames are RGB uint8 (H, W, 3) of the size given at construction.
+    """
+
+    def __init__(self, path: str | os.PathLike, fps: float, size: tuple[int, int]) -> None:
+        """Open the writer.
+
+        Args:
+            path: final file name (.mp4).
+            fps: frames per second [1/s].
+            size: (width, height) [px].
+        """
+        if not (fps > 0):
+            raise ValueError(f"AtomicVideoWriter fps = {fps!r}; expected > 0")
+        self.path = Path(path)
+        self.size = (int(size[0]), int(size[1]))
+        self._tmp = _temp_path(self.path, suffix=".mp4")
+        self._writer = cv2.VideoWriter(str(self._tmp), cv2.VideoWriter_fourcc(*"mp4v"), float(fps), self.size)
+        if not self._writer.isOpened():
+            self._tmp.unlink(missing_ok=True)
+            raise ValueError(f"AtomicVideoWriter: cv2 cannot open an mp4v writer for {self.path}")
+        self.frames = 0
+
+    def write(self, rgb: np.ndarray) -> None:
+        """Append one RGB frame (H, W, 3) uint8."""
+        if rgb.shape[:2] != (self.size[1], self.size[0]) or rgb.ndim != 3:
+            raise ValueError(f"AtomicVideoWriter.write: frame shape {rgb.shape}; expected {self.size[::-1] + (3,)}")
+        self._writer.write(cv2.cvtColor(np.ascontiguousarray(rgb, dtype=np.uint8), cv2.COLOR_RGB2BGR))
+        self.frames += 1
+
+    def close(self) -> Path:
+        """Finish the file and move it into place; returns the final path."""
+        self._writer.release()
+        os.replace(self._tmp, self.path)
+        return self.path
+
+    def abort(self) -> None:
+        """Drop the partial file."""
+        self._writer.release()
+        self._tmp.unlink(missing_ok=True)
+
+    def __enter__(self) -> AtomicVideoWriter:
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is None:
+            self.close()
+        else:
+            self.abort()
