@@ -11,10 +11,10 @@ import cv2
 import numpy as np
 
 
-def _temp_path(path: Path, suffix: str = "") -> Path:
-    """A fresh temporary name next to `path` (same filesystem, so `os.replace` is atomic)."""
+def _temp_path(path: Path, suffix: str = ".tmp") -> Path:
+    """A fresh temporary name next to `path` (same filesystem, so `os.replace` is atomic), ending in `suffix`."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=suffix + ".tmp", dir=path.parent)
+    fd, name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=suffix, dir=path.parent)
     os.close(fd)
     return Path(name)
 
@@ -66,7 +66,7 @@ class AtomicVideoWriter:
             raise ValueError(f"AtomicVideoWriter fps = {fps!r}; expected > 0")
         self.path = Path(path)
         self.size = (int(size[0]), int(size[1]))
-        self._tmp = _temp_path(self.path, suffix=".mp4")
+        self._tmp = _temp_path(self.path, suffix=".tmp.mp4")  # cv2 picks the container by extension
         self._writer = cv2.VideoWriter(str(self._tmp), cv2.VideoWriter_fourcc(*"mp4v"), float(fps), self.size)
         if not self._writer.isOpened():
             self._tmp.unlink(missing_ok=True)

@@ -1,0 +1,166 @@
+"""Viewing: annotated observer frames (2-D boxes, IDs, speeds), bird's-eye frames and a rerun (.rrd) recorder."""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from sim.car import CarParams
+from sim.lanemap import LaneMap
+from sim.types import AgentKind, AgentState, BoundaryType, Snapshot
+
+_WHEELBASE = CarParams().wheelbase  # [m] reported poses are rear-axle centres
+BOX_COLOUR = (255, 40, 40)  # RGB
+PLAYER_COLOUR = (40, 220, 40)  # RGB
+
+# project(points (N, 3) [m] world) -> (uv (N, 2) [px], visible (N,) bool), e.g. a SceneRenderer camera.
+Projector = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
+
+
+def box_corners(agent: AgentState, height: float = CarParams().height) -> np.ndarray:
+    """(8, 3) [m] world corners of a car's 3-D bounding box (pose = rear-axle centre, ground at z = 0)."""
+    rear = (agent.length - _WHEELBASE) / 2 if agent.kind != AgentKind.PEDESTRIAN else agent.length / 2
+    front = agent.length - rear
+    hw = agent.width / 2
+    h = height if agent.kind != AgentKind.PEDESTRIAN else 1.75
+    local = np.array([[front, hw], [front, -hw], [-rear, -hw], [-rear, hw]])
+    c, s = np.cos(agent.yaw), np.sin(agent.yaw)
+    xy = local @ np.array([[c, s], [-s, c]]) + np.array([agent.x, agent.y])
+    return np.concatenate([np.c_[xy, np.zeros(4)], np.c_[xy, np.full(4, h)]])
+
+
+def image_boxes(
+    snapshot: Snapshot,
+    project: Projector,
+    image_size: tuple[int, int],
+    exclude: tuple[int, ...] = (),
+    seg_agents: np.ndarray | None = None,
+    min_pixels: int = 30,
+    max_range: float = 80.0,
+    eye: tuple[float, float] | None = None,
+) -> list[tuple[AgentState, tuple[int, int, int, int]]]:
+    """2-D boxes (u0, v0, u1, v1) [px] of the agents seen by a camera.
+
+    A box is the image extent of the agent's projected 3-D box, clipped to the image. With a per-pixel
+    agent-id image `seg_agents` (H, W) the agent must cover at least `min_pixels` pixels (occlusion test);
+    without it every agent in front of the camera within `max_range` of `eye` gets a box.
+    """
+    w, h = image_size
+    out = []
+    for a in snapshot.agents:
+        if a.agent_id in exclude:
+            continue
+        if eye is not None and np.hypot(a.x - eye[0], a.y - eye[1]) > max_range:
+            continue
+        if seg_agents is not None and int(np.count_nonzero(seg_agents == a.agent_id)) < min_pixels:
+            continue
+        uv, vis = project(box_corners(a))
+        if not np.all(vis):
+            continue
+        u0, v0 = np.floor(uv.min(axis=0)).astype(int)
+        u1, v1 = np.ceil(uv.max(axis=0)).astype(int)
+        u0, u1 = max(u0, 0), min(u1, w - 1)
+        v0, v1 = max(v0, 0), min(v1, h - 1)
+        if u1 - u0 >= 2 and v1 - v0 >= 2:
+            out.append((a, (int(u0), int(v0), int(u1), int(v1))))
+    return out
+
+
+def annotate(
+    rgb: np.ndarray, boxes: list[tuple[AgentState, tuple[int, int, int, int]]], player_id: int = 0
+) -> np.ndarray:
+    """A copy of `rgb` with each box, the agent ID and its speed drawn (as in the paper's Fig. 5, top row)."""
+    img = np.ascontiguousarray(rgb.copy())
+    for a, (u0, v0, u1, v1) in boxes:
+        colour = PLAYER_COLOUR if a.agent_id == player_id else BOX_COLOUR
+        cv2.rectangle(img, (u0, v0), (u1, v1), colour, 2)
+        text = f"ID {a.agent_id}  {a.speed:.1f} m/s"
+        (tw, th), _ = cv2.getTextSize(text, cv2.FONT_HERSHEY_SIMPLEX, 0.45, 1)
+        ty = max(v0 - 4, th + 2)
+        cv2.rectangle(img, (u0, ty - th - 3), (u0 + tw + 4, ty + 2), colour, -1)
+        cv2.putText(img, text, (u0 + 2, ty - 1), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (255, 255, 255), 1, cv2.LINE_AA)
+    return img
+
+
+def caption(rgb: np.ndarray, text: str) -> np.ndarray:
+    """A copy of `rgb` with a caption in the top-left corner (frame, time, scenario)."""
+    img = np.ascontiguousarray(rgb.copy())
+    cv2.putText(img, text, (8, 20), cv2.FONT_HERSHEY_SIMPLEX, 0.55, (0, 0, 0), 3, cv2.LINE_AA)
+    cv2.putText(img, text, (8, 20), cv2.FONT_HERSHEY_SIMPLEX, 0.55, (255, 255, 255), 1, cv2.LINE_AA)
+    return img
+
+
+class RerunRecorder:
+    """Writes a rerun recording (.rrd): the map once, then per frame the agents and images.
+
+    The file is written under a temporary name and renamed into place by `close()`; `abort()` drops it.
+    Entities: `map/solid`, `map/broken`, `map/center` (LineStrips2D), `agents` (Points2D with labels),
+    `agents/boxes` (LineStrips2D footprints), `camera/<name>` (JPEG-compressed images).
+    """
+
+    def __init__(self, path: str | os.PathLike, lanemap: LaneMap, app: str = "trajpred") -> None:
+        import rerun as rr
+
+        self._rr = rr
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._tmp = self.path.with_name(f".{self.path.name}.{os.getpid()}.tmp")
+        self.rec = rr.RecordingStream(app)
+        self.rec.save(str(self._tmp))
+        self.rec.log(
+            "map/solid",
+            rr.LineStrips2D(lanemap.boundary_polylines(BoundaryType.SOLID), colors=(230, 230, 230), radii=0.12),
+            static=True,
+        )
+        self.rec.log(
+            "map/broken",
+            rr.LineStrips2D(lanemap.boundary_polylines(BoundaryType.BROKEN), colors=(200, 200, 60), radii=0.08),
+            static=True,
+        )
+        self.rec.log(
+            "map/center",
+            rr.LineStrips2D([ln.centerline for ln in lanemap.lanes], colors=(90, 90, 140), radii=0.04),
+            static=True,
+        )
+        self.frames = 0
+
+    def log_frame(self, snapshot: Snapshot, images: dict[str, np.ndarray] | None = None) -> None:
+        """Log one frame: agent positions, ids and speeds, footprints, and the given RGB images."""
+        rr, rec = self._rr, self.rec
+        rec.set_time("frame", sequence=snapshot.frame)
+        rec.set_time("sim_time", duration=snapshot.time_s)
+        pos = [(a.x, a.y) for a in snapshot.agents]
+        labels = [f"{a.agent_id} {a.kind.value} {a.speed:.1f} m/s" for a in snapshot.agents]
+        colours = [
+            PLAYER_COLOUR
+            if a.kind == AgentKind.PLAYER
+            else (80, 160, 255)
+            if a.kind == AgentKind.OBSERVER
+            else (255, 160, 40)
+            if a.kind == AgentKind.PEDESTRIAN
+            else BOX_COLOUR
+            for a in snapshot.agents
+        ]
+        rec.log("agents", rr.Points2D(pos, labels=labels, colors=colours, radii=0.5))
+        rec.log(
+            "agents/boxes",
+            rr.LineStrips2D([box_corners(a)[[0, 1, 2, 3, 0], :2] for a in snapshot.agents], colors=colours, radii=0.08),
+        )
+        for name, img in (images or {}).items():
+            rec.log(f"camera/{name}", rr.Image(img).compress(jpeg_quality=85))
+        self.frames += 1
+
+    def close(self) -> Path:
+        """Flush, close and move the recording into place; returns the final path."""
+        self.rec.disconnect()
+        os.replace(self._tmp, self.path)
+        return self.path
+
+    def abort(self) -> None:
+        """Close and delete the partial recording."""
+        self.rec.disconnect()
+        self._tmp.unlink(missing_ok=True)
