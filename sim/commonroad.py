@@ -10,7 +10,9 @@ Conventions of the reader (commonroad-io is not needed; the standard library par
   side (lane changes allowed, as NGSIM drivers do), NONE on an intersection's connector lanelet (unmarked,
   as in the simulator's towns), and SOLID otherwise (a road edge).
 * Successors carry the policy they realise, from the heading change between the lanelet's end and the
-  successor's end: > +30 deg TURN_LEFT, < -30 deg TURN_RIGHT, else FORWARD. `adjacentLeft/Right` with
+  successor's end: > +30 deg TURN_LEFT, < -30 deg TURN_RIGHT, else FORWARD; except that an intersection's
+  `successorsLeft/Right/Straight` decide for the edges from its incoming lanelets (in Peachtree the listed
+  connectors start straight and turn only in the lanelet after them). `adjacentLeft/Right` with
   `drivingDir="same"` are the left/right neighbours; opposite-direction ones are not neighbours.
 * Speed limit: 2018b `<speedLimit>`, or a 2020a traffic sign (ids R2-1, 274 or MAX_SPEED) referenced by the
   lanelet; otherwise `DEFAULT_SPEED_LIMIT` (13.9 m/s, 50 km/h), or `HIGHWAY_SPEED_LIMIT` (29.06 m/s, 65 mph)
@@ -339,12 +341,15 @@ def parse_commonroad(root: ET.Element, source: str = "") -> CommonRoadScenario:
     light_elems = root.findall("trafficLight")
     light_index = {int(e.get("id")): i for i, e in enumerate(light_elems)}
     lights = [_light(c, e, i, dt) for i, e in enumerate(light_elems)]
-    connectors = {}
+    connectors, turns = {}, {}  # connector lanelet -> intersection id; (incoming, connector) -> policy
+    tag_policy = {"successorsRight": Policy.TURN_RIGHT, "successorsStraight": Policy.FORWARD, "successorsLeft": Policy.TURN_LEFT}
     for inter in root.findall("intersection"):
         for inc in inter.findall("incoming"):
-            for tag in ("successorsRight", "successorsStraight", "successorsLeft"):
+            for tag, pol in tag_policy.items():
                 for ref in inc.findall(tag):
                     connectors[int(ref.get("ref"))] = int(inter.get("id"))
+                    for il in inc.findall("incomingLanelet"):
+                        turns[(int(il.get("ref")), int(ref.get("ref")))] = pol
 
     raw = {}
     for e in root.findall("lanelet"):
@@ -381,7 +386,8 @@ def parse_commonroad(root: ET.Element, source: str = "") -> CommonRoadScenario:
                 raise c.fail(f"{_el(e)} <successor ref=\"{ref}\"> names no lanelet")
             dh = math.degrees(math.remainder(_heading_end(raw[ref][3]) - _heading_end(center), 2 * math.pi))
             succ.append(ref)
-            pols.append(Policy.TURN_LEFT if dh > TURN_THRESHOLD_DEG else Policy.TURN_RIGHT if dh < -TURN_THRESHOLD_DEG else Policy.FORWARD)
+            by_heading = Policy.TURN_LEFT if dh > TURN_THRESHOLD_DEG else Policy.TURN_RIGHT if dh < -TURN_THRESHOLD_DEG else Policy.FORWARD
+            pols.append(turns.get((lid, ref), by_heading))
         limit = _float(c, e, e.find("speedLimit"), "speedLimit") if e.find("speedLimit") is not None else None
         for ref in e.findall("trafficSignRef"):
             limit = sign_speed.get(int(ref.get("ref")), limit)
