@@ -1,0 +1,317 @@
+"""Training loops of the policy network and the RNN baseline: seeded, early-stopped, validated by episode."""
+
+from __future__ import annotations
+
+import copy
+import os
+import tempfile
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from predictor.base import N_POLICIES
+from predictor.dataset import LanemapFn, Samples, build_samples, episode_paths, load_episode, split_episodes
+from predictor.network import PolicyNet
+from predictor.rnn import RNNEncoderDecoder
+from sim.types import FRAME_DT, Policy
+
+MANEUVERS = (Policy.TURN_LEFT, Policy.TURN_RIGHT, Policy.LANE_CHANGE_LEFT, Policy.LANE_CHANGE_RIGHT)
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Optimiser settings shared by both trainers."""
+
+    epochs: int = 30
+    seed: int = 0
+    batch_size: int = 256
+    lr: float = 3e-3
+    patience: int = 5  # epochs without validation improvement before stopping
+    hidden: int = 64
+    layers: int = 2
+    class_weighting: str = "sqrt"  # "none" or "sqrt" (weights ~ 1/sqrt(class frequency))
+    progress: bool = True
+
+    def __post_init__(self) -> None:
+        for name in ("epochs", "batch_size", "patience", "hidden", "layers"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or int(v) != v or v < 1:
+                raise ValueError(f"TrainConfig.{name} = {v!r}; expected a positive integer")
+        if not self.lr > 0:
+            raise ValueError(f"TrainConfig.lr = {self.lr!r}; expected > 0")
+        if self.class_weighting not in ("none", "sqrt"):
+            raise ValueError(f"TrainConfig.class_weighting = {self.class_weighting!r}; expected 'none' or 'sqrt'")
+
+
+@dataclass(frozen=True)
+class TrainReport:
+    """Outcome of one training run (all plain values, so it can sit in a checkpoint or a JSON file)."""
+
+    kind: str  # "policy" or "rnn"
+    n_train: int  # windows
+    n_val: int
+    n_train_episodes: int
+    n_val_episodes: int
+    use_context: bool
+    epochs_run: int
+    best_epoch: int
+    val_loss: float
+    val_accuracy: float = float("nan")  # top-1 (policy)
+    val_ade: float = float("nan")  # [m] (rnn)
+    val_fde: float = float("nan")  # [m] (rnn)
+    confusion: list = field(default_factory=list)  # rows true policy, columns predicted
+    anticipation: dict = field(default_factory=dict)
+    history: list = field(default_factory=list)  # [epoch, train_loss, val_loss, val_metric]
+
+    def to_dict(self) -> dict:
+        """Plain dict of the report."""
+        return asdict(self)
+
+    def summary(self) -> str:
+        """Human-readable lines: sizes, accuracy or errors, confusion matrix, anticipation."""
+        lines = [f"{self.kind}: {self.n_train} train / {self.n_val} val windows "
+                 f"({self.n_train_episodes}/{self.n_val_episodes} episodes), context={self.use_context}, "
+                 f"best epoch {self.best_epoch}/{self.epochs_run}, val loss {self.val_loss:.4f}"]
+        if self.kind == "policy":
+            lines.append(f"val top-1 accuracy {self.val_accuracy:.4f}")
+            lines.append("confusion (rows true, cols pred): " + " ".join(p.name[:6].ljust(6) for p in Policy))
+            for p, row in zip(Policy, self.confusion):
+                lines.append(f"  {p.name:<18}" + " ".join(f"{v:6d}" for v in row))
+            for name, a in self.anticipation.items():
+                lines.append(f"anticipation {name}: {a}")
+        else:
+            lines.append(f"val ADE {self.val_ade:.3f} m, FDE {self.val_fde:.3f} m")
+        return "\n".join(lines)
+
+
+def atomic_torch_save(obj: dict, path: str | Path) -> None:
+    """torch.save to a temporary file next to `path`, then os.replace (no half-written checkpoint)."""
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=p.name + ".", suffix=".tmp", dir=p.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            torch.save(obj, f)
+        os.replace(tmp, p)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def confusion_matrix(true: np.ndarray, pred: np.ndarray) -> np.ndarray:
+    """(6, 6) counts, rows true policy, columns predicted."""
+    return np.bincount(true * N_POLICIES + pred, minlength=N_POLICIES**2).reshape(N_POLICIES, N_POLICIES)
+
+
+def anticipation_times(samples: Samples, pred: np.ndarray, dt: float = FRAME_DT) -> dict:
+    """How early the top-1 prediction settles on each turn / lane-change maneuver.
+
+    A maneuver is a run of consecutive windows of one track labelled with it (label onset a, last
+    frame b). Its event frame m is the first frame in [a, b] whose lane id differs from the lane at a
+    (entering the intersection connector for a turn, crossing into the target lane for a lane change);
+    without a lane switch, m = b. The detection frame k is the start of the last unbroken stretch of
+    top-1 == maneuver that reaches frame m - 1 (or m when m = a); the maneuver is missed when the
+    prediction there is another policy. Reported per maneuver and over all: runs, detected,
+    `before_event_s` = mean (m - k) dt and `after_onset_s` = mean (k - a) dt over detected runs.
+
+    Args:
+        samples: windows with labels, episode, agent, frame and lane arrays.
+        pred: (N,) top-1 predicted policy per window.
+        dt: frame period [s].
+    """
+    res: dict[str, dict[str, list]] = {p.name: {"before": [], "onset": [], "runs": []} for p in MANEUVERS}
+    order = np.lexsort((samples.frame, samples.agent, samples.episode))
+    ep, ag, fr = samples.episode[order], samples.agent[order], samples.frame[order]
+    lab, lane, pr = samples.labels[order], samples.lane[order], pred[order]
+    new_track = np.r_[True, (ep[1:] != ep[:-1]) | (ag[1:] != ag[:-1]) | (np.diff(fr) <= 0)]
+    step = np.r_[0, np.diff(fr)]
+    run_start = new_track | (lab != np.r_[-1, lab[:-1]]) | (step > _stride(fr, new_track))
+    starts = np.flatnonzero(run_start)
+    ends = np.r_[starts[1:], len(lab)] - 1
+    track_id = np.cumsum(new_track)
+    for a, b in zip(starts, ends):
+        pol = Policy(int(lab[a]))
+        if pol not in MANEUVERS:
+            continue
+        sw = np.flatnonzero((lane[a : b + 1] != lane[a]) & (lane[a : b + 1] != -1))
+        m = a + int(sw[0]) if len(sw) else b
+        last = m - 1 if m > a else m
+        r = res[pol.name]
+        r["runs"].append(1)
+        if pr[last] != pol:
+            continue
+        k = last
+        while k - 1 >= 0 and track_id[k - 1] == track_id[a] and pr[k - 1] == pol:
+            k -= 1
+        r["before"].append((fr[m] - fr[k]) * dt)
+        r["onset"].append((fr[k] - fr[a]) * dt)
+    out = {}
+    allb, allo, alln = [], [], 0
+    for name, r in res.items():
+        out[name] = _anticipation_entry(len(r["runs"]), r["before"], r["onset"])
+        allb += r["before"]
+        allo += r["onset"]
+        alln += len(r["runs"])
+    out["all"] = _anticipation_entry(alln, allb, allo)
+    return out
+
+
+def _stride(fr: np.ndarray, new_track: np.ndarray) -> int:
+    """The common frame step between consecutive windows of a track (1 for stride-1 samples)."""
+    steps = np.diff(fr)[~new_track[1:]]
+    return int(steps.min()) if len(steps) else 1
+
+
+def _anticipation_entry(n: int, before: list, onset: list) -> dict:
+    return {"runs": n, "detected": len(before),
+            "before_event_s": float(np.mean(before)) if before else float("nan"),
+            "after_onset_s": float(np.mean(onset)) if onset else float("nan")}
+
+
+def _batches(n: int, batch: int, rng: np.random.Generator):
+    idx = rng.permutation(n)
+    return [idx[i : i + batch] for i in range(0, n, batch)]
+
+
+def _class_weights(labels: np.ndarray, how: str) -> torch.Tensor:
+    counts = np.bincount(labels, minlength=N_POLICIES).astype(float)
+    if how == "none":
+        return torch.ones(N_POLICIES)
+    w = np.where(counts > 0, 1.0 / np.sqrt(np.maximum(counts, 1.0)), 0.0)
+    w *= (counts > 0).sum() / w.sum()
+    return torch.as_tensor(w, dtype=torch.float32)
+
+
+def _fit(model, loss_fn: Callable, metric_fn: Callable, x_tr, y_tr, x_va, y_va, cfg: TrainConfig, label: str):
+    """Adam with early stopping on the validation loss; returns (best model, history, best epoch, epochs run)."""
+    opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
+    rng = np.random.default_rng(cfg.seed)
+    best, best_loss, best_epoch, bad, history = copy.deepcopy(model.state_dict()), float("inf"), 0, 0, []
+    bar = tqdm(range(1, cfg.epochs + 1), desc=f"train {label}", disable=not cfg.progress, unit="epoch")
+    epoch = 0
+    for epoch in bar:
+        model.train()
+        tot = 0.0
+        for idx in _batches(len(x_tr), cfg.batch_size, rng):
+            ti = torch.from_numpy(idx)
+            opt.zero_grad()
+            loss = loss_fn(model(x_tr[ti]), y_tr[ti])
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(model.parameters(), 5.0)
+            opt.step()
+            tot += float(loss.detach()) * len(idx)
+        model.eval()
+        with torch.no_grad():
+            out = torch.cat([model(x_va[i : i + 4096]) for i in range(0, len(x_va), 4096)])
+            val_loss, metric = float(loss_fn(out, y_va)), metric_fn(out, y_va)
+        history.append([epoch, tot / len(x_tr), val_loss, metric])
+        bar.set_postfix(train=f"{tot / len(x_tr):.4f}", val=f"{val_loss:.4f}", metric=f"{metric:.4f}")
+        if val_loss < best_loss - 1e-6:
+            best, best_loss, best_epoch, bad = copy.deepcopy(model.state_dict()), val_loss, epoch, 0
+        else:
+            bad += 1
+            if bad >= cfg.patience:
+                break
+    model.load_state_dict(best)
+    return model.eval(), history, best_epoch, epoch
+
+
+def fit_policy(train: Samples, val: Samples, cfg: TrainConfig = TrainConfig()) -> tuple[PolicyNet, TrainReport]:
+    """Train a PolicyNet on `train`, early-stopped on `val` (pure: no file I/O)."""
+    if len(train) == 0 or len(val) == 0:
+        raise ValueError(f"{len(train)} training and {len(val)} validation windows; expected both > 0")
+    torch.manual_seed(cfg.seed)
+    net = PolicyNet(train.features.shape[-1], cfg.hidden, cfg.layers, train.features.shape[1], train.has_context)
+    net.set_normalisation(train.features)
+    nll = torch.nn.NLLLoss(weight=_class_weights(train.labels, cfg.class_weighting))
+
+    def acc(out, y):
+        return float((out.argmax(1) == y).float().mean())
+
+    x_tr, y_tr = torch.from_numpy(train.features), torch.from_numpy(train.labels)
+    x_va, y_va = torch.from_numpy(val.features), torch.from_numpy(val.labels)
+    net, hist, best_epoch, run = _fit(net, nll, acc, x_tr, y_tr, x_va, y_va, cfg, "policy")
+    with torch.no_grad():
+        out = torch.cat([net(x_va[i : i + 4096]) for i in range(0, len(x_va), 4096)])
+    pred = out.argmax(1).numpy()
+    report = TrainReport(
+        "policy", len(train), len(val), len(np.unique(train.episode)), len(np.unique(val.episode)),
+        train.has_context, run, best_epoch, float(nll(out, y_va)), float((pred == val.labels).mean()),
+        confusion=confusion_matrix(val.labels, pred).tolist(), anticipation=anticipation_times(val, pred),
+        history=hist,
+    )
+    return net, report
+
+
+def fit_rnn(train: Samples, val: Samples, cfg: TrainConfig = TrainConfig(layers=1)) -> tuple[RNNEncoderDecoder, TrainReport]:
+    """Train the RNN encoder-decoder on local futures (MSE), early-stopped on `val` (pure: no file I/O)."""
+    if len(train) == 0 or len(val) == 0:
+        raise ValueError(f"{len(train)} training and {len(val)} validation windows; expected both > 0")
+    train, val = train.kinematic_only(), val.kinematic_only()
+    torch.manual_seed(cfg.seed)
+    net = RNNEncoderDecoder(cfg.hidden, cfg.layers, train.features.shape[1], train.futures.shape[1])
+    net.set_normalisation(train.features, train.futures)
+
+    def mse(out, y):
+        return torch.mean((out - y) ** 2)
+
+    def ade(out, y):
+        return float(torch.linalg.norm(out - y, dim=-1).mean())
+
+    x_tr, y_tr = torch.from_numpy(train.features), torch.from_numpy(train.futures)
+    x_va, y_va = torch.from_numpy(val.features), torch.from_numpy(val.futures)
+    net, hist, best_epoch, run = _fit(net, mse, ade, x_tr, y_tr, x_va, y_va, cfg, "rnn")
+    with torch.no_grad():
+        out = torch.cat([net(x_va[i : i + 4096]) for i in range(0, len(x_va), 4096)])
+    err = torch.linalg.norm(out - y_va, dim=-1)
+    report = TrainReport("rnn", len(train), len(val), len(np.unique(train.episode)), len(np.unique(val.episode)),
+                         False, run, best_epoch, float(mse(out, y_va)), val_ade=float(err.mean()),
+                         val_fde=float(err[:, -1].mean()), history=hist)
+    return net, report
+
+
+def _load_split(data_dir, obs_frames: int, seed: int, val_fraction: float, stride: int,
+                lanemap_fn: LanemapFn | None) -> tuple[Samples, Samples]:
+    eps = [load_episode(p) for p in episode_paths(data_dir)]
+    tr, va = split_episodes(eps, val_fraction, seed)
+    return build_samples(tr, obs_frames, stride=stride, lanemap_fn=lanemap_fn), build_samples(
+        va, obs_frames, stride=1, lanemap_fn=lanemap_fn)
+
+
+def train_policy(data_dir: str | Path, out_path: str | Path, epochs: int = 30, seed: int = 0, obs_frames: int = 40,
+                 use_context: bool = False, lanemap_fn: LanemapFn | None = None, val_fraction: float = 0.2,
+                 stride: int = 1, **cfg) -> TrainReport:
+    """Load `episode_*.npz` from `data_dir`, split by episode, train the policy network, write its checkpoint.
+
+    Args:
+        data_dir: folder of episode files.
+        out_path: checkpoint file, written atomically (the report's plain values ride in `extra`).
+        epochs: the most epochs (early stopping may end sooner).
+        seed: seeds the split, the initial weights and the batch order.
+        obs_frames: T_obs, frames per window.
+        use_context: add the map context (needs `lanemap_fn`, which maps an episode's meta to its LaneMap).
+        val_fraction: share of episodes held out for validation (and the reported metrics).
+        stride: frames between training windows (validation always uses every frame).
+        **cfg: further TrainConfig fields (batch_size, lr, patience, hidden, layers, class_weighting, progress).
+    """
+    if use_context and lanemap_fn is None:
+        raise ValueError("use_context = True needs a lanemap_fn (episode meta -> LaneMap)")
+    tr, va = _load_split(data_dir, obs_frames, seed, val_fraction, stride, lanemap_fn if use_context else None)
+    if use_context and not tr.has_context:
+        raise ValueError("use_context = True but some episode has no map (lanemap_fn returned None)")
+    net, report = fit_policy(tr, va, TrainConfig(epochs=epochs, seed=seed, **cfg))
+    atomic_torch_save(net.checkpoint({"report": report.to_dict()}), out_path)
+    return report
+
+
+def train_rnn(data_dir: str | Path, out_path: str | Path, epochs: int = 30, seed: int = 0, obs_frames: int = 40,
+              val_fraction: float = 0.2, stride: int = 1, **cfg) -> TrainReport:
+    """As `train_policy`, for the RNN encoder-decoder baseline (kinematic features only, 1 GRU layer default)."""
+    tr, va = _load_split(data_dir, obs_frames, seed, val_fraction, stride, None)
+    net, report = fit_rnn(tr, va, TrainConfig(epochs=epochs, seed=seed, **{"layers": 1, **cfg}))
+    atomic_torch_save(net.checkpoint({"report": report.to_dict()}), out_path)
+    return report
