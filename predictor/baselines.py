@@ -1,0 +1,112 @@
+"""Model-free baselines: constant velocity ("cv"), constant turn rate and velocity ("ctrv"), polynomial fit ("poly").
+
+The polynomial fit is the paper's naive method, least-squares polynomial regression with an
+acceleration regulator. Exactly: with t_i = -(n-1-i) dt (t = 0 at the latest frame) over the last
+n = `fit_frames` positions p_i, and the curve anchored at the latest position p_0,
+
+    p(t) = p_0 + c_1 t + c_2 t^2,
+    (c_1, c_2) = argmin  sum_i ||p(t_i) - p_i||^2 + lam * n * ||c_2||^2     (ridge on the quadratic term),
+
+then the regulator: the implied acceleration a = 2 c_2 is scaled down to |a| <= a_max, and when the
+fitted motion decelerates to a stop (c_1 . (c_1 + a t) reaches 0 at t_stop within the horizon) the
+prediction holds the stop point p(t_stop) from then on, so the car never reverses.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from predictor.base import PredictContext, Prediction, check_horizon, validate_history
+from predictor.features import wrap_angle
+
+
+def _times(horizon: int, dt: float) -> np.ndarray:
+    return dt * np.arange(1, horizon + 1)
+
+
+@dataclass(frozen=True)
+class ConstantVelocity:
+    """Predictor "cv": the latest speed along the latest heading."""
+
+    name: str = "cv"
+
+    def predict(self, history: np.ndarray, horizon: int, ctx: PredictContext) -> Prediction:
+        """Straight-line extrapolation of the latest pose at its speed."""
+        h = validate_history(history, min_frames=1)
+        t = _times(check_horizon(horizon), ctx.dt)
+        x, y, yaw, v = h[-1]
+        return Prediction(self.name, np.stack([x + v * t * np.cos(yaw), y + v * t * np.sin(yaw)], axis=1))
+
+
+@dataclass(frozen=True)
+class CTRV:
+    """Predictor "ctrv": constant turn rate (mean over the last `rate_frames` steps) and the latest speed."""
+
+    name: str = "ctrv"
+    rate_frames: int = 5  # frames over which the yaw rate is averaged
+    min_rate: float = 1e-4  # [rad/s] below this the straight-line limit is used
+
+    def __post_init__(self) -> None:
+        if self.rate_frames < 1:
+            raise ValueError(f"CTRV.rate_frames = {self.rate_frames!r}; expected >= 1")
+
+    def predict(self, history: np.ndarray, horizon: int, ctx: PredictContext) -> Prediction:
+        """Arc of the constant-turn-rate, constant-speed model from the latest pose."""
+        h = validate_history(history)
+        t = _times(check_horizon(horizon), ctx.dt)
+        n = min(self.rate_frames, len(h) - 1)
+        w = float(np.sum(wrap_angle(np.diff(h[-n - 1 :, 2])))) / (n * ctx.dt)
+        x, y, yaw, v = h[-1]
+        if abs(w) < self.min_rate:
+            pts = np.stack([x + v * t * np.cos(yaw), y + v * t * np.sin(yaw)], axis=1)
+        else:
+            th = yaw + w * t
+            pts = np.stack([x + v / w * (np.sin(th) - np.sin(yaw)), y - v / w * (np.cos(th) - np.cos(yaw))], axis=1)
+        return Prediction(self.name, pts, info={"yaw_rate": w, "speed": float(v)})
+
+
+@dataclass(frozen=True)
+class PolyFit:
+    """Predictor "poly": anchored quadratic least-squares fit with a ridge term and an acceleration regulator."""
+
+    name: str = "poly"
+    fit_frames: int = 20  # frames of history fitted (2 s)
+    ridge: float = 0.01  # [s^4] lam, penalty on the quadratic coefficient (larger values bias c_1 to the window mean)
+    a_max: float = 3.0  # [m/s^2] comfort limit of the implied acceleration
+
+    def __post_init__(self) -> None:
+        if self.fit_frames < 3:
+            raise ValueError(f"PolyFit.fit_frames = {self.fit_frames!r}; expected >= 3")
+        if self.ridge < 0 or self.a_max <= 0:
+            raise ValueError(f"PolyFit ridge = {self.ridge!r}, a_max = {self.a_max!r}; expected ridge >= 0, a_max > 0")
+
+    def coefficients(self, history: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(p_0, c_1, c_2) of the fit (module docstring), after the acceleration limit."""
+        h = validate_history(history, min_frames=3)[-self.fit_frames :]
+        n = len(h)
+        t = dt * (np.arange(n) - (n - 1))
+        p0 = h[-1, :2]
+        a_mat = np.stack([t, t**2], axis=1)
+        lhs = a_mat.T @ a_mat + np.diag([0.0, self.ridge * n])
+        c = np.linalg.solve(lhs, a_mat.T @ (h[:, :2] - p0))
+        c1, c2 = c[0], c[1]
+        acc = np.linalg.norm(2 * c2)
+        if acc > self.a_max:
+            c2 = c2 * (self.a_max / acc)
+        return p0, c1, c2
+
+    def predict(self, history: np.ndarray, horizon: int, ctx: PredictContext) -> Prediction:
+        """Extrapolate the regulated fit; hold the stop point if the fit decelerates to rest."""
+        p0, c1, c2 = self.coefficients(history, ctx.dt)
+        t = _times(check_horizon(horizon), ctx.dt)
+        along = float(c1 @ c2)
+        t_stop = -float(c1 @ c1) / (2 * along) if along < 0 else np.inf
+        tc = np.minimum(t, t_stop)
+        pts = p0 + tc[:, None] * c1 + (tc**2)[:, None] * c2
+        return Prediction(self.name, pts, info={"velocity": c1.tolist(), "accel": (2 * c2).tolist(),
+                                                "t_stop": float(t_stop)})
+
+
+BASELINES = {"cv": ConstantVelocity, "ctrv": CTRV, "poly": PolyFit}
