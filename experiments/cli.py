@@ -10,6 +10,7 @@ import sys
 # by calling a plain, testable function of that module.
 COMMAND_MODULES: list[str] = [
     "experiments.bench",
+    "experiments.real",
 ]
 
 
