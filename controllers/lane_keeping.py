@@ -32,7 +32,7 @@ class LaneKeeping:
         self,
         lanemap: LaneMap,
         target_speed: float,  # [m/s]
-        params: CarParams = CarParams(),
+        params: CarParams | None = None,
         preview_s: float = 0.6,  # [s] aim-point preview time
         min_preview: float = 5.0,  # [m]
         lat_accel: float = 4.0,  # [m/s^2] lateral acceleration allowed in curves
@@ -44,7 +44,7 @@ class LaneKeeping:
                 raise ValueError(f"LaneKeeping.{name} = {v!r}; expected a finite number > 0")
         self.lanemap = lanemap
         self.target_speed = target_speed
-        self.params = params
+        self.params = params or CarParams()
         self.preview_s = preview_s
         self.min_preview = min_preview
         self.lat_accel = lat_accel

@@ -122,12 +122,14 @@ def add_car(
     rgba: tuple[float, float, float, float],
     params: CarParams,
     kinematic: bool = False,
+    group: int = 0,
 ) -> str:
     """Add a car named `car{agent_id}` to `spec`; returns the body name.
 
     A dynamic car has a free joint, steering hinges on the front knuckles (position servos, Ackermann targets
     set by the caller), wheel spin hinges, motors on the rear wheels; brakes are the spin joints' friction loss,
     set per frame. A kinematic car is a mocap body with the same geoms and no joints (replayed tracks).
+    Visible geoms go in geom `group` (the observer car's own body is hidden from its camera that way).
     """
     p = params
     n = f"car{agent_id}"
@@ -137,14 +139,14 @@ def add_car(
                      data=id_texture(agent_id).ravel().tolist())
     mat = spec.add_material(name=f"{plate}_mat")
     mat.textures[mujoco.mjtTextureRole.mjTEXROLE_RGB] = f"{plate}_tex"
-    _plate_mesh(spec, f"{plate}_roof_mesh", 0.5, 0.25, vertical=False)
+    _plate_mesh(spec, f"{plate}_roof_mesh", 1.1, 0.55, vertical=False)
     _plate_mesh(spec, f"{plate}_rear_mesh", 0.3, 0.15, vertical=True)
 
     body = spec.worldbody.add_body(name=n, pos=[x, y, r], quat=yaw_quat(yaw), mocap=kinematic)
     if not kinematic:
         body.add_freejoint(name=f"{n}_free")
-    chassis_bits = dict(contype=BIT_CHASSIS, conaffinity=BIT_WORLD | BIT_CHASSIS)
-    no_bits = dict(contype=0, conaffinity=0)
+    chassis_bits = dict(contype=BIT_CHASSIS, conaffinity=BIT_WORLD | BIT_CHASSIS, group=group)
+    no_bits = dict(contype=0, conaffinity=0, group=group)
     cx = p.wheelbase / 2
     body_mass = p.mass - 4 * p.wheel_mass - (0 if kinematic else 2 * 5.0)
     lower_h = 0.5 * p.height

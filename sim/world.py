@@ -17,6 +17,7 @@ from sim.types import FRAME_DT, AgentKind, AgentState, BoundaryType, Command, Li
 _LANE_OFFSET_MAX = 4.0  # [m] a car farther than this from every lane centre has lane_id -1
 _FLIP_UP_Z = 0.2  # a chassis whose up axis has a world-z component below this has flipped
 PEDESTRIAN_SIZE = 0.5  # [m] footprint length and width reported for pedestrians
+OBSERVER_GROUP = 2  # geom group of the observer car's own body, hidden from its camera
 
 
 def _finite(name: str, v: float) -> None:
@@ -239,8 +240,9 @@ class _MeshBuilder:
         mesh.uservert = np.concatenate([v, np.full((len(v), 1), z)], 1).ravel().tolist()
         mesh.userface = np.concatenate(self.faces).ravel().tolist()
         mesh.inertia = mujoco.mjtMeshInertia.mjMESH_INERTIA_SHELL
-        ms.worldbody.add_geom(name=name, type=mujoco.mjtGeom.mjGEOM_MESH, meshname=f"{name}_mesh", rgba=list(rgba),
-                              **_VISUAL)
+        ms.add_material(name=f"{name}_mat", rgba=list(rgba), specular=0.1, shininess=0.1)
+        ms.worldbody.add_geom(name=name, type=mujoco.mjtGeom.mjGEOM_MESH, meshname=f"{name}_mesh",
+                              material=f"{name}_mat", **_VISUAL)
 
 
 def _resample_n(poly: np.ndarray, n: int) -> np.ndarray:
@@ -377,8 +379,8 @@ def _add_cameras(ms: mujoco.MjSpec, cars: tuple[CarSpec, ...]) -> None:
         body = ms.body(f"car{c.agent_id}")
         r = c.params.wheel_radius
         if c.kind == AgentKind.OBSERVER:
-            body.add_camera(name=f"car{c.agent_id}_cam", pos=[1.2, 0.0, c.params.height - r + 0.15],
-                            quat=_camera_quat(0.06), fovy=60.0)
+            body.add_camera(name=f"car{c.agent_id}_cam", pos=[1.6, 0.0, c.params.height - r + 0.1],
+                            quat=_camera_quat(0.08), fovy=60.0)
         if c in chase:
             body.add_camera(name=f"car{c.agent_id}_chase", pos=[-7.0, 0.0, 2.6], quat=_camera_quat(0.2), fovy=60.0)
 
@@ -396,7 +398,8 @@ def build_world(lanemap: LaneMap, spec: WorldSpec) -> World:
         x, y, yaw, _ = p.position_at(0, spec.frame_dt)
         _add_pedestrian(ms, p.agent_id, x, y, yaw)
     for c in spec.cars:
-        add_car(ms, c.agent_id, c.x, c.y, c.yaw, c.rgba or car_colour(c.agent_id), c.params, c.kinematic)
+        group = OBSERVER_GROUP if c.kind == AgentKind.OBSERVER else 0
+        add_car(ms, c.agent_id, c.x, c.y, c.yaw, c.rgba or car_colour(c.agent_id), c.params, c.kinematic, group)
     _add_cameras(ms, spec.cars)
     model = ms.compile()
     model.vis.map.znear = 0.05 / model.stat.extent  # near plane 5 cm: the markings do not z-fight at range

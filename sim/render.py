@@ -1,0 +1,203 @@
+"""Offscreen rendering: GL backend choice, observer and bird's-eye cameras (RGB, depth, segmentation), projection."""
+
+from __future__ import annotations
+
+import math
+import os
+import sys
+from dataclasses import dataclass
+
+import numpy as np
+
+BACKENDS = ("egl", "osmesa", "glfw")
+OBSERVER_GROUP = 2  # = sim.world.OBSERVER_GROUP (not imported: importing sim.world imports mujoco)
+
+
+def _loaded_backend() -> str | None:
+    """The backend mujoco fixed when it was imported (it reads MUJOCO_GL once), or None if not imported yet."""
+    mod = sys.modules.get("mujoco.rendering.classic.gl_context")
+    if mod is None:
+        return None
+    return getattr(mod, "_MUJOCO_GL", "") or "glfw"
+
+
+def select_backend(requested: str | None = None) -> str:
+    """Choose the GL backend and export it as MUJOCO_GL; prints one line saying which and why.
+
+    Order: `requested` (e.g. a CLI flag), then a set MUJOCO_GL, then "egl" when an NVIDIA device exists
+    (/dev/nvidia0), else the "osmesa" software fallback. mujoco reads MUJOCO_GL once, when it is imported,
+    so call this before anything imports mujoco.
+
+    Raises:
+        ValueError: unknown backend name (the message lists egl, osmesa, glfw).
+        RuntimeError: mujoco was already imported with a different backend.
+    """
+    if requested is not None:
+        name, why = requested, "requested"
+    elif os.environ.get("MUJOCO_GL"):
+        name, why = os.environ["MUJOCO_GL"], "from MUJOCO_GL"
+    elif os.path.exists("/dev/nvidia0"):
+        name, why = "egl", "NVIDIA device found"
+    else:
+        name, why = "osmesa", "no GPU: software fallback"
+    key = str(name).lower().strip()
+    if key not in BACKENDS:
+        raise ValueError(f"GL backend {name!r} ({why}) is unknown; expected one of {', '.join(BACKENDS)}")
+    loaded = _loaded_backend()
+    if loaded is not None and loaded != key:
+        raise RuntimeError(f"mujoco was imported with MUJOCO_GL={loaded!r} before select_backend({key!r}); "
+                           "call select_backend before importing mujoco (or set MUJOCO_GL)")
+    os.environ["MUJOCO_GL"] = key
+    print(f"trajpred render: MUJOCO_GL={key} ({why})")
+    return key
+
+
+@dataclass(frozen=True)
+class RenderSettings:
+    """Image size and the costly effects (all off by default: about 3x faster on a software renderer)."""
+
+    width: int = 640  # [px]
+    height: int = 480  # [px]
+    shadows: bool = False
+    reflections: bool = False
+    multisample: bool = False
+
+    def __post_init__(self) -> None:
+        for name in ("width", "height"):
+            v = getattr(self, name)
+            if not isinstance(v, int) or not (16 <= v <= 4096):
+                raise ValueError(f"RenderSettings.{name} = {v!r}; expected an int in [16, 4096] [px]")
+
+
+@dataclass(frozen=True)
+class RenderOutput:
+    """One rendered view.
+
+    Attributes:
+        rgb: (H, W, 3) uint8.
+        depth: (H, W) float32 [m] distance along the optical axis, or None.
+        seg: (H, W) int32 agent id of the pixel, -1 for road/scenery/sky, or None.
+    """
+
+    rgb: np.ndarray
+    depth: np.ndarray | None = None
+    seg: np.ndarray | None = None
+
+
+class SceneRenderer:
+    """Offscreen renderer of one world; create it once per run (start-up takes 0.15-0.4 s)."""
+
+    def __init__(self, world, settings: RenderSettings | None = None) -> None:
+        select_backend()
+        import mujoco
+
+        self._mj = mujoco
+        self.settings = settings or RenderSettings()
+        s, m = self.settings, world.model
+        m.vis.global_.offwidth = max(m.vis.global_.offwidth, s.width)
+        m.vis.global_.offheight = max(m.vis.global_.offheight, s.height)
+        m.vis.quality.offsamples = 4 if s.multisample else 0
+        self._renderer = mujoco.Renderer(m, s.height, s.width)
+        flags = self._renderer.scene.flags
+        flags[mujoco.mjtRndFlag.mjRND_SHADOW] = s.shadows
+        flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = s.reflections
+        self._option = mujoco.MjvOption()
+        self._option.geomgroup[3] = 0  # the invisible wheel contact spheres
+        self._observer_option = mujoco.MjvOption()
+        self._observer_option.geomgroup[3] = 0
+        self._observer_option.geomgroup[OBSERVER_GROUP] = 0  # the observer does not see its own body
+        self._geom_agent = np.append(world.geom_agent, -1)  # index -1 (background) maps to -1
+        cams = [f"car{c.agent_id}_cam" for c in world.spec.cars if c.kind.value == "observer"]
+        cams += [f"car{c.agent_id}_chase" for c in world.spec.cars]
+        ids = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_CAMERA, n) for n in cams]
+        self.observer_camera = next((i for i in ids if i >= 0), -1)
+        self._observer_is_mounted = bool(ids) and ids[0] >= 0 and cams[0].endswith("_cam")
+        self._bird = mujoco.MjvCamera()
+        self._bird.type = mujoco.mjtCamera.mjCAMERA_FREE
+        self._bird.elevation, self._bird.azimuth = -90.0, 90.0  # straight down, +x right, +y up in the image
+
+    def _camera(self, world, camera):
+        if camera == "observer":
+            if self.observer_camera < 0:
+                raise ValueError("the world has no cars, so no observer or chase camera")
+            return self.observer_camera
+        if camera == "birdseye":
+            return self._bird
+        return camera
+
+    def _scene_option(self, camera):
+        own = camera == "observer" and self._observer_is_mounted
+        return self._observer_option if own else self._option
+
+    def _render(self, world, camera, depth: bool, seg: bool) -> RenderOutput:
+        r = self._renderer
+        r.update_scene(world.data, self._camera(world, camera), self._scene_option(camera))
+        rgb = r.render()
+        out_depth = out_seg = None
+        if depth:
+            r.enable_depth_rendering()
+            out_depth = r.render()
+            r.disable_depth_rendering()
+        if seg:
+            r.enable_segmentation_rendering()
+            raw = r.render()
+            r.disable_segmentation_rendering()
+            ids = np.where(raw[..., 1] == self._mj.mjtObj.mjOBJ_GEOM, raw[..., 0], -1)
+            out_seg = self._geom_agent[ids].astype(np.int32)
+        return RenderOutput(rgb=rgb, depth=out_depth, seg=out_seg)
+
+    def observer(self, world, depth: bool = False, seg: bool = False) -> RenderOutput:
+        """The view from the observer car's roof camera (a chase camera behind the player if there is none)."""
+        return self._render(world, "observer", depth, seg)
+
+    def birdseye(self, world, center: tuple[float, float] = (0.0, 0.0), extent_m: float = 60.0,
+                 depth: bool = False, seg: bool = False) -> RenderOutput:
+        """Top-down view centred on `center` [m]; the image height spans `extent_m` [m] of ground, +x right, +y up."""
+        if not (math.isfinite(extent_m) and extent_m > 0):
+            raise ValueError(f"birdseye extent_m = {extent_m!r}; expected a finite span > 0 [m]")
+        fovy = math.radians(world.model.vis.global_.fovy)
+        self._bird.lookat[:] = [center[0], center[1], 0.0]
+        self._bird.distance = extent_m / 2 / math.tan(fovy / 2)
+        return self._render(world, "birdseye", depth, seg)
+
+    def project(self, world, points_world: np.ndarray, camera: str = "observer") -> tuple[np.ndarray, np.ndarray]:
+        """Pixel coordinates of world points in a camera's image.
+
+        Args:
+            points_world: (N, 3) [m] world frame.
+            camera: "observer", "birdseye" (the last bird's-eye view) or a model camera name.
+
+        Returns:
+            uv (N, 2) float pixels (column, row; origin top-left), visible (N,) bool (in front and inside the image).
+        """
+        pts = np.atleast_2d(np.asarray(points_world, dtype=float))
+        if pts.shape[1] != 3:
+            raise ValueError(f"project: points_world must be (N, 3) [m], got shape {pts.shape}")
+        r = self._renderer
+        r.update_scene(world.data, self._camera(world, camera), self._scene_option(camera))
+        cam = r.scene.camera[0]
+        fwd, up = np.array(cam.forward), np.array(cam.up)
+        right = np.cross(fwd, up)
+        rel = pts - np.array(cam.pos)
+        x, y, z = rel @ right, rel @ up, rel @ fwd
+        near, top, bottom = cam.frustum_near, cam.frustum_top, cam.frustum_bottom
+        w, h = self.settings.width, self.settings.height
+        half_w = cam.frustum_width or 0.5 * (top - bottom) * w / h
+        left = cam.frustum_center - half_w
+        with np.errstate(divide="ignore", invalid="ignore"):
+            xn, yn = near * x / z, near * y / z
+        uv = np.stack([(xn - left) / (2 * half_w) * w, (top - yn) / (top - bottom) * h], axis=1)
+        visible = (z > near) & (uv[:, 0] >= 0) & (uv[:, 0] < w) & (uv[:, 1] >= 0) & (uv[:, 1] < h)
+        return uv, visible
+
+    def close(self) -> None:
+        """Free the GL context (idempotent)."""
+        if getattr(self, "_renderer", None) is not None:
+            self._renderer.close()
+            self._renderer = None
+
+    def __enter__(self) -> SceneRenderer:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
