@@ -1,0 +1,205 @@
+"""evaluate-real: windows, 0.2 s recordings, moving-obstacle context, metrics, outputs, CLI, determinism."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from experiments.cli import main
+from experiments.real import CSV_HEADER, evaluate_real, evaluate_scenario, summarize
+from predictor.base import PredictContext, Prediction
+from sim.commonroad import Track, load_commonroad, write_commonroad
+from sim.lanemap import Lane, LaneMap
+from sim.types import LightPhase, Policy
+
+DATA = Path(__file__).resolve().parents[3] / "shared" / "data" / "commonroad"
+PEACH = DATA / "USA_Peach-4_8_T-1.xml"
+LANKER = DATA / "USA_Lanker-1_1_T-1.xml"
+needs_data = pytest.mark.skipif(not PEACH.exists(), reason=f"shared data not found at {DATA}")
+
+try:  # the baselines of the predictor package; a local constant-velocity predictor stands in if absent
+    from predictor.baselines import CTRV, ConstantVelocity, PolyFit
+except ImportError:  # pragma: no cover
+    ConstantVelocity = CTRV = PolyFit = None
+
+
+class LocalCV:
+    """Constant velocity from the last history row (independent of the predictor package)."""
+
+    name = "cv_local"
+
+    def predict(self, history, horizon, ctx):
+        x, y, yaw, v = history[-1]
+        t = ctx.dt * np.arange(1, horizon + 1)
+        return Prediction(self.name, np.stack([x + v * t * math.cos(yaw), y + v * t * math.sin(yaw)], axis=1))
+
+
+class Spy(LocalCV):
+    """LocalCV that records every call's history and context, and reports a fixed policy distribution."""
+
+    name = "spy"
+
+    def __init__(self):
+        self.calls = []
+
+    def predict(self, history, horizon, ctx):
+        self.calls.append((np.array(history), horizon, ctx))
+        p = super().predict(history, horizon, ctx)
+        probs = np.array([0.7, 0.1, 0.1, 0.05, 0.05, 0.0])
+        return Prediction(self.name, p.points, policy=Policy.FORWARD, policy_probs=probs)
+
+
+def _road() -> LaneMap:
+    c = np.array([[-50.0, 0.0], [400.0, 0.0]])
+    return LaneMap([Lane(1, c, c + [0, 1.75], c - [0, 1.75])], name="straight")
+
+
+def _straight_tracks(dt: float, n: int, speeds=(10.0, 6.0), start_steps=(0, 5)) -> list[Track]:
+    """Vehicles driving east at constant speed, each from its own start step."""
+    out = []
+    for i, (v, s0) in enumerate(zip(speeds, start_steps)):
+        steps = np.arange(s0, s0 + n)
+        x = -40.0 + 3.0 * i + v * dt * (steps - s0)
+        out.append(Track(10 + i, steps, np.stack([x, np.full(n, 0.1 * i)], axis=1), np.zeros(n), np.full(n, v)))
+    return out
+
+
+def _file(tmp_path: Path, dt: float, n: int, name: str = "ZAM_Straight-1_1_T-1", **kw) -> Path:
+    path = tmp_path / f"{name}.xml"
+    write_commonroad(path, _road(), _straight_tracks(dt, n, **kw), dt, name)
+    return path
+
+
+def _read_csv(path: Path) -> list[dict]:
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def test_outputs_and_exact_cv_on_constant_speed(tmp_path):
+    src = _file(tmp_path, 0.1, 60)
+    out = tmp_path / "out"
+    res = evaluate_real([src], out, predictors=[LocalCV()])
+    for name in ("predictions.csv", "results.json", "results.md", "birdseye_ZAM_Straight-1_1_T-1.png"):
+        assert (out / name).stat().st_size > 0, name
+    assert not list(out.glob(".*tmp"))
+    rows = _read_csv(out / "predictions.csv")
+    assert tuple(rows[0]) == CSV_HEADER
+    # Windows: t = 19 .. 58 per track (20 states of history, >= 1 future state): 40 per track.
+    per = res["files"]["ZAM_Straight-1_1_T-1"]
+    assert per["n_windows"] == 80 and per["methods"]["cv_local"]["n_windows"] == 80
+    # Steps per window: min(40, states left); rows = sum over windows.
+    assert len(rows) == 2 * sum(min(40, 59 - k) for k in range(19, 59))
+    err = [math.hypot(float(r["x_pred"]) - float(r["x_true"]), float(r["y_pred"]) - float(r["y_true"])) for r in rows]
+    assert max(err) < 1e-9
+    s = per["methods"]["cv_local"]
+    assert s["ade"] < 1e-9 and s["miss_rate"] == 0.0 and s["n_full_horizon"] == 2 * (59 - 40 - 19 + 1)
+    assert set(s["rmse_by_t"]) == {f"{k / 10:.1f}" for k in range(1, 41)}
+    assert s["count_by_t"]["0.1"] == 80 and s["count_by_t"]["4.0"] == s["n_full_horizon"]
+    js = json.loads((out / "results.json").read_text())
+    assert js["all"]["methods"]["cv_local"]["n_windows"] == 80
+    assert "| cv_local | 80 |" in (out / "results.md").read_text()
+    first = rows[0]
+    assert (first["case"], first["method"], first["frame"], first["step"], first["t_ahead"]) == (
+        "ZAM_Straight-1_1_T-1", "cv_local", "19", "1", "0.1")
+
+
+def test_recording_at_0_2_s_is_resampled_and_compared_at_recorded_times(tmp_path):
+    src = _file(tmp_path, 0.2, 31, name="ZAM_Coarse-1_1_T-1")
+    spy = Spy()
+    res = evaluate_real([src], tmp_path / "out", predictors=[spy])
+    rows = _read_csv(tmp_path / "out" / "predictions.csv")
+    assert rows and {int(r["step"]) % 2 for r in rows} == {0}  # recorded times only: every 0.2 s
+    assert max(int(r["step"]) for r in rows) == 40
+    hist, horizon, ctx = spy.calls[0]
+    assert horizon == 40 and ctx.dt == pytest.approx(0.1) and hist.shape == (20, 4)
+    # History at 0.1 s steps, interpolated between the 0.2 s samples: x advances v * 0.1 per row.
+    np.testing.assert_allclose(np.diff(hist[:, 0]), 10.0 * 0.1, atol=1e-9)
+    # First window: the earliest step with 1.9 s of history is step 10 (2.0 s); frame counts 0.1 s frames.
+    assert ctx.frame == 20 and int(rows[0]["frame"]) == 20
+    assert res["files"]["ZAM_Coarse-1_1_T-1"]["methods"]["spy"]["ade"] < 1e-9
+    # Same motion recorded at 0.1 s gives the same errors (zero) at the shared look-aheads.
+    fine = evaluate_real([_file(tmp_path, 0.1, 60)], tmp_path / "fine", predictors=[LocalCV()])
+    assert fine["all"]["methods"]["cv_local"]["rmse_by_t"]["4.0"] < 1e-9
+
+
+def test_other_vehicles_are_previous_round_predictions_realigned(tmp_path):
+    sc = load_commonroad(_file(tmp_path, 0.1, 50))
+    spy = Spy()
+    evaluate_scenario(sc, [spy])
+    by = {}
+    for hist, _, ctx in spy.calls:
+        by.setdefault(ctx.frame, []).append((hist, ctx))
+    # At frame 30 both vehicles (ids 10, 11) are predicted; each sees the other.
+    (h0, c0), (h1, c1) = by[30]
+    assert set(c0.others) == {11} and set(c1.others) == {10}
+    np.testing.assert_allclose(c0.others_pos[11], h1[-1, :2])
+    # Constant speed: the previous round's CV prediction, re-aligned to t + k * 0.1 s, equals the CV from now.
+    want = h1[-1, :2] + np.outer(0.1 * np.arange(1, 41), [6.0, 0.0])
+    np.testing.assert_allclose(c0.others[11], want, atol=1e-9)
+    # Vehicle 11 starts at step 5 and has a full history from step 24; before that it is a CV obstacle.
+    (only,) = by[20]
+    assert set(only[1].others) == {11} and only[1].others[11].shape == (40, 2)
+
+
+@needs_data
+def test_peachtree_context_has_light_phases_and_policy_summary(tmp_path):
+    spy = Spy()
+    res = evaluate_real([PEACH], tmp_path / "out", predictors=[spy])
+    frames = {ctx.frame: ctx for _, _, ctx in spy.calls}
+    ctx = frames[min(frames)]
+    assert isinstance(ctx, PredictContext) and len(ctx.light_phases) == 4 and ctx.lanemap is not None
+    # Light 43920 (index 2): timeOffset 590 of a 400/30/570-step cycle -> amber until step 20, then red.
+    assert frames[19].light_phases[2] == LightPhase.AMBER and frames[40].light_phases[2] == LightPhase.RED
+    s = res["files"]["USA_Peach-4_8_T-1"]["methods"]["spy"]
+    assert s["policy_mean_probs"]["FORWARD"] == pytest.approx(0.7)
+    assert s["policy_counts"]["FORWARD"] == s["n_windows"] == res["files"]["USA_Peach-4_8_T-1"]["n_windows"]
+    assert "Predicted policy distribution" in (tmp_path / "out" / "results.md").read_text()
+
+
+@needs_data
+@pytest.mark.skipif(ConstantVelocity is None, reason="predictor.baselines not available")
+def test_baselines_on_real_file_and_determinism(tmp_path):
+    preds = [ConstantVelocity(), CTRV(), PolyFit()]
+    a = evaluate_real([LANKER], tmp_path / "a", predictors=preds)
+    b = evaluate_real([LANKER], tmp_path / "b", predictors=preds)
+    assert (tmp_path / "a" / "predictions.csv").read_bytes() == (tmp_path / "b" / "predictions.csv").read_bytes()
+    assert a == b
+    m = a["files"]["USA_Lanker-1_1_T-1"]["methods"]
+    for name in ("cv", "ctrv", "poly"):
+        s = m[name]
+        assert s["n_windows"] > 300 and 0 < s["ade"] < s["fde"] < 10
+        assert s["rmse_by_t"]["0.1"] < s["rmse_by_t"]["1.0"] < s["rmse_by_t"]["2.0"]
+        assert 0 <= s["miss_rate"] <= 1
+    assert "4.0" not in m["cv"]["rmse_by_t"]  # Lanker tracks are 4 s long: horizons end at 2.1 s
+
+
+def test_summarize_counts_variable_horizons():
+    e = [np.array([1.0, 2.0]), np.array([3.0])]
+    s = [np.array([1, 2]), np.array([1])]
+    out = summarize(e, s, horizon=2)
+    assert out["rmse_by_t"] == {"0.1": pytest.approx(math.sqrt(5.0)), "0.2": pytest.approx(2.0)}
+    assert out["ade"] == pytest.approx(2.25) and out["fde"] == pytest.approx(2.5)
+    assert out["miss_rate"] == pytest.approx(0.5) and out["n_full_horizon"] == 1 and out["fde_full_horizon"] == 2.0
+
+
+def test_cli_evaluate_real(tmp_path, capsys):
+    src = _file(tmp_path, 0.1, 30)
+    rc = main(["evaluate-real", str(src), "--out", str(tmp_path / "cli"), "--methods", "cv", "--quiet"])
+    assert rc == 0 and (tmp_path / "cli" / "results.md").exists()
+    assert "cv:" in capsys.readouterr().out
+    assert main(["evaluate-real", str(src), "--out", str(tmp_path / "cli"), "--methods", "nope", "--quiet"]) == 2
+
+
+def test_bad_arguments(tmp_path):
+    with pytest.raises(ValueError, match="no files"):
+        evaluate_real([], tmp_path)
+    src = _file(tmp_path, 0.1, 30)
+    with pytest.raises(ValueError, match="unique"):
+        evaluate_real([src], tmp_path, predictors=[LocalCV(), LocalCV()])
+    with pytest.raises(ValueError, match="repeat"):
+        evaluate_real([src, src], tmp_path, predictors=[LocalCV()])
