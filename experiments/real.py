@@ -25,7 +25,7 @@ import io
 import json
 import math
 import os
-from collections.abc import Sequence
+from collections.abc import Collection, Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -53,11 +53,26 @@ def default_predictors(rnn_checkpoint: str | os.PathLike | None = None) -> list[
     return preds
 
 
-def _windows(sc: CommonRoadScenario, n_obs: int, horizon: int) -> list[dict]:
-    """Every evaluation window of every vehicle track, sorted by (time step, obstacle id)."""
+def track_windows(sc: CommonRoadScenario, obs_s: float = 2.0, horizon_s: float = 4.0,
+                  agents: Collection[int] | None = None) -> list[dict]:
+    """Every evaluation window of every vehicle track (module docstring), sorted by (time step, obstacle id).
+
+    Args:
+        sc: the scenario.
+        obs_s, horizon_s: [s] observation window and longest look-ahead.
+        agents: only these obstacle ids (default every vehicle).
+
+    Returns:
+        Dicts with "agent_id", "time_step" (the file's step), "history" (round(obs_s/0.1), 4) rows (x, y, yaw,
+        v) at 0.1 s, "steps" (K,) 0.1 s look-ahead steps with a recorded position, "truth" (K, 2) [m] those
+        positions. Also the training samples for fine-tuning on real tracks.
+    """
+    n_obs, horizon = round(obs_s / FRAME_DT), round(horizon_s / FRAME_DT)
+    if n_obs < 2 or horizon < 1:
+        raise ValueError(f"obs_s = {obs_s!r}, horizon_s = {horizon_s!r}; expected obs_s >= 0.2 s, horizon_s >= 0.1 s")
     out = []
     for tr in sc.tracks:
-        if tr.kind not in VEHICLE_TYPES:
+        if tr.kind not in VEHICLE_TYPES or (agents is not None and tr.obstacle_id not in agents):
             continue
         t = tr.time_steps * sc.dt
         yaw = np.unwrap(tr.yaw)
@@ -98,19 +113,27 @@ def _realign(points: np.ndarray, shift: int, horizon: int) -> np.ndarray:
     return p[:horizon]
 
 
+def vehicle_split(sc: CommonRoadScenario, test_fraction: float = 0.5, seed: int = 0) -> tuple[set[int], set[int]]:
+    """Split a scenario's vehicles into (train ids, test ids), seeded, for fine-tuning on real tracks."""
+    if not 0 < test_fraction < 1:
+        raise ValueError(f"test_fraction = {test_fraction!r}; expected a fraction in (0, 1)")
+    ids = sorted(tr.obstacle_id for tr in sc.tracks if tr.kind in VEHICLE_TYPES)
+    rng = np.random.default_rng([seed, sum(map(ord, sc.benchmark_id))])
+    test = set(rng.permutation(ids)[: max(1, round(test_fraction * len(ids)))].tolist())
+    return set(ids) - test, test
+
+
 def evaluate_scenario(sc: CommonRoadScenario, predictors: Sequence[Predictor], obs_s: float = 2.0,
-                      horizon_s: float = 4.0, progress=None) -> dict:
-    """Run every predictor on every window of one scenario.
+                      horizon_s: float = 4.0, progress=None, agents: Collection[int] | None = None) -> dict:
+    """Run every predictor on every window of one scenario (of the vehicles `agents`, default all).
 
     Returns:
         {"rows": CSV rows, "errors": {method: [per-window (K,) errors]}, "steps": {method: [(K,) steps]},
          "probs": {method: [(6,) arrays]}, "chosen": {method: [Policy]}, "first": {method: [(H, 2)]}
          (each track's first window, for the figure), "n_windows": int}.
     """
-    n_obs, horizon = round(obs_s / FRAME_DT), round(horizon_s / FRAME_DT)
-    if n_obs < 2 or horizon < 1:
-        raise ValueError(f"obs_s = {obs_s!r}, horizon_s = {horizon_s!r}; expected obs_s >= 0.2 s, horizon_s >= 0.1 s")
-    windows = _windows(sc, n_obs, horizon)
+    horizon = round(horizon_s / FRAME_DT)
+    windows = track_windows(sc, obs_s, horizon_s, agents)
     lm, ratio = sc.lanemap, sc.dt / FRAME_DT
     obstacles = tuple(p if p.shape == (4, 2) else np.array([p.min(0), [p[:, 0].max(), p[:, 1].min()], p.max(0),
                       [p[:, 0].min(), p[:, 1].max()]]) for p in sc.static_obstacles)
@@ -233,7 +256,8 @@ def _markdown(results: dict) -> str:
 
 
 def evaluate_real(files: Sequence[str | os.PathLike], out_dir: str | os.PathLike, obs_s: float = 2.0,
-                  horizon_s: float = 4.0, predictors: Sequence[Predictor] | None = None, progress: bool = False) -> dict:
+                  horizon_s: float = 4.0, predictors: Sequence[Predictor] | None = None, progress: bool = False,
+                  agents: Mapping[str, Collection[int]] | None = None) -> dict:
     """Evaluate predictors on CommonRoad files and write predictions.csv, results.json, results.md, figures.
 
     Args:
@@ -243,6 +267,8 @@ def evaluate_real(files: Sequence[str | os.PathLike], out_dir: str | os.PathLike
         horizon_s: [s] longest look-ahead.
         predictors: objects following `predictor.base.Predictor`; default `default_predictors()`.
         progress: show a tqdm bar.
+        agents: {benchmark_id: obstacle ids} to evaluate only those vehicles (e.g. the test side of
+            `vehicle_split`); the others stay in the scene as moving obstacles. Default: every vehicle.
 
     Returns:
         The results dictionary written to results.json.
@@ -271,10 +297,11 @@ def evaluate_real(files: Sequence[str | os.PathLike], out_dir: str | os.PathLike
     writer = csv.writer(buf, lineterminator="\n")
     writer.writerow(CSV_HEADER)
     for sc in scenarios:
+        sel = None if agents is None else agents.get(sc.benchmark_id, ())
         if bar is not None:
-            bar.total += len(_windows(sc, round(obs_s / FRAME_DT), horizon)) * len(predictors)
+            bar.total += len(track_windows(sc, obs_s, horizon_s, sel)) * len(predictors)
             bar.refresh()
-        res = evaluate_scenario(sc, predictors, obs_s, horizon_s, progress=bar)
+        res = evaluate_scenario(sc, predictors, obs_s, horizon_s, progress=bar, agents=sel)
         writer.writerows(res["rows"])
         fig_name = f"birdseye_{sc.benchmark_id}.png"
         fig = birdseye_figure(sc, res["first"], title=f"{sc.benchmark_id}: each track's first prediction")
@@ -283,7 +310,7 @@ def evaluate_real(files: Sequence[str | os.PathLike], out_dir: str | os.PathLike
         atomic_write_bytes(out / fig_name, png.getvalue())
         results["files"][sc.benchmark_id] = {
             "source": sc.source, "dt": sc.dt, "n_tracks": len(sc.tracks), "n_windows": res["n_windows"],
-            "figure": fig_name,
+            "figure": fig_name, "agents": "all" if sel is None else sorted(int(i) for i in sel),
             "methods": {m: summarize(res["errors"][m], res["steps"][m], horizon, res["probs"][m], res["chosen"][m])
                         for m in names},
         }

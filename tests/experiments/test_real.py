@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from experiments.cli import main
-from experiments.real import CSV_HEADER, evaluate_real, evaluate_scenario, summarize
+from experiments.real import CSV_HEADER, evaluate_real, evaluate_scenario, summarize, track_windows, vehicle_split
 from predictor.base import PredictContext, Prediction
 from sim.commonroad import Track, load_commonroad, write_commonroad
 from sim.lanemap import Lane, LaneMap
@@ -203,3 +203,21 @@ def test_bad_arguments(tmp_path):
         evaluate_real([src], tmp_path, predictors=[LocalCV(), LocalCV()])
     with pytest.raises(ValueError, match="repeat"):
         evaluate_real([src, src], tmp_path, predictors=[LocalCV()])
+
+
+@needs_data
+def test_vehicle_split_and_agent_selection(tmp_path):
+    sc = load_commonroad(LANKER)
+    train, test = vehicle_split(sc, 0.5, seed=3)
+    assert train.isdisjoint(test) and train | test == {tr.obstacle_id for tr in sc.tracks} and len(test) == 12
+    assert vehicle_split(sc, 0.5, seed=3) == (train, test) and vehicle_split(sc, 0.5, seed=4) != (train, test)
+    spy = Spy()
+    res = evaluate_real([LANKER], tmp_path / "out", predictors=[spy], agents={sc.benchmark_id: test})
+    block = res["files"][sc.benchmark_id]
+    assert block["agents"] == sorted(test)
+    assert block["n_windows"] == len(track_windows(sc, agents=test)) < len(track_windows(sc))
+    # Train-side vehicles are not predicted but remain moving obstacles in the context.
+    seen_others = set().union(*(ctx.others for _, _, ctx in spy.calls))
+    assert seen_others & train
+    rows = _read_csv(tmp_path / "out" / "predictions.csv")
+    assert {int(r["agent_id"]) for r in rows} <= test
