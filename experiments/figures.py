@@ -1,0 +1,187 @@
+"""The paper's Fig. 5 set as matplotlib figures: sensor image with predictions, RMSE vs look-ahead, error over time."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+from matplotlib.figure import Figure  # noqa: E402
+
+from predictor.metrics import LookaheadStats  # noqa: E402
+
+# The paper's colours (ours green, fitting red, RNN purple) plus the extra baselines and the ablations.
+METHOD_COLORS: dict[str, str] = {
+    "ours": "tab:green",
+    "poly": "tab:red",
+    "rnn": "tab:purple",
+    "cv": "tab:gray",
+    "ctrv": "tab:blue",
+}
+PAST_COLOR = "tab:orange"
+TRUE_COLOR = "white"
+_ABLATION_COLORS = ("olive", "teal", "gold", "lime", "darkgreen", "cyan", "sienna")
+
+
+def method_color(method: str) -> str:
+    """The plot colour of `method`: fixed for the five methods, a stable pick for ablations."""
+    if method in METHOD_COLORS:
+        return METHOD_COLORS[method]
+    return _ABLATION_COLORS[sum(map(ord, method)) % len(_ABLATION_COLORS)]
+
+
+def _style(method: str) -> dict:
+    return {"color": method_color(method), "ls": "-" if method in METHOD_COLORS else "--", "lw": 2.0 if method == "ours" else 1.4}
+
+
+def sensor_figure(
+    image: np.ndarray,
+    past_uv: np.ndarray,
+    preds_uv: Mapping[str, np.ndarray],
+    true_uv: np.ndarray | None = None,
+    title: str = "",
+) -> Figure:
+    """The observer's camera image with past observations and each method's projected prediction.
+
+    Args:
+        image: (H, W, 3) uint8 sensor image (already annotated with boxes, IDs and speeds).
+        past_uv: (T, 2) [px] past observed positions, only the visible ones.
+        preds_uv: method -> (K, 2) [px] projected predicted points (visible ones only).
+        true_uv: (K, 2) [px] the positions that actually followed, or None.
+        title: the axes title.
+
+    Returns:
+        The figure (the caller saves and closes it).
+    """
+    img = np.asarray(image)
+    if img.ndim != 3 or img.shape[2] != 3:
+        raise ValueError(f"image has shape {img.shape}; expected (H, W, 3)")
+    h, w = img.shape[:2]
+    fig, ax = plt.subplots(figsize=(w / 100, h / 100), dpi=100)
+    ax.imshow(img)
+    if true_uv is not None and len(true_uv):
+        ax.plot(true_uv[:, 0], true_uv[:, 1], ":", color=TRUE_COLOR, lw=1.5, label="ground truth")
+    if len(past_uv):
+        ax.plot(past_uv[:, 0], past_uv[:, 1], "o", color=PAST_COLOR, ms=3, label="past observations")
+    for method, uv in preds_uv.items():
+        if len(uv):
+            ax.plot(uv[:, 0], uv[:, 1], marker=".", ms=3, **_style(method), label=method)
+    ax.set_xlim(0, w)
+    ax.set_ylim(h, 0)
+    ax.set_axis_off()
+    ax.legend(loc="lower right", fontsize=7, framealpha=0.6)
+    if title:
+        ax.set_title(title, fontsize=9)
+    fig.tight_layout(pad=0.2)
+    return fig
+
+
+def birdseye_figure(
+    lines: Sequence[np.ndarray],
+    past: np.ndarray,
+    preds: Mapping[str, np.ndarray],
+    true: np.ndarray | None = None,
+    title: str = "",
+) -> Figure:
+    """A top view in world metres: map polylines, past positions, predictions and ground truth.
+
+    Args:
+        lines: map polylines, each (M, 2) [m] (lane boundaries).
+        past: (T, 2) [m] observed positions.
+        preds: method -> (H, 2) [m] predicted positions.
+        true: (H, 2) [m] the positions that followed, or None.
+        title: the axes title.
+    """
+    fig, ax = plt.subplots(figsize=(6, 6), dpi=100)
+    pts = [np.asarray(past)] + [np.asarray(p) for p in preds.values()]
+    if true is not None:
+        pts.append(np.asarray(true))
+    allp = np.concatenate([p for p in pts if len(p)])
+    lo, hi = allp.min(axis=0), allp.max(axis=0)
+    c, r = (lo + hi) / 2, max(float((hi - lo).max()) / 2 + 8.0, 15.0)
+    for ln in lines:
+        ax.plot(ln[:, 0], ln[:, 1], "-", color="0.6", lw=0.8)
+    if true is not None:
+        ax.plot(true[:, 0], true[:, 1], "k:", lw=1.5, label="ground truth")
+    ax.plot(past[:, 0], past[:, 1], "o", color=PAST_COLOR, ms=3, label="past observations")
+    for method, p in preds.items():
+        ax.plot(p[:, 0], p[:, 1], **_style(method), label=method)
+    ax.set_xlim(c[0] - r, c[0] + r)
+    ax.set_ylim(c[1] - r, c[1] + r)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.legend(fontsize=7)
+    ax.set_title(title, fontsize=9)
+    fig.tight_layout()
+    return fig
+
+
+def lookahead_figure(stats: Mapping[str, LookaheadStats], title: str = "") -> Figure:
+    """RMSE against look-ahead time per method, with the +-1 std spread of the error as a band.
+
+    Args:
+        stats: method -> its look-ahead statistics.
+        title: the axes title.
+    """
+    fig, ax = plt.subplots(figsize=(5, 3.4), dpi=100)
+    for method, s in stats.items():
+        st = _style(method)
+        ax.plot(s.t_ahead, s.rmse, **st, label=f"{method} (n={s.count})")
+        if method in METHOD_COLORS:
+            ax.fill_between(s.t_ahead, np.maximum(s.mean - s.std, 0), s.mean + s.std, color=st["color"], alpha=0.12)
+    ax.set_xlabel("look-ahead time [s]")
+    ax.set_ylabel("RMSE [m]")
+    ax.set_xlim(0, float(max(s.t_ahead[-1] for s in stats.values())) if stats else 4.0)
+    ax.set_ylim(bottom=0)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=6, ncol=2)
+    ax.set_title(title, fontsize=9)
+    fig.tight_layout()
+    return fig
+
+
+def instantaneous_figure(
+    series: Mapping[str, tuple[np.ndarray, np.ndarray]],
+    event_t: float | None = None,
+    window: tuple[float, float] | None = None,
+    title: str = "",
+) -> Figure:
+    """The instantaneous average prediction error (mean over each prediction's horizon) over time.
+
+    Args:
+        series: method -> (t (N,) [s] prediction times, err (N,) [m] instantaneous errors).
+        event_t: time of the event [s], drawn as a vertical line, or None.
+        window: (t0, t1) [s] region of interest to show, or None for all.
+        title: the axes title.
+    """
+    fig, ax = plt.subplots(figsize=(5, 3.4), dpi=100)
+    for method, (t, e) in series.items():
+        order = np.argsort(t)
+        ax.plot(np.asarray(t)[order], np.asarray(e)[order], **_style(method), label=method)
+    if event_t is not None:
+        ax.axvline(event_t, color="k", ls=":", lw=1, label="event")
+    if window is not None:
+        ax.set_xlim(*window)
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel("instantaneous avg. error [m]")
+    ax.set_ylim(bottom=0)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=6, ncol=2)
+    ax.set_title(title, fontsize=9)
+    fig.tight_layout()
+    return fig
+
+
+def close(fig: Figure) -> None:
+    """Release a figure's memory."""
+    plt.close(fig)
+
+
+def rgb255(color: str) -> tuple[int, int, int]:
+    """A matplotlib colour name as an (R, G, B) 0-255 tuple (for cv2 drawing on RGB images)."""
+    r, g, b = matplotlib.colors.to_rgb(color)
+    return (int(round(255 * r)), int(round(255 * g)), int(round(255 * b)))

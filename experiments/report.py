@@ -1,0 +1,228 @@
+"""The reproduction report: results.json (every number) and results.md (tables beside the paper's, figures, goals)."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from pathlib import Path
+
+from experiments.io import atomic_write_text
+
+BASELINES: tuple[str, ...] = ("poly", "rnn", "cv", "ctrv")
+LOOKAHEADS_S: tuple[float, ...] = (1.0, 2.0, 3.0, 4.0)
+
+# Figures the paper reports (Sec. VII, Table I); numbers not given there are absent.
+PAPER_CASES: dict[str, dict[str, float]] = {
+    "curved_road": {"end_frame_improvement_pct": 44.0, "max_inst_error_baseline_m": 6.3, "max_inst_error_ours_m": 3.0},
+    "intersection_construction": {"end_frame_improvement_pct": 56.0},
+}
+PAPER_RUNTIME: dict = {
+    "count": 3886,
+    "machine": "Intel i7-8700K + NVIDIA GTX 1080 Ti (network on GPU)",
+    "stages": {
+        "network_ms": {"avg": 2.9, "std": 2.2, "max": 7.2},
+        "cost_map_ms": {"avg": 16.2, "std": 3.1, "max": 27.0},
+        "optimization_ms": {"avg": 3.4, "std": 6.0, "max": 40.0},
+        "total_ms": {"avg": 22.6, "std": 7.6, "max": 68.5},
+    },
+}
+STAGE_TITLES = {
+    "network_ms": "Network inference",
+    "cost_map_ms": "Cost map rendering",
+    "optimization_ms": "Non-linear optimization",
+    "total_ms": "**Total**",
+}
+GOAL_IMPROVEMENT = {"curved_road": 44.0, "intersection_construction": 56.0}
+GOAL_TOWN_RATIOS = {"cv": 0.5, "rnn": 0.7}
+
+
+def _clean(obj):
+    """JSON-safe copy: numpy scalars/arrays to Python, non-finite floats to None."""
+    if isinstance(obj, dict):
+        return {str(k): _clean(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_clean(v) for v in obj]
+    if hasattr(obj, "tolist"):
+        return _clean(obj.tolist())
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    return obj
+
+
+def evaluate_goals(results: dict) -> list[dict]:
+    """The issue's goals checked against the measured numbers, each with its shortfall stated.
+
+    Args:
+        results: the reproduction results (see `experiments.reproduce`), with "cases".
+
+    Returns:
+        One record per goal: {"goal", "case", "measured", "target", "met", "shortfall"}.
+    """
+    goals: list[dict] = []
+    for case, c in results["cases"].items():
+        ms = c["methods"]
+        if "ours" not in ms:
+            continue
+        ours = ms["ours"]["rmse_4s"]
+        for b in BASELINES:
+            if b not in ms:
+                continue
+            ref = ms[b]["rmse_4s"]
+            met = ours < ref
+            goals.append(
+                {
+                    "goal": f"ours beats {b} at 4 s",
+                    "case": case,
+                    "measured": ours,
+                    "target": ref,
+                    "met": met,
+                    "shortfall": "" if met else f"ours {ours:.2f} m vs {b} {ref:.2f} m (+{ours - ref:.2f} m, {100 * (ours / ref - 1):.0f} % worse)",
+                }
+            )
+        if case in GOAL_IMPROVEMENT and c.get("end_frame_improvement_pct") is not None:
+            imp, target = c["end_frame_improvement_pct"], GOAL_IMPROVEMENT[case]
+            met = imp > target
+            goals.append(
+                {
+                    "goal": f"end-frame improvement over best baseline > paper's {target:.0f} %",
+                    "case": case,
+                    "measured": imp,
+                    "target": target,
+                    "met": met,
+                    "shortfall": "" if met else f"{imp:.1f} % vs {target:.0f} % ({target - imp:.1f} points short)",
+                }
+            )
+        if c.get("kind") == "towns":
+            for b, limit in GOAL_TOWN_RATIOS.items():
+                if b not in ms or not ms[b]["rmse_4s"] > 0:
+                    continue
+                ratio = ours / ms[b]["rmse_4s"]
+                met = ratio <= limit
+                goals.append(
+                    {
+                        "goal": f"random towns: RMSE@4s ours/{b} <= {limit}",
+                        "case": case,
+                        "measured": ratio,
+                        "target": limit,
+                        "met": met,
+                        "shortfall": "" if met else f"ratio {ratio:.2f} vs {limit} ({ratio - limit:+.2f})",
+                    }
+                )
+    return goals
+
+
+def _f(x, fmt: str = "{:.2f}") -> str:
+    return "n/a" if x is None or (isinstance(x, float) and not math.isfinite(x)) else fmt.format(x)
+
+
+def _case_table(c: dict) -> list[str]:
+    lines = [
+        "| method | # pred | RMSE 1 s [m] | RMSE 2 s [m] | RMSE 3 s [m] | RMSE 4 s [m] | ADE [m] | FDE [m] | miss rate (>2 m) | max inst. err [m] |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for m, r in c["methods"].items():
+        name = f"**{m}**" if m == "ours" else m
+        lines.append(
+            f"| {name} | {r['n']} | {_f(r['rmse_1s'])} | {_f(r['rmse_2s'])} | {_f(r['rmse_3s'])} | {_f(r['rmse_4s'])} "
+            f"| {_f(r['ade'])} | {_f(r['fde'])} | {_f(r['miss_rate'])} | {_f(r['max_inst_error'])} |"
+        )
+    return lines
+
+
+def runtime_table(runtime: dict) -> list[str]:
+    """The paper's Table I layout, ours beside the paper's, as markdown lines."""
+    lines = [
+        "| # of predictions | time [ms] | " + " | ".join(STAGE_TITLES.values()) + " |",
+        "|---|---|" + "---|" * len(STAGE_TITLES),
+    ]
+    for label, src in (("this run", runtime), ("paper", PAPER_RUNTIME)):
+        for i, stat in enumerate(("avg", "std", "max")):
+            cells = [_f(src["stages"].get(k, {}).get(stat), "{:.1f}" if label == "paper" else "{:.2f}") for k in STAGE_TITLES]
+            head = f"{src['count']} ({label})" if i == 0 else ""
+            lines.append(f"| {head} | {stat} | " + " | ".join(cells) + " |")
+    return lines
+
+
+def render_markdown(results: dict) -> str:
+    """results.md: how it was run, per-case tables and figures beside the paper, runtime, red light, goals."""
+    out = [
+        "# trajpred: reproduction of Ding & Shen (ICRA 2019), Sec. VII",
+        "",
+        f"Command: `{results.get('command', 'trajpred reproduce')}`  ",
+        f"Machine: {results.get('machine', '?')}  ",
+        f"Wall time: {_f(results.get('elapsed_s'), '{:.0f}')} s; quick: {results.get('quick', False)}  ",
+        f"Checkpoints: {results.get('checkpoints', {})}  ",
+        f"Evaluation town seeds: {results.get('eval_seeds_note', '')}",
+        "",
+        "Metrics: e = ||predicted - true|| per prediction and step; RMSE(t) = sqrt(mean e(t)^2) over all predictions;",
+        "instantaneous error = mean of e over one prediction's 4 s horizon; end-frame improvement =",
+        "100 (1 - RMSE_ours(4 s) / min over baselines RMSE(4 s)). Every number is in [results.json](results.json),",
+        "every prediction in [predictions.csv](predictions.csv).",
+        "",
+    ]
+    goals = results.get("goals", [])
+    missed = [g for g in goals if not g["met"]]
+    out += ["## Goals", "", f"{len(goals) - len(missed)} of {len(goals)} goals met."]
+    if missed:
+        out += ["", "Where ours falls short:", ""]
+        out += [f"- {g['case']}: {g['goal']}: {g['shortfall']}" for g in missed]
+    out.append("")
+    for case, c in results["cases"].items():
+        out += [f"## {c.get('title', case)} (`{case}`)", ""]
+        if c.get("note"):
+            out += [c["note"], ""]
+        out += _case_table(c) + [""]
+        if c.get("end_frame_improvement_pct") is not None:
+            line = f"End-frame (4 s) improvement of ours over the best baseline ({c['best_baseline']}): **{c['end_frame_improvement_pct']:.1f} %**"
+            paper = PAPER_CASES.get(case, {})
+            if "end_frame_improvement_pct" in paper:
+                line += f" (paper: {paper['end_frame_improvement_pct']:.0f} %)"
+            out.append(line + ".  ")
+        if c.get("max_inst_error_roi"):
+            roi = c["max_inst_error_roi"]
+            best = min((m for m in roi if m in BASELINES), key=lambda m: roi[m], default=None)
+            line = "Max instantaneous error around the event: " + ", ".join(f"{m} {_f(v)} m" for m, v in roi.items())
+            paper = PAPER_CASES.get(case, {})
+            if "max_inst_error_baseline_m" in paper:
+                line += f" (paper: baselines {paper['max_inst_error_baseline_m']} m -> ours {paper['max_inst_error_ours_m']} m)"
+            if best:
+                line += f"; best baseline {best}"
+            out.append(line + ".")
+        out.append("")
+        files = c.get("files", {})
+        for key in ("sensor", "birdseye", "lookahead", "instantaneous"):
+            if key in files:
+                out.append(f"![{case} {key}]({files[key]})")
+        links = [f"[{k}]({files[k]})" for k in ("video", "rrd") if k in files]
+        if links:
+            out += ["", "Media: " + ", ".join(links)]
+        out.append("")
+    if results.get("red_light"):
+        rl = results["red_light"]
+        out += ["## Red-light offence warning", ""]
+        out += [f"- {k}: {_f(v) if isinstance(v, float) else v}" for k, v in rl.items()]
+        out.append("")
+    if results.get("runtime"):
+        rt = results["runtime"]
+        out += ["## Runtime (ours, per vehicle per round)", "", *runtime_table(rt), ""]
+        out.append(f"Paper machine: {PAPER_RUNTIME['machine']}. This run: {results.get('machine', '?')}, CPU only.")
+        out.append("")
+    return "\n".join(out)
+
+
+def write_results(out_dir: str | os.PathLike, results: dict) -> tuple[Path, Path]:
+    """Add the goals to `results` and write DIR/results.json and DIR/results.md atomically.
+
+    Returns:
+        (results.md path, results.json path).
+    """
+    out = Path(out_dir)
+    results = dict(results)
+    results["goals"] = evaluate_goals(results)
+    results["paper"] = {"cases": PAPER_CASES, "runtime": PAPER_RUNTIME}
+    clean = _clean(results)
+    js, md = out / "results.json", out / "results.md"
+    atomic_write_text(js, json.dumps(clean, indent=1, sort_keys=False) + "\n")
+    atomic_write_text(md, render_markdown(clean) + "\n")
+    return md, js

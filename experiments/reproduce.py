@@ -1,0 +1,647 @@
+"""`trajpred reproduce`: the paper's Sec. VII experiments end to end, closed loop with the predictor live.
+
+Every case runs its scenario in the MuJoCo loop; at every 0.1 s frame the observer's online predictor
+predicts every vehicle it sees with every method (ours, the baselines and the ablations), using the
+previous round's predictions for the moving-obstacle term. The paper cases score the player (id 0), the
+random towns every observed vehicle. Town seeds start at EVAL_SEED0 = 100000; training collections use
+seeds from 0 upward, so no evaluation town was ever seen in training or weight tuning.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import io
+import json
+import pickle
+import platform
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from experiments import figures as figs
+from experiments.io import atomic_write_bytes
+from experiments.report import LOOKAHEADS_S, write_results
+from predictor import metrics
+from sim.types import FRAME_DT, LightPhase
+
+PAPER_CASES = ("curved_road", "intersection_construction", "red_light_construction", "pedestrian_crossing", "red_light_offence")
+EXTRA_CASES = ("lane_change",)
+TITLES = {
+    "curved_road": "Curved road",
+    "intersection_construction": "Intersection with road construction",
+    "red_light_construction": "Red light with road construction",
+    "pedestrian_crossing": "Heading towards a pedestrian",
+    "red_light_offence": "Red light offence",
+    "lane_change": "Lane change (multi-lane road)",
+    "random_towns": "Held-out random towns",
+}
+MAIN_METHODS = ("ours", "poly", "rnn", "cv", "ctrv")
+ABLATIONS = ("ours_no_policy", "ours_no_opt", "ours_no_static", "ours_no_moving", "ours_no_context", "ours_no_nonholonomic")
+EVAL_SEED0 = 100_000  # first held-out town seed; training uses seeds below it
+HORIZON = 40  # [frames] T_pred
+PLAYER_ID, OBSERVER_ID = 0, 1
+CSV_HEADER = "case,method,frame,agent_id,step,t_ahead,x_pred,y_pred,x_true,y_true"
+STAGES = ("network_ms", "cost_map_ms", "optimization_ms")
+
+
+@dataclass(frozen=True)
+class ReproduceConfig:
+    """What `reproduce` runs.
+
+    Attributes:
+        quick: the reduced run (fewer cases, towns and ablations, smaller video).
+        n_towns: number of held-out random towns (seeds EVAL_SEED0 ..).
+        town_seconds: episode length of a random town [s].
+        town_stride: score a town prediction every this many frames (the predictor still runs every frame).
+        methods: the predictors run and scored.
+        cases: the named scenario cases run.
+        video_stride: render every this many frames for the mp4/rrd.
+        image_size: (width, height) [px] of the observer images.
+        policy_net: policy network checkpoint, or None to use the predictor's default.
+        rnn: RNN baseline checkpoint, or None to use the predictor's default.
+    """
+
+    quick: bool = False
+    n_towns: int = 50
+    town_seconds: float = 30.0  # [s]
+    town_stride: int = 10  # [frames]
+    methods: tuple[str, ...] = MAIN_METHODS + ABLATIONS
+    cases: tuple[str, ...] = PAPER_CASES + EXTRA_CASES
+    video_stride: int = 1  # [frames]
+    image_size: tuple[int, int] = (640, 480)  # [px]
+    policy_net: str | None = "assets/policy_net.pt"
+    rnn: str | None = "assets/rnn.pt"
+
+    def __post_init__(self) -> None:
+        if self.n_towns < 0:
+            raise ValueError(f"ReproduceConfig.n_towns = {self.n_towns!r}; expected >= 0")
+        if not self.town_seconds > 0:
+            raise ValueError(f"ReproduceConfig.town_seconds = {self.town_seconds!r}; expected > 0 [s]")
+        for name in ("town_stride", "video_stride"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"ReproduceConfig.{name} = {getattr(self, name)!r}; expected >= 1 [frames]")
+        if "ours" not in self.methods:
+            raise ValueError(f"ReproduceConfig.methods = {self.methods!r}; expected 'ours' among them")
+        unknown = sorted(set(self.cases) - set(PAPER_CASES + EXTRA_CASES))
+        if unknown:
+            raise ValueError(f"ReproduceConfig.cases: unknown {unknown}; expected some of {PAPER_CASES + EXTRA_CASES}")
+
+    @classmethod
+    def make(cls, quick: bool = False, seeds: int | None = None, **kw) -> ReproduceConfig:
+        """The full or quick preset, with `seeds` held-out towns when given."""
+        if quick:
+            base = {
+                "quick": True,
+                "n_towns": 2,
+                "town_seconds": 12.0,
+                "methods": MAIN_METHODS + ("ours_no_policy", "ours_no_opt"),
+                "cases": ("curved_road", "red_light_offence"),
+                "video_stride": 3,
+                "image_size": (320, 240),
+            }
+        else:
+            base = {}
+        if seeds is not None:
+            base["n_towns"] = seeds
+        base.update(kw)
+        return cls(**base)
+
+    def key(self) -> str:
+        """A short hash of the config (cache entries of another config are not reused)."""
+        return hashlib.sha1(json.dumps(asdict(self), sort_keys=True).encode()).hexdigest()[:10]
+
+
+# --------------------------------------------------------------------------------------------- logging
+@dataclass
+class EpisodeLog:
+    """Everything one closed-loop episode produced that the scoring needs (picklable, cached per episode).
+
+    Attributes:
+        case: case name of the CSV (a paper case, or random_town_<seed>).
+        preds: (method, frame, agent_id, (H, 2) [m] points) for every scored prediction.
+        tracks: agent_id -> {frame: (x, y, yaw, speed, yaw_rate, accel)} ground truth of every agent.
+        timings: per ours-prediction stage timings [ms] (network, cost map, optimization, total).
+        warnings: (frame, agent_id) red-light offence warnings.
+        lights: frame -> light phases.
+        media: file names relative to the output folder, and the figure frame's data.
+    """
+
+    case: str
+    preds: list = field(default_factory=list)
+    tracks: dict = field(default_factory=dict)
+    timings: list = field(default_factory=list)
+    warnings: list = field(default_factory=list)
+    lights: dict = field(default_factory=dict)
+    media: dict = field(default_factory=dict)
+    elapsed_s: float = 0.0  # [s]
+
+
+def pair_predictions(log: EpisodeLog, method: str, horizon: int = HORIZON):
+    """The scored predictions of `method` whose whole ground-truth future is known.
+
+    Returns:
+        (frames (N,), agent_ids (N,), pred (N, H, 2) [m], true (N, H, 2) [m]).
+    """
+    frames, ids, ps, ts = [], [], [], []
+    for m, f, aid, pts in log.preds:
+        if m != method:
+            continue
+        tr = log.tracks.get(aid, {})
+        fut = [tr.get(f + k) for k in range(1, horizon + 1)]
+        if any(p is None for p in fut):
+            continue
+        frames.append(f)
+        ids.append(aid)
+        ps.append(np.asarray(pts)[:horizon])
+        ts.append(np.array([(p[0], p[1]) for p in fut]))
+    if not ps:
+        return np.zeros(0, int), np.zeros(0, int), np.zeros((0, horizon, 2)), np.zeros((0, horizon, 2))
+    return np.array(frames), np.array(ids), np.stack(ps), np.stack(ts)
+
+
+def csv_rows(log: EpisodeLog, methods: tuple[str, ...], dt: float = FRAME_DT) -> str:
+    """The predictions.csv rows (no header) of one episode's complete predictions."""
+    buf = io.StringIO()
+    for m in methods:
+        frames, ids, p, t = pair_predictions(log, m)
+        for i in range(len(frames)):
+            for k in range(p.shape[1]):
+                buf.write(
+                    f"{log.case},{m},{frames[i]},{ids[i]},{k + 1},{(k + 1) * dt:.1f},"
+                    f"{p[i, k, 0]:.3f},{p[i, k, 1]:.3f},{t[i, k, 0]:.3f},{t[i, k, 1]:.3f}\n"
+                )
+    return buf.getvalue()
+
+
+def event_frame(track: dict, dt: float = FRAME_DT) -> int | None:
+    """The frame of the player's strongest manoeuvre: max of |v * yaw_rate| + |accel| (1 s moving mean).
+
+    A method-independent definition of the paper's "event" around which the instantaneous error is shown.
+    """
+    if not track:
+        return None
+    frames = np.array(sorted(track))
+    rows = np.array([track[f] for f in frames])
+    intensity = np.abs(rows[:, 3] * rows[:, 4]) + np.abs(rows[:, 5])
+    k = max(1, int(round(1.0 / dt)))
+    smooth = np.convolve(intensity, np.ones(k) / k, mode="same")
+    return int(frames[int(np.argmax(smooth))])
+
+
+def summarize(logs: list[EpisodeLog], methods: tuple[str, ...], event: int | None = None) -> dict:
+    """Per-method metrics of a case (one or many episodes), the curves, and the end-frame improvement."""
+    out: dict = {"methods": {}, "curves": {}, "max_inst_error_roi": {}, "inst_series": {}}
+    for m in methods:
+        parts = [pair_predictions(lg, m) for lg in logs]
+        frames = np.concatenate([p[0] for p in parts])
+        if len(frames) == 0:
+            continue
+        err = metrics.displacement_errors(np.concatenate([p[2] for p in parts]), np.concatenate([p[3] for p in parts]))
+        st = metrics.lookahead_stats(err)
+        inst = metrics.instantaneous_error(err)
+        r = {"n": st.count, **{f"rmse_{int(t)}s": st.at(t) for t in LOOKAHEADS_S}}
+        r.update(ade=metrics.ade(err), fde=metrics.fde(err), miss_rate=metrics.miss_rate(err, 2.0), max_inst_error=float(inst.max()))
+        out["methods"][m] = r
+        out["curves"][m] = {"t_ahead": st.t_ahead, "rmse": st.rmse, "mean": st.mean, "std": st.std, "count": st.count}
+        if event is not None and len(logs) == 1:
+            roi = metrics.event_window(frames, event)
+            if roi.any():
+                out["max_inst_error_roi"][m] = float(inst[roi].max())
+            order = np.argsort(frames)
+            out["inst_series"][m] = {"t": frames[order] * FRAME_DT, "err": inst[order]}
+    end = {m: r["rmse_4s"] for m, r in out["methods"].items()}
+    try:
+        out["end_frame_improvement_pct"], out["best_baseline"] = metrics.end_frame_improvement(end)
+    except ValueError:
+        out["end_frame_improvement_pct"], out["best_baseline"] = None, None
+    return out
+
+
+# ----------------------------------------------------------------------------------------- red lights
+def _crossings(track: dict, p0: np.ndarray, p1: np.ndarray) -> list[int]:
+    """Frames f at which the segment (pos(f-1), pos(f)) crosses the stop-line segment p0-p1."""
+    out = []
+    frames = sorted(track)
+    for a, b in zip(frames[:-1], frames[1:]):
+        if b != a + 1:
+            continue
+        q0, q1 = np.array(track[a][:2]), np.array(track[b][:2])
+        d, e = q1 - q0, p1 - p0
+        den = d[0] * e[1] - d[1] * e[0]
+        if abs(den) < 1e-12:
+            continue
+        w = p0 - q0
+        t = (w[0] * e[1] - w[1] * e[0]) / den
+        u = (w[0] * d[1] - w[1] * d[0]) / den
+        if 0 < t <= 1 and 0 <= u <= 1:
+            out.append(b)
+    return out
+
+
+def red_light_events(log: EpisodeLog, lanemap, lookback_s: float = 6.0, stop_speed: float = 0.5) -> dict:
+    """Red-light offences (crossing a stop line on red) and normal red stops, with the warnings around them.
+
+    Args:
+        log: one episode.
+        lanemap: its map (stop lines, lights).
+        lookback_s: a warning counts for an event when it fired this long before it [s].
+        stop_speed: a vehicle below this speed [m/s] within 15 m before a red stop line has stopped.
+
+    Returns:
+        {"offences": [{agent_id, frame, warning_lead_s}], "stops": [{agent_id, frame, warned}]}.
+    """
+    warn: dict[int, list[int]] = {}
+    for f, aid in log.warnings:
+        warn.setdefault(aid, []).append(f)
+    look = int(round(lookback_s / FRAME_DT))
+    offences, stops = [], []
+    for sl in lanemap.stop_lines:
+        if sl.light_id < 0:
+            continue
+        p0, p1 = np.array(sl.p0, float), np.array(sl.p1, float)
+        mid, along = (p0 + p1) / 2, p1 - p0
+        normal = np.array([along[1], -along[0]]) / max(np.linalg.norm(along), 1e-9)
+        heading = lanemap.lane_heading(sl.lane_id, np.array([sl.s]))
+        hd = np.array([np.cos(float(np.ravel(heading)[0])), np.sin(float(np.ravel(heading)[0]))])
+        normal = normal if normal @ hd > 0 else -normal
+        half = np.linalg.norm(along) / 2
+        for aid, tr in log.tracks.items():
+            if aid >= 100 or aid == OBSERVER_ID:
+                continue
+            ws = warn.get(aid, [])
+            for f in _crossings(tr, p0, p1):
+                if log.lights.get(f, ())[sl.light_id:sl.light_id + 1] == (LightPhase.RED,):
+                    prior = [w for w in ws if f - look <= w <= f]
+                    offences.append({"agent_id": aid, "frame": f, "stop_id": sl.stop_id,
+                                     "warning_lead_s": (f - min(prior)) * FRAME_DT if prior else None})
+            stopped_at = None
+            for f in sorted(tr):
+                x, y, _, v = tr[f][:4]
+                rel = np.array([x, y]) - mid
+                ahead, lat = rel @ normal, abs(rel @ (along / max(2 * half, 1e-9)))
+                red = log.lights.get(f, ())[sl.light_id:sl.light_id + 1] == (LightPhase.RED,)
+                if v < stop_speed and -15.0 <= ahead <= 0.5 and lat <= half + 1.0 and red:
+                    if stopped_at is None or f > stopped_at + look:
+                        stops.append({"agent_id": aid, "frame": f, "stop_id": sl.stop_id,
+                                      "warned": any(f - look <= w <= f for w in ws)})
+                    stopped_at = f
+    return {"offences": offences, "stops": stops}
+
+
+# ------------------------------------------------------------------------------------- the closed loop
+_PREDICTORS: dict = {}  # per process: config key -> predictor objects (loaded once)
+
+
+def _scenario(case: str, seed: int | None):
+    from sim import scenario as scn
+
+    return scn.get_scenario("random_town", seed) if case.startswith("random_town") else scn.get_scenario(case)
+
+
+def _predictors(cfg: ReproduceConfig) -> list:
+    """The predictor objects of `cfg.methods`, built once per process."""
+    key = cfg.key()
+    if key not in _PREDICTORS:
+        from predictor.ours import make_predictors
+
+        _PREDICTORS[key] = make_predictors(cfg.methods, policy_net=cfg.policy_net, rnn=cfg.rnn)
+    return _PREDICTORS[key]
+
+
+class _Live:
+    """Per-frame callback: ground truth, the online predictor's round, the scored predictions, warnings."""
+
+    def __init__(self, log: EpisodeLog, online, score_all: bool, stride: int, media=None) -> None:
+        self.log, self.online, self.score_all, self.stride, self.media = log, online, score_all, stride, media
+
+    def __call__(self, snapshot, world) -> None:
+        f, log = snapshot.frame, self.log
+        log.lights[f] = tuple(LightPhase(p) for p in snapshot.light_phases)
+        for a in snapshot.agents:
+            log.tracks.setdefault(a.agent_id, {})[f] = (a.x, a.y, a.yaw, a.speed, a.yaw_rate, a.accel)
+        out = self.online.update(snapshot, OBSERVER_ID)
+        for aid, by_method in out.items():
+            ours = by_method.get("ours")
+            if ours is not None and all(k in ours.info for k in STAGES):
+                t = [float(ours.info[k]) for k in STAGES]
+                log.timings.append(t + [float(ours.info.get("total_ms", sum(t)))])
+            if (self.score_all or aid == PLAYER_ID) and f % self.stride == 0:
+                for m, pred in by_method.items():
+                    log.preds.append((m, f, aid, np.asarray(pred.points, dtype=np.float64)))
+        for w in getattr(self.online, "warnings", ()) or ():
+            aid = getattr(w, "agent_id", w[0] if isinstance(w, tuple) else w)
+            log.warnings.append((f, int(aid)))
+        if self.media is not None:
+            self.media(snapshot, world, out)
+
+
+class CaseMedia:
+    """Per-frame media of one case: the annotated observer image with projected predictions to an mp4 and a
+    rerun recording, and a JPEG of every rendered frame (with the projections) for the sensor figure."""
+
+    def __init__(self, world, out_dir: Path, case: str, cfg: ReproduceConfig, log: EpisodeLog) -> None:
+        from experiments.io import AtomicVideoWriter
+        from experiments.media import RerunRecorder
+        from sim.render import RenderSettings, SceneRenderer
+
+        w, h = cfg.image_size
+        self.renderer = SceneRenderer(world, RenderSettings(width=w, height=h))
+        self.size, self.stride, self.case, self.log = (w, h), cfg.video_stride, case, log
+        rel = Path("cases") / case
+        (out_dir / rel).mkdir(parents=True, exist_ok=True)
+        self.video = AtomicVideoWriter(out_dir / rel / f"{case}.mp4", fps=10.0 / self.stride, size=(w, h))
+        self.rrd = RerunRecorder(out_dir / rel / f"{case}.rrd", world.lanemap, app=f"trajpred-{case}")
+        log.media.update(video=str(rel / f"{case}.mp4"), rrd=str(rel / f"{case}.rrd"), frames={})
+
+    def __call__(self, snapshot, world, out: dict) -> None:
+        import cv2
+        import rerun as rr
+
+        from experiments.media import annotate, caption, image_boxes
+
+        f = snapshot.frame
+        if f % self.stride:
+            return
+        r = self.renderer
+        rgb = r.observer(world).rgb
+        me = snapshot.agent(OBSERVER_ID) if any(a.agent_id == OBSERVER_ID for a in snapshot.agents) else None
+        eye = (me.x, me.y) if me is not None else None
+        boxes = image_boxes(snapshot, lambda p: r.project(world, p), self.size, exclude=(OBSERVER_ID,), eye=eye)
+        img = annotate(rgb, boxes, player_id=PLAYER_ID)
+        tr = self.log.tracks.get(PLAYER_ID, {})
+        past = np.array([tr[k][:2] for k in range(f - HORIZON + 1, f + 1) if k in tr]).reshape(-1, 2)
+        uv = {"past": self._uv(world, past)}
+        for m, pred in out.get(PLAYER_ID, {}).items():
+            if m in MAIN_METHODS:
+                uv[m] = self._uv(world, pred.points)
+        self.log.media["frames"][f] = (cv2.imencode(".jpg", img[:, :, ::-1], [cv2.IMWRITE_JPEG_QUALITY, 85])[1].tobytes(), uv)
+        frame = img.copy()
+        for m, pts in uv.items():
+            colour = figs.rgb255(figs.PAST_COLOR if m == "past" else figs.method_color(m))
+            if len(pts) > 1:
+                cv2.polylines(frame, [np.round(pts).astype(np.int32)], False, colour, 2, cv2.LINE_AA)
+        frame = caption(frame, f"{self.case}  frame {f}  t = {snapshot.time_s:.1f} s")
+        self.video.write(frame)
+        self.rrd.log_frame(snapshot, {"observer": frame})
+        for m, pred in out.get(PLAYER_ID, {}).items():
+            self.rrd.rec.log(f"predictions/{m}", rr.LineStrips2D([pred.points], colors=figs.rgb255(figs.method_color(m)), radii=0.1))
+
+    def _uv(self, world, xy: np.ndarray) -> np.ndarray:
+        if len(xy) == 0:
+            return np.zeros((0, 2))
+        uv, vis = self.renderer.project(world, np.c_[xy, np.full(len(xy), 0.3)])
+        return uv[vis]
+
+    def close(self) -> None:
+        """Finish the mp4 and the recording (moved into place) and free the renderer."""
+        self.video.close()
+        self.rrd.close()
+        self.renderer.close()
+
+
+def run_case_episode(case: str, seed: int | None, cfg: ReproduceConfig, out_dir: Path | None, seconds=None) -> EpisodeLog:
+    """Run one case (a paper case, or random_town_<seed>) closed loop and return its log.
+
+    Args:
+        case: scenario case name; "random_town_<seed>" for a town.
+        seed: the town seed (None for the paper cases).
+        cfg: what to run.
+        out_dir: output folder for the mp4/rrd, or None for no media.
+        seconds: episode length [s], or None for the scenario's own.
+    """
+    from predictor.online import OnlinePredictor
+    from sim.episode import run_episode
+
+    t0 = time.perf_counter()
+    scenario = _scenario(case, seed)
+    log = EpisodeLog(case=case)
+    town = case.startswith("random_town")
+    state: dict = {}
+
+    def start(snapshot, world):  # the first frame builds what needs the world
+        if "live" not in state:
+            online = OnlinePredictor(world.lanemap, _predictors(cfg))
+            media = CaseMedia(world, out_dir, case, cfg, log) if out_dir is not None else None
+            state["live"] = _Live(log, online, score_all=town, stride=cfg.town_stride if town else 1, media=media)
+            state["media"], state["lanemap"] = media, world.lanemap
+        state["live"](snapshot, world)
+
+    try:
+        run_episode(scenario, seconds=seconds, callbacks=(start,))
+    finally:
+        if state.get("media") is not None:
+            state["media"].close()
+    lanemap = state.get("lanemap")
+    if lanemap is not None:
+        log.media["red_light"] = red_light_events(log, lanemap)
+        if out_dir is not None:
+            from sim.types import BoundaryType
+
+            log.media["map_lines"] = lanemap.boundary_polylines(BoundaryType.SOLID) + lanemap.boundary_polylines(BoundaryType.BROKEN)
+    log.elapsed_s = time.perf_counter() - t0
+    return log
+
+
+# ------------------------------------------------------------------------------------------ the run
+def _run_job(job: tuple) -> EpisodeLog:
+    """One episode, or its cached log from an earlier interrupted run of the same config."""
+    case, seed, media, cfg, out_dir = job
+    cache = out_dir / "cache" / cfg.key() / f"{case}.pkl"
+    if cache.exists():
+        return pickle.loads(cache.read_bytes())
+    seconds = cfg.town_seconds if seed is not None else None
+    log = run_case_episode(case, seed, cfg, out_dir if media else None, seconds=seconds)
+    atomic_write_bytes(cache, pickle.dumps(log))
+    return log
+
+
+def _save(fig, path: Path) -> None:
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png")
+    figs.close(fig)
+    atomic_write_bytes(path, buf.getvalue())
+
+
+def _case_figures(out_dir: Path, name: str, logs: list[EpisodeLog], summary: dict, event: int | None) -> dict:
+    """The Fig. 5 set of one case as PNGs; returns their paths relative to `out_dir`."""
+    import cv2
+
+    rel = Path("cases") / name
+    (out_dir / rel).mkdir(parents=True, exist_ok=True)
+    files: dict = {}
+    stats = {m: metrics.LookaheadStats(c["t_ahead"], c["rmse"], c["mean"], c["std"], c["count"]) for m, c in summary["curves"].items()}
+    if stats:
+        _save(figs.lookahead_figure(stats, f"{TITLES.get(name, name)}: RMSE vs look-ahead"), out_dir / rel / "lookahead.png")
+        files["lookahead"] = str(rel / "lookahead.png")
+    if summary["inst_series"]:
+        ser = {m: (v["t"], v["err"]) for m, v in summary["inst_series"].items()}
+        ev = event * FRAME_DT if event is not None else None
+        win = (ev - 4.0, ev + 4.0) if ev is not None else None
+        _save(figs.instantaneous_figure(ser, ev, win, f"{TITLES.get(name, name)}: instantaneous error"), out_dir / rel / "instantaneous.png")
+        files["instantaneous"] = str(rel / "instantaneous.png")
+    lg = next((g for g in logs if g.media.get("frames")), None)
+    if lg is not None:
+        frames = lg.media["frames"]
+        target = (event if event is not None else max(frames)) - 10
+        f = min(frames, key=lambda k: (abs(k - target), k))
+        jpg, uv = frames[f]
+        img = cv2.imdecode(np.frombuffer(jpg, np.uint8), cv2.IMREAD_COLOR)[:, :, ::-1]
+        preds_uv = {m: v for m, v in uv.items() if m != "past"}
+        _save(figs.sensor_figure(img, uv["past"], preds_uv, title=f"{TITLES.get(name, name)}, t = {f * FRAME_DT:.1f} s"), out_dir / rel / "sensor.png")
+        files["sensor"] = str(rel / "sensor.png")
+        tr = lg.tracks.get(PLAYER_ID, {})
+        past = np.array([tr[k][:2] for k in range(f - HORIZON + 1, f + 1) if k in tr])
+        true = np.array([tr[k][:2] for k in range(f + 1, f + HORIZON + 1) if k in tr])
+        preds = {m: p for m, fr, aid, p in lg.preds if fr == f and aid == PLAYER_ID and m in MAIN_METHODS}
+        if len(past) and preds:
+            fig = figs.birdseye_figure(lg.media.get("map_lines", []), past, preds, true if len(true) else None,
+                                       f"{TITLES.get(name, name)}, t = {f * FRAME_DT:.1f} s (top view)")
+            _save(fig, out_dir / rel / "birdseye.png")
+            files["birdseye"] = str(rel / "birdseye.png")
+        files.update(video=lg.media["video"], rrd=lg.media["rrd"])
+    return files
+
+
+def _write_csv(path: Path, logs: list[EpisodeLog], methods: tuple[str, ...]) -> int:
+    """Stream every log's rows into predictions.csv under a temporary name, then rename; returns the row count."""
+    tmp = path.with_name(f".{path.name}.tmp")
+    n = 0
+    with open(tmp, "w", encoding="utf-8") as f:
+        f.write(CSV_HEADER + "\n")
+        for lg in logs:
+            rows = csv_rows(lg, methods)
+            n += rows.count("\n")
+            f.write(rows)
+    tmp.replace(path)
+    return n
+
+
+def _red_light_summary(logs: list[EpisodeLog]) -> dict:
+    offence = next((g for g in logs if g.case == "red_light_offence"), None)
+    out: dict = {}
+    if offence is not None:
+        ev = [o for o in offence.media.get("red_light", {}).get("offences", []) if o["agent_id"] == PLAYER_ID]
+        out["player_offence_detected"] = bool(ev)
+        if ev:
+            out["player_crosses_red_stop_line_at_s"] = ev[0]["frame"] * FRAME_DT
+            out["warning_lead_s"] = ev[0]["warning_lead_s"]
+            out["warning_fired"] = ev[0]["warning_lead_s"] is not None
+    stops = [s for g in logs for s in g.media.get("red_light", {}).get("stops", [])]
+    offences = [o for g in logs for o in g.media.get("red_light", {}).get("offences", [])]
+    out["normal_red_stops"] = len(stops)
+    out["false_warnings"] = sum(s["warned"] for s in stops)
+    out["false_warning_rate"] = out["false_warnings"] / len(stops) if stops else None
+    out["red_offences_all_cases"] = len(offences)
+    out["red_offences_warned"] = sum(o["warning_lead_s"] is not None for o in offences)
+    out["warnings_total"] = sum(len(g.warnings) for g in logs)
+    return out
+
+
+def reproduce(out_dir: str | Path, quick: bool = False, seeds: int | None = None, workers: int = 1,
+              config: ReproduceConfig | None = None, progress: bool = True) -> dict:
+    """Run the paper's experiments and write predictions.csv, figures, media, results.md and results.json.
+
+    Args:
+        out_dir: output folder (created; per-episode results are cached in out_dir/cache, so an
+            interrupted run resumes where it stopped).
+        quick: the reduced run.
+        seeds: number of held-out random towns (default 50, quick 2).
+        workers: parallel episode processes.
+        config: a full config, overriding `quick` and `seeds`.
+        progress: show a tqdm progress bar.
+
+    Returns:
+        The results dict (as in results.json) with "files" naming what was written.
+    """
+    from tqdm import tqdm
+
+    t0 = time.perf_counter()
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    cfg = config or ReproduceConfig.make(quick=quick, seeds=seeds)
+    town_seeds = list(range(EVAL_SEED0, EVAL_SEED0 + cfg.n_towns))
+    jobs = [(c, None, True, cfg, out) for c in cfg.cases]
+    jobs += [(f"random_town_{s}", s, i == 0, cfg, out) for i, s in enumerate(town_seeds)]
+    logs: dict[str, EpisodeLog] = {}
+    bar = tqdm(total=len(jobs), desc="reproduce", unit="episode", disable=not progress)
+    if workers > 1:
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor, as_completed
+
+        with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")) as pool:
+            futs = {pool.submit(_run_job, j): j[0] for j in jobs}
+            for fut in as_completed(futs):
+                logs[futs[fut]] = fut.result()
+                bar.set_postfix_str(futs[fut])
+                bar.update()
+    else:
+        for j in jobs:
+            bar.set_postfix_str(j[0])
+            logs[j[0]] = _run_job(j)
+            bar.update()
+    bar.close()
+    ordered = [logs[j[0]] for j in jobs]
+
+    cases: dict = {}
+    for name in cfg.cases:
+        lg = logs[name]
+        ev = event_frame(lg.tracks.get(PLAYER_ID, {}))
+        summ = summarize([lg], cfg.methods, ev)
+        files = _case_figures(out, name, [lg], summ, ev)
+        cases[name] = {"title": TITLES[name], "kind": "paper" if name in PAPER_CASES else "extra", "n_episodes": 1,
+                       "event_time_s": ev * FRAME_DT if ev is not None else None, "files": files,
+                       **{k: v for k, v in summ.items() if k != "inst_series"}}
+    if town_seeds:
+        tl = [logs[f"random_town_{s}"] for s in town_seeds]
+        summ = summarize(tl, cfg.methods)
+        files = _case_figures(out, "random_towns", tl, summ, None)
+        cases["random_towns"] = {"title": TITLES["random_towns"], "kind": "towns", "n_episodes": len(tl),
+                                 "seeds": [town_seeds[0], town_seeds[-1]], "files": files,
+                                 "note": f"{len(tl)} towns, seeds {town_seeds[0]}..{town_seeds[-1]} (training uses seeds < {EVAL_SEED0}); "
+                                         f"every observed vehicle, scored every {cfg.town_stride * FRAME_DT:.1f} s.",
+                                 **{k: v for k, v in summ.items() if k != "inst_series"}}
+    timings = np.array([t for lg in ordered for t in lg.timings]).reshape(-1, len(STAGES) + 1)
+    runtime = None
+    if len(timings):
+        runtime = {"count": int(len(timings)), "stages": {
+            k: asdict(metrics.runtime_stats(timings[:, i])) for i, k in enumerate(STAGES + ("total_ms",))}}
+    n_rows = _write_csv(out / "predictions.csv", ordered, cfg.methods)
+    results = {
+        "schema_version": 1,
+        "command": "trajpred reproduce --out " + str(out_dir) + (" --quick" if cfg.quick else "") + (f" --seeds {seeds}" if seeds is not None else ""),
+        "machine": f"{platform.machine()} {platform.processor() or ''}, Python {platform.python_version()}, {workers} worker(s)",
+        "quick": cfg.quick,
+        "config": asdict(cfg),
+        "checkpoints": {"policy_net": cfg.policy_net, "rnn": cfg.rnn},
+        "eval_seeds": town_seeds,
+        "eval_seeds_note": f"{len(town_seeds)} held-out towns, seeds >= {EVAL_SEED0} (training collections use seeds from 0 upward)",
+        "cases": cases,
+        "runtime": runtime,
+        "red_light": _red_light_summary(ordered),
+        "predictions_csv_rows": n_rows,
+        "episode_seconds": {lg.case: lg.elapsed_s for lg in ordered},
+        "elapsed_s": time.perf_counter() - t0,
+    }
+    md, js = write_results(out, results)
+    results["files"] = {"results_md": str(md), "results_json": str(js), "predictions_csv": str(out / "predictions.csv")}
+    return results
+
+
+# -------------------------------------------------------------------------------------------- the CLI
+def _parse_args(args: argparse.Namespace) -> int:
+    res = reproduce(args.out, quick=args.quick, seeds=args.seeds, workers=args.workers)
+    print(f"trajpred reproduce: wrote {res['files']['results_md']}")
+    return 0
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    """Add the `reproduce` subcommand."""
+    p = sub.add_parser("reproduce", help="the paper's experiments end to end: tables, figures, videos, runtime")
+    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--quick", action="store_true", help="reduced run (about 3 minutes)")
+    p.add_argument("--seeds", type=int, default=None, help="number of held-out random towns (default 50; quick 2)")
+    p.add_argument("--workers", type=int, default=1, help="parallel processes for the episodes")
+    p.set_defaults(func=_parse_args)
