@@ -9,15 +9,17 @@ turn right), and same-direction left/right neighbours (lane changes).
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Sequence
 
 import numpy as np
+from matplotlib.path import Path
 
 from sim.types import BoundaryType, LightPhase, Policy
 
 _LANE_CHANGE_MIN_M = 20.0  # [m] shortest lane-change reference
 _TURN_SEARCH_M = 80.0  # [m] how far ahead a turn/lane option is looked for
+_QUERY_BATCH = 256  # points per vectorised nearest-segment query (bounds memory, keeps candidates local)
 
 
 def _as_polyline(name: str, pts: np.ndarray) -> np.ndarray:
@@ -48,6 +50,103 @@ def resample(poly: np.ndarray, step: float) -> np.ndarray:
 def _drop_duplicates(poly: np.ndarray) -> np.ndarray:
     keep = np.concatenate([[True], np.linalg.norm(np.diff(poly, axis=0), axis=1) > 1e-9])
     return poly[keep]
+
+
+class _SegmentIndex:
+    """Polyline segments with per-chunk bounding boxes, for exact nearest-segment queries on a subset.
+
+    Segments are grouped in runs of `chunk` consecutive pieces of one polyline. A query first keeps
+    the chunks whose box lies within a radius of some query point, scores those segments exactly, and
+    widens the radius for the points whose best score exceeds it, so the answer equals a full scan.
+    """
+
+    def __init__(self, polylines: list[np.ndarray], chunk: int = 16) -> None:
+        a, b, cid, n_chunks = [], [], [], 0
+        for poly in polylines:
+            m = len(poly) - 1
+            a.append(poly[:-1])
+            b.append(poly[1:])
+            cid.append(n_chunks + np.arange(m) // chunk)
+            n_chunks += -(-m // chunk)
+        self.a = np.concatenate(a) if a else np.zeros((0, 2))
+        b = np.concatenate(b) if b else np.zeros((0, 2))
+        self.chunk_of = np.concatenate(cid) if cid else np.zeros(0, int)
+        d = b - self.a
+        self.length = np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1])
+        self.ux = d[:, 0] / np.maximum(self.length, 1e-12)
+        self.uy = d[:, 1] / np.maximum(self.length, 1e-12)
+        self.yaw = np.arctan2(d[:, 1], d[:, 0])
+        lo, hi = np.minimum(self.a, b), np.maximum(self.a, b)
+        self.lo = np.full((n_chunks, 2), np.inf)
+        self.hi = np.full((n_chunks, 2), -np.inf)
+        np.minimum.at(self.lo, self.chunk_of, lo)
+        np.maximum.at(self.hi, self.chunk_of, hi)
+
+    def __len__(self) -> int:
+        return len(self.a)
+
+    def kernel(self, pts: np.ndarray, idx: np.ndarray, headings: np.ndarray | None):
+        """Exact (t, signed lateral, distance, score) of points (N, 2) against segments `idx` (all (N, len(idx)))."""
+        rx = pts[:, 0, None] - self.a[None, idx, 0]
+        ry = pts[:, 1, None] - self.a[None, idx, 1]
+        ux, uy = self.ux[idx], self.uy[idx]
+        t = np.clip(rx * ux + ry * uy, 0.0, self.length[idx])
+        fx, fy = rx - t * ux, ry - t * uy
+        dist = np.sqrt(fx * fx + fy * fy)
+        score = dist
+        if headings is not None:
+            dyaw = np.abs(np.remainder(headings[:, None] - self.yaw[None, idx] + math.pi, 2 * math.pi) - math.pi)
+            score = dist + 4.0 * dyaw + np.where(dyaw > math.pi / 2, 1e3, 0.0)
+        return t, ux * fy - uy * fx, dist, score
+
+    def nearest(
+        self, pts: np.ndarray, headings: np.ndarray | None = None, allowed: np.ndarray | None = None, radius: float = 4.0
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Best segment per point (lowest score, ties to the lowest index) and its t, lateral, distance.
+
+        Args:
+            pts: (N, 2) [m].
+            headings: (N,) [rad] or None; scores add a heading penalty when given.
+            allowed: (M,) bool mask of the segments to search (default all).
+            radius: [m] first prefilter radius.
+        """
+        n = len(pts)
+        out = [np.zeros(n, int), np.zeros(n), np.zeros(n), np.full(n, np.inf)]
+        todo = np.arange(n)
+        r = radius
+        while len(todo):
+            p = pts[todo]
+            full = not np.isfinite(r)
+            if full:
+                keep = np.ones(len(self.a), bool) if allowed is None else allowed
+            else:
+                qlo, qhi = p.min(axis=0) - r, p.max(axis=0) + r  # chunks off this box are > r from every point
+                keep = np.all((self.hi >= qlo) & (self.lo <= qhi), axis=1)[self.chunk_of]
+                if allowed is not None:
+                    keep &= allowed
+            idx = np.flatnonzero(keep)
+            if len(idx):
+                t, lat, dist, score = self.kernel(p, idx, None if headings is None else headings[todo])
+                j = np.argmin(score, axis=1)
+                k = np.arange(len(todo))
+                best = score[k, j]
+                done = np.ones(len(todo), bool) if full else best <= r
+                sel = todo[done]
+                out[0][sel], out[1][sel] = idx[j[done]], t[k[done], j[done]]
+                out[2][sel] = np.sign(lat[k[done], j[done]] + 0.0) * dist[k[done], j[done]]
+                out[3][sel] = best[done]
+                todo = todo[~done]
+            elif full:
+                break
+            r = np.inf if r > 200.0 else r * 4.0
+        return out[0], out[1], out[2], out[3]
+
+    def min_distance(self, pts: np.ndarray, radius: float = 4.0) -> np.ndarray:
+        """(N,) distance [m] from each point to the nearest segment (inf with no segments)."""
+        if len(self.a) == 0:
+            return np.full(len(pts), np.inf)
+        _, _, d, _ = self.nearest(pts, None, None, radius)
+        return np.abs(d)
 
 
 @dataclass(frozen=True)
@@ -218,35 +317,23 @@ class LaneMap:
                 raise ValueError(f"stop line {sl.stop_id} lane_id = {sl.lane_id}; no lane has that id")
             if sl.light_id != -1 and sl.light_id not in light_ids:
                 raise ValueError(f"stop line {sl.stop_id} light_id = {sl.light_id}; no light has that id")
-        # Flattened centre-line segments of all lanes.
-        a, b, lid, s0 = [], [], [], []
+        # Centre-line and boundary segments of all lanes, indexed for nearest queries.
+        self._centre = _SegmentIndex([ln.centerline for ln in self.lanes])
+        self._seg_lane = np.concatenate([np.full(len(ln.centerline) - 1, ln.lane_id) for ln in self.lanes])
+        self._seg_s0 = np.concatenate([arc_length(ln.centerline)[:-1] for ln in self.lanes])
+        self._arc = {ln.lane_id: arc_length(ln.centerline) for ln in self.lanes}
+        self._bounds = {bt: _SegmentIndex(self.boundary_polylines(bt)) for bt in (BoundaryType.SOLID, BoundaryType.BROKEN)}
+        # Policy a lane realises when entered from its predecessor (turn connectors), for turns in progress.
+        self._entry_policy: dict[int, Policy] = {}
         for ln in self.lanes:
-            c = ln.centerline
-            s = arc_length(c)
-            a.append(c[:-1])
-            b.append(c[1:])
-            lid.append(np.full(len(c) - 1, ln.lane_id))
-            s0.append(s[:-1])
-        self._seg_a = np.concatenate(a)
-        self._seg_b = np.concatenate(b)
-        self._seg_lane = np.concatenate(lid)
-        self._seg_s0 = np.concatenate(s0)
-        d = self._seg_b - self._seg_a
-        self._seg_len = np.linalg.norm(d, axis=1)
-        self._seg_dir = d / self._seg_len[:, None]
-        # Boundary segments by type (shared boundaries appear twice; harmless for distances).
-        self._bounds: dict[BoundaryType, tuple[np.ndarray, np.ndarray]] = {}
-        for bt in (BoundaryType.SOLID, BoundaryType.BROKEN):
-            pa, pb = [], []
-            for ln in self.lanes:
-                for poly, t in ((ln.left, ln.left_type), (ln.right, ln.right_type)):
-                    if t == bt:
-                        pa.append(poly[:-1])
-                        pb.append(poly[1:])
-            self._bounds[bt] = (
-                (np.concatenate(pa), np.concatenate(pb)) if pa else (np.zeros((0, 2)), np.zeros((0, 2)))
-            )
+            for sid, pol in zip(ln.successors, ln.successor_policies):
+                if pol in (Policy.TURN_LEFT, Policy.TURN_RIGHT):
+                    self._entry_policy[sid] = pol
+        self._raster_cache: dict[tuple[float, float], tuple] = {}
         self._polygons = [np.concatenate([ln.left, ln.right[::-1]]) for ln in self.lanes] + list(self.junctions)
+        self._paths = [Path(poly) for poly in self._polygons]
+        self._poly_lo = np.array([poly.min(axis=0) for poly in self._polygons])
+        self._poly_hi = np.array([poly.max(axis=0) for poly in self._polygons])
         allpts = np.concatenate([np.concatenate([ln.left, ln.right]) for ln in self.lanes])
         self.bounds_min = allpts.min(axis=0)
         self.bounds_max = allpts.max(axis=0)
@@ -285,24 +372,6 @@ class LaneMap:
         return [sl for sl in self.stop_lines if sl.lane_id == lane_id]
 
     # ------------------------------------------------------------- projection
-    def _project_segments(self, pts: np.ndarray, headings: np.ndarray | None, mask: np.ndarray | None):
-        rel = pts[:, None, :] - self._seg_a[None, :, :]
-        t = np.clip(np.einsum("nmk,mk->nm", rel, self._seg_dir), 0.0, self._seg_len[None, :])
-        foot = self._seg_a[None] + t[..., None] * self._seg_dir[None]
-        diff = pts[:, None, :] - foot
-        dist = np.linalg.norm(diff, axis=2)
-        score = dist.copy()
-        if headings is not None:
-            seg_yaw = np.arctan2(self._seg_dir[:, 1], self._seg_dir[:, 0])
-            dyaw = np.abs(np.angle(np.exp(1j * (headings[:, None] - seg_yaw[None]))))
-            score = score + 4.0 * dyaw + np.where(dyaw > math.pi / 2, 1e3, 0.0)
-        if mask is not None:
-            score = np.where(mask[None, :], score, np.inf)
-        j = np.argmin(score, axis=1)
-        n = np.arange(len(pts))
-        cross = self._seg_dir[j, 0] * diff[n, j, 1] - self._seg_dir[j, 1] * diff[n, j, 0]
-        return j, self._seg_s0[j] + t[n, j], np.sign(cross + 0.0) * dist[n, j], score[n, j]
-
     def project(
         self, points: np.ndarray, headings: np.ndarray | None = None, lane_id: int | None = None
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -319,23 +388,22 @@ class LaneMap:
         pts = np.atleast_2d(np.asarray(points, dtype=float))
         if pts.shape[-1] != 2 or not np.all(np.isfinite(pts)):
             raise ValueError(f"project: points must be a finite (N, 2) array [m], got shape {pts.shape}")
-        hd = None if headings is None else np.atleast_1d(np.asarray(headings, dtype=float))
+        hd = None if headings is None else np.broadcast_to(np.asarray(headings, dtype=float), (len(pts),))
         mask = None if lane_id is None else (self._seg_lane == lane_id)
         if mask is not None and not mask.any():
             raise KeyError(f"lane_id {lane_id} not in map {self.name!r}")
         out_l, out_s, out_d = [], [], []
-        chunk = max(1, 2_000_000 // max(1, len(self._seg_a)))
-        for i in range(0, len(pts), chunk):
-            j, s, d, _ = self._project_segments(pts[i : i + chunk], None if hd is None else hd[i : i + chunk], mask)
+        for i in range(0, len(pts), _QUERY_BATCH):
+            j, t, d, _ = self._centre.nearest(pts[i : i + _QUERY_BATCH], None if hd is None else hd[i : i + _QUERY_BATCH], mask)
             out_l.append(self._seg_lane[j])
-            out_s.append(s)
+            out_s.append(self._seg_s0[j] + t)
             out_d.append(d)
         return np.concatenate(out_l), np.concatenate(out_s), np.concatenate(out_d)
 
     def frenet_to_xy(self, lane_id: int, s: np.ndarray, d: np.ndarray) -> np.ndarray:
         """World points (N, 2) [m] at arc length s and lateral offset d (left positive) on `lane_id`."""
         c = self.lane(lane_id).centerline
-        cs = arc_length(c)
+        cs = self._arc[lane_id]
         s = np.atleast_1d(np.asarray(s, dtype=float))
         d = np.broadcast_to(np.asarray(d, dtype=float), s.shape)
         k = np.clip(np.searchsorted(cs, s, side="right") - 1, 0, len(c) - 2)
@@ -348,7 +416,7 @@ class LaneMap:
     def lane_heading(self, lane_id: int, s: np.ndarray) -> np.ndarray:
         """Lane direction [rad] at arc lengths s (N,)."""
         c = self.lane(lane_id).centerline
-        cs = arc_length(c)
+        cs = self._arc[lane_id]
         k = np.clip(np.searchsorted(cs, np.atleast_1d(s), side="right") - 1, 0, len(c) - 2)
         seg = c[k + 1] - c[k]
         return np.arctan2(seg[:, 1], seg[:, 0])
@@ -363,31 +431,26 @@ class LaneMap:
     # ------------------------------------------------------------- boundaries
     def inside_drivable(self, points: np.ndarray) -> np.ndarray:
         """(N,) bool: the point lies inside some lane polygon."""
-        from matplotlib.path import Path
-
         pts = np.atleast_2d(np.asarray(points, dtype=float))
         inside = np.zeros(len(pts), dtype=bool)
-        for poly in self._polygons:
-            lo, hi = poly.min(axis=0), poly.max(axis=0)
-            cand = np.all((pts >= lo) & (pts <= hi), axis=1) & ~inside
-            if cand.any():
-                inside[cand] |= Path(poly).contains_points(pts[cand])
+        for i in range(0, len(pts), 4096):
+            p = pts[i : i + 4096]
+            box = (
+                (p[:, None, 0] >= self._poly_lo[None, :, 0]) & (p[:, None, 0] <= self._poly_hi[None, :, 0])
+                & (p[:, None, 1] >= self._poly_lo[None, :, 1]) & (p[:, None, 1] <= self._poly_hi[None, :, 1])
+            )
+            hit = inside[i : i + 4096]
+            for k in np.flatnonzero(box.any(axis=0)):
+                cand = box[:, k] & ~hit
+                if cand.any():
+                    hit[cand] = self._paths[k].contains_points(p[cand])
         return inside
 
     def _dist_to(self, pts: np.ndarray, bt: BoundaryType) -> np.ndarray:
-        a, b = self._bounds[bt]
-        if len(a) == 0:
-            return np.full(len(pts), np.inf)
-        d = b - a
-        ll = np.maximum(np.einsum("mk,mk->m", d, d), 1e-12)
-        out = []
-        chunk = max(1, 2_000_000 // len(a))
-        for i in range(0, len(pts), chunk):
-            p = pts[i : i + chunk]
-            t = np.clip(np.einsum("nmk,mk->nm", p[:, None] - a[None], d) / ll, 0, 1)
-            foot = a[None] + t[..., None] * d[None]
-            out.append(np.min(np.linalg.norm(p[:, None] - foot, axis=2), axis=1))
-        return np.concatenate(out)
+        index = self._bounds[bt]
+        return np.concatenate(
+            [index.min_distance(pts[i : i + _QUERY_BATCH]) for i in range(0, len(pts), _QUERY_BATCH)]
+        ) if len(pts) else np.zeros(0)
 
     def boundary_sdf(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The paper's bi-directional signed distances of many points.
@@ -432,6 +495,65 @@ class LaneMap:
         gx, gy = np.meshgrid(xs, ys)
         return self.inside_drivable(np.stack([gx.ravel(), gy.ravel()], axis=1)).reshape(rows, cols)
 
+    def static_sdf_raster(
+        self, resolution: float = 0.25, margin: float = 20.0
+    ) -> tuple[tuple[float, float], float, np.ndarray, np.ndarray]:
+        """The whole map's bi-directional SDF rasters, built once per (resolution, margin) and cached.
+
+        Boundaries are drawn with cv2 (1-pixel polylines), `cv2.distanceTransform` (exact L2) gives the
+        unsigned distance, and the sign comes from the filled lane and junction polygons, as in
+        `boundary_sdf`. Agrees with `boundary_sdf` at cell centres to within about one cell.
+
+        Grid convention: ``grid[row, col]`` is the cell whose centre is at world
+        ``(origin[0] + col * resolution, origin[1] + row * resolution)``: row = y, col = x, and origin is the
+        world position [m] of the centre of cell (0, 0). The grid covers the map's bounds plus `margin`.
+
+        Args:
+            resolution: cell size [m], > 0.
+            margin: [m] border around the map's bounds, >= 0.
+
+        Returns:
+            (origin (x, y) [m], resolution [m], d_solid (rows, cols) float32 [m], d_broken (rows, cols) float32
+            [m]); d_broken is +-inf where the map has no broken boundary. The arrays are read-only.
+        """
+        import cv2
+
+        if not (resolution > 0 and math.isfinite(resolution)):
+            raise ValueError(f"static_sdf_raster: resolution = {resolution!r}; expected a finite cell size > 0 [m]")
+        if not (margin >= 0 and math.isfinite(margin)):
+            raise ValueError(f"static_sdf_raster: margin = {margin!r}; expected a finite border >= 0 [m]")
+        key = (float(resolution), float(margin))
+        if key in self._raster_cache:
+            return self._raster_cache[key]
+        lo = np.asarray(self.bounds_min, float) - margin
+        cols, rows = (np.ceil((np.asarray(self.bounds_max, float) + margin - lo) / resolution).astype(int) + 1).tolist()
+        if rows * cols > 64_000_000:
+            raise ValueError(f"static_sdf_raster: resolution = {resolution!r} gives {rows}x{cols} cells; expected a coarser grid")
+        shift = 4  # fractional bits of cv2 coordinates
+
+        def px(poly: np.ndarray) -> np.ndarray:
+            return np.round((poly - lo) / resolution * (1 << shift)).astype(np.int32)
+
+        inside = np.zeros((rows, cols), np.uint8)
+        for poly in self._polygons:  # one call each: cv2 fills overlapping polygons of one call even-odd
+            cv2.fillPoly(inside, [px(poly)], 1, cv2.LINE_8, shift)
+        sign = np.where(inside > 0, np.float32(1.0), np.float32(-1.0))
+        grids = []
+        for bt in (BoundaryType.SOLID, BoundaryType.BROKEN):
+            polys = [px(p) for p in self.boundary_polylines(bt)]
+            if not polys:
+                grids.append(sign * np.float32(np.inf))
+                continue
+            img = np.full((rows, cols), 255, np.uint8)
+            cv2.polylines(img, polys, False, 0, 1, cv2.LINE_8, shift)
+            dist = cv2.distanceTransform(img, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+            grids.append(sign * dist * np.float32(resolution))
+        for g in grids:
+            g.setflags(write=False)
+        out = ((float(lo[0]), float(lo[1])), float(resolution), grids[0], grids[1])
+        self._raster_cache[key] = out
+        return out
+
     # ------------------------------------------------------------- references
     def _follow(self, lane_id: int, s0: float, length: float, choose) -> tuple[np.ndarray, list[int]]:
         """Walk the lane graph from (lane_id, s0) for `length` m; `choose(lane)` picks the next lane id or None."""
@@ -461,22 +583,29 @@ class LaneMap:
             poly = np.concatenate([poly[keep], end[None]])
         return _drop_duplicates(poly), ids
 
-    def _turn_path(self, lane_id: int, policy: Policy, search_m: float) -> list[int] | None:
-        """Lane ids from `lane_id` to the first successor realising `policy` within `search_m` metres."""
-        path, dist = [lane_id], 0.0
+    def _turn_path(self, lane_id: int, policy: Policy, search_m: float, s0: float = 0.0) -> list[int] | None:
+        """Lane ids from `lane_id` to the first successor realising `policy` that starts within `search_m` m of s0.
+
+        A lane entered by that turn (a turn connector in progress) realises it itself: returns [lane_id].
+        Turns are searched along FORWARD successors, never past a straight intersection connector.
+        """
+        if self._entry_policy.get(lane_id) == policy:
+            return [lane_id]
+        path = [lane_id]
         ln = self.lane(lane_id)
-        while dist < search_m:
+        to_end = ln.length - s0
+        while to_end <= search_m:
             for sid, pol in zip(ln.successors, ln.successor_policies):
                 if pol == policy:
                     return path + [sid]
             fwd = [sid for sid, pol in zip(ln.successors, ln.successor_policies) if pol == Policy.FORWARD]
             if not fwd:
                 return None
-            dist += ln.length if len(path) > 1 else 0.0
             ln = self.lane(fwd[0])
             path.append(ln.lane_id)
             if ln.intersection_id != -1:  # a straight connector: turns are only offered before it
                 return None
+            to_end += ln.length
         return None
 
     def reference_line(
@@ -485,8 +614,9 @@ class LaneMap:
         """Reference polyline of `policy` from a pose, resampled every `step` m, or None when infeasible.
 
         FORWARD and YIELD follow the current lane and its straight successors; TURN_LEFT / TURN_RIGHT
-        follow the lane to the next successor with that policy (within 80 m); lane changes blend into the
-        neighbour lane over max(20 m, length / 3).
+        follow the lane to the next successor with that policy whose start lies within 80 m ahead of the
+        pose, then its exit lane (a turn connector in progress continues itself); lane changes blend into
+        the neighbour lane over max(20 m, length / 3).
         """
         lid, s, d = self.project(np.array([[x, y]]), np.array([yaw]))
         lane_id, s0 = int(lid[0]), float(s[0])
@@ -501,7 +631,7 @@ class LaneMap:
         if policy in (Policy.FORWARD, Policy.YIELD):
             poly, ids = self._follow(lane_id, s0, length, forward)
         elif policy in (Policy.TURN_LEFT, Policy.TURN_RIGHT):
-            path = self._turn_path(lane_id, policy, _TURN_SEARCH_M)
+            path = self._turn_path(lane_id, policy, _TURN_SEARCH_M, s0)
             if path is None:
                 return None
             queue = list(path[1:])
@@ -534,11 +664,11 @@ class LaneMap:
 
     def feasible_policies(self, x: float, y: float, yaw: float) -> list[Policy]:
         """Policies with a reference line from this pose (FORWARD and YIELD always)."""
-        lid, _, _ = self.project(np.array([[x, y]]), np.array([yaw]))
+        lid, s, _ = self.project(np.array([[x, y]]), np.array([yaw]))
         ln = self.lane(int(lid[0]))
         out = [Policy.FORWARD, Policy.YIELD]
         for pol in (Policy.TURN_LEFT, Policy.TURN_RIGHT):
-            if self._turn_path(ln.lane_id, pol, _TURN_SEARCH_M) is not None:
+            if self._turn_path(ln.lane_id, pol, _TURN_SEARCH_M, float(s[0])) is not None:
                 out.append(pol)
         if ln.left_neighbor is not None and ln.left_type == BoundaryType.BROKEN:
             out.append(Policy.LANE_CHANGE_LEFT)
@@ -558,5 +688,6 @@ class LaneMap:
             dist += ln.length - s_on
             if not ln.successors:
                 return None
-            cur, s_on = ln.successors[0], 0.0
+            fwd = [sid for sid, pol in zip(ln.successors, ln.successor_policies) if pol == Policy.FORWARD]
+            cur, s_on = (fwd or list(ln.successors))[0], 0.0
         return None
