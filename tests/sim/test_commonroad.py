@@ -331,3 +331,18 @@ def test_birdseye_figure_draws_map_tracks_and_predictions(scenarios):
     fig.canvas.draw()
     img = np.asarray(fig.canvas.buffer_rgba())
     assert img.shape[2] == 4 and img[..., :3].std() > 5  # something is drawn
+
+
+def test_static_obstacles_both_layouts(tmp_path):
+    state = ("<initialState><position><point><x>10.0</x><y>0.0</y></point></position><orientation><exact>"
+             f"{math.pi / 2}</exact></orientation><time><exact>0</exact></time></initialState>")
+    shape = "<shape><rectangle><length>4.0</length><width>2.0</width></rectangle></shape>"
+    for version, ob in (
+        ("2020a", f'<staticObstacle id="50"><type>parkedVehicle</type>{shape}{state}</staticObstacle>'),
+        ("2018b", f'<obstacle id="50"><role>static</role><type>parkedVehicle</type>{shape}{state}</obstacle>'),
+    ):
+        sc = load_commonroad(_write(tmp_path, _xml(_lanelet(7) + ob, version=version)))
+        (poly,) = sc.static_obstacles
+        assert sc.tracks == ()
+        np.testing.assert_allclose(np.sort(poly[:, 0]), [9, 9, 11, 11], atol=1e-12)
+        np.testing.assert_allclose(np.sort(poly[:, 1]), [-2, -2, 2, 2], atol=1e-12)
