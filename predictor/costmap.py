@@ -1,0 +1,526 @@
+"""The paper's four-layer cost map (static, moving obstacle, context, nonholonomic) on a local grid (Sec. V-A/B).
+
+Each cost term is a named function of a residual: every term has the form f = alpha * r^2 with a
+residual r that is written once here and evaluated both on numpy arrays (the rasters, the tests)
+and on casadi expressions (the optimizer), so the map and the optimization cannot drift apart.
+
+Distances follow the paper's bi-directional signed distance fields: positive inside the vehicle's
+travelable lanes / outside obstacles, extended negative beyond a boundary or inside an obstacle so
+that a point over the line is pushed back.
+"""
+
+from __future__ import annotations
+
+import math
+import weakref
+from dataclasses import dataclass, field
+
+import casadi as ca
+import cv2
+import numpy as np
+
+from sim.lanemap import LaneMap, Reference
+from sim.types import BoundaryType, LightPhase
+
+LAYERS = ("static", "moving", "context", "nonholonomic")
+FIELDS = ("d_solid", "d_broken", "d_static")
+_FAR = 100.0  # [m] distance stored where no hazard is within the window
+
+
+# ----------------------------------------------------------------------------- parameters
+@dataclass(frozen=True)
+class CostParams:
+    """Magnitudes (alpha) and thresholds (tau) of the cost terms; shared by the cost map and the optimizer."""
+
+    alpha_solid: float = 20.0  # [1/m^2] lane geometry, solid boundaries (f_g)
+    alpha_broken: float = 0.5  # [1/m^2] lane geometry, broken boundaries (f_g)
+    alpha_static: float = 20.0  # [1/m^2] static obstacles (f_s)
+    alpha_moving: float = 5.0  # [1/m^2] moving obstacles (f_d)
+    alpha_red: float = 0.03  # [1/m^2] red light (f_r), times (m/s)^2
+    alpha_kappa: float = 200.0  # [m^2] curvature above kappa_max (f_k)
+    alpha_accel: float = 2.0  # [s^4/m^2] acceleration above a_max (f_a)
+    tau_b: float = 1.2  # [m] boundary distance threshold
+    tau_s: float = 1.6  # [m] static obstacle distance threshold
+    tau_o: float = 7.0  # [m] moving obstacle threshold, along the other's heading
+    moving_aspect: float = 3.0  # [-] longitudinal / lateral extent of the moving-obstacle ellipse
+    follow_half_width: float = 1.8  # [m] lateral band in which a vehicle ahead is followed, not passed
+    tau_r: float = 10.0  # [m] red-light threshold before the stop line
+    tau_pass: float = 4.0  # [m] the red-light force decays to 0 this far past the line (continuity)
+    stop_half_width: float = 2.5  # [m] lateral reach of a stop line's force around the lane centre
+    kappa_max: float = 0.2  # [1/m] curvature limit
+    a_max: float = 5.0  # [m/s^2] acceleration limit (norm)
+    amber_is_red: bool = True  # AMBER stop lines repel too (a driver far from the line stops on amber)
+
+    def __post_init__(self) -> None:
+        for name in (
+            "alpha_solid", "alpha_broken", "alpha_static", "alpha_moving", "alpha_red", "alpha_kappa",
+            "alpha_accel",
+        ):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0):
+                raise ValueError(f"CostParams.{name} = {v!r}; expected a finite magnitude >= 0")
+        for name in (
+            "tau_b", "tau_s", "tau_o", "moving_aspect", "follow_half_width", "tau_r", "tau_pass",
+            "stop_half_width", "kappa_max", "a_max",
+        ):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"CostParams.{name} = {v!r}; expected a finite value > 0")
+
+    def repelling(self, phase: LightPhase) -> bool:
+        """Whether a stop line whose light shows `phase` exerts the red-light force."""
+        return phase == LightPhase.RED or (self.amber_is_red and phase == LightPhase.AMBER)
+
+
+# ----------------------------------------------------------------------------- cost terms
+def _relu(x):
+    return ca.fmax(x, 0.0) if isinstance(x, (ca.MX, ca.SX)) else np.maximum(x, 0.0)
+
+
+def _where(c, a, b):
+    return ca.if_else(c, a, b) if isinstance(c, (ca.MX, ca.SX)) else np.where(c, a, b)
+
+
+def r_barrier(d, tau: float):
+    """Residual of the bi-SDF barrier: tau - d where d <= tau (both branches of the paper's f_g), else 0."""
+    return _relu(tau - d)
+
+
+def r_red(d_r, v_along, tau_r: float, tau_pass: float):
+    """Residual of the red-light term: (tau_r - d_r) * (xdot . r_hat) for 0 < d_r <= tau_r.
+
+    Extension: past the line (d_r <= 0) the magnitude decays linearly from tau_r to 0 over tau_pass,
+    so the cost is continuous and the optimization can move a point back over the line.
+    """
+    mag = _where(d_r > 0, _relu(tau_r - d_r), tau_r * _relu(1.0 + d_r / tau_pass))
+    return mag * v_along
+
+
+def f_g(d_solid, d_broken, p: CostParams):
+    """Lane geometry cost: alpha_g (tau_b - d_b)^2 below tau_b, large alpha for solid, small for broken."""
+    return p.alpha_solid * r_barrier(d_solid, p.tau_b) ** 2 + p.alpha_broken * r_barrier(d_broken, p.tau_b) ** 2
+
+
+def f_s(d_static, p: CostParams):
+    """Static obstacle / construction cost, same extended form with d_s < 0 inside an obstacle."""
+    return p.alpha_static * r_barrier(d_static, p.tau_s) ** 2
+
+
+def f_d(d_o, p: CostParams):
+    """Moving obstacle cost alpha_d (d_o - tau_o)^2 1[d_o < tau_o] of one other agent at one time step."""
+    return p.alpha_moving * r_barrier(d_o, p.tau_o) ** 2
+
+
+def f_r(d_r, v_along, p: CostParams):
+    """Red light cost alpha_r (d_r - tau_r)^2 ||xdot . r_hat||^2 (velocity dependent)."""
+    return p.alpha_red * r_red(d_r, v_along, p.tau_r, p.tau_pass) ** 2
+
+
+def f_v(vel, v_des):
+    """Speed-limit cost ||xdot - v_des||^2, v_des of magnitude min(v_max, v_trend) along the lane."""
+    return np.sum((np.asarray(vel) - np.asarray(v_des)) ** 2, axis=-1)
+
+
+def f_k(kappa, p: CostParams):
+    """Curvature feasibility cost alpha_k (|kappa| - kappa_max)^2 above the limit."""
+    return p.alpha_kappa * _relu(abs(kappa) - p.kappa_max) ** 2
+
+
+def f_a(acc_norm, p: CostParams):
+    """Acceleration feasibility cost alpha_a (||xddot|| - a_max)^2 above the limit."""
+    return p.alpha_accel * _relu(acc_norm - p.a_max) ** 2
+
+
+# ----------------------------------------------------------------------------- the record
+@dataclass(frozen=True)
+class Grid:
+    """A local raster frame: cell (r, c) centre = origin + resolution * (c * e_x + r * e_y), e_x along `yaw`."""
+
+    origin: tuple[float, float]  # [m] world position of the centre of cell (0, 0)
+    yaw: float  # [rad] direction of the column axis
+    resolution: float  # [m] cell size
+    shape: tuple[int, int]  # (rows, cols)
+
+    def __post_init__(self) -> None:
+        if not (self.resolution > 0 and math.isfinite(self.resolution)):
+            raise ValueError(f"Grid.resolution = {self.resolution!r}; expected a finite size > 0 [m]")
+        if len(self.shape) != 2 or min(self.shape) < 2:
+            raise ValueError(f"Grid.shape = {self.shape!r}; expected (rows, cols) both >= 2")
+
+    def cell_centers(self) -> np.ndarray:
+        """(rows, cols, 2) [m] world positions of the cell centres."""
+        rows, cols = self.shape
+        c, s = math.cos(self.yaw), math.sin(self.yaw)
+        cc, rr = np.meshgrid(np.arange(cols) * self.resolution, np.arange(rows) * self.resolution)
+        return np.stack([self.origin[0] + c * cc - s * rr, self.origin[1] + s * cc + c * rr], axis=-1)
+
+    def to_cells(self, points: np.ndarray) -> np.ndarray:
+        """World points (..., 2) [m] to fractional (col, row) cell coordinates (..., 2)."""
+        c, s = math.cos(self.yaw), math.sin(self.yaw)
+        d = np.asarray(points, dtype=float) - np.asarray(self.origin)
+        return np.stack([c * d[..., 0] + s * d[..., 1], -s * d[..., 0] + c * d[..., 1]], axis=-1) / self.resolution
+
+
+@dataclass(frozen=True)
+class CostMap:
+    """The four-layer cost map of one vehicle at one frame.
+
+    Attributes:
+        grid: the local raster frame (`frame` names it).
+        layers: {"static", "moving", "context", "nonholonomic"} -> (rows, cols) float32 cost rasters
+            (for display; the moving and context layers are drawn at the desired speed / over all steps).
+        fields: {"d_solid", "d_broken", "d_static"} -> (rows, cols) float32 signed distances [m] that the
+            optimizer interpolates.
+        obstacles: (M, N, 2) [m] other agents' predicted positions per time step (moving-obstacle term).
+        obstacle_dirs: (M, N, 2) unit headings of those agents per step.
+        obstacle_follow: (M,) 1.0 where the agent is ahead in the ego's lane (kept behind, not passed).
+        stop_points: (S, 2) [m] centre of each repelling stop line on the reference lanes.
+        stop_dirs: (S, 2) unit lane direction at the line (the force r_hat points against it).
+        stop_ids: stop_id of each row of stop_points.
+        v_des: (N, 2) [m/s] desired velocity per time step.
+        frame: "local" (heading-aligned grid, world coordinates for every point parameter).
+    """
+
+    grid: Grid
+    layers: dict[str, np.ndarray]
+    fields: dict[str, np.ndarray]
+    obstacles: np.ndarray
+    obstacle_dirs: np.ndarray
+    obstacle_follow: np.ndarray
+    stop_points: np.ndarray
+    stop_dirs: np.ndarray
+    stop_ids: tuple[int, ...]
+    v_des: np.ndarray
+    frame: str = "local"
+    info: dict = field(default_factory=dict)
+
+    @property
+    def origin(self) -> tuple[float, float]:
+        """World position [m] of the centre of cell (0, 0)."""
+        return self.grid.origin
+
+    @property
+    def resolution(self) -> float:
+        """Cell size [m]."""
+        return self.grid.resolution
+
+
+# ----------------------------------------------------------------------------- static layer
+@dataclass(frozen=True)
+class StaticRaster:
+    """Unsigned distances [m] to SOLID and BROKEN boundaries of a whole map, built once per map."""
+
+    origin: tuple[float, float]  # [m] world centre of pixel (0, 0), x to the right, y with the row
+    resolution: float  # [m]
+    dist_solid: np.ndarray  # (H, W) float32 [m]
+    dist_broken: np.ndarray  # (H, W) float32 [m]
+
+
+_STATIC_CACHE: dict[int, tuple[weakref.ref, StaticRaster]] = {}
+_SHIFT = 4  # fractional bits of cv2 polygon coordinates
+
+
+def _to_px(points: np.ndarray, origin, resolution: float) -> np.ndarray:
+    px = (np.asarray(points, dtype=float) - np.asarray(origin)) / resolution
+    return np.round(px * (1 << _SHIFT)).astype(np.int32)
+
+
+def build_static_raster(lanemap: LaneMap, resolution: float | None = None, margin: float = 30.0) -> StaticRaster:
+    """Rasterise the map's boundaries and take their distance transforms (pure; see `static_raster`).
+
+    Args:
+        lanemap: the road map.
+        resolution: pixel size [m]; default 0.25 m, coarser for maps wider than 1 km.
+        margin: [m] border around the map.
+    """
+    lo = np.asarray(lanemap.bounds_min, dtype=float) - margin
+    hi = np.asarray(lanemap.bounds_max, dtype=float) + margin
+    if resolution is None:
+        resolution = max(0.25, float(np.max(hi - lo)) / 4000.0)
+    w, h = (np.ceil((hi - lo) / resolution).astype(int) + 1).tolist()
+    out = []
+    for bt in (BoundaryType.SOLID, BoundaryType.BROKEN):
+        img = np.full((h, w), 255, np.uint8)
+        polys = [_to_px(p, lo, resolution) for p in lanemap.boundary_polylines(bt)]
+        if polys:
+            cv2.polylines(img, polys, False, 0, 1, cv2.LINE_8, _SHIFT)
+            dist = cv2.distanceTransform(img, cv2.DIST_L2, cv2.DIST_MASK_PRECISE) * resolution
+        else:
+            dist = np.full((h, w), _FAR, np.float32)
+        out.append(np.minimum(dist, _FAR).astype(np.float32))
+    return StaticRaster(origin=(float(lo[0]), float(lo[1])), resolution=float(resolution),
+                        dist_solid=out[0], dist_broken=out[1])
+
+
+def static_raster(lanemap: LaneMap) -> StaticRaster:
+    """The map's static raster, built on first use and cached for the lifetime of the map object."""
+    key = id(lanemap)
+    hit = _STATIC_CACHE.get(key)
+    if hit is not None and hit[0]() is lanemap:
+        return hit[1]
+    raster = build_static_raster(lanemap)
+    _STATIC_CACHE[key] = (weakref.ref(lanemap, lambda _r, k=key: _STATIC_CACHE.pop(k, None)), raster)
+    return raster
+
+
+def _crop(src: np.ndarray, raster: StaticRaster, grid: Grid) -> np.ndarray:
+    c, s = math.cos(grid.yaw), math.sin(grid.yaw)
+    k = grid.resolution / raster.resolution
+    m = np.array([
+        [k * c, -k * s, (grid.origin[0] - raster.origin[0]) / raster.resolution],
+        [k * s, k * c, (grid.origin[1] - raster.origin[1]) / raster.resolution],
+    ])
+    rows, cols = grid.shape
+    return cv2.warpAffine(src, m, (cols, rows), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                          borderMode=cv2.BORDER_CONSTANT, borderValue=_FAR)
+
+
+def travel_lanes(lanemap: LaneMap, lane_ids: tuple[int, ...]) -> list[int]:
+    """The lanes a vehicle on `lane_ids` may use: those lanes and their same-direction neighbours."""
+    out, todo = [], list(lane_ids)
+    while todo:
+        lid = todo.pop()
+        if lid in out:
+            continue
+        out.append(lid)
+        ln = lanemap.lane(lid)
+        todo += [n for n in (ln.left_neighbor, ln.right_neighbor) if n is not None]
+    return out
+
+
+def travelable_mask(lanemap: LaneMap, grid: Grid, lane_ids: list[int]) -> np.ndarray:
+    """(rows, cols) bool: cell centres inside the given lanes' polygons or a junction polygon."""
+    mask = np.zeros(grid.shape, np.uint8)
+    polys = [np.concatenate([lanemap.lane(i).left, lanemap.lane(i).right[::-1]]) for i in lane_ids]
+    polys += list(lanemap.junctions)
+    px = [np.round(grid.to_cells(p) * (1 << _SHIFT)).astype(np.int32) for p in polys]
+    cv2.fillPoly(mask, px, 1, cv2.LINE_8, _SHIFT)
+    return mask.astype(bool)
+
+
+def obstacle_sdf(points: np.ndarray, polygons: list[np.ndarray]) -> np.ndarray:
+    """Signed distance [m] of points (..., 2) to convex polygons: > 0 outside, < 0 inside (extended)."""
+    pts = np.asarray(points, dtype=float)
+    best = np.full(pts.shape[:-1], _FAR)
+    for poly in polygons:
+        a = np.asarray(poly, dtype=float)
+        b = np.roll(a, -1, axis=0)
+        e = b - a
+        rel = pts[..., None, :] - a
+        t = np.clip(np.sum(rel * e, -1) / np.maximum(np.sum(e * e, -1), 1e-12), 0.0, 1.0)
+        dist = np.min(np.linalg.norm(rel - t[..., None] * e, axis=-1), axis=-1)
+        cross = e[:, 0] * rel[..., 1] - e[:, 1] * rel[..., 0]
+        inside = np.all(cross >= 0, axis=-1) | np.all(cross <= 0, axis=-1)
+        best = np.minimum(best, np.where(inside, -dist, dist))
+    return best
+
+
+def static_layer(
+    lanemap: LaneMap, grid: Grid, lane_ids: list[int], obstacles: list[np.ndarray], p: CostParams
+) -> tuple[dict[str, np.ndarray], np.ndarray]:
+    """Signed distance fields and the static cost raster f_g + f_s of a window.
+
+    The unsigned boundary distances are cropped from the per-map raster; the sign comes from the
+    vehicle's travelable lanes, so crossing a solid line into the oncoming lane also counts as out.
+
+    Returns:
+        ({"d_solid", "d_broken", "d_static"} -> (rows, cols) float32 [m], (rows, cols) float32 cost).
+    """
+    raster = static_raster(lanemap)
+    sign = np.where(travelable_mask(lanemap, grid, lane_ids), 1.0, -1.0).astype(np.float32)
+    d_solid = sign * _crop(raster.dist_solid, raster, grid)
+    d_broken = sign * _crop(raster.dist_broken, raster, grid)
+    centres = grid.cell_centers()
+    half = 0.5 * grid.resolution * math.hypot(*grid.shape)
+    mid = centres[grid.shape[0] // 2, grid.shape[1] // 2]
+    near = [o for o in obstacles if np.min(np.linalg.norm(np.asarray(o) - mid, axis=1)) < half + 2 * p.tau_s]
+    d_static = (obstacle_sdf(centres, near) if near else np.full(grid.shape, _FAR)).astype(np.float32)
+    fields = {"d_solid": d_solid, "d_broken": d_broken, "d_static": d_static}
+    cost = (f_g(d_solid, d_broken, p) + f_s(d_static, p)).astype(np.float32)
+    return fields, cost
+
+
+# ----------------------------------------------------------------------------- moving layer
+def moving_layer(
+    grid: Grid, pose: np.ndarray, others: dict[int, np.ndarray], n: int, max_agents: int, p: CostParams
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The other agents' predicted positions per step, the nearest `max_agents`, and their raster.
+
+    Args:
+        grid: the window.
+        pose: (3,) ego (x [m], y [m], yaw [rad]).
+        others: {agent_id: (H, 2) [m]} predictions whose row k is at t + (k + 1) dt (aligned to ours).
+        n: the number of steps N.
+        max_agents: padded count M.
+        p: cost parameters.
+
+    Returns:
+        obstacles (K, N, 2), dirs (K, N, 2), follow (K,), raster (rows, cols) float32 with K <= M real rows.
+    """
+    ego = np.asarray(pose[:2], dtype=float)
+    ehat = np.array([math.cos(pose[2]), math.sin(pose[2])])
+    tracks = []
+    for aid in sorted(others):
+        tr = np.asarray(others[aid], dtype=float)
+        if tr.ndim != 2 or tr.shape[1] != 2 or len(tr) == 0 or not np.all(np.isfinite(tr)):
+            continue
+        tr = tr[:n] if len(tr) >= n else np.concatenate([tr, np.repeat(tr[-1:], n - len(tr), 0)])
+        tracks.append((float(np.min(np.linalg.norm(tr - ego, axis=1))), aid, tr))
+    tracks = sorted(tracks)[:max_agents]
+    obs = np.array([t[2] for t in tracks]).reshape(-1, n, 2)
+    dirs = np.zeros_like(obs)
+    follow = np.zeros(len(obs))
+    for j, tr in enumerate(obs):
+        step = np.diff(np.concatenate([tr[:1] - (tr[-1] - tr[0]) / max(n - 1, 1), tr]), axis=0)
+        nrm = np.linalg.norm(step, axis=1, keepdims=True)
+        dirs[j] = np.where(nrm > 1e-3, step / np.maximum(nrm, 1e-9), ehat)
+        rel = tr[0] - ego
+        lon, lat = rel @ ehat, ehat[0] * rel[1] - ehat[1] * rel[0]
+        follow[j] = float(lon > 0 and abs(lat) < p.follow_half_width and dirs[j, 0] @ ehat > 0.7)
+    raster = np.zeros(grid.shape, np.float32)
+    if len(obs):
+        img = np.full(grid.shape, 255, np.uint8)
+        cells = np.round(grid.to_cells(obs.reshape(-1, 2))).astype(int)
+        ok = (cells[:, 0] >= 0) & (cells[:, 0] < grid.shape[1]) & (cells[:, 1] >= 0) & (cells[:, 1] < grid.shape[0])
+        img[cells[ok, 1], cells[ok, 0]] = 0
+        if ok.any():
+            d = cv2.distanceTransform(img, cv2.DIST_L2, cv2.DIST_MASK_PRECISE) * grid.resolution
+            raster = f_d(d, p).astype(np.float32)
+    return obs, dirs, follow, raster
+
+
+# ----------------------------------------------------------------------------- context layer
+def red_stop_lines(
+    lanemap: LaneMap, reference: Reference, light_phases, p: CostParams, position: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray, tuple[int, ...]]:
+    """Stop lines on the reference's lanes whose light repels (RED, and AMBER if `p.amber_is_red`).
+
+    Lines already behind `position` (when given) are left out: the vehicle has crossed them.
+
+    Returns:
+        points (S, 2) [m] lane-centre point of each line, dirs (S, 2) unit lane direction there, stop ids.
+    """
+    pts, dirs, ids = [], [], []
+    for lid in reference.lane_ids:
+        for sl in lanemap.stop_lines_on(lid):
+            if sl.light_id < 0 or sl.light_id >= len(light_phases):
+                continue
+            if not p.repelling(LightPhase(int(light_phases[sl.light_id]))):
+                continue
+            pts.append(lanemap.frenet_to_xy(lid, np.array([sl.s]), np.array([0.0]))[0])
+            yaw = float(lanemap.lane_heading(lid, np.array([sl.s]))[0])
+            u = np.array([math.cos(yaw), math.sin(yaw)])
+            if position is not None and stop_line_distance(position, pts[-1], u, np.inf)[0] <= 0:
+                pts.pop()
+                continue
+            dirs.append(u)
+            ids.append(sl.stop_id)
+    return np.array(pts).reshape(-1, 2), np.array(dirs).reshape(-1, 2), tuple(ids)
+
+
+def stop_line_distance(points: np.ndarray, stop_point: np.ndarray, stop_dir: np.ndarray, half_width: float):
+    """Signed distance d_r [m] of points (..., 2) before a stop line (> 0 before, < 0 past) and a lateral gate."""
+    rel = np.asarray(points, dtype=float) - stop_point
+    d = -(rel @ stop_dir)
+    lat = stop_dir[0] * rel[..., 1] - stop_dir[1] * rel[..., 0]
+    return d, np.abs(lat) < half_width
+
+
+def context_layer(
+    grid: Grid, stop_points: np.ndarray, stop_dirs: np.ndarray, speed: float, p: CostParams
+) -> np.ndarray:
+    """Red-light cost raster at a vehicle moving along the lane at `speed` [m/s] (max over lines)."""
+    centres = grid.cell_centers()
+    out = np.zeros(grid.shape)
+    for sp, sd in zip(stop_points, stop_dirs):
+        d, gate = stop_line_distance(centres, sp, sd, p.stop_half_width)
+        out = np.maximum(out, np.where(gate, f_r(d, speed, p), 0.0))
+    return out.astype(np.float32)
+
+
+# ----------------------------------------------------------------------------- nonholonomic layer
+def nonholonomic_layer(grid: Grid, pose: np.ndarray, p: CostParams) -> np.ndarray:
+    """Curvature cost f_k of the circular arc from the current pose (tangent to its heading) to each cell."""
+    c, s = math.cos(pose[2]), math.sin(pose[2])
+    rel = grid.cell_centers() - np.asarray(pose[:2])
+    x, y = c * rel[..., 0] + s * rel[..., 1], -s * rel[..., 0] + c * rel[..., 1]
+    kappa = 2.0 * y / np.maximum(x * x + y * y, 1e-6)
+    return f_k(kappa, p).astype(np.float32)
+
+
+# ----------------------------------------------------------------------------- assembly
+def window_for(pose: np.ndarray, guess: np.ndarray, shape: tuple[int, int], resolution: float | None,
+               margin: float = 6.0, min_resolution: float = 0.25) -> Grid:
+    """A heading-aligned grid covering the pose and the guess with `margin` [m] (auto resolution when None)."""
+    yaw = float(pose[2])
+    c, s = math.cos(yaw), math.sin(yaw)
+    pts = np.concatenate([np.asarray(pose[None, :2], dtype=float), guess])
+    rel = pts - pose[:2]
+    loc = np.stack([c * rel[:, 0] + s * rel[:, 1], -s * rel[:, 0] + c * rel[:, 1]], axis=1)
+    lo, hi = loc.min(axis=0) - margin, loc.max(axis=0) + margin
+    rows, cols = shape
+    if resolution is None:
+        resolution = max(min_resolution, float(np.max((hi - lo) / (np.array([cols, rows]) - 1))))
+    mid = 0.5 * (lo + hi)
+    o_loc = mid - 0.5 * resolution * (np.array([cols, rows]) - 1)
+    origin = (float(pose[0] + c * o_loc[0] - s * o_loc[1]), float(pose[1] + s * o_loc[0] + c * o_loc[1]))
+    return Grid(origin=origin, yaw=yaw, resolution=float(resolution), shape=(int(rows), int(cols)))
+
+
+def build_costmap(
+    lanemap: LaneMap,
+    pose: np.ndarray,
+    guess: np.ndarray,
+    reference: Reference,
+    v_des: np.ndarray,
+    light_phases=(),
+    obstacles=(),
+    others: dict[int, np.ndarray] | None = None,
+    params: CostParams | None = None,
+    shape: tuple[int, int] = (40, 40),
+    resolution: float | None = None,
+    max_agents: int = 6,
+) -> CostMap:
+    """Build the four layers for one vehicle.
+
+    Args:
+        lanemap: the road map.
+        pose: (3,) current (x [m], y [m], yaw [rad]).
+        guess: (N, 2) [m] the interpreter's initial trajectory (sets the window).
+        reference: the chosen policy's reference line (travelable lanes, stop lines).
+        v_des: (N, 2) [m/s] desired velocities.
+        light_phases: LightPhase per light id.
+        obstacles: static obstacle polygons, each (K, 2) [m] world, convex.
+        others: {agent_id: (H, 2)} other agents' previous-round predictions aligned to t + (k+1) dt.
+        params: cost parameters.
+        shape: (rows, cols) of the window.
+        resolution: cell size [m], or None to cover the guess.
+        max_agents: the most other agents kept (the nearest).
+    """
+    p = params or CostParams()
+    pose = np.asarray(pose, dtype=float)
+    guess = np.asarray(guess, dtype=float)
+    grid = window_for(pose, guess, shape, resolution)
+    lanes = travel_lanes(lanemap, reference.lane_ids)
+    fields, static = static_layer(lanemap, grid, lanes, [np.asarray(o) for o in obstacles], p)
+    obs, dirs, follow, moving = moving_layer(grid, pose, others or {}, len(guess), max_agents, p)
+    sp, sd, ids = red_stop_lines(lanemap, reference, light_phases, p, pose[:2])
+    speed = float(np.linalg.norm(v_des[0])) if len(v_des) else 0.0
+    context = context_layer(grid, sp, sd, speed, p)
+    layers = {"static": static, "moving": moving, "context": context, "nonholonomic": nonholonomic_layer(grid, pose, p)}
+    return CostMap(grid=grid, layers=layers, fields=fields, obstacles=obs, obstacle_dirs=dirs,
+                   obstacle_follow=follow, stop_points=sp, stop_dirs=sd, stop_ids=ids,
+                   v_des=np.asarray(v_des, dtype=float))
+
+
+def render_layers(costmap: CostMap) -> dict[str, np.ndarray]:
+    """Every layer as a (rows, cols, 3) uint8 colour image, north of the grid (its +y) up, each scaled to its max."""
+    out = {}
+    for name, layer in {**costmap.layers, **costmap.fields}.items():
+        a = np.asarray(layer, dtype=float)
+        if name.startswith("d_"):
+            a = np.clip(a, -5.0, 5.0) + 5.0
+        top = float(a.max())
+        img = np.zeros(a.shape, np.uint8) if top <= 0 else np.round(255.0 * np.sqrt(a / top)).astype(np.uint8)
+        out[name] = cv2.applyColorMap(np.ascontiguousarray(img[::-1]), cv2.COLORMAP_INFERNO)[..., ::-1].copy()
+    return out

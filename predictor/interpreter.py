@@ -1,0 +1,181 @@
+"""The policy interpreter: policy probabilities + map -> reference line and initial trajectory guess (Sec. IV-C)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from predictor.base import N_POLICIES, validate_history
+from sim.lanemap import LaneMap, Reference, arc_length
+from sim.types import FRAME_DT, Policy
+
+TREND_WINDOW = 20  # frames of speed history fitted for the velocity trend (2 s)
+ACCEL_RANGE = (-3.0, 2.0)  # [m/s^2] the trend's acceleration is clipped to a comfortable range
+YIELD_DECEL = 2.5  # [m/s^2] yield deceleration without a stop line ahead
+YIELD_DECEL_RANGE = (1.0, 6.0)  # [m/s^2] yield deceleration bounds when stopping at a line
+
+
+@dataclass(frozen=True)
+class InterpretedPolicy:
+    """A feasible policy, its probability renormalised over the feasible ones, and its reference (if built)."""
+
+    policy: Policy
+    probability: float
+    reference: Reference | None
+
+
+@dataclass(frozen=True)
+class Interpretation:
+    """The interpreter's output for one vehicle.
+
+    Attributes:
+        policy: the most likely feasible policy.
+        reference: its reference line.
+        guess: (N, 2) [m] initial trajectory at t + h .. t + N h, world frame.
+        speeds: (N,) [m/s] speed profile of the guess.
+        v_des: (N, 2) [m/s] desired velocity: magnitude min(v_max, v_trend) along the reference.
+        v_trend: (N,) [m/s] the velocity trend extrapolated from the history.
+        candidates: every feasible policy, most likely first.
+    """
+
+    policy: Policy
+    reference: Reference
+    guess: np.ndarray
+    speeds: np.ndarray
+    v_des: np.ndarray
+    v_trend: np.ndarray
+    candidates: tuple[InterpretedPolicy, ...]
+
+
+def velocity_trend(history: np.ndarray, n: int, h: float = FRAME_DT, dt: float = FRAME_DT) -> np.ndarray:
+    """Speed trend (n,) [m/s] at t + h .. t + n h from a line fit of the last 2 s of observed speeds."""
+    v = history[-TREND_WINDOW:, 3]
+    if len(v) >= 3:
+        t = (np.arange(len(v)) - (len(v) - 1)) * dt
+        a, v0 = np.polyfit(t, v, 1)
+    else:
+        a, v0 = 0.0, float(v[-1])
+    a = float(np.clip(a, *ACCEL_RANGE))
+    return np.maximum(0.0, max(float(v0), 0.0) + a * h * np.arange(1, n + 1))
+
+
+def yield_profile(v0: float, n: int, h: float, stop_distance: float | None) -> np.ndarray:
+    """Speeds (n,) [m/s] decelerating to a stop: at the stop line `stop_distance` [m] ahead, else comfortably."""
+    b = YIELD_DECEL
+    if stop_distance is not None and stop_distance > 0.5:
+        b = float(np.clip(v0 * v0 / (2.0 * (stop_distance - 0.5)), *YIELD_DECEL_RANGE))
+    return np.maximum(0.0, v0 - b * h * np.arange(1, n + 1))
+
+
+def _sample(points: np.ndarray, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Positions (n, 2) and unit tangents (n, 2) of a polyline at arc lengths s (clamped to its ends)."""
+    cs = arc_length(points)
+    xy = np.stack([np.interp(s, cs, points[:, 0]), np.interp(s, cs, points[:, 1])], axis=1)
+    k = np.clip(np.searchsorted(cs, s, side="right") - 1, 0, len(points) - 2)
+    seg = points[k + 1] - points[k]
+    return xy, seg / np.maximum(np.linalg.norm(seg, axis=1, keepdims=True), 1e-9)
+
+
+def trajectory_along(reference: Reference, pose: np.ndarray, speeds: np.ndarray, v0: float, h: float):
+    """Sample a trajectory along a reference at the given speeds, blending out the pose's lateral offset.
+
+    Returns:
+        positions (n, 2) [m] and unit reference tangents (n, 2) at those positions.
+    """
+    v = np.concatenate([[v0], speeds])
+    s = np.cumsum(0.5 * (v[1:] + v[:-1]) * h)
+    xy, tangent = _sample(reference.points, s)
+    offset = np.asarray(pose[:2], dtype=float) - reference.points[0]
+    blend = max(10.0, 1.5 * max(v0, float(speeds.max(initial=0.0))))
+    w = np.clip(1.0 - s / blend, 0.0, 1.0)
+    w = w * w * (3.0 - 2.0 * w)
+    return xy + w[:, None] * offset, tangent
+
+
+def straight_reference(pose: np.ndarray, length: float, step: float = 0.5) -> Reference:
+    """A straight reference line along the heading, for a vehicle with no map."""
+    t = np.arange(0.0, length + step, step)
+    u = np.array([math.cos(pose[2]), math.sin(pose[2])])
+    return Reference(policy=Policy.FORWARD, points=pose[:2] + t[:, None] * u, lane_ids=(), speed_limit=math.inf)
+
+
+def _stop_distance(lanemap: LaneMap, reference: Reference, pose: np.ndarray) -> float | None:
+    """Distance [m] along the reference to the first stop line ahead on its lanes, or None."""
+    cs = arc_length(reference.points)
+    best = None
+    for lid in reference.lane_ids:
+        for sl in lanemap.stop_lines_on(lid):
+            p = lanemap.frenet_to_xy(lid, np.array([sl.s]), np.array([0.0]))[0]
+            k = int(np.argmin(np.linalg.norm(reference.points - p, axis=1)))
+            if np.linalg.norm(reference.points[k] - p) < 2.0 and cs[k] > 0.5:
+                best = cs[k] if best is None else min(best, cs[k])
+    return None if best is None else float(best)
+
+
+def interpret(
+    lanemap: LaneMap | None,
+    history: np.ndarray,
+    probs: np.ndarray | None,
+    n: int = 40,
+    h: float = FRAME_DT,
+    all_references: bool = False,
+) -> Interpretation:
+    """Turn the policy distribution into the initial guess of the optimization.
+
+    Prunes the policies the map does not offer at the pose, takes the most likely remaining one,
+    and samples N points along its reference line with the velocity-trend speed profile (YIELD:
+    decelerating to a stop at the next stop line, or at a comfortable rate).
+
+    Args:
+        lanemap: the road map, or None (a straight reference along the heading, FORWARD only).
+        history: (T_obs, 4) rows (x, y, yaw, v), oldest first.
+        probs: (6,) policy probabilities indexed by Policy, or None for FORWARD.
+        n: number of trajectory points N.
+        h: step between points [s].
+        all_references: also build the reference line of every feasible policy (multimodal output).
+
+    Raises:
+        ValueError: on a bad history or probability vector.
+    """
+    hist = validate_history(history, min_frames=1)
+    if probs is None:
+        probs = np.eye(N_POLICIES)[Policy.FORWARD]
+    probs = np.asarray(probs, dtype=float)
+    if probs.shape != (N_POLICIES,) or not np.all(np.isfinite(probs)) or np.any(probs < 0):
+        raise ValueError(f"probs = {probs!r}; expected ({N_POLICIES},) finite non-negative probabilities")
+    pose = hist[-1, :3]
+    v_trend = velocity_trend(hist, n, h)
+    v0 = max(float(hist[-1, 3]), 0.0)
+    length = max(20.0, float(v_trend.max(initial=0.0)) * n * h + 15.0, v0 * n * h + 15.0)
+    feasible = [Policy.FORWARD] if lanemap is None else lanemap.feasible_policies(*pose)
+    order = sorted(feasible, key=lambda q: (-probs[q], int(q)))
+    total = float(sum(probs[q] for q in feasible))
+    refs: dict[Policy, Reference | None] = {}
+
+    def ref_of(q: Policy) -> Reference | None:
+        if q not in refs:
+            refs[q] = straight_reference(pose, length) if lanemap is None else lanemap.reference_line(*pose, q, length)
+        return refs[q]
+
+    chosen = next((q for q in order if ref_of(q) is not None), Policy.FORWARD)
+    reference = ref_of(chosen)
+    if reference is None:  # no lane at all: drive straight
+        reference = straight_reference(pose, length)
+    if all_references:
+        for q in order:
+            ref_of(q)
+    candidates = tuple(
+        InterpretedPolicy(q, float(probs[q] / total) if total > 0 else 1.0 / len(order), refs.get(q))
+        for q in order
+        if refs.get(q, 0) is not None
+    )
+    if chosen == Policy.YIELD and lanemap is not None:
+        speeds = yield_profile(v0, n, h, _stop_distance(lanemap, reference, pose))
+    else:
+        speeds = v_trend
+    guess, tangent = trajectory_along(reference, pose, speeds, v0, h)
+    v_des = np.minimum(speeds, reference.speed_limit)[:, None] * tangent
+    return Interpretation(policy=chosen, reference=reference, guess=guess, speeds=speeds, v_des=v_des,
+                          v_trend=v_trend, candidates=candidates)

@@ -1,0 +1,368 @@
+"""Optimization-based context reasoning: the trajectory as nonlinear least squares over the cost map (Sec. V-C).
+
+The predicted trajectory is N points x_i = x(t_0 + i h), i = 1..N (rear-axle centres, world frame),
+with x_0 the current position and x_{-1} = x_0 - h v_0 (yaw_0) fixed, so the first point is anchored
+to the current state and the initial velocity is the current speed. Finite differences give
+
+    xdot_i  = (x_i - x_{i-1}) / h,        xddot_i = (x_{i+1} - 2 x_i + x_{i-1}) / h^2,
+    kappa_i = (xdot_c,i x xddot_i) / (|xdot_c,i|^2 + eps)^(3/2),   xdot_c,i = (x_{i+1} - x_{i-1}) / (2h),
+
+and the cost is the paper's Eq. (7),
+
+    J = sum_i ( w_g f_g(x_i) + w_s f_s(x_i) + w_d sum_j f_d^j(x_i) + w_r f_r(x_i)
+                + w_v f_v(x_i) + w_k f_k(x_i) + w_a f_a(x_i) ) h,
+
+    f_g = alpha_g,solid (tau_b - d_solid)^2 1[d_solid <= tau_b] + alpha_g,broken (tau_b - d_broken)^2 1[...]
+    f_s = alpha_s (tau_s - d_s)^2 1[d_s <= tau_s]                   (d < 0 beyond a line / inside an obstacle)
+    f_d^j = alpha_d (d_o(x_i, j) - tau_o)^2 1[d_o < tau_o]          (x_pred,i^j from the previous round)
+    f_r = alpha_r (d_r - tau_r)^2 ||xdot_i . r_hat||^2 for 0 < d_r <= tau_r (continued past the line)
+    f_v = ||xdot_i - v_des,i||^2,   |v_des| = min(v_max, v_trend) along the lane
+    f_k = alpha_k (|kappa_i| - kappa_max)^2 1[|kappa_i| > kappa_max]
+    f_a = alpha_a (||xddot_i|| - a_max)^2 1[||xddot_i|| > a_max]
+
+Each term is f = alpha r^2, so J = sum r'^2 with r' = sqrt(w alpha h) r: a nonlinear least-squares
+problem. It is solved by Levenberg-Marquardt (at most 20 iterations, warm-started at the
+interpreter's guess, a step is taken only when it lowers J, so the result is never worse than the
+guess). The residuals, J^T J and J^T r come from one casadi SX Function built once per problem size
+(module cache) and called through casadi's low-overhead buffer interface; the cost-map fields enter
+as parameters: for each point the four corner values of its grid cell, i.e. exactly the bilinear
+(casadi 'linear') interpolant, re-gathered whenever a point moves. Measured choice: IPOPT built once
+with an MX linear interpolant took about 3.4 ms per solve; this takes about 1 ms (see predictor.bench).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from types import MappingProxyType
+
+import casadi as ca
+import numpy as np
+
+from predictor.costmap import FIELDS, CostMap, CostParams, r_barrier, r_red
+
+TERMS = ("g", "s", "d", "r", "v", "k", "a")
+DEFAULT_WEIGHTS = MappingProxyType({"g": 1.0, "s": 1.0, "d": 1.0, "r": 1.0, "v": 1.0, "k": 1.0, "a": 1.0})
+_CURV_EPS = 1.0  # [(m/s)^2] regularises the curvature of a (nearly) standing vehicle
+
+
+@dataclass(frozen=True)
+class OptimizerParams:
+    """Weights w of Eq. (7), the cost parameters (alphas, taus, kappa_max, a_max) and the solver limits."""
+
+    weights: Mapping[str, float] = field(default_factory=lambda: dict(DEFAULT_WEIGHTS))
+    cost: CostParams = field(default_factory=CostParams)
+    max_iter: int = 20
+    max_agents: int = 6  # M, other agents in the moving-obstacle term (padded and masked)
+    max_stop_lines: int = 2  # S, repelling stop lines (padded and masked)
+    tol: float = 1e-4  # relative cost decrease below which the iteration stops
+
+    def __post_init__(self) -> None:
+        w = dict(self.weights)
+        if set(w) != set(TERMS):
+            raise ValueError(f"OptimizerParams.weights has keys {sorted(w)}; expected exactly {list(TERMS)}")
+        for k, v in w.items():
+            if not (math.isfinite(v) and v >= 0):
+                raise ValueError(f"OptimizerParams.weights[{k!r}] = {v!r}; expected a finite weight >= 0")
+        object.__setattr__(self, "weights", MappingProxyType(w))
+        if int(self.max_iter) != self.max_iter or self.max_iter < 0:
+            raise ValueError(f"OptimizerParams.max_iter = {self.max_iter!r}; expected an integer >= 0")
+        for name in ("max_agents", "max_stop_lines"):
+            if int(getattr(self, name)) != getattr(self, name) or getattr(self, name) < 0:
+                raise ValueError(f"OptimizerParams.{name} = {getattr(self, name)!r}; expected an integer >= 0")
+        if not self.tol >= 0:
+            raise ValueError(f"OptimizerParams.tol = {self.tol!r}; expected >= 0")
+
+
+@dataclass(frozen=True)
+class OptResult:
+    """Optimized trajectory (N, 2) [m], weighted cost per term (sum = J), iterations, status and success."""
+
+    trajectory: np.ndarray
+    cost_per_term: dict[str, float]
+    iterations: int
+    status: str
+    success: bool
+    initial_cost: float = math.nan
+
+    @property
+    def cost(self) -> float:
+        """Total cost J."""
+        return float(sum(self.cost_per_term.values()))
+
+
+# ----------------------------------------------------------------------------- the casadi problem
+_PATCH = 2 + 4 * len(FIELDS)  # per point: cell (col, row) and 4 corners of each field
+_SCALARS = ("tau_b", "tau_s", "tau_o", "moving_aspect", "follow_half_width", "tau_r", "tau_pass",
+            "stop_half_width", "kappa_max", "a_max")
+_SCALES = ("solid", "broken", "s", "d", "r", "v", "k", "a")
+
+
+def _layout(n: int, m: int, s: int) -> dict[str, tuple[int, int]]:
+    sizes = {
+        "anchor": 4, "grid": 5, "patch": _PATCH * n, "obs": 2 * n * m, "odir": 2 * n * m, "omask": n * m,
+        "follow": m, "stop": 4 * s, "smask": s, "vdes": 2 * n, "scale": len(_SCALES), "scalar": len(_SCALARS),
+    }
+    out, off = {}, 0
+    for k, v in sizes.items():
+        out[k] = (off, off + v)
+        off += v
+    out["_size"] = (0, off)
+    return out
+
+
+class _Problem:
+    """The SX residual function of one problem size and its evaluation buffers."""
+
+    def __init__(self, n: int, h: float, m: int, s: int):
+        self.n, self.m, self.s = n, m, s
+        self.layout = _layout(n, m, s)
+        X = ca.SX.sym("X", 2 * n)
+        P = ca.SX.sym("P", self.layout["_size"][1])
+
+        def par(name):
+            a, b = self.layout[name]
+            return P[a:b]
+
+        x = ca.reshape(X, 2, n)
+        anchor, grid = par("anchor"), par("grid")
+        sc = dict(zip(_SCALES, ca.vertsplit(par("scale"))))
+        q = dict(zip(_SCALARS, ca.vertsplit(par("scalar"))))
+        pts = ca.horzcat(anchor[0:2], anchor[2:4], x)  # x_{-1}, x_0, x_1..x_N
+        vel = (pts[:, 2:] - pts[:, 1:-1]) / h  # into x_1..x_N
+        acc = (pts[:, 2:] - 2 * pts[:, 1:-1] + pts[:, :-2]) / h**2  # at x_0..x_{N-1}
+        vc = (pts[:, 2:] - pts[:, :-2]) / (2 * h)
+        kappa = (vc[0, :] * acc[1, :] - vc[1, :] * acc[0, :]) / (ca.sum1(vc**2) + _CURV_EPS) ** 1.5
+        anorm = ca.sqrt(ca.sum1(acc**2) + 1e-6)
+        # grid fields: bilinear within the cell given per point
+        patch = ca.reshape(par("patch"), _PATCH, n)
+        rel = x - ca.repmat(grid[0:2], 1, n)
+        u = (rel[0, :] * grid[2] + rel[1, :] * grid[3]) * grid[4] - patch[0, :]
+        v = (-rel[0, :] * grid[3] + rel[1, :] * grid[2]) * grid[4] - patch[1, :]
+        d = []
+        for f in range(len(FIELDS)):
+            c = patch[2 + 4 * f : 6 + 4 * f, :]  # v00, v10 (col+1), v01 (row+1), v11
+            d.append((1 - u) * (1 - v) * c[0, :] + u * (1 - v) * c[1, :] + (1 - u) * v * c[2, :] + u * v * c[3, :])
+        res = {
+            "g": ca.vertcat(sc["solid"] * r_barrier(d[0], q["tau_b"]).T, sc["broken"] * r_barrier(d[1], q["tau_b"]).T),
+            "s": sc["s"] * r_barrier(d[2], q["tau_s"]).T,
+        }
+        # moving obstacles
+        obs = ca.reshape(par("obs"), 2, n * m)
+        odir = ca.reshape(par("odir"), 2, n * m)
+        omask, follow = par("omask"), par("follow")
+        xr = ca.repmat(x, 1, m)
+        dx = xr - obs
+        lon = dx[0, :] * odir[0, :] + dx[1, :] * odir[1, :]
+        lat = -dx[0, :] * odir[1, :] + dx[1, :] * odir[0, :]
+        d_ell = ca.sqrt(lon**2 + (q["moving_aspect"] * lat) ** 2 + 1e-6)
+        fol = ca.repmat(follow.T, n, 1)  # (n, m) -> column-major flattened matches obs order (step fastest)
+        fol = ca.reshape(fol, 1, n * m)
+        d_fol = ca.if_else(ca.fabs(lat) < q["follow_half_width"], -lon, d_ell)
+        d_o = fol * d_fol + (1 - fol) * d_ell
+        res["d"] = sc["d"] * omask * r_barrier(d_o, q["tau_o"]).T
+        # red lights
+        stop = ca.reshape(par("stop"), 4, s) if s else None
+        rr = []
+        for k in range(s):
+            sp, sd = stop[0:2, k], stop[2:4, k]
+            dxs = x - ca.repmat(sp, 1, n)
+            d_r = -(dxs[0, :] * sd[0] + dxs[1, :] * sd[1])
+            lat_r = sd[0] * dxs[1, :] - sd[1] * dxs[0, :]
+            v_along = -(vel[0, :] * sd[0] + vel[1, :] * sd[1])
+            gate = ca.if_else(ca.fabs(lat_r) < q["stop_half_width"], 1.0, 0.0) * par("smask")[k]
+            rr.append(sc["r"] * (gate * r_red(d_r, v_along, q["tau_r"], q["tau_pass"])).T)
+        res["r"] = ca.vertcat(*rr) if rr else ca.SX(0, 1)
+        res["v"] = sc["v"] * ca.vec(vel - ca.reshape(par("vdes"), 2, n))
+        res["k"] = sc["k"] * ca.fmax(ca.fabs(kappa) - q["kappa_max"], 0.0).T
+        res["a"] = sc["a"] * ca.fmax(anorm - q["a_max"], 0.0).T
+        r = ca.vertcat(*[res[t] for t in TERMS])
+        terms = ca.vertcat(*[ca.sumsqr(res[t]) for t in TERMS])
+        jac = ca.jacobian(r, X)
+        fn_full = ca.Function("ls_full", [X, P], [terms, ca.densify(ca.mtimes(jac.T, jac)), ca.densify(ca.mtimes(jac.T, r))])
+        fn_cost = ca.Function("ls_cost", [X, P], [terms])
+        self.x = np.zeros(2 * n)
+        self.p = np.zeros(self.layout["_size"][1])
+        self.terms = np.zeros(len(TERMS))
+        self.hess = np.zeros((2 * n, 2 * n))
+        self.grad = np.zeros(2 * n)
+        self._full_buf, self._full = fn_full.buffer()
+        self._cost_buf, self._cost = fn_cost.buffer()
+        for buf in (self._full_buf, self._cost_buf):
+            buf.set_arg(0, memoryview(self.x))
+            buf.set_arg(1, memoryview(self.p))
+        self._full_buf.set_res(0, memoryview(self.terms))
+        self._full_buf.set_res(1, memoryview(self.hess.reshape(-1)))
+        self._full_buf.set_res(2, memoryview(self.grad))
+        self._cost_buf.set_res(0, memoryview(self.terms))
+
+    def put(self, name: str, values) -> None:
+        a, b = self.layout[name]
+        self.p[a:b] = np.ravel(values, order="F") if np.ndim(values) > 1 else values
+
+    def full(self) -> tuple[float, np.ndarray, np.ndarray, np.ndarray]:
+        self._full()
+        return float(self.terms.sum()), self.terms.copy(), self.hess.copy(), self.grad.copy()
+
+    def cost(self) -> tuple[float, np.ndarray]:
+        self._cost()
+        return float(self.terms.sum()), self.terms.copy()
+
+
+_CACHE: dict[tuple, _Problem] = {}
+
+
+def _bucket(count: int, cap: int) -> int:
+    """Padded size for `count` items: 0, 1, 2, 4, 8, ... capped at `cap` (few problem sizes, little padding)."""
+    return 0 if count <= 0 else min(cap, 1 << (count - 1).bit_length())
+
+
+def _problem(n: int, h: float, m: int, s: int) -> _Problem:
+    """The cached problem of size (N, h, M, S); built on first use."""
+    key = (n, round(h, 9), m, s)
+    if key not in _CACHE:
+        _CACHE[key] = _Problem(n, h, m, s)
+    return _CACHE[key]
+
+
+def _corners(costmap: CostMap) -> np.ndarray:
+    """(rows-1, cols-1, 4 * fields): the four corner values v00, v10, v01, v11 of every field per cell."""
+    out = []
+    for name in FIELDS:
+        f = np.asarray(costmap.fields[name], dtype=float)
+        out += [f[:-1, :-1], f[:-1, 1:], f[1:, :-1], f[1:, 1:]]
+    return np.stack(out, axis=-1)
+
+
+def _patches(costmap: CostMap, corners: np.ndarray, pts: np.ndarray) -> np.ndarray:
+    """(N, PATCH): cell (col, row) of each point, then the corner values of every field in that cell."""
+    rows, cols = costmap.grid.shape
+    uv = costmap.grid.to_cells(pts)
+    c0 = np.clip(np.floor(uv[:, 0]), 0, cols - 2).astype(int)
+    r0 = np.clip(np.floor(uv[:, 1]), 0, rows - 2).astype(int)
+    out = np.empty((len(pts), _PATCH))
+    out[:, 0], out[:, 1], out[:, 2:] = c0, r0, corners[r0, c0]
+    return out
+
+
+def optimize(
+    costmap: CostMap,
+    guess: np.ndarray,
+    state: np.ndarray,
+    params: OptimizerParams | None = None,
+    h: float = 0.1,
+) -> OptResult:
+    """Minimise J from the interpreter's guess.
+
+    Args:
+        costmap: the vehicle's cost map (its v_des, obstacles and stop lines must have N rows/steps).
+        guess: (N, 2) [m] initial trajectory at t + h .. t + N h.
+        state: (4,) current (x [m], y [m], yaw [rad], v [m/s]).
+        params: weights, cost parameters and limits.
+        h: step between points [s].
+
+    Returns:
+        The result; on a non-finite cost or a solver error it is the guess with success False and the
+        reason in `status`.
+    """
+    p = params or OptimizerParams()
+    guess = np.asarray(guess, dtype=float)
+    n = len(guess)
+    if guess.shape != (n, 2) or n < 2 or not np.all(np.isfinite(guess)):
+        raise ValueError(f"guess has shape {guess.shape}; expected a finite (N, 2) array with N >= 2")
+    if costmap.v_des.shape != (n, 2):
+        raise ValueError(f"costmap.v_des has shape {costmap.v_des.shape}; expected ({n}, 2) like the guess")
+    m = _bucket(min(len(costmap.obstacles), p.max_agents), p.max_agents)
+    s = _bucket(min(len(costmap.stop_points), p.max_stop_lines), p.max_stop_lines)
+    prob = _problem(n, h, m, s)
+    st = np.asarray(state, dtype=float)
+    x0 = st[:2]
+    prob.put("anchor", np.concatenate([x0 - h * st[3] * np.array([math.cos(st[2]), math.sin(st[2])]), x0]))
+    g = costmap.grid
+    prob.put("grid", [g.origin[0], g.origin[1], math.cos(g.yaw), math.sin(g.yaw), 1.0 / g.resolution])
+    k = min(m, len(costmap.obstacles))
+    obs = np.zeros((m, n, 2))
+    odir = np.zeros((m, n, 2))
+    odir[..., 0] = 1.0
+    omask = np.zeros((m, n))
+    follow = np.zeros(m)
+    obs[:k], odir[:k], omask[:k], follow[:k] = costmap.obstacles[:k], costmap.obstacle_dirs[:k], 1.0, costmap.obstacle_follow[:k]
+    prob.put("obs", obs.transpose(2, 1, 0))  # F-order ravel: coordinate fastest, then step, then agent
+    prob.put("odir", odir.transpose(2, 1, 0))
+    prob.put("omask", omask.T)
+    prob.put("follow", follow)
+    ks = min(s, len(costmap.stop_points))
+    stop = np.zeros((4, s))
+    smask = np.zeros(s)
+    if ks:
+        stop[:2, :ks] = costmap.stop_points[:ks].T
+        stop[2:, :ks] = costmap.stop_dirs[:ks].T
+        smask[:ks] = 1.0
+    prob.put("stop", stop)
+    prob.put("smask", smask)
+    prob.put("vdes", costmap.v_des.T)
+    w, c = p.weights, p.cost
+    prob.put("scale", np.sqrt(h * np.array([
+        w["g"] * c.alpha_solid, w["g"] * c.alpha_broken, w["s"] * c.alpha_static, w["d"] * c.alpha_moving,
+        w["r"] * c.alpha_red, w["v"], w["k"] * c.alpha_kappa, w["a"] * c.alpha_accel,
+    ])))
+    prob.put("scalar", [getattr(c, name) for name in _SCALARS])
+    return _levenberg_marquardt(prob, costmap, guess, p)
+
+
+def _levenberg_marquardt(prob: _Problem, costmap: CostMap, guess: np.ndarray, p: OptimizerParams) -> OptResult:
+    n = len(guess)
+    x = guess.reshape(-1).copy()
+    corners = _corners(costmap)
+    a, b = prob.layout["patch"]
+
+    def load(xv):
+        prob.x[:] = xv
+        prob.p[a:b] = _patches(costmap, corners, xv.reshape(n, 2)).reshape(-1)
+
+    try:
+        load(x)
+        f, terms, hess, grad = prob.full()
+        if not math.isfinite(f):
+            return OptResult(guess.copy(), dict(zip(TERMS, map(float, terms))), 0,
+                             "fallback: non-finite cost at the initial guess", False, f)
+        f0, lam, it, status = f, 1e-3, 0, "max_iter"
+        for it in range(1, p.max_iter + 1):
+            if np.max(np.abs(grad)) <= 1e-9 * max(1.0, f):
+                it -= 1
+                status = "converged: zero gradient"
+                break
+            diag = np.diag(hess)
+            step = np.linalg.solve(hess + np.diag(lam * (diag + 1e-9 + 1e-6 * diag.max())), -grad)
+            accepted = False
+            for _ in range(8):
+                load(x + step)
+                f_new, terms_new = prob.cost()
+                if math.isfinite(f_new) and f_new < f:
+                    accepted = True
+                    break
+                lam *= 8.0
+                step = np.linalg.solve(hess + np.diag(lam * (diag + 1e-9 + 1e-6 * diag.max())), -grad)
+            if not accepted:
+                status = "converged: no decreasing step"
+                break
+            x = x + step
+            lam = max(lam / 4.0, 1e-7)
+            decrease = f - f_new
+            load(x)
+            f, terms, hess, grad = prob.full()
+            if decrease <= p.tol * max(f, 1e-12) or np.max(np.abs(step)) < 1e-5:
+                status = "converged"
+                break
+        return OptResult(x.reshape(n, 2), dict(zip(TERMS, map(float, terms))), it, status, True, f0)
+    except (np.linalg.LinAlgError, RuntimeError) as e:
+        return OptResult(guess.copy(), {t: math.nan for t in TERMS}, 0, f"fallback: {type(e).__name__}: {e}", False)
+
+
+def trajectory_cost(costmap: CostMap, trajectory: np.ndarray, state: np.ndarray,
+                    params: OptimizerParams | None = None, h: float = 0.1) -> dict[str, float]:
+    """Weighted cost per term of a given trajectory (N, 2) under a cost map (no optimization)."""
+    p = params or OptimizerParams()
+    res = optimize(costmap, trajectory, state, OptimizerParams(p.weights, p.cost, 0, p.max_agents, p.max_stop_lines), h)
+    return res.cost_per_term

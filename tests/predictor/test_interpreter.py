@@ -1,0 +1,156 @@
+"""Policy interpreter: pruning, the most likely feasible reference, the speed profile; small map builders."""
+
+import numpy as np
+import pytest
+
+from predictor.interpreter import interpret, velocity_trend
+from sim.lanemap import Lane, LaneMap, StopLine, TrafficLight
+from sim.types import BoundaryType, Policy
+
+W = 3.5  # [m] lane width
+
+
+def _line(x0, y0, x1, y1, n=41):
+    return np.stack([np.linspace(x0, x1, n), np.linspace(y0, y1, n)], axis=1)
+
+
+def _offset(poly, d):
+    """Polyline offset by d to the left (positive) of its direction."""
+    t = np.gradient(poly, axis=0)
+    t /= np.linalg.norm(t, axis=1, keepdims=True)
+    return poly + d * np.stack([-t[:, 1], t[:, 0]], axis=1)
+
+
+def _lane(lid, centre, left_type=BoundaryType.SOLID, right_type=BoundaryType.SOLID, **kw):
+    return Lane(lid, centre, _offset(centre, W / 2), _offset(centre, -W / 2), left_type, right_type, **kw)
+
+
+def straight_road(two_way: bool = False, red_at: float | None = None) -> LaneMap:
+    """A 300 m eastbound road along y: lane 0 (right, centre y=-1.75) and lane 1 (left, y=+1.75), broken between.
+
+    two_way: lane 1 runs westbound instead, separated by a solid centre line.
+    red_at: a stop line across lane 0 at this x [m], controlled by light 0.
+    """
+    if two_way:
+        l0 = _lane(0, _line(0, -W / 2, 300, -W / 2))
+        l1 = _lane(1, _line(300, W / 2, 0, W / 2))
+    else:
+        l0 = _lane(0, _line(0, -W / 2, 300, -W / 2), left_type=BoundaryType.BROKEN, left_neighbor=1)
+        l1 = _lane(1, _line(0, W / 2, 300, W / 2), right_type=BoundaryType.BROKEN, right_neighbor=0)
+    stops, lights = (), ()
+    if red_at is not None:
+        stops = (StopLine(0, 0, float(red_at), (red_at, -W), (red_at, 0.0), light_id=0),)
+        lights = (TrafficLight(0, (red_at, -W - 1.0)),)
+    return LaneMap([l0, l1], stop_lines=stops, lights=lights, name="straight")
+
+
+def _arc(centre, radius, a0, a1, n=30):
+    a = np.linspace(a0, a1, n)
+    return np.stack([centre[0] + radius * np.cos(a), centre[1] + radius * np.sin(a)], axis=1)
+
+
+def intersection() -> LaneMap:
+    """A single-lane eastbound approach (lane 0, x in [-100, -10], y=-1.75) into a 20 m box with a light.
+
+    Connectors from it: 10 straight, 11 left (north exit lane 21 at x=+1.75), 12 right (south exit lane 22
+    at x=-1.75); lane 20 is the east exit. Stop line at the box edge, light 0.
+    """
+    a = _lane(0, _line(-100, -W / 2, -10, -W / 2), successors=(10, 11, 12),
+              successor_policies=(Policy.FORWARD, Policy.TURN_LEFT, Policy.TURN_RIGHT))
+    none = {"left_type": BoundaryType.NONE, "right_type": BoundaryType.NONE, "intersection_id": 0}
+    straight = _lane(10, _line(-10, -W / 2, 10, -W / 2), successors=(20,), successor_policies=(Policy.FORWARD,), **none)
+    left = _lane(11, _arc((-10, 10), 10 + W / 2, -np.pi / 2, 0.0), successors=(21,),
+                 successor_policies=(Policy.FORWARD,), **none)
+    right = _lane(12, _arc((-10, -10), 10 - W / 2, np.pi / 2, 0.0), successors=(22,),
+                  successor_policies=(Policy.FORWARD,), **none)
+    east = _lane(20, _line(10, -W / 2, 100, -W / 2))
+    north = _lane(21, _line(W / 2, 10, W / 2, 100))
+    south = _lane(22, _line(-W / 2, -10, -W / 2, -100))
+    box = np.array([[-10, -10], [10, -10], [10, 10], [-10, 10]], dtype=float)
+    return LaneMap([a, straight, left, right, east, north, south],
+                   stop_lines=[StopLine(0, 0, 90.0, (-10, -W), (-10, 0), light_id=0)],
+                   lights=[TrafficLight(0, (-11, -W - 1))], junctions=[box], name="crossing")
+
+
+def history(x0, y0, v, yaw=0.0, t_obs=40, accel=0.0):
+    """A straight (T_obs, 4) history ending at (x0, y0) with speed v [m/s] now and constant accel."""
+    t = np.arange(-t_obs + 1, 1) * 0.1
+    s = v * t + 0.5 * accel * t**2
+    speed = v + accel * t
+    return np.stack([x0 + s * np.cos(yaw), y0 + s * np.sin(yaw), np.full(t_obs, yaw), speed], axis=1)
+
+
+def probs(**kw):
+    p = np.full(6, 0.01)
+    for k, v in kw.items():
+        p[Policy[k.upper()]] = v
+    return p / p.sum()
+
+
+def test_left_turn_reference_when_turn_left_is_most_likely():
+    m = intersection()
+    it = interpret(m, history(-20, -W / 2, 8.0), probs(turn_left=0.8, forward=0.15))
+    assert it.policy == Policy.TURN_LEFT
+    assert 11 in it.reference.lane_ids and 10 not in it.reference.lane_ids
+    end = it.guess[-1]
+    assert end[1] > 0.0 and abs(end[0] - W / 2) < 1.0  # turned north onto the exit lane
+
+
+def test_forward_reference_when_forward_is_most_likely():
+    it = interpret(intersection(), history(-40, -W / 2, 8.0), probs(forward=0.7, turn_left=0.2))
+    assert it.policy == Policy.FORWARD and 10 in it.reference.lane_ids
+    assert np.allclose(it.guess[:, 1], -W / 2, atol=1e-6)
+
+
+def test_lane_change_pruned_where_no_adjacent_lane():
+    it = interpret(intersection(), history(-60, -W / 2, 8.0), probs(lane_change_left=0.7, turn_right=0.2))
+    names = [c.policy for c in it.candidates]
+    assert Policy.LANE_CHANGE_LEFT not in names and Policy.LANE_CHANGE_RIGHT not in names
+    assert it.policy == Policy.TURN_RIGHT  # the most likely feasible one
+    assert sum(c.probability for c in it.candidates) == pytest.approx(1.0)
+    assert it.candidates[0].policy == Policy.TURN_RIGHT
+
+
+def test_lane_change_left_feasible_on_two_lane_road():
+    it = interpret(straight_road(), history(50, -W / 2, 10.0), probs(lane_change_left=0.9))
+    assert it.policy == Policy.LANE_CHANGE_LEFT
+    assert it.guess[-1, 1] == pytest.approx(W / 2, abs=0.3)
+    assert it.guess[0, 1] == pytest.approx(-W / 2, abs=0.1)
+
+
+def test_guess_follows_velocity_trend_and_is_anchored():
+    h = history(50, -W / 2, 10.0, accel=1.0)
+    it = interpret(straight_road(), h, None)
+    assert it.policy == Policy.FORWARD
+    assert np.all(np.diff(it.speeds) > 0) and it.speeds[-1] == pytest.approx(14.0, abs=0.2)
+    assert it.guess[0, 0] - 50 == pytest.approx(1.0, abs=0.05)  # first point one step from the pose
+    assert np.allclose(np.linalg.norm(it.v_des, axis=1), np.minimum(it.speeds, 13.9))
+
+
+def test_yield_stops_at_the_stop_line():
+    m = intersection()
+    it = interpret(m, history(-25, -W / 2, 8.0), np.eye(6)[Policy.YIELD])
+    assert it.policy == Policy.YIELD
+    assert it.speeds[-1] == 0.0 and np.all(np.diff(it.speeds) <= 0)
+    assert -12.0 < it.guess[-1, 0] < -10.0  # stopped just before the line at x = -10
+
+
+def test_no_map_goes_straight_and_bad_probs_are_rejected():
+    it = interpret(None, history(0, 0, 5.0, yaw=np.pi / 2), None)
+    assert np.allclose(it.guess[:, 0], 0.0, atol=1e-9) and it.guess[-1, 1] == pytest.approx(20.0, abs=0.1)
+    with pytest.raises(ValueError, match="probs"):
+        interpret(None, history(0, 0, 5.0), np.full(6, np.nan))
+    with pytest.raises(ValueError, match="history"):
+        interpret(None, np.zeros((5, 3)), None)
+
+
+def test_velocity_trend_of_a_braking_history():
+    v = velocity_trend(history(0, 0, 10.0, accel=-2.0), 40)
+    assert v[0] == pytest.approx(9.8, abs=0.05) and v[-1] == pytest.approx(2.0, abs=0.1)
+
+
+def test_interpretation_is_deterministic():
+    m = intersection()
+    a = interpret(m, history(-40, -W / 2, 8.0), probs(turn_left=0.5, forward=0.4))
+    b = interpret(m, history(-40, -W / 2, 8.0), probs(turn_left=0.5, forward=0.4))
+    assert np.array_equal(a.guess, b.guess) and a.policy == b.policy
