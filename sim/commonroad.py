@@ -452,7 +452,12 @@ def load_commonroad(path: str | os.PathLike) -> CommonRoadScenario:
         root = ET.parse(path).getroot()
     except ET.ParseError as exc:
         raise ValueError(f"{path}: not a well-formed CommonRoad XML file ({exc})") from None
-    return parse_commonroad(root, str(path))
+    try:
+        return parse_commonroad(root, str(path))
+    except (ValueError, TypeError) as exc:  # from the map/track records, or a missing id: name the file
+        if str(exc).startswith(str(path)):
+            raise
+        raise ValueError(f"{path}: {exc}") from None
 
 
 # ---------------------------------------------------------------------------------------------------- writer

@@ -346,3 +346,11 @@ def test_static_obstacles_both_layouts(tmp_path):
         assert sc.tracks == ()
         np.testing.assert_allclose(np.sort(poly[:, 0]), [9, 9, 11, 11], atol=1e-12)
         np.testing.assert_allclose(np.sort(poly[:, 1]), [-2, -2, 2, 2], atol=1e-12)
+
+
+def test_record_errors_name_the_file(tmp_path):
+    # A lanelet whose bounds coincide has a zero-length centre line: the Lane error gets the file name.
+    with pytest.raises(ValueError, match=r"case\.xml: lane 7 centerline"):
+        load_commonroad(_write(tmp_path, _xml(_lanelet(7, "0 0;0 0", "0 0;0 0"))))
+    with pytest.raises(ValueError, match=r"case\.xml: "):
+        load_commonroad(_write(tmp_path, _xml(_lanelet(7).replace(' id="7"', ""))))
