@@ -41,8 +41,15 @@ REPORT_LOOKAHEADS_S = (0.5, 1.0, 2.0, 3.0, 4.0)
 _EPS = 1e-6
 
 
-def default_predictors(rnn_checkpoint: str | os.PathLike | None = None) -> list[Predictor]:
-    """cv, ctrv and poly, plus the RNN encoder-decoder when a checkpoint is given."""
+def default_predictors(rnn_checkpoint: str | os.PathLike | None = None, policy_net: str | os.PathLike | None = None,
+                       ours: bool = False) -> list[Predictor]:
+    """cv, ctrv and poly; the RNN encoder-decoder with a checkpoint; the two-level predictor.
+
+    Args:
+        rnn_checkpoint: adds "rnn".
+        policy_net: a policy-network checkpoint: adds "ours" with it (the sim-trained network as is).
+        ours: without `policy_net`, adds "ours_no_policy" (the FORWARD policy only).
+    """
     from predictor.baselines import BASELINES
 
     preds: list[Predictor] = [BASELINES[name]() for name in ("cv", "ctrv", "poly")]
@@ -50,6 +57,15 @@ def default_predictors(rnn_checkpoint: str | os.PathLike | None = None) -> list[
         from predictor.rnn import RNNPredictor
 
         preds.append(RNNPredictor(rnn_checkpoint))
+    if policy_net is not None or ours:
+        from predictor.ours import OursPredictor
+
+        if policy_net is not None:
+            from predictor.network import load_policy_net
+
+            preds.append(OursPredictor(policy_net=load_policy_net(policy_net)))
+        else:
+            preds.append(OursPredictor.variant("ours_no_policy"))
     return preds
 
 
@@ -328,7 +344,7 @@ def evaluate_real(files: Sequence[str | os.PathLike], out_dir: str | os.PathLike
 
 
 def _run(args: argparse.Namespace) -> int:
-    preds = default_predictors(args.rnn)
+    preds = default_predictors(args.rnn, args.policy_net, args.ours)
     if args.methods:
         keep = [m.strip() for m in args.methods.split(",") if m.strip()]
         unknown = sorted(set(keep) - {p.name for p in preds})
@@ -355,5 +371,7 @@ def register(subparsers) -> None:
     p.add_argument("--horizon-s", type=float, default=4.0, help="longest look-ahead [s] (default 4)")
     p.add_argument("--methods", default="", help="comma-separated subset of the methods (default all)")
     p.add_argument("--rnn", default=None, help="RNN encoder-decoder checkpoint (adds method rnn)")
+    p.add_argument("--policy-net", default=None, help="policy-network checkpoint (adds method ours)")
+    p.add_argument("--ours", action="store_true", help="without --policy-net: add ours_no_policy (FORWARD only)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_run)

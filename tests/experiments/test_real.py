@@ -221,3 +221,13 @@ def test_vehicle_split_and_agent_selection(tmp_path):
     assert seen_others & train
     rows = _read_csv(tmp_path / "out" / "predictions.csv")
     assert {int(r["agent_id"]) for r in rows} <= test
+
+
+def test_cli_runs_the_two_level_predictor_on_a_commonroad_map(tmp_path):
+    pytest.importorskip("predictor.ours")
+    src = _file(tmp_path, 0.1, 26)
+    out = tmp_path / "ours"
+    assert main(["evaluate-real", str(src), "--out", str(out), "--ours", "--methods", "cv,ours_no_policy", "--quiet"]) == 0
+    m = json.loads((out / "results.json").read_text())["all"]["methods"]
+    assert m["ours_no_policy"]["n_windows"] == m["cv"]["n_windows"] == 2 * 6
+    assert m["ours_no_policy"]["ade"] < 1.0  # constant speed on a straight lane
