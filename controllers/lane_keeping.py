@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 
-from controllers.base import LanePlan, Observation, curve_speed_limit, pure_pursuit
+from controllers.base import LanePlan, Observation, pure_pursuit
 from sim.car import CarParams, speed_pedal
 from sim.lanemap import Lane, LaneMap
 from sim.types import Command, Policy
@@ -72,9 +72,12 @@ class LaneKeeping:
         steer = pure_pursuit(me, target, self.params.wheelbase)
         steer = min(max(steer, -self.params.max_steer), self.params.max_steer)
         v = self.target_speed
-        near = q <= max(2.0 * me.speed, 10.0)
-        if near.any():
-            v = min(v, float(np.min(curve_speed_limit(pts, q, self.lat_accel)[near])))
+        near = pts[q <= max(2.0 * me.speed, 10.0) + 2.0]
+        if len(near) >= 4:  # curvature from the heading change per metre along the path ahead
+            d = np.diff(near, axis=0)
+            h = np.unwrap(np.arctan2(d[:, 1], d[:, 0]))
+            kappa = float(np.max(np.abs(np.diff(h)) / np.maximum(np.hypot(d[1:, 0], d[1:, 1]), 1e-6)))
+            v = min(v, math.sqrt(self.lat_accel / max(kappa, 1e-6)))
         ahead = self._plan.ahead_m()
         if ahead < self._plan.horizon_m:  # a dead end within the plan: stop before it
             v = min(v, math.sqrt(2.0 * _STOP_DECEL * max(ahead - _STOP_MARGIN, 0.0)))

@@ -186,6 +186,8 @@ class World:
     prev_speed: np.ndarray = field(default_factory=lambda: np.zeros(0))  # (C,) [m/s] at the previous frame
     prev_yaw: np.ndarray = field(default_factory=lambda: np.zeros(0))  # (C,) [rad] at the previous frame
     bad_warnings: int = 0
+    lane_index: LaneIndex | None = None
+    lamp_phase: dict[int, LightPhase] = field(default_factory=dict)  # phase shown by each light's lamps
 
     def car_index(self, agent_id: int) -> int:
         """Index of a car in the handle arrays; KeyError names the id."""
@@ -193,6 +195,70 @@ class World:
             return self.car_ids.index(agent_id)
         except ValueError:
             raise KeyError(f"agent_id {agent_id} is not a car (cars: {list(self.car_ids)})") from None
+
+
+class LaneIndex:
+    """Grid-hashed lane centre-line segments: `lane_ids` gives exactly `LaneMap.locate` for many cars, fast.
+
+    Segments are numbered as the lane map numbers them (lanes in order, then along each centre line) and
+    scored the same way (distance + 4 * heading difference, +1e3 against the heading), so ties resolve alike.
+    A candidate whose score is within the search radius is the global optimum; otherwise it falls back to
+    `LaneMap.locate`.
+    """
+
+    def __init__(self, lanemap: LaneMap, cell: float = 6.0) -> None:
+        self.lanemap, self.cell = lanemap, cell  # a query searches its 3 x 3 cells: radius >= `cell`
+        a = np.concatenate([ln.centerline[:-1] for ln in lanemap.lanes])
+        b = np.concatenate([ln.centerline[1:] for ln in lanemap.lanes])
+        self.lane = np.concatenate([np.full(len(ln.centerline) - 1, ln.lane_id) for ln in lanemap.lanes])
+        d = b - a
+        self.a, self.len = a, np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1])
+        self.ux, self.uy = d[:, 0] / np.maximum(self.len, 1e-12), d[:, 1] / np.maximum(self.len, 1e-12)
+        self.yaw = np.arctan2(d[:, 1], d[:, 0])
+        lo = np.floor(np.minimum(a, b) / cell).astype(int)
+        hi = np.floor(np.maximum(a, b) / cell).astype(int)
+        self.grid: dict[tuple[int, int], list[int]] = {}
+        for k in range(len(a)):
+            for ix in range(lo[k, 0], hi[k, 0] + 1):
+                for iy in range(lo[k, 1], hi[k, 1] + 1):
+                    self.grid.setdefault((ix, iy), []).append(k)
+        self._near: dict[tuple[int, int], np.ndarray] = {}  # 3 x 3 neighbourhoods, built on demand
+
+    def _candidates(self, ix: int, iy: int) -> np.ndarray:
+        got = self._near.get((ix, iy))
+        if got is None:
+            parts = [self.grid.get((ix + dx, iy + dy), []) for dx in (-1, 0, 1) for dy in (-1, 0, 1)]
+            got = self._near[(ix, iy)] = np.unique(np.array([k for p in parts for k in p], int))
+        return got
+
+    def lane_ids(self, x: np.ndarray, y: np.ndarray, yaw: np.ndarray, max_offset: float = _LANE_OFFSET_MAX) -> list[int]:
+        """Lane id of each pose (N,), -1 where the nearest lane centre is farther than `max_offset` [m]."""
+        cands = [self._candidates(int(math.floor(a / self.cell)), int(math.floor(b / self.cell))) for a, b in zip(x, y)]
+        sizes = np.array([len(c) for c in cands])
+        out = [-2] * len(x)
+        if sizes.sum():
+            idx = np.concatenate(cands)
+            car = np.repeat(np.arange(len(x)), sizes)
+            rx, ry = x[car] - self.a[idx, 0], y[car] - self.a[idx, 1]
+            ux, uy = self.ux[idx], self.uy[idx]
+            t = np.clip(rx * ux + ry * uy, 0.0, self.len[idx])
+            fx, fy = rx - t * ux, ry - t * uy
+            dist = np.sqrt(fx * fx + fy * fy)
+            dyaw = np.abs(np.remainder(yaw[car] - self.yaw[idx] + math.pi, 2 * math.pi) - math.pi)
+            score = dist + 4.0 * dyaw + np.where(dyaw > math.pi / 2, 1e3, 0.0)
+            best = np.full(len(x), np.inf)
+            np.minimum.at(best, car, score)
+            hit = np.flatnonzero(score == best[car])
+            cars_hit, first = np.unique(car[hit], return_index=True)  # lowest segment index among ties
+            for i, j in zip(cars_hit, hit[first]):
+                if score[j] <= self.cell:
+                    out[i] = int(self.lane[idx[j]]) if dist[j] <= max_offset else -1
+        return [v if v != -2 else self.lanemap.locate(float(x[i]), float(y[i]), float(yaw[i]), max_offset)
+                for i, v in enumerate(out)]
+
+    def lane_id(self, x: float, y: float, yaw: float, max_offset: float = _LANE_OFFSET_MAX) -> int:
+        """Lane id of one pose (see `lane_ids`)."""
+        return self.lane_ids(np.array([x]), np.array([y]), np.array([yaw]), max_offset)[0]
 
 
 # ---------------------------------------------------------------- static scenery
@@ -329,6 +395,9 @@ def _lamp_rgba(phase: LightPhase) -> np.ndarray:
     return np.array([[*(c if ph == phase else tuple(0.22 * v for v in c)), 1.0] for ph, c in _LAMP_RGB.items()])
 
 
+_LAMP_TABLE = {ph: _lamp_rgba(ph) for ph in LightPhase}
+
+
 def _lamp_geom_ids(model: mujoco.MjModel, lm: LaneMap) -> np.ndarray:
     g = mujoco.mjtObj.mjOBJ_GEOM
     return np.array([[mujoco.mj_name2id(model, g, f"light{lt.light_id}_lamp_{ph.name.lower()}")
@@ -413,7 +482,8 @@ def build_world(lanemap: LaneMap, spec: WorldSpec) -> World:
     n = [f"car{c.agent_id}" for c in spec.cars]
     dyn = np.array([not c.kinematic for c in spec.cars], bool)
     jnt = lambda name: model.jnt_dofadr[oid(J, name)]  # noqa: E731
-    world = World(model=model, data=data, lanemap=lanemap, spec=spec, car_ids=tuple(c.agent_id for c in spec.cars))
+    world = World(model=model, data=data, lanemap=lanemap, spec=spec, car_ids=tuple(c.agent_id for c in spec.cars),
+                  lane_index=LaneIndex(lanemap))
     world.body = np.array([oid(B, s) for s in n], int)
     world.dynamic = dyn
     world.qvel_adr = np.array([jnt(f"{s}_free") if d else -1 for s, d in zip(n, dyn)], int)
@@ -452,9 +522,11 @@ def build_world(lanemap: LaneMap, spec: WorldSpec) -> World:
 def _update_scenery(world: World) -> None:
     """Lamp colours and pedestrian poses for the current frame (pure functions of the frame)."""
     m, d = world.model, world.data
-    for light, geoms in zip(world.lanemap.lights, world.lamp_geoms):
+    for k, (light, geoms) in enumerate(zip(world.lanemap.lights, world.lamp_geoms)):
         phase = light.phase(world.frame, world.spec.frame_dt)
-        m.geom_rgba[geoms] = _lamp_rgba(phase)
+        if world.lamp_phase.get(k) != phase:
+            m.geom_rgba[geoms] = _LAMP_TABLE[phase]
+            world.lamp_phase[k] = phase
     for p, mid in zip(world.spec.pedestrians, world.ped_mocap):
         x, y, yaw, _ = p.position_at(world.frame, world.spec.frame_dt)
         d.mocap_pos[mid] = [x, y, 0.0]
@@ -552,8 +624,7 @@ def snapshot(world: World) -> Snapshot:
         accel = np.zeros_like(speed)
     agents: list[AgentState] = []
     if len(x):
-        lid, _, off = lm.project(np.stack([x, y], axis=1), yaw)
-        lid = np.where(np.abs(off) <= _LANE_OFFSET_MAX, lid, -1)
+        lid = world.lane_index.lane_ids(x, y, yaw)
         for i, c in enumerate(world.spec.cars):
             agents.append(AgentState(c.agent_id, c.kind, float(x[i]), float(y[i]), float(yaw[i]), float(speed[i]),
                                      float(yaw_rate[i]), float(accel[i]), float(steer[i]), int(lid[i]),

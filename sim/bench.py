@@ -1,0 +1,99 @@
+"""Simulator benchmark: real-time factor with 10 cars, observer rendering speed, town build and compile time."""
+
+from __future__ import annotations
+
+import os
+import time
+
+import numpy as np
+
+from controllers.base import Observation
+from controllers.lane_keeping import LaneKeeping
+from sim.lanemap import LaneMap
+from sim.types import AgentKind
+from sim.world import CarSpec, WorldSpec, build_world, snapshot, step
+
+
+def spawn_cars(lanemap: LaneMap, n: int, speed: float = 8.0) -> tuple[CarSpec, ...]:
+    """`n` cars, one per road lane (longest lanes first), a third of the way along; car 0 player, car 1 observer."""
+    lanes = sorted((ln for ln in lanemap.lanes if ln.intersection_id == -1 and ln.length > 30.0),
+                   key=lambda ln: (-round(ln.length), ln.lane_id))
+    if len(lanes) < n:
+        raise ValueError(f"spawn_cars: n = {n}; the map has only {len(lanes)} road lanes longer than 30 m")
+    cars = []
+    for i, ln in enumerate(lanes[:n]):
+        s = ln.length / 3
+        p = lanemap.frenet_to_xy(ln.lane_id, np.array([s]), np.array([0.0]))[0]
+        yaw = float(lanemap.lane_heading(ln.lane_id, np.array([s]))[0])
+        kind = AgentKind.PLAYER if i == 0 else AgentKind.OBSERVER if i == 1 else AgentKind.AGENT
+        cars.append(CarSpec(i, kind, float(p[0]), float(p[1]), yaw, speed=speed))
+    return tuple(cars)
+
+
+def bench_sim(town_seed: int = 3, n_cars: int = 10, sim_seconds: float = 20.0, render_frames: int = 60) -> dict:
+    """Measure the simulator on this machine (one core for the physics; rendering on the chosen GL backend).
+
+    Returns:
+        A dict with
+        realtime_factor_10_cars: simulated s per wall s of `step` (physics substeps, scenery update, snapshot
+            with lane ids) for `n_cars` cars replaying recorded lane-keeping commands, no rendering;
+        closed_loop_factor: the same with the 10 LaneKeeping controllers run at 10 Hz in the loop;
+        physics_only_factor: bare `mj_step` on the same model;
+        render_fps_640x480: observer RGB frames per second (shadows, reflections, multisampling off);
+        town_build_s: `generate_town` + `build_world` (MjSpec build and compile);
+        and the set-up (cars, seconds, physics_dt, backend, model size).
+    """
+    import mujoco
+
+    from sim.render import RenderSettings, SceneRenderer
+    from sim.town import generate_town
+
+    t0 = time.perf_counter()
+    lanemap = generate_town(town_seed).lanemap
+    spec = WorldSpec(cars=spawn_cars(lanemap, n_cars))
+    world = build_world(lanemap, spec)
+    town_build_s = time.perf_counter() - t0
+    frames = round(sim_seconds / spec.frame_dt)
+
+    drivers = {c.agent_id: LaneKeeping(lanemap, target_speed=8.0) for c in spec.cars}
+    for aid, d in drivers.items():
+        d.reset(lanemap, aid)
+    snap = snapshot(world)
+    log = []
+    t0 = time.perf_counter()
+    for _ in range(frames):
+        cmds = {aid: d.act(Observation(snap, aid, lanemap, snap.frame)) for aid, d in drivers.items()}
+        snap = step(world, cmds)
+        log.append(cmds)
+    closed_s = time.perf_counter() - t0
+
+    world = build_world(lanemap, spec)
+    t0 = time.perf_counter()
+    for cmds in log:
+        step(world, cmds)
+    step_s = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    mujoco.mj_step(world.model, world.data, nstep=frames * spec.substeps)
+    physics_s = time.perf_counter() - t0
+
+    with SceneRenderer(world, RenderSettings()) as renderer:
+        renderer.observer(world)
+        t0 = time.perf_counter()
+        for _ in range(render_frames):
+            renderer.observer(world)
+        render_s = time.perf_counter() - t0
+    return {
+        "realtime_factor_10_cars": round(sim_seconds / step_s, 2),
+        "closed_loop_factor": round(sim_seconds / closed_s, 2),
+        "physics_only_factor": round(sim_seconds / physics_s, 2),
+        "render_fps_640x480": round(render_frames / render_s, 1),
+        "town_build_s": round(town_build_s, 3),
+        "n_cars": n_cars,
+        "sim_seconds": sim_seconds,
+        "physics_dt": spec.physics_dt,
+        "town_seed": town_seed,
+        "gl_backend": os.environ.get("MUJOCO_GL", ""),
+        "model_geoms": int(world.model.ngeom),
+        "road_triangles": int(world.model.mesh_facenum.sum()),
+    }
