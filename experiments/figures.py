@@ -134,7 +134,7 @@ def lookahead_figure(stats: Mapping[str, LookaheadStats], title: str = "") -> Fi
         if method in METHOD_COLORS:
             ax.fill_between(s.t_ahead, np.maximum(s.mean - s.std, 0), s.mean + s.std, color=st["color"], alpha=0.12)
     ax.set_xlabel("look-ahead time [s]")
-    ax.set_ylabel("RMSE [m]")
+    ax.set_ylabel("RMSE [m]  (band: mean +- 1 std)")
     ax.set_xlim(0, float(max(s.t_ahead[-1] for s in stats.values())) if stats else 4.0)
     ax.set_ylim(bottom=0)
     ax.grid(alpha=0.3)

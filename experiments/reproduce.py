@@ -301,13 +301,45 @@ def _scenario(case: str, seed: int | None):
     return scn.get_scenario("random_town", seed) if case.startswith("random_town") else scn.get_scenario(case)
 
 
+def build_predictors(methods: tuple[str, ...], policy_net: str | None, rnn: str | None) -> list:
+    """The predictor objects called `methods`, from the given checkpoints.
+
+    Raises:
+        FileNotFoundError: when a needed checkpoint is missing (naming it and the command that makes it).
+        ValueError: for an unknown method name.
+    """
+    from predictor.baselines import CTRV, ConstantVelocity, PolyFit
+    from predictor.network import load_policy_net
+    from predictor.ours import ABLATIONS as OURS_VARIANTS
+    from predictor.ours import OursPredictor
+    from predictor.rnn import RNNPredictor
+
+    def need(path: str | None, what: str, cmd: str) -> str:
+        if path is None or not Path(path).exists():
+            raise FileNotFoundError(f"{what} checkpoint {path!r} not found; make it with `{cmd}`")
+        return path
+
+    net = None
+    if any(m in OURS_VARIANTS and m != "ours_no_policy" for m in methods):
+        net = load_policy_net(need(policy_net, "policy network", "trajpred train policy --data DIR --out FILE"))
+    out = []
+    for m in methods:
+        if m in OURS_VARIANTS:
+            out.append(OursPredictor.variant(m, policy_net=net))
+        elif m == "rnn":
+            out.append(RNNPredictor(need(rnn, "RNN baseline", "trajpred train rnn --data DIR --out FILE")))
+        elif m in ("cv", "ctrv", "poly"):
+            out.append({"cv": ConstantVelocity, "ctrv": CTRV, "poly": PolyFit}[m]())
+        else:
+            raise ValueError(f"unknown method {m!r}; expected one of {MAIN_METHODS + ABLATIONS}")
+    return out
+
+
 def _predictors(cfg: ReproduceConfig) -> list:
-    """The predictor objects of `cfg.methods`, built once per process."""
+    """`build_predictors` of the config, once per process."""
     key = cfg.key()
     if key not in _PREDICTORS:
-        from predictor.ours import make_predictors
-
-        _PREDICTORS[key] = make_predictors(cfg.methods, policy_net=cfg.policy_net, rnn=cfg.rnn)
+        _PREDICTORS[key] = build_predictors(cfg.methods, cfg.policy_net, cfg.rnn)
     return _PREDICTORS[key]
 
 
@@ -331,9 +363,7 @@ class _Live:
             if (self.score_all or aid == PLAYER_ID) and f % self.stride == 0:
                 for m, pred in by_method.items():
                     log.preds.append((m, f, aid, np.asarray(pred.points, dtype=np.float64)))
-        for w in getattr(self.online, "warnings", ()) or ():
-            aid = getattr(w, "agent_id", w[0] if isinstance(w, tuple) else w)
-            log.warnings.append((f, int(aid)))
+        log.warnings += [(f, w.agent_id) for w in self.online.last_warnings if w.method == "ours"]
         if self.media is not None:
             self.media(snapshot, world, out)
 
@@ -423,7 +453,8 @@ def run_case_episode(case: str, seed: int | None, cfg: ReproduceConfig, out_dir:
 
     def start(snapshot, world):  # the first frame builds what needs the world
         if "live" not in state:
-            online = OnlinePredictor(world.lanemap, _predictors(cfg))
+            obstacles = tuple(o.footprint() for o in world.spec.obstacles)
+            online = OnlinePredictor(world.lanemap, _predictors(cfg), obstacles=obstacles)
             media = CaseMedia(world, out_dir, case, cfg, log) if out_dir is not None else None
             state["live"] = _Live(log, online, score_all=town, stride=cfg.town_stride if town else 1, media=media)
             state["media"], state["lanemap"] = media, world.lanemap

@@ -105,3 +105,62 @@ def test_report_states_shortfalls(tmp_path):
     data = json.loads(js.read_text())
     assert data["cases"]["curved_road"]["methods"]["ours"]["rmse_4s"] == pytest.approx(1.0)
     assert "paper" in data and render_markdown(data)
+
+
+@pytest.fixture(scope="module")
+def checkpoints(tmp_path_factory):
+    """The shipped checkpoints when present, else a tiny policy net and RNN trained here on synthetic episodes."""
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[2]
+    net, rnn = root / "assets" / "policy_net.pt", root / "assets" / "rnn.pt"
+    if net.exists() and rnn.exists():
+        return str(net), str(rnn)
+    from predictor.dataset import build_samples, episode_from_arrays, synthetic_episode
+    from predictor.train import TrainConfig, atomic_torch_save, fit_policy, fit_rnn
+
+    eps = [episode_from_arrays(synthetic_episode(s, n_agents=3, n_frames=120)) for s in range(4)]
+    tr, va = build_samples(eps[:3], stride=4), build_samples(eps[3:], stride=4)
+    cfg = TrainConfig(epochs=2, hidden=16, layers=1, progress=False)
+    d = tmp_path_factory.mktemp("ckpt")
+    pnet, _ = fit_policy(tr, va, cfg)
+    rnet, _ = fit_rnn(tr, va, cfg)
+    atomic_torch_save(pnet.checkpoint(), d / "policy_net.pt")
+    atomic_torch_save(rnet.checkpoint(), d / "rnn.pt")
+    return str(d / "policy_net.pt"), str(d / "rnn.pt")
+
+
+def test_reproduce_quick_end_to_end(tmp_path, checkpoints):
+    cfg = rp.ReproduceConfig.make(quick=True, policy_net=checkpoints[0], rnn=checkpoints[1])
+    res = rp.reproduce(tmp_path, config=cfg, progress=False)
+    csv = (tmp_path / "predictions.csv").read_text().splitlines()
+    assert csv[0] == rp.CSV_HEADER
+    rows = [r.split(",") for r in csv[1:]]
+    assert rows, "no prediction rows"
+    assert {int(r[4]) for r in rows} == set(range(1, 41))
+    assert {r[1] for r in rows} == set(cfg.methods)
+    assert any(r[0].startswith("random_town_1000") for r in rows)
+    assert all(math.isfinite(float(v)) for r in rows[:: max(1, len(rows) // 2000)] for v in r[5:])
+    data = json.loads((tmp_path / "results.json").read_text())
+
+    def finite(x):
+        if isinstance(x, dict):
+            return all(finite(v) for v in x.values())
+        if isinstance(x, list):
+            return all(finite(v) for v in x)
+        return not isinstance(x, float) or math.isfinite(x)
+
+    for name in cfg.cases + ("random_towns",):
+        c = data["cases"][name]
+        assert set(c["methods"]) == set(cfg.methods), name
+        assert finite(c["methods"]) and finite(c["curves"]), name
+        assert c["methods"]["ours"]["rmse_4s"] > 0
+        for key in ("lookahead", "sensor", "birdseye") + (("instantaneous",) if name != "random_towns" else ()):
+            assert (tmp_path / c["files"][key]).stat().st_size > 1000, (name, key)
+        assert (tmp_path / c["files"]["video"]).stat().st_size > 1000
+        assert (tmp_path / c["files"]["rrd"]).stat().st_size > 1000
+    assert data["runtime"]["count"] > 0 and finite(data["runtime"])
+    assert "red_light" in data and data["red_light"]["normal_red_stops"] >= 0
+    md = (tmp_path / "results.md").read_text()
+    assert "Runtime" in md and "curved_road" in md
+    assert res["files"]["results_md"].endswith("results.md")
