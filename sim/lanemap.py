@@ -8,6 +8,7 @@ turn right), and same-direction left/right neighbours (lane changes).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -145,8 +146,7 @@ class _SegmentIndex:
         """(N,) distance [m] from each point to the nearest segment (inf with no segments)."""
         if len(self.a) == 0:
             return np.full(len(pts), np.inf)
-        _, _, d, _ = self.nearest(pts, None, None, radius)
-        return np.abs(d)
+        return self.nearest(pts, None, None, radius)[3]  # without headings the score is the distance
 
 
 @dataclass(frozen=True)
@@ -289,6 +289,7 @@ class LaneMap:
     crosswalks: Sequence[Crosswalk] = ()
     junctions: Sequence[np.ndarray] = ()  # extra drivable polygons (K, 2) [m], e.g. intersection boxes
     name: str = ""
+    curbs: Sequence[np.ndarray] = ()  # extra SOLID edges (K, 2) [m] bounding no lane, e.g. intersection corners
     _by_id: dict[int, Lane] = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
@@ -297,6 +298,7 @@ class LaneMap:
         self.lights = tuple(self.lights)
         self.crosswalks = tuple(self.crosswalks)
         self.junctions = tuple(_as_polyline(f"junction {i}", j) for i, j in enumerate(self.junctions))
+        self.curbs = tuple(_as_polyline(f"curb {i}", c) for i, c in enumerate(self.curbs))
         if not self.lanes:
             raise ValueError("LaneMap.lanes is empty; expected at least one lane")
         self._by_id = {}
@@ -465,13 +467,19 @@ class LaneMap:
         return sign * self._dist_to(pts, BoundaryType.SOLID), sign * self._dist_to(pts, BoundaryType.BROKEN)
 
     def boundary_polylines(self, bt: BoundaryType) -> list[np.ndarray]:
-        """All boundary polylines of a type (for rasters and drawing)."""
+        """All boundary polylines of a type (for rasters and drawing); SOLID includes the curbs."""
         out = []
         for ln in self.lanes:
             for poly, t in ((ln.left, ln.left_type), (ln.right, ln.right_type)):
                 if t == bt:
                     out.append(poly)
+        if bt == BoundaryType.SOLID:
+            out += list(self.curbs)
         return out
+
+    def with_lights(self, lights: Sequence[TrafficLight]) -> LaneMap:
+        """A copy of this map with other traffic lights (same ids expected), every other field kept."""
+        return dataclasses.replace(self, lights=tuple(lights))
 
     @property
     def lane_polygons(self) -> list[np.ndarray]:

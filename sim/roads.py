@@ -494,12 +494,28 @@ def road_widths_at(town: TownSpec, node: IntersectionSpec) -> dict[str, tuple[fl
     return out
 
 
-def junction_polygon(node: IntersectionSpec, widths: dict[str, tuple[float, float]]) -> np.ndarray:
-    """Convex box (H, 2) [m] spanned by the arms' mouth edges."""
-    corners = []
+def _mouth_corners(node: IntersectionSpec, widths: dict[str, tuple[float, float]]) -> list[tuple[str, np.ndarray]]:
+    out = []
     for arm in node.arms:
         x, y, a = node.mouth(arm)
         hl, hr = widths.get(arm, (0.0, 0.0))
         n = np.array([-math.sin(a), math.cos(a)])
-        corners += [np.array([x, y]) + hl * n, np.array([x, y]) - hr * n]
-    return convex_hull(np.array(corners))
+        out += [(arm, np.array([x, y]) + hl * n), (arm, np.array([x, y]) - hr * n)]
+    return out
+
+
+def junction_polygon(node: IntersectionSpec, widths: dict[str, tuple[float, float]]) -> np.ndarray:
+    """Convex box (H, 2) [m] spanned by the arms' mouth edges (widths: per arm (left, right) looking out)."""
+    return convex_hull(np.array([p for _, p in _mouth_corners(node, widths)]))
+
+
+def junction_curbs(node: IntersectionSpec, widths: dict[str, tuple[float, float]]) -> list[np.ndarray]:
+    """The box edges that join two different arms (its corners, a T's closed side), as (2, 2) [m] segments."""
+    corners = _mouth_corners(node, widths)
+    hull = junction_polygon(node, widths)
+    arm_of = [min(corners, key=lambda c: float(np.linalg.norm(c[1] - v)))[0] for v in hull]
+    return [
+        np.stack([hull[i], hull[(i + 1) % len(hull)]])
+        for i in range(len(hull))
+        if arm_of[i] != arm_of[(i + 1) % len(hull)]
+    ]

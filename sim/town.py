@@ -38,6 +38,7 @@ from sim.roads import (
     attach_roads,
     connector_polyline,
     dubins,
+    junction_curbs,
     junction_polygon,
     offset,
     polyline_headings,
@@ -201,7 +202,7 @@ def build_town(spec: TownSpec) -> Town:
         road_lanes.update(_road_lanes(road, lanes))
     attach = attach_roads(spec)
     approach, exits, connectors, light_ids, cw_ids, arm_roads = {}, {}, {}, {}, {}, {}
-    lights, stops, crosswalks, junctions = [], [], [], []
+    lights, stops, crosswalks, junctions, curbs = [], [], [], [], []
     for node in spec.intersections:
         nid = node.node_id
         for arm in node.arms:
@@ -259,6 +260,7 @@ def build_town(spec: TownSpec) -> Town:
             cw_ids[(nid, arm)] = len(crosswalks)
             crosswalks.append(Crosswalk(len(crosswalks), *_crossing(p, yaw, hl, hr), CROSSWALK_WIDTH))
         junctions.append(junction_polygon(node, widths))
+        curbs += junction_curbs(node, widths)
     for road in spec.roads:
         if not road.crosswalks:
             continue
@@ -277,7 +279,8 @@ def build_town(spec: TownSpec) -> Town:
         kw = lanes[lid]
         kw["successors"], kw["successor_policies"] = tuple(kw.get("successors", ())), tuple(kw.get("successor_policies", ()))
         lane_objs.append(Lane(**kw))
-    lm = LaneMap(lanes=lane_objs, stop_lines=stops, lights=lights, crosswalks=crosswalks, junctions=junctions, name=spec.name)
+    lm = LaneMap(lanes=lane_objs, stop_lines=stops, lights=lights, crosswalks=crosswalks, junctions=junctions, name=spec.name,
+                 curbs=curbs)
     return Town(spec, lm, road_lanes, approach, exits, connectors, light_ids, cw_ids, arm_roads)
 
 
