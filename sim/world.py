@@ -218,10 +218,17 @@ class LaneIndex:
         lo = np.floor(np.minimum(a, b) / cell).astype(int)
         hi = np.floor(np.maximum(a, b) / cell).astype(int)
         self.grid: dict[tuple[int, int], list[int]] = {}
-        for k in range(len(a)):
+        single = np.all(lo == hi, axis=1)
+        keys, inverse = np.unique(lo[single], axis=0, return_inverse=True)
+        ks = np.flatnonzero(single)
+        order = np.argsort(inverse.ravel(), kind="stable")
+        bounds = np.searchsorted(inverse.ravel()[order], np.arange(len(keys) + 1))
+        for c, key in enumerate(keys):
+            self.grid[(int(key[0]), int(key[1]))] = ks[order[bounds[c] : bounds[c + 1]]].tolist()
+        for k in np.flatnonzero(~single):  # segments over several cells (long straights)
             for ix in range(lo[k, 0], hi[k, 0] + 1):
                 for iy in range(lo[k, 1], hi[k, 1] + 1):
-                    self.grid.setdefault((ix, iy), []).append(k)
+                    self.grid.setdefault((ix, iy), []).append(int(k))
         self._near: dict[tuple[int, int], np.ndarray] = {}  # 3 x 3 neighbourhoods, built on demand
 
     def _candidates(self, ix: int, iy: int) -> np.ndarray:

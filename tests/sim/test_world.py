@@ -201,3 +201,27 @@ def test_lane_index_agrees_with_lanemap_locate():
     xs, ys, yaws = (np.array(v) for v in zip(*poses))
     assert index.lane_ids(xs, ys, yaws) == want
     assert sum(g >= 0 for g in got) > 250
+
+
+def test_model_compiles_and_is_named_for_20_town_seeds():
+    from sim.bench import spawn_cars
+    from sim.town import generate_town
+
+    for seed in range(20):
+        lm = generate_town(seed).lanemap
+        world = build_world(lm, WorldSpec(cars=spawn_cars(lm, 3)))
+        m = world.model
+        for kind, count, first in ((mujoco.mjtObj.mjOBJ_BODY, m.nbody, 1), (mujoco.mjtObj.mjOBJ_GEOM, m.ngeom, 0),
+                                   (mujoco.mjtObj.mjOBJ_ACTUATOR, m.nu, 0)):
+            assert all(mujoco.mj_id2name(m, kind, i) for i in range(first, count)), (seed, kind.name)
+        assert len(world.lamp_geoms) == len(lm.lights) and (world.lamp_geoms >= 0).all()
+        snap = step(world, {})
+        assert all(a.lane_id >= 0 for a in snap.agents), seed
+
+
+def test_cars_get_distinct_colours():
+    from sim.world import car_colour
+
+    cols = np.array([car_colour(i)[:3] for i in range(12)])
+    d = np.linalg.norm(cols[:, None] - cols[None], axis=2) + np.eye(12)
+    assert d.min() > 0.05
