@@ -11,6 +11,7 @@ import sys
 COMMAND_MODULES: list[str] = [
     "experiments.bench",
     "experiments.real",
+    "experiments.train",
 ]
 
 

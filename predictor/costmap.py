@@ -20,7 +20,7 @@ import cv2
 import numpy as np
 
 from sim.lanemap import LaneMap, Reference
-from sim.types import BoundaryType, LightPhase
+from sim.types import LightPhase
 
 LAYERS = ("static", "moving", "context", "nonholonomic")
 FIELDS = ("d_solid", "d_broken", "d_static")
@@ -220,36 +220,21 @@ _STATIC_CACHE: dict[int, tuple[weakref.ref, StaticRaster]] = {}
 _SHIFT = 4  # fractional bits of cv2 polygon coordinates
 
 
-def _to_px(points: np.ndarray, origin, resolution: float) -> np.ndarray:
-    px = (np.asarray(points, dtype=float) - np.asarray(origin)) / resolution
-    return np.round(px * (1 << _SHIFT)).astype(np.int32)
-
-
 def build_static_raster(lanemap: LaneMap, resolution: float | None = None, margin: float = 30.0) -> StaticRaster:
-    """Rasterise the map's boundaries and take their distance transforms (pure; see `static_raster`).
+    """Unsigned boundary distances of the whole map, from `LaneMap.static_sdf_raster` (pure; see `static_raster`).
 
     Args:
         lanemap: the road map.
         resolution: pixel size [m]; default 0.25 m, coarser for maps wider than 1 km.
         margin: [m] border around the map.
     """
-    lo = np.asarray(lanemap.bounds_min, dtype=float) - margin
-    hi = np.asarray(lanemap.bounds_max, dtype=float) + margin
     if resolution is None:
-        resolution = max(0.25, float(np.max(hi - lo)) / 4000.0)
-    w, h = (np.ceil((hi - lo) / resolution).astype(int) + 1).tolist()
-    out = []
-    for bt in (BoundaryType.SOLID, BoundaryType.BROKEN):
-        img = np.full((h, w), 255, np.uint8)
-        polys = [_to_px(p, lo, resolution) for p in lanemap.boundary_polylines(bt)]
-        if polys:
-            cv2.polylines(img, polys, False, 0, 1, cv2.LINE_8, _SHIFT)
-            dist = cv2.distanceTransform(img, cv2.DIST_L2, cv2.DIST_MASK_PRECISE) * resolution
-        else:
-            dist = np.full((h, w), _FAR, np.float32)
-        out.append(np.minimum(dist, _FAR).astype(np.float32))
-    return StaticRaster(origin=(float(lo[0]), float(lo[1])), resolution=float(resolution),
-                        dist_solid=out[0], dist_broken=out[1])
+        extent = float(np.max(np.asarray(lanemap.bounds_max, float) - lanemap.bounds_min)) + 2 * margin
+        resolution = max(0.25, extent / 4000.0)
+    origin, res, d_solid, d_broken = lanemap.static_sdf_raster(resolution, margin)
+    unsigned = [np.minimum(np.abs(d), _FAR).astype(np.float32) for d in (d_solid, d_broken)]
+    return StaticRaster(origin=(float(origin[0]), float(origin[1])), resolution=float(res),
+                        dist_solid=unsigned[0], dist_broken=unsigned[1])
 
 
 def static_raster(lanemap: LaneMap) -> StaticRaster:
@@ -293,8 +278,8 @@ def travelable_mask(lanemap: LaneMap, grid: Grid, lane_ids: list[int]) -> np.nda
     mask = np.zeros(grid.shape, np.uint8)
     polys = [np.concatenate([lanemap.lane(i).left, lanemap.lane(i).right[::-1]]) for i in lane_ids]
     polys += list(lanemap.junctions)
-    px = [np.round(grid.to_cells(p) * (1 << _SHIFT)).astype(np.int32) for p in polys]
-    cv2.fillPoly(mask, px, 1, cv2.LINE_8, _SHIFT)
+    for poly in polys:  # one call each: cv2 fills the overlap of polygons given together even-odd
+        cv2.fillPoly(mask, [np.round(grid.to_cells(poly) * (1 << _SHIFT)).astype(np.int32)], 1, cv2.LINE_8, _SHIFT)
     return mask.astype(bool)
 
 

@@ -251,3 +251,18 @@ def synthetic_episode(seed: int, n_agents: int = 6, n_frames: int = 160, label_l
     out["meta"] = np.array(json.dumps({"schema_version": 1, "scenario": "synthetic", "seed": seed,
                                        "town_seed": None, "map": "none", "frame_dt": dt}))
     return out
+
+
+def scenario_lanemap_fn() -> LanemapFn:
+    """meta -> LaneMap through `sim.scenario.scenario_map`, cached per (scenario, seed, town_seed, map)."""
+    from sim.scenario import scenario_map
+
+    cache: dict[str, LaneMap] = {}
+
+    def fn(meta: dict) -> LaneMap:
+        key = json.dumps({k: meta.get(k) for k in ("scenario", "seed", "town_seed", "map")}, sort_keys=True)
+        if key not in cache:
+            cache[key] = scenario_map(meta)
+        return cache[key]
+
+    return fn

@@ -8,7 +8,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from predictor.base import Prediction, PredictContext
+from predictor.base import PredictContext, Prediction
 from sim.types import AgentKind, AgentState, Snapshot
 
 REAR_OVERHANG = 1.0  # [m] rear axle to the rear bumper, to place a body rectangle around the reported pose

@@ -39,12 +39,14 @@ from types import MappingProxyType
 
 import casadi as ca
 import numpy as np
+from scipy.linalg import solveh_banded
 
 from predictor.costmap import FIELDS, CostMap, CostParams, r_barrier, r_red
 
 TERMS = ("g", "s", "d", "r", "v", "k", "a")
 DEFAULT_WEIGHTS = MappingProxyType({"g": 1.0, "s": 1.0, "d": 1.0, "r": 1.0, "v": 1.0, "k": 1.0, "a": 1.0})
 _CURV_EPS = 1.0  # [(m/s)^2] regularises the curvature of a (nearly) standing vehicle
+_BAND = 5  # every residual couples at most three consecutive points: J^T J has 5 off-diagonals
 
 
 @dataclass(frozen=True)
@@ -56,7 +58,7 @@ class OptimizerParams:
     max_iter: int = 20
     max_agents: int = 6  # M, other agents in the moving-obstacle term (padded and masked)
     max_stop_lines: int = 2  # S, repelling stop lines (padded and masked)
-    tol: float = 1e-4  # relative cost decrease below which the iteration stops
+    tol: float = 1e-3  # relative cost decrease below which the iteration stops
 
     def __post_init__(self) -> None:
         w = dict(self.weights)
@@ -237,10 +239,12 @@ def _corners(costmap: CostMap) -> np.ndarray:
 
 def _patches(costmap: CostMap, corners: np.ndarray, pts: np.ndarray) -> np.ndarray:
     """(N, PATCH): cell (col, row) of each point, then the corner values of every field in that cell."""
-    rows, cols = costmap.grid.shape
-    uv = costmap.grid.to_cells(pts)
-    c0 = np.clip(np.floor(uv[:, 0]), 0, cols - 2).astype(int)
-    r0 = np.clip(np.floor(uv[:, 1]), 0, rows - 2).astype(int)
+    g = costmap.grid
+    rows, cols = g.shape
+    c, s = math.cos(g.yaw), math.sin(g.yaw)
+    uv = np.floor((pts - g.origin) @ np.array([[c, -s], [s, c]]) / g.resolution)
+    c0 = np.minimum(np.maximum(uv[:, 0], 0), cols - 2).astype(np.intp)
+    r0 = np.minimum(np.maximum(uv[:, 1], 0), rows - 2).astype(np.intp)
     out = np.empty((len(pts), _PATCH))
     out[:, 0], out[:, 1], out[:, 2:] = c0, r0, corners[r0, c0]
     return out
@@ -311,19 +315,30 @@ def optimize(
     return _levenberg_marquardt(prob, costmap, guess, p)
 
 
+def _solve_banded(hess: np.ndarray, rhs: np.ndarray, lam: float, band: int) -> np.ndarray:
+    """Solve (H + lam diag(H)) dx = rhs for the banded SPD Gauss-Newton matrix H (no threaded BLAS)."""
+    n = len(rhs)
+    ab = np.zeros((band + 1, n))
+    for k in range(band + 1):
+        ab[band - k, k:] = np.diagonal(hess, k)
+    d = ab[band].copy()
+    ab[band] = d + lam * (d + 1e-9 + 1e-6 * d.max())
+    return solveh_banded(ab, rhs, check_finite=False)
+
+
 def _levenberg_marquardt(prob: _Problem, costmap: CostMap, guess: np.ndarray, p: OptimizerParams) -> OptResult:
     n = len(guess)
     x = guess.reshape(-1).copy()
     corners = _corners(costmap)
     a, b = prob.layout["patch"]
 
-    def load(xv):
+    def evaluate(xv):
         prob.x[:] = xv
         prob.p[a:b] = _patches(costmap, corners, xv.reshape(n, 2)).reshape(-1)
+        return prob.full()
 
     try:
-        load(x)
-        f, terms, hess, grad = prob.full()
+        f, terms, hess, grad = evaluate(x)
         if not math.isfinite(f):
             return OptResult(guess.copy(), dict(zip(TERMS, map(float, terms))), 0,
                              "fallback: non-finite cost at the initial guess", False, f)
@@ -333,30 +348,26 @@ def _levenberg_marquardt(prob: _Problem, costmap: CostMap, guess: np.ndarray, p:
                 it -= 1
                 status = "converged: zero gradient"
                 break
-            diag = np.diag(hess)
-            step = np.linalg.solve(hess + np.diag(lam * (diag + 1e-9 + 1e-6 * diag.max())), -grad)
-            accepted = False
             for _ in range(8):
-                load(x + step)
-                f_new, terms_new = prob.cost()
-                if math.isfinite(f_new) and f_new < f:
-                    accepted = True
+                step = _solve_banded(hess, -grad, lam, _BAND)
+                trial = evaluate(x + step)
+                if math.isfinite(trial[0]) and trial[0] < f:
                     break
                 lam *= 8.0
-                step = np.linalg.solve(hess + np.diag(lam * (diag + 1e-9 + 1e-6 * diag.max())), -grad)
-            if not accepted:
+            else:
                 status = "converged: no decreasing step"
+                load_back = evaluate(x)  # leave the buffers at the accepted point
+                f, terms = load_back[0], load_back[1]
                 break
             x = x + step
+            decrease = f - trial[0]
+            f, terms, hess, grad = trial
             lam = max(lam / 4.0, 1e-7)
-            decrease = f - f_new
-            load(x)
-            f, terms, hess, grad = prob.full()
             if decrease <= p.tol * max(f, 1e-12) or np.max(np.abs(step)) < 1e-5:
                 status = "converged"
                 break
         return OptResult(x.reshape(n, 2), dict(zip(TERMS, map(float, terms))), it, status, True, f0)
-    except (np.linalg.LinAlgError, RuntimeError) as e:
+    except (np.linalg.LinAlgError, ValueError, RuntimeError) as e:
         return OptResult(guess.copy(), {t: math.nan for t in TERMS}, 0, f"fallback: {type(e).__name__}: {e}", False)
 
 

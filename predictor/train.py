@@ -111,12 +111,14 @@ def anticipation_times(samples: Samples, pred: np.ndarray, dt: float = FRAME_DT)
     """How early the top-1 prediction settles on each turn / lane-change maneuver.
 
     A maneuver is a run of consecutive windows of one track labelled with it (label onset a, last
-    frame b). Its event frame m is the first frame in [a, b] whose lane id differs from the lane at a
-    (entering the intersection connector for a turn, crossing into the target lane for a lane change);
-    without a lane switch, m = b. The detection frame k is the start of the last unbroken stretch of
-    top-1 == maneuver that reaches frame m - 1 (or m when m = a); the maneuver is missed when the
-    prediction there is another policy. Reported per maneuver and over all: runs, detected,
-    `before_event_s` = mean (m - k) dt and `after_onset_s` = mean (k - a) dt over detected runs.
+    frame b). Its event frame m is the first frame in (a, b] whose lane id differs from the lane at a
+    (entering the intersection connector for a turn, crossing into the target lane for a lane change:
+    with `sim.labels`, the label starts up to 4 s before it). The detection frame k is the start of
+    the last unbroken stretch of top-1 == maneuver that reaches frame m - 1 (b for runs without a
+    lane switch); the maneuver is missed when the prediction there is another policy. Reported per
+    maneuver and over all: `runs`, `with_event`, `detected`, `before_event_s` = mean (m - k) dt over
+    detected runs with an event, and `after_onset_s` = mean (k - a) dt over detected runs (negative:
+    before the label onset).
 
     Args:
         samples: windows with labels, episode, agent, frame and lane arrays.
@@ -127,9 +129,9 @@ def anticipation_times(samples: Samples, pred: np.ndarray, dt: float = FRAME_DT)
     order = np.lexsort((samples.frame, samples.agent, samples.episode))
     ep, ag, fr = samples.episode[order], samples.agent[order], samples.frame[order]
     lab, lane, pr = samples.labels[order], samples.lane[order], pred[order]
-    new_track = np.r_[True, (ep[1:] != ep[:-1]) | (ag[1:] != ag[:-1]) | (np.diff(fr) <= 0)]
-    step = np.r_[0, np.diff(fr)]
-    run_start = new_track | (lab != np.r_[-1, lab[:-1]]) | (step > _stride(fr, new_track))
+    other = np.r_[True, (ep[1:] != ep[:-1]) | (ag[1:] != ag[:-1])]
+    new_track = other | (np.r_[0, np.diff(fr)] != _stride(fr, other))
+    run_start = new_track | (lab != np.r_[-1, lab[:-1]])
     starts = np.flatnonzero(run_start)
     ends = np.r_[starts[1:], len(lab)] - 1
     track_id = np.cumsum(new_track)
@@ -137,26 +139,26 @@ def anticipation_times(samples: Samples, pred: np.ndarray, dt: float = FRAME_DT)
         pol = Policy(int(lab[a]))
         if pol not in MANEUVERS:
             continue
-        sw = np.flatnonzero((lane[a : b + 1] != lane[a]) & (lane[a : b + 1] != -1))
-        m = a + int(sw[0]) if len(sw) else b
-        last = m - 1 if m > a else m
+        sw = np.flatnonzero((lane[a + 1 : b + 1] != lane[a]) & (lane[a + 1 : b + 1] != -1))
+        m = a + 1 + int(sw[0]) if len(sw) else None
+        last = b if m is None else m - 1
         r = res[pol.name]
-        r["runs"].append(1)
+        r["runs"].append(m is not None)
         if pr[last] != pol:
             continue
         k = last
         while k - 1 >= 0 and track_id[k - 1] == track_id[a] and pr[k - 1] == pol:
             k -= 1
-        r["before"].append((fr[m] - fr[k]) * dt)
+        if m is not None:
+            r["before"].append((fr[m] - fr[k]) * dt)
         r["onset"].append((fr[k] - fr[a]) * dt)
     out = {}
-    allb, allo, alln = [], [], 0
+    tot: dict[str, list] = {"before": [], "onset": [], "runs": []}
     for name, r in res.items():
-        out[name] = _anticipation_entry(len(r["runs"]), r["before"], r["onset"])
-        allb += r["before"]
-        allo += r["onset"]
-        alln += len(r["runs"])
-    out["all"] = _anticipation_entry(alln, allb, allo)
+        out[name] = _anticipation_entry(r)
+        for key in tot:
+            tot[key] += r[key]
+    out["all"] = _anticipation_entry(tot)
     return out
 
 
@@ -166,10 +168,10 @@ def _stride(fr: np.ndarray, new_track: np.ndarray) -> int:
     return int(steps.min()) if len(steps) else 1
 
 
-def _anticipation_entry(n: int, before: list, onset: list) -> dict:
-    return {"runs": n, "detected": len(before),
-            "before_event_s": float(np.mean(before)) if before else float("nan"),
-            "after_onset_s": float(np.mean(onset)) if onset else float("nan")}
+def _anticipation_entry(r: dict) -> dict:
+    return {"runs": len(r["runs"]), "with_event": int(sum(r["runs"])), "detected": len(r["onset"]),
+            "before_event_s": float(np.mean(r["before"])) if r["before"] else float("nan"),
+            "after_onset_s": float(np.mean(r["onset"])) if r["onset"] else float("nan")}
 
 
 def _batches(n: int, batch: int, rng: np.random.Generator):

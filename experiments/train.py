@@ -1,0 +1,75 @@
+"""`trajpred train policy|rnn`: train the policy anticipation network or the RNN baseline on collected episodes."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from experiments.io import atomic_write_text
+
+
+def _common(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--data", required=True, type=Path, help="folder of episode_*.npz files (trajpred collect)")
+    p.add_argument("--out", required=True, type=Path, help="checkpoint file to write (atomically)")
+    p.add_argument("--epochs", type=int, default=30, help="most epochs; early stopping may end sooner")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--obs-frames", type=int, default=40, help="T_obs, frames per observation window")
+    p.add_argument("--stride", type=int, default=1, help="frames between training windows")
+    p.add_argument("--val-fraction", type=float, default=0.2, help="share of episodes held out")
+    p.add_argument("--batch-size", type=int, default=256)
+    p.add_argument("--lr", type=float, default=3e-3)
+    p.add_argument("--hidden", type=int, default=64)
+    p.add_argument("--patience", type=int, default=5)
+    p.add_argument("--report", type=Path, default=None, help="also write the report as JSON here")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def _finish(report, args: argparse.Namespace) -> int:
+    print(report.summary())
+    print(f"checkpoint written to {args.out}")
+    if args.report is not None:
+        atomic_write_text(args.report, json.dumps(report.to_dict(), indent=1, sort_keys=True))
+    return 0
+
+
+def _policy(args: argparse.Namespace) -> int:
+    from predictor.dataset import scenario_lanemap_fn
+    from predictor.train import train_policy
+
+    use_ctx = args.context == "on"
+    report = train_policy(
+        args.data, args.out, epochs=args.epochs, seed=args.seed, obs_frames=args.obs_frames, use_context=use_ctx,
+        lanemap_fn=scenario_lanemap_fn() if use_ctx else None, val_fraction=args.val_fraction, stride=args.stride,
+        batch_size=args.batch_size, lr=args.lr, hidden=args.hidden, layers=args.layers, patience=args.patience,
+        class_weighting=args.class_weighting, progress=not args.no_progress,
+    )
+    return _finish(report, args)
+
+
+def _rnn(args: argparse.Namespace) -> int:
+    from predictor.train import train_rnn
+
+    report = train_rnn(
+        args.data, args.out, epochs=args.epochs, seed=args.seed, obs_frames=args.obs_frames,
+        val_fraction=args.val_fraction, stride=args.stride, batch_size=args.batch_size, lr=args.lr,
+        hidden=args.hidden, layers=args.layers, patience=args.patience, progress=not args.no_progress,
+    )
+    return _finish(report, args)
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    """Add `train policy` and `train rnn`."""
+    p = sub.add_parser("train", help="train the policy network or the RNN baseline")
+    kinds = p.add_subparsers(dest="kind", required=True)
+    pol = kinds.add_parser("policy", help="policy anticipation LSTM (NLL over the six policies)")
+    _common(pol)
+    pol.add_argument("--layers", type=int, default=2)
+    pol.add_argument("--context", choices=["off", "on"], default="off",
+                     help="append the map context (rebuilt from each episode's meta via sim.scenario)")
+    pol.add_argument("--class-weighting", choices=["none", "sqrt"], default="sqrt")
+    pol.set_defaults(func=_policy)
+    rnn = kinds.add_parser("rnn", help="RNN encoder-decoder trajectory regressor (MSE)")
+    _common(rnn)
+    rnn.add_argument("--layers", type=int, default=1)
+    rnn.set_defaults(func=_rnn)
