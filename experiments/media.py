@@ -45,28 +45,32 @@ def image_boxes(
 ) -> list[tuple[AgentState, tuple[int, int, int, int]]]:
     """2-D boxes (u0, v0, u1, v1) [px] of the agents seen by a camera.
 
-    A box is the image extent of the agent's projected 3-D box, clipped to the image. With a per-pixel
-    agent-id image `seg_agents` (H, W) the agent must cover at least `min_pixels` pixels (occlusion test);
-    without it every agent in front of the camera within `max_range` of `eye` gets a box.
+    With a per-pixel agent-id image `seg_agents` (H, W) a box is the extent of the agent's visible pixels
+    (at least `min_pixels` of them: occlusion-aware, what a detector would report). Without it, a box is
+    the image extent of the agent's projected 3-D box, for agents whose 8 corners are all in view within
+    `max_range` of `eye`.
     """
     w, h = image_size
+    agents = [a for a in snapshot.agents if a.agent_id not in exclude]
     out = []
-    for a in snapshot.agents:
-        if a.agent_id in exclude:
+    if seg_agents is not None:
+        for a in agents:
+            rows, cols = np.nonzero(seg_agents == a.agent_id)
+            if len(rows) >= min_pixels:
+                out.append((a, (int(cols.min()), int(rows.min()), int(cols.max()), int(rows.max()))))
+        return out
+    if eye is not None:
+        agents = [a for a in agents if np.hypot(a.x - eye[0], a.y - eye[1]) <= max_range]
+    if not agents:
+        return []
+    uv, vis = project(np.concatenate([box_corners(a) for a in agents]))
+    for k, a in enumerate(agents):
+        if not np.all(vis[8 * k : 8 * k + 8]):
             continue
-        if eye is not None and np.hypot(a.x - eye[0], a.y - eye[1]) > max_range:
-            continue
-        if seg_agents is not None and int(np.count_nonzero(seg_agents == a.agent_id)) < min_pixels:
-            continue
-        uv, vis = project(box_corners(a))
-        if not np.all(vis):
-            continue
-        u0, v0 = np.floor(uv.min(axis=0)).astype(int)
-        u1, v1 = np.ceil(uv.max(axis=0)).astype(int)
-        u0, u1 = max(u0, 0), min(u1, w - 1)
-        v0, v1 = max(v0, 0), min(v1, h - 1)
-        if u1 - u0 >= 2 and v1 - v0 >= 2:
-            out.append((a, (int(u0), int(v0), int(u1), int(v1))))
+        pts = uv[8 * k : 8 * k + 8]
+        u0, v0 = np.floor(pts.min(axis=0)).astype(int)
+        u1, v1 = np.ceil(pts.max(axis=0)).astype(int)
+        out.append((a, (max(int(u0), 0), max(int(v0), 0), min(int(u1), w - 1), min(int(v1), h - 1))))
     return out
 
 
