@@ -9,11 +9,13 @@ import cv2
 import mujoco
 import numpy as np
 
-# Collision bits: the world (ground, obstacles), chassis and wheels. A chassis touches the world and other
-# chassis but never wheels, so a car does not collide with its own wheels; wheels touch only the world.
-BIT_WORLD = 1
+# Collision bits. Wheels touch the ground and obstacles; a chassis touches other chassis and obstacles, never
+# wheels (so a car does not collide with its own wheels) and not the ground (a car on its roof is a Divergence
+# anyway; skipping those pairs saves a tenth of the collision time).
+BIT_GROUND = 1
 BIT_CHASSIS = 2
 BIT_WHEEL = 4
+BIT_OBSTACLE = 8
 WHEELS = ("fl", "fr", "rl", "rr")
 
 
@@ -145,7 +147,7 @@ def add_car(
     body = spec.worldbody.add_body(name=n, pos=[x, y, r], quat=yaw_quat(yaw), mocap=kinematic)
     if not kinematic:
         body.add_freejoint(name=f"{n}_free")
-    chassis_bits = dict(contype=BIT_CHASSIS, conaffinity=BIT_WORLD | BIT_CHASSIS, group=group)
+    chassis_bits = dict(contype=BIT_CHASSIS, conaffinity=BIT_CHASSIS | BIT_OBSTACLE, group=group)
     no_bits = dict(contype=0, conaffinity=0, group=group)
     cx = p.wheelbase / 2
     body_mass = p.mass - 4 * p.wheel_mass - (0 if kinematic else 2 * 5.0)
@@ -162,7 +164,7 @@ def add_car(
     body.add_geom(name=f"{n}_plate_rear", type=mujoco.mjtGeom.mjGEOM_MESH, meshname=f"{plate}_rear_mesh",
                   material=f"{plate}_mat", pos=[-p.rear_overhang - 0.005, 0, 0.2 - r + lower_h / 2], mass=0.0,
                   **no_bits)
-    wheel_bits = dict(contype=BIT_WHEEL, conaffinity=BIT_WORLD)
+    wheel_bits = dict(contype=BIT_WHEEL, conaffinity=BIT_GROUND | BIT_OBSTACLE)
     wheel_quat = [math.sqrt(0.5), math.sqrt(0.5), 0, 0]  # cylinder axis (local z) -> body y
     for w in WHEELS:
         wx = p.wheelbase if w[0] == "f" else 0.0

@@ -10,7 +10,7 @@ from dataclasses import dataclass, field
 import mujoco
 import numpy as np
 
-from sim.car import BIT_WORLD, WHEELS, CarParams, ackermann, add_car, yaw_quat
+from sim.car import BIT_GROUND, BIT_OBSTACLE, WHEELS, CarParams, ackermann, add_car, yaw_quat
 from sim.lanemap import LaneMap, arc_length
 from sim.types import FRAME_DT, AgentKind, AgentState, BoundaryType, Command, LightPhase, Snapshot
 
@@ -275,7 +275,8 @@ _MARK_HALF_W = 0.075  # [m] half width of a painted line
 _DASH_ON, _DASH_PERIOD = 3.0, 9.0  # [m] broken line: 3 m dash every 9 m
 _LAMP_RGB = {LightPhase.GREEN: (0.1, 1.0, 0.25), LightPhase.AMBER: (1.0, 0.7, 0.0), LightPhase.RED: (1.0, 0.08, 0.05)}
 _VISUAL = dict(contype=0, conaffinity=0)
-_STATIC = dict(contype=BIT_WORLD, conaffinity=0)
+_GROUND = dict(contype=BIT_GROUND, conaffinity=0)
+_STATIC = dict(contype=BIT_OBSTACLE, conaffinity=0)
 
 
 class _MeshBuilder:
@@ -361,7 +362,7 @@ def _add_environment(ms: mujoco.MjSpec, lm: LaneMap) -> None:
     lo, hi = lm.bounds_min, lm.bounds_max
     centre, half = (lo + hi) / 2, (hi - lo) / 2 + 150.0
     ms.worldbody.add_geom(name="ground", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[half[0], half[1], 1.0],
-                          pos=[centre[0], centre[1], 0.0], material="grass", **_STATIC)
+                          pos=[centre[0], centre[1], 0.0], material="grass", **_GROUND)
     road, marks = _MeshBuilder(), _MeshBuilder()
     for ln in lm.lanes:
         n = max(2, int(math.ceil(max(arc_length(ln.left)[-1], arc_length(ln.right)[-1]) / 1.0)) + 1)
