@@ -1,0 +1,368 @@
+"""The autopilot: lane following, IDM car following, lights, pedestrians, curves, yielding left turns, random routes.
+
+`Autopilot` is also the driving core of the scripted human driver (`controllers.human`), which overrides
+its hooks (`_choose`, `_perceive`, `_runs_red`, `_lateral_offset`, `_shape_steer`, `_cruise_speed`).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+
+import numpy as np
+
+from controllers.base import (
+    FRONT_OFFSET,
+    MAX_DECEL,
+    LanePlan,
+    Observation,
+    accel_pedal,
+    cars_on_path,
+    curve_speed_limit,
+    dead_ends,
+    idm_accel,
+    lane_geom,
+    pedestrian_stop,
+    pure_pursuit,
+)
+from sim.car import CarParams
+from sim.lanemap import Lane, LaneMap, StopLine
+from sim.types import AgentKind, AgentState, BoundaryType, Command, LightPhase, Policy, Snapshot
+
+_LEADER_REAR = CarParams().rear_overhang  # [m] leader rear axle to its rear bumper
+INTENT_POLICY = {"left": Policy.TURN_LEFT, "straight": Policy.FORWARD, "right": Policy.TURN_RIGHT}
+
+
+@dataclass(frozen=True)
+class AutopilotParams:
+    """Driving parameters shared by the autopilot and the human driver."""
+
+    speed_factor: float = 0.9  # [-] cruise speed / speed limit
+    max_accel: float = 1.5  # [m/s^2] IDM maximum acceleration
+    comfort_decel: float = 2.5  # [m/s^2] IDM comfortable deceleration
+    lat_accel: float = 2.0  # [m/s^2] lateral acceleration allowed in curves
+    headway_s: float = 1.5  # [s] IDM time headway
+    min_gap: float = 2.5  # [m] IDM standstill gap to a car
+    preview_s: float = 0.8  # [s] preview time of the steering aim point
+    min_preview: float = 4.0  # [m] shortest preview distance
+    gap_accept_s: float = 5.0  # [s] oncoming-traffic time gap accepted for a left turn
+    lane_change_s: float = 4.0  # [s] duration of a lane change
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
+                raise ValueError(f"{type(self).__name__}.{f.name} = {v!r}; expected a finite number >= 0")
+        for name in ("speed_factor", "max_accel", "comfort_decel", "lat_accel", "preview_s", "lane_change_s"):
+            if getattr(self, name) <= 0:
+                raise ValueError(f"{type(self).__name__}.{name} = {getattr(self, name)!r}; expected > 0")
+
+
+class Autopilot:
+    """Rule-abiding traffic driver.
+
+    Args:
+        params: driving parameters.
+        route: intentions at the next branches in order ("left" | "straight" | "right"); after them (or where
+            one does not fit) the successor is drawn at random from the seeded Generator.
+    """
+
+    def __init__(self, params: AutopilotParams = AutopilotParams(), route: tuple[str, ...] = ()) -> None:
+        for i, r in enumerate(route):
+            if r not in INTENT_POLICY:
+                raise ValueError(f"{type(self).__name__}.route[{i}] = {r!r}; expected one of {list(INTENT_POLICY)}")
+        self.params = params
+        self.route = tuple(route)
+        self.map: LaneMap | None = None
+
+    # ------------------------------------------------------------------ hooks
+    def _choose(self, lane: Lane) -> int | None:
+        """Successor of `lane`: at a branch the next intention of the route, else (or when none fits) random."""
+        if len(lane.successors) < 2:
+            return int(lane.successors[0]) if lane.successors else None
+        intent = self.queue.pop(0) if self.queue else None
+        self.consumed.append(intent)
+        dead = dead_ends(self.map)
+        live = [s for s in lane.successors if s not in dead] or list(lane.successors)  # avoid dead-end roads
+        if intent is not None:
+            for sid, pol in zip(lane.successors, lane.successor_policies):
+                if pol == INTENT_POLICY[intent] and sid in live:
+                    return int(sid)
+        return int(live[int(self.rng.integers(len(live)))])
+
+    def _branches(self, index: int) -> int:
+        """Branch decisions taken at plan.lanes[index:] (the last planned lane has none yet)."""
+        return sum(len(self.map.lane(lid).successors) > 1 for lid in self.plan.lanes[max(index, 0) : -1])
+
+    def _forget_plan(self, index: int) -> None:
+        """Re-queue the route intentions used at the branches of plan.lanes[index:] before they are re-planned."""
+        n = self._branches(index)
+        if n:
+            undone, self.consumed = self.consumed[-n:], self.consumed[:-n]
+            self.queue[:0] = [i for i in undone if i is not None]
+
+    def intend_at_next(self, intent: str) -> None:
+        """Replace the decision at the next branch not yet driven through by `intent` (left/straight/right)."""
+        for i, lid in enumerate(self.plan.lanes[:-1]):
+            if len(self.map.lane(lid).successors) > 1:
+                n = self._branches(i)
+                undone, self.consumed = self.consumed[-n:], self.consumed[:-n]
+                self.queue[:0] = [intent] + [u for u in undone[1:] if u is not None]
+                self.plan.truncate_after(i)
+                return
+        self.queue.insert(0, intent)  # no branch planned yet: it is the next one chosen
+
+    def _perceive(self, snapshot: Snapshot) -> Snapshot:
+        """The snapshot the driver reacts to (no lag for the autopilot)."""
+        return snapshot
+
+    def _runs_red(self, stop: StopLine) -> bool:
+        """Whether to drive through this red light (never for the autopilot)."""
+        return False
+
+    def _lateral_offset(self, obs: Observation) -> float:
+        """Extra lateral offset [m] of the aim point (0 for the autopilot)."""
+        return 0.0
+
+    def _shape_steer(self, steer: float) -> float:
+        """Final steering shaping (none for the autopilot)."""
+        return steer
+
+    def _cruise_speed(self, limit: float) -> float:
+        """Desired speed [m/s] on a lane with speed limit `limit` [m/s]."""
+        return self.params.speed_factor * limit
+
+    def _events(self, obs: Observation) -> None:
+        """Per-frame script events (none for the autopilot)."""
+
+    # --------------------------------------------------------------- interface
+    def reset(self, lanemap: LaneMap, agent_id: int, seed: int) -> None:
+        """Start a new episode; all randomness comes from `numpy.random.default_rng(seed)`."""
+        self.map = lanemap
+        self.agent_id = agent_id
+        self.queue: list[str] = list(self.route)
+        self.consumed: list[str | None] = []  # intention used at each branch decision of the plan, in order
+        self.rng = np.random.default_rng(seed)
+        self.plan = LanePlan(lanemap, self._choose)
+        self.started = False
+        self.go_through: set[int] = set()  # stop-line ids this driver will not stop at
+        self.red_memo: dict[int, bool] = {}  # stop-line id -> decided to run this red
+        self.lane_change: tuple[float, float, float] | None = None  # (start time [s], d0 [m], duration [s])
+        self.pending_change: tuple[Policy, float] | None = None  # (direction, expiry time [s])
+        self.v_override: float | None = None  # [m/s] scripted cruise speed
+        self.brake_until = -1.0  # [s] scripted hard brake
+        self.stop_lines = {}
+        for sl in lanemap.stop_lines:
+            self.stop_lines.setdefault(sl.lane_id, []).append(sl)
+        self.centres: dict[int, np.ndarray] = {}
+        for ln in lanemap.lanes:
+            if ln.intersection_id != -1:
+                self.centres.setdefault(ln.intersection_id, []).append(ln.centerline)
+        self.centres = {k: np.concatenate(v).mean(axis=0) for k, v in self.centres.items()}
+
+    def request_lane_change(self, direction: Policy, now: float, patience_s: float = 10.0) -> None:
+        """Change lanes (LANE_CHANGE_LEFT or _RIGHT) as soon as the marking allows, within `patience_s` [s]."""
+        self.pending_change = (direction, now + patience_s)
+
+    def act(self, obs: Observation) -> Command:
+        """One frame of driving."""
+        me, p, now = obs.me, self.params, obs.snapshot.time_s
+        if not self.started:
+            self.plan.start(me)
+            self.started = True
+        self.plan.update(me.x, me.y)
+        self._events(obs)
+        self._try_lane_change(me, now)
+        v = max(me.speed, 0.0)
+        look = max(40.0, v * v / (2 * p.comfort_decel) + 30.0)
+        pts, q = self.plan.path(look)
+        steer = self._steer(obs, me, pts, q, now)
+        if now < self.brake_until:
+            return Command(steer=steer, pedal=-1.0)
+        accel = self._accel(obs, me, pts, q)
+        return Command(steer=steer, pedal=accel_pedal(accel, v))
+
+    # ---------------------------------------------------------------- lateral
+    def _try_lane_change(self, me: AgentState, now: float) -> None:
+        if self.pending_change is None:
+            return
+        direction, expiry = self.pending_change
+        if now > expiry:
+            self.pending_change = None
+            return
+        ln = self.map.lane(self.plan.lanes[0])
+        left = direction == Policy.LANE_CHANGE_LEFT
+        nb = ln.left_neighbor if left else ln.right_neighbor
+        btype = ln.left_type if left else ln.right_type
+        if nb is None or btype != BoundaryType.BROKEN or ln.intersection_id != -1 or self.lane_change is not None:
+            return
+        self._forget_plan(0)
+        self.plan.switch_to(nb, me.x, me.y)
+        self.lane_change = (now, self.plan.d, self.params.lane_change_s)
+        self.pending_change = None
+
+    def _change_offset(self, t: float) -> float:
+        if self.lane_change is None:
+            return 0.0
+        t0, d0, dur = self.lane_change
+        w = min(max((t - t0) / dur, 0.0), 1.0)
+        if w >= 1.0 and t > t0 + dur + self.params.preview_s:
+            self.lane_change = None
+        return d0 * (1.0 - w * w * (3 - 2 * w))
+
+    def _steer(self, obs: Observation, me: AgentState, pts: np.ndarray, q: np.ndarray, now: float) -> float:
+        p = self.params
+        ld = max(p.min_preview, p.preview_s * me.speed)
+        j = min(int(ld / max(q[1] - q[0], 1e-6)) if len(q) > 1 else 0, len(pts) - 2)
+        if len(pts) < 2:
+            return 0.0
+        a, b = pts[j], pts[j + 1]
+        t = b - a
+        nrm = np.array([-t[1], t[0]]) / max(float(np.hypot(*t)), 1e-9)
+        offset = self._change_offset(now + p.preview_s) + self._lateral_offset(obs)
+        offset += self._obstacle_nudge(obs, pts, q, ld + 8.0)
+        target = a + offset * nrm
+        steer = pure_pursuit(me, target)
+        return float(np.clip(self._shape_steer(steer), -CarParams().max_steer, CarParams().max_steer))
+
+    def _obstacle_nudge(self, obs: Observation, pts: np.ndarray, q: np.ndarray, reach: float) -> float:
+        """Lateral shift [m] that keeps the car body clear of static obstacles near its path."""
+        clear = 0.5 * CarParams().width + 0.9
+        lo, hi = 0.0, 0.0
+        for ox, oy in obs.obstacles:
+            d2 = (pts[:, 0] - ox) ** 2 + (pts[:, 1] - oy) ** 2
+            j = int(np.argmin(d2))
+            if q[j] > reach or d2[j] > clear * clear or j >= len(pts) - 1:
+                continue
+            t = pts[j + 1] - pts[j]
+            side = t[0] * (oy - pts[j, 1]) - t[1] * (ox - pts[j, 0])  # > 0: obstacle left of the path
+            dist = math.sqrt(d2[j])
+            if side > 0:
+                lo = min(lo, -(clear - dist))
+            else:
+                hi = max(hi, clear - dist)
+        return lo if -lo > hi else hi
+
+    # ----------------------------------------------------------- longitudinal
+    def _accel(self, obs: Observation, me: AgentState, pts: np.ndarray, q: np.ndarray) -> float:
+        p = self.params
+        v = max(me.speed, 0.0)
+        limit = self.map.lane(self.plan.lanes[0]).speed_limit
+        v0 = self.v_override if self.v_override is not None else self._cruise_speed(limit)
+        percept = self._perceive(obs.snapshot)
+
+        def idm(gap: float, dv: float, s0: float) -> float:
+            return idm_accel(v, v0, gap, dv, p.max_accel, p.comfort_decel, p.headway_s, s0)
+
+        def stop(gap: float, s0: float) -> float:
+            """IDM towards a standstill point, then a firm stop instead of IDM's slow creep."""
+            a = idm(gap, v, s0)
+            return min(a, -2.0) if gap < s0 + 1.5 and v < 2.0 else a
+
+        accel = idm(math.inf, 0.0, 0.0)
+        # Curves and lower limits ahead: the deceleration b_req needed to be at the allowed speed there enters
+        # like IDM's interaction term, a_free - b_req^2 / b, so braking starts smoothly and only when needed.
+        v_ok = np.minimum(curve_speed_limit(pts, q, p.lat_accel), self._limits_along(q))
+        b_req = (v * v - v_ok**2) / (2.0 * np.maximum(q, 2.0))
+        if len(b_req) and float(np.max(b_req)) > 0:
+            accel = min(accel, accel - float(np.max(b_req)) ** 2 / p.comfort_decel)
+        # Cars ahead on the path.
+        for s, along, _ in cars_on_path(percept, me, pts, q, half_width=1.7):
+            accel = min(accel, idm(s - FRONT_OFFSET - _LEADER_REAR, v - along, p.min_gap))
+        # Red and amber lights.
+        stop_s = self._light_stop(percept, v)
+        if stop_s is not None:
+            accel = min(accel, stop(stop_s - FRONT_OFFSET, 0.5))
+        # Pedestrians on or about to be on the path.
+        s_ped = pedestrian_stop(percept, pts, q, corridor=2.6)
+        if math.isfinite(s_ped):
+            accel = min(accel, stop(s_ped - FRONT_OFFSET - 1.0, 2.0))
+        # Left turns give way to oncoming traffic.
+        s_wait = self._left_turn_wait(percept, me)
+        if s_wait is not None:
+            accel = min(accel, stop(s_wait - FRONT_OFFSET, 0.5))
+        # End of the road.
+        ahead = self.plan.ahead_m()
+        if ahead < self.plan.horizon_m - 1.0:
+            accel = min(accel, stop(ahead - FRONT_OFFSET - 1.0, 0.5))
+        return float(min(max(accel, -MAX_DECEL), p.max_accel))
+
+    def _limits_along(self, q: np.ndarray) -> np.ndarray:
+        """Desired speed [m/s] from each lane's limit at each arc length `q` of the path."""
+        out = np.full(len(q), np.inf)
+        off = 0.0
+        for i, lid in enumerate(self.plan.lanes):
+            v = self.v_override if self.v_override is not None else self._cruise_speed(self.map.lane(lid).speed_limit)
+            out[q >= off - 1e-9] = v
+            off += lane_geom(self.map, lid).length - (self.plan.s if i == 0 else 0.0)
+            if off > q[-1]:
+                break
+        return out
+
+    def _stop_lines_ahead(self, max_s: float = 120.0):
+        off = 0.0
+        for i, lid in enumerate(self.plan.lanes):
+            s_here = self.plan.s if i == 0 else 0.0
+            for sl in self.stop_lines.get(lid, ()):
+                if sl.s > s_here:
+                    yield sl, off + sl.s - s_here
+            off += lane_geom(self.map, lid).length - s_here
+            if off > max_s:
+                return
+
+    def _light_stop(self, percept: Snapshot, v: float) -> float | None:
+        """Distance [m] from the rear axle to the stop line the car must stop at, or None."""
+        ahead = list(self._stop_lines_ahead())
+        ids = {sl.stop_id for sl, _ in ahead}
+        self.go_through &= ids
+        self.red_memo = {k: v for k, v in self.red_memo.items() if k in ids}
+        for sl, dist in ahead:
+            if sl.light_id < 0 or sl.stop_id in self.go_through or sl.light_id >= len(percept.light_phases):
+                continue
+            phase = percept.light_phases[sl.light_id]
+            if phase == LightPhase.GREEN:
+                continue
+            gap = dist - FRONT_OFFSET
+            if phase == LightPhase.AMBER and gap < v * v / (2 * self.params.comfort_decel):
+                self.go_through.add(sl.stop_id)  # too close to stop comfortably: clear the junction
+                continue
+            if phase == LightPhase.RED:
+                if sl.stop_id not in self.red_memo:  # one decision per approach to this light
+                    self.red_memo[sl.stop_id] = self._runs_red(sl)
+                if gap < v * v / (2 * 7.0) - 0.5 or self.red_memo[sl.stop_id]:
+                    self.go_through.add(sl.stop_id)
+                    continue
+            return dist
+        return None
+
+    def _left_turn_wait(self, percept: Snapshot, me: AgentState) -> float | None:
+        """Distance [m] to the start of a left-turn connector ahead while oncoming traffic is near, else None."""
+        off = lane_geom(self.map, self.plan.lanes[0]).length - self.plan.s
+        for k in range(1, len(self.plan.lanes)):
+            prev, cur = self.map.lane(self.plan.lanes[k - 1]), self.map.lane(self.plan.lanes[k])
+            if cur.intersection_id != -1 and cur.lane_id in prev.successors:
+                pol = prev.successor_policies[prev.successors.index(cur.lane_id)]
+                if pol != Policy.TURN_LEFT or off > 30.0:
+                    return None
+                centre = self.centres[cur.intersection_id]
+                heading = float(self.map.lane_heading(prev.lane_id, np.array([prev.length]))[0])
+                return off if self._oncoming(percept, centre, heading) else None
+            off += cur.length
+            if off > 30.0:
+                return None
+        return None
+
+    def _oncoming(self, percept: Snapshot, centre: np.ndarray, heading: float) -> bool:
+        for a in percept.agents:
+            if a.agent_id == self.agent_id or a.kind == AgentKind.PEDESTRIAN:
+                continue
+            if abs(math.remainder(a.yaw - heading, 2 * math.pi)) < 2.4:
+                continue
+            rx, ry = centre[0] - a.x, centre[1] - a.y
+            dist = math.hypot(rx, ry)
+            if dist < 9.0:
+                return True
+            if dist < 60.0 and rx * math.cos(a.yaw) + ry * math.sin(a.yaw) > 0:
+                if (dist - 9.0) / max(a.speed, 0.5) < self.params.gap_accept_s:
+                    return True
+        return False

@@ -1,0 +1,300 @@
+"""The controller interface (`Observation` in, `Command` out) and the shared driving core: lane plans and IDM."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+
+from sim.car import CarParams
+from sim.lanemap import Lane, LaneMap, arc_length
+from sim.types import FRAME_DT, AgentKind, AgentState, Command, Snapshot
+
+DEFAULT_CAR = CarParams()
+FRONT_OFFSET = DEFAULT_CAR.length - DEFAULT_CAR.rear_overhang  # [m] rear axle to front bumper
+MAX_DECEL = 8.0  # [m/s^2] hardest braking any driver asks for (tyre limit is about 9.8)
+
+
+@dataclass(frozen=True)
+class Observation:
+    """What a controller sees each frame.
+
+    Attributes:
+        snapshot: the frozen world state after the last frame.
+        agent_id: the id of the car this controller drives.
+        lanemap: the road network.
+        frame: integer frame count of `snapshot`.
+        obstacles: static obstacle centres (cones, barriers) as ((x, y), ...) [m] world frame.
+    """
+
+    snapshot: Snapshot
+    agent_id: int
+    lanemap: LaneMap
+    frame: int
+    obstacles: tuple[tuple[float, float], ...] = ()
+
+    @property
+    def me(self) -> AgentState:
+        """The state of the controlled car."""
+        return self.snapshot.agent(self.agent_id)
+
+
+class Controller(Protocol):
+    """One small interface for every driver: reset once per episode, then one command per frame."""
+
+    def reset(self, lanemap: LaneMap, agent_id: int, seed: int) -> None:
+        """Prepare for a new episode on `lanemap` driving car `agent_id`, seeding any randomness with `seed`."""
+        ...
+
+    def act(self, observation: Observation) -> Command:
+        """The steering [rad] and pedal [-1, 1] for the next frame."""
+        ...
+
+
+def accel_pedal(accel: float, speed: float, params: CarParams = DEFAULT_CAR) -> float:
+    """Pedal in [-1, 1] that gives longitudinal acceleration `accel` [m/s^2] at `speed` [m/s] (rigid-car model)."""
+    r = params.wheel_radius
+    if speed < 0.3 and accel <= 0.0:
+        return -1.0  # hold still
+    force = params.mass * accel + 4 * params.rolling_damping * max(speed, 0.0) / r / r
+    if force >= 0:
+        u = force * r / (2 * params.max_drive_torque)
+    else:
+        u = force * r / (4 * params.max_brake_torque)
+    return float(min(max(u, -1.0), 1.0))
+
+
+def pure_pursuit(me: AgentState, target: np.ndarray, wheelbase: float = DEFAULT_CAR.wheelbase) -> float:
+    """Bicycle-model pure-pursuit steering angle [rad] from the rear axle towards a world point `target` [m]."""
+    dx, dy = target[0] - me.x, target[1] - me.y
+    c, s = math.cos(me.yaw), math.sin(me.yaw)
+    lx, ly = c * dx + s * dy, -s * dx + c * dy
+    ld2 = max(lx * lx + ly * ly, 1e-6)
+    return math.atan(2.0 * wheelbase * ly / ld2)
+
+
+def idm_accel(v: float, v0: float, gap: float, dv: float, a_max: float, b: float, t_gap: float, s0: float) -> float:
+    """Intelligent Driver Model acceleration [m/s^2].
+
+    Args:
+        v: own speed [m/s]; v0: desired speed [m/s]; gap: bumper gap to the leader [m] (inf for none);
+        dv: approach rate v - v_leader [m/s]; a_max: max acceleration [m/s^2]; b: comfortable decel [m/s^2];
+        t_gap: desired time headway [s]; s0: standstill gap [m].
+    """
+    free = 1.0 - (max(v, 0.0) / max(v0, 0.1)) ** 4
+    if not math.isfinite(gap):
+        return a_max * free
+    s_star = s0 + max(0.0, v * t_gap + v * dv / (2.0 * math.sqrt(a_max * b)))
+    return max(a_max * (free - (s_star / max(gap, 0.1)) ** 2), -MAX_DECEL)
+
+
+def ou_step(x: float, rng: np.random.Generator, sigma: float, tau: float, dt: float = FRAME_DT) -> float:
+    """One exact step of an Ornstein-Uhlenbeck process with stationary std `sigma` and correlation time `tau` [s]."""
+    rho = math.exp(-dt / tau)
+    return rho * x + sigma * math.sqrt(1.0 - rho * rho) * float(rng.standard_normal())
+
+
+class _LaneGeom:
+    """Cached centre-line segments of one lane for fast single-lane projection."""
+
+    def __init__(self, lane: Lane) -> None:
+        self.pts = lane.centerline
+        self.s = arc_length(self.pts)
+        d = np.diff(self.pts, axis=0)
+        self.seg_len = np.linalg.norm(d, axis=1)
+        self.dir = d / self.seg_len[:, None]
+        self.length = float(self.s[-1])
+
+    def project(self, x: float, y: float) -> tuple[float, float, float]:
+        """Arc length s [m], signed lateral offset d [m] (left +) and distance [m] of a point."""
+        rel = np.array([x, y]) - self.pts[:-1]
+        t = np.clip(np.einsum("mk,mk->m", rel, self.dir), 0.0, self.seg_len)
+        diff = rel - t[:, None] * self.dir
+        dist = np.einsum("mk,mk->m", diff, diff)
+        j = int(np.argmin(dist))
+        cross = self.dir[j, 0] * diff[j, 1] - self.dir[j, 1] * diff[j, 0]
+        return float(self.s[j] + t[j]), math.copysign(math.sqrt(dist[j]), cross + 0.0), math.sqrt(dist[j])
+
+
+_GEOM_CACHE: dict[int, tuple[LaneMap, dict[int, _LaneGeom]]] = {}
+
+
+def lane_geom(lanemap: LaneMap, lane_id: int) -> _LaneGeom:
+    """The cached geometry of a lane (per map object; the cache holds the 16 most recent maps)."""
+    entry = _GEOM_CACHE.get(id(lanemap))
+    if entry is None or entry[0] is not lanemap:
+        entry = _GEOM_CACHE[id(lanemap)] = (lanemap, {})
+        for k in list(_GEOM_CACHE)[:-16]:
+            del _GEOM_CACHE[k]
+    g = entry[1].get(lane_id)
+    if g is None:
+        g = entry[1][lane_id] = _LaneGeom(lanemap.lane(lane_id))
+    return g
+
+
+_DEAD_CACHE: dict[int, tuple[LaneMap, frozenset[int]]] = {}
+
+
+def dead_ends(lanemap: LaneMap) -> frozenset[int]:
+    """Lanes from which every forward continuation ends at a dead end (map border); cached per map."""
+    entry = _DEAD_CACHE.get(id(lanemap))
+    if entry is not None and entry[0] is lanemap:
+        return entry[1]
+    dead: set[int] = {ln.lane_id for ln in lanemap.lanes if not ln.successors}
+    changed = True
+    while changed:  # fixed point: a lane is dead when all its successors are
+        changed = False
+        for ln in lanemap.lanes:
+            if ln.lane_id not in dead and ln.successors and all(s in dead for s in ln.successors):
+                dead.add(ln.lane_id)
+                changed = True
+    out = frozenset(dead)
+    _DEAD_CACHE[id(lanemap)] = (lanemap, out)
+    for k in list(_DEAD_CACHE)[:-16]:
+        del _DEAD_CACHE[k]
+    return out
+
+
+class LanePlan:
+    """The lanes a car means to drive, starting with the one it is on, and its progress (s, d) along them.
+
+    Successors at branches are picked by `choose(lane) -> lane_id | None`; the plan is extended to
+    `horizon_m` metres ahead and records each branch decision so a new intention can replace it.
+    """
+
+    def __init__(self, lanemap: LaneMap, choose: Callable[[Lane], int | None], horizon_m: float = 90.0) -> None:
+        self.map = lanemap
+        self.choose = choose
+        self.horizon_m = horizon_m
+        self.lanes: list[int] = []
+        self.s = 0.0  # [m] along lanes[0]
+        self.d = 0.0  # [m] lateral offset from lanes[0]
+        self.entered: list[int] = []  # every lane driven so far, in order
+
+    def start(self, me: AgentState) -> None:
+        """Place the plan on the lane nearest to the pose of `me`."""
+        lid = me.lane_id if me.lane_id >= 0 else self.map.locate(me.x, me.y, me.yaw, max_offset=1e9)
+        self.lanes = [int(lid)]
+        self.entered = [int(lid)]
+        self.update(me.x, me.y)
+
+    def switch_to(self, lane_id: int, x: float, y: float) -> None:
+        """Replace the current lane (a lane change) and re-plan from it."""
+        self.lanes = [lane_id]
+        self.entered.append(lane_id)
+        self.update(x, y)
+
+    def _extend(self) -> None:
+        ahead = lane_geom(self.map, self.lanes[0]).length - self.s
+        for lid in self.lanes[1:]:
+            ahead += lane_geom(self.map, lid).length
+        while ahead < self.horizon_m:
+            nxt = self.choose(self.map.lane(self.lanes[-1]))
+            if nxt is None:
+                break
+            self.lanes.append(nxt)
+            ahead += lane_geom(self.map, nxt).length
+
+    def update(self, x: float, y: float) -> None:
+        """Advance along the plan to the position (x, y) [m] and extend it to the horizon."""
+        while True:
+            g = lane_geom(self.map, self.lanes[0])
+            s, d, dist = g.project(x, y)
+            if len(self.lanes) > 1 and s >= g.length - 1e-6:
+                s1, d1, dist1 = lane_geom(self.map, self.lanes[1]).project(x, y)
+                if dist1 <= dist + 0.5:
+                    self.lanes.pop(0)
+                    self.entered.append(self.lanes[0])
+                    continue
+            self.s, self.d = s, d
+            break
+        self._extend()
+
+    def truncate_after(self, index: int) -> None:
+        """Forget planned lanes after `index` (0 = the current lane), so they are chosen again."""
+        del self.lanes[index + 1 :]
+
+    def path(self, length: float, step: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+        """Centre line ahead of the car: points (M, 2) [m] every `step` m from s, and their arc lengths (M,)."""
+        pieces, offset, starts = [], 0.0, []
+        for i, lid in enumerate(self.lanes):
+            g = lane_geom(self.map, lid)
+            s0 = self.s if i == 0 else 0.0
+            pieces.append(g)
+            starts.append((offset, s0))
+            offset += g.length - s0
+            if offset >= length:
+                break
+        total = min(length, offset)
+        q = np.arange(0.0, max(total, step) + 1e-9, step)
+        out = np.empty((len(q), 2))
+        for g, (off, s0) in zip(pieces, starts):
+            m = (q >= off) & (q <= off + g.length - s0 + 1e-9)
+            out[m, 0] = np.interp(q[m] - off + s0, g.s, g.pts[:, 0])
+            out[m, 1] = np.interp(q[m] - off + s0, g.s, g.pts[:, 1])
+        return out, q
+
+    def ahead_m(self) -> float:
+        """Planned distance ahead [m] (smaller than the horizon at a dead end)."""
+        total = lane_geom(self.map, self.lanes[0]).length - self.s
+        return total + sum(lane_geom(self.map, lid).length for lid in self.lanes[1:])
+
+
+def project_on_path(pts: np.ndarray, q: np.ndarray, x: float, y: float) -> tuple[float, float]:
+    """Arc length [m] along a path (points `pts`, arc lengths `q`) and unsigned lateral distance [m] of (x, y)."""
+    d2 = (pts[:, 0] - x) ** 2 + (pts[:, 1] - y) ** 2
+    j = int(np.argmin(d2))
+    return float(q[j]), math.sqrt(float(d2[j]))
+
+
+def curve_speed_limit(pts: np.ndarray, q: np.ndarray, lat_accel: float) -> np.ndarray:
+    """Speed [m/s] at each path point that keeps lateral acceleration below `lat_accel` [m/s^2]."""
+    if len(pts) < 5:
+        return np.full(len(pts), np.inf)
+    h = np.unwrap(np.arctan2(np.gradient(pts[:, 1]), np.gradient(pts[:, 0])))
+    kappa = np.abs(np.gradient(h, q))
+    kappa = np.convolve(kappa, np.ones(5) / 5, mode="same")
+    return np.sqrt(lat_accel / np.maximum(kappa, 1e-6))
+
+
+def cars_on_path(
+    snapshot: Snapshot, me: AgentState, pts: np.ndarray, q: np.ndarray, half_width: float
+) -> list[tuple[float, float, AgentState]]:
+    """Cars whose rear axle lies on the path ahead: (arc length [m], speed along the path [m/s], state)."""
+    out = []
+    reach = q[-1] + 5.0
+    for a in snapshot.agents:
+        if a.agent_id == me.agent_id or a.kind == AgentKind.PEDESTRIAN:
+            continue
+        if (a.x - me.x) ** 2 + (a.y - me.y) ** 2 > reach * reach:
+            continue
+        s, lat = project_on_path(pts, q, a.x, a.y)
+        if s <= 0.5 or lat > half_width:
+            continue
+        j = min(int(round(s / max(q[1] - q[0], 1e-6))), len(pts) - 2)
+        hx, hy = pts[j + 1] - pts[j]
+        along = a.speed * (math.cos(a.yaw) * hx + math.sin(a.yaw) * hy) / max(math.hypot(hx, hy), 1e-9)
+        out.append((s, along, a))
+    return out
+
+
+def pedestrian_stop(snapshot: Snapshot, pts: np.ndarray, q: np.ndarray, corridor: float,
+                    look_s: float = 3.0) -> float:
+    """Arc length [m] of the nearest pedestrian who is, or within `look_s` seconds will be, on the path; inf if none."""
+    best = math.inf
+    reach = q[-1]
+    for a in snapshot.agents:
+        if a.kind != AgentKind.PEDESTRIAN:
+            continue
+        for t in np.arange(0.0, look_s + 1e-9, 0.5):
+            px, py = a.x + t * a.speed * math.cos(a.yaw), a.y + t * a.speed * math.sin(a.yaw)
+            if (px - pts[0, 0]) ** 2 + (py - pts[0, 1]) ** 2 > reach * reach:
+                continue
+            s, lat = project_on_path(pts, q, px, py)
+            if lat < corridor and 0.0 < s < reach - 1.0:
+                best = min(best, s)
+                break
+    return best

@@ -1,0 +1,143 @@
+"""The scripted human driver: a route of intentions, timed lane changes and human traits (lag, noise, habits)."""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+
+from controllers.autopilot import Autopilot, AutopilotParams
+from controllers.base import Observation, ou_step
+from controllers.script import ScriptEvent
+from sim.lanemap import LaneMap, StopLine
+from sim.types import FRAME_DT, Policy, Snapshot
+
+_AT_NEXT = {"turn_left_at_next": "left", "turn_right_at_next": "right", "straight_at_next": "straight"}
+
+
+@dataclass(frozen=True)
+class HumanParams(AutopilotParams):
+    """A driver's personality: the autopilot's driving numbers plus human traits."""
+
+    speed_spread: float = 0.05  # [-] std of this driver's speed factor around `speed_factor`
+    reaction_s: float = 0.4  # [s] delay before other cars, lights and pedestrians are perceived
+    steer_lag_s: float = 0.2  # [s] first-order lag of the hands on the wheel
+    steer_noise: float = 0.004  # [rad] std of the Ornstein-Uhlenbeck steering noise
+    steer_noise_tau_s: float = 1.5  # [s] its correlation time (low frequency, not white jitter)
+    wander_m: float = 0.15  # [m] std of the lateral wander of the aim point
+    wander_tau_s: float = 4.0  # [s] its correlation time
+    speed_wander: float = 0.03  # [-] std of the slow relative variation of the chosen speed
+    speed_wander_tau_s: float = 8.0  # [s]
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        for name in ("steer_noise_tau_s", "wander_tau_s", "speed_wander_tau_s"):
+            if getattr(self, name) <= 0:
+                raise ValueError(f"HumanParams.{name} = {getattr(self, name)!r}; expected > 0 [s]")
+
+
+PERSONALITIES: dict[str, HumanParams] = {
+    "calm": HumanParams(speed_factor=0.9, max_accel=1.2, comfort_decel=2.0, lat_accel=1.8, headway_s=2.0,
+                        reaction_s=0.5, gap_accept_s=6.0, lane_change_s=5.0),
+    "sporty": HumanParams(speed_factor=1.1, max_accel=2.5, comfort_decel=3.5, lat_accel=3.0, headway_s=1.0,
+                          min_gap=2.0, reaction_s=0.3, preview_s=0.7, gap_accept_s=4.0, lane_change_s=3.0,
+                          speed_spread=0.07),
+    "distracted": HumanParams(speed_factor=0.95, reaction_s=0.9, steer_lag_s=0.35, steer_noise=0.008,
+                              wander_m=0.35, speed_wander=0.08, headway_s=1.6, gap_accept_s=5.0),
+}
+
+
+def personality(name: str) -> HumanParams:
+    """The preset `HumanParams` of a personality; ValueError lists the known ones."""
+    if name not in PERSONALITIES:
+        raise ValueError(f"personality = {name!r}; expected one of {sorted(PERSONALITIES)}")
+    return PERSONALITIES[name]
+
+
+class HumanDriver(Autopilot):
+    """A person-like driver of the player car.
+
+    Args:
+        params: personality (see `PERSONALITIES`).
+        route: intentions at the next intersections in order ("left" | "straight" | "right"); when they run
+            out the driver picks at random from its seeded Generator.
+        events: timeline commands (turn_*_at_next, lane_change_*, run_red_light, brake_hard, set_speed).
+        red_light_run_prob: chance of driving through each red light met.
+    """
+
+    def __init__(self, params: HumanParams = PERSONALITIES["calm"], route: tuple[str, ...] = (),
+                 events: tuple[ScriptEvent, ...] = (), red_light_run_prob: float = 0.0) -> None:
+        super().__init__(params, route)
+        if not (0.0 <= red_light_run_prob <= 1.0):
+            raise ValueError(f"HumanDriver.red_light_run_prob = {red_light_run_prob!r}; expected a number in [0, 1]")
+        self.events = tuple(sorted(events, key=lambda e: e.t))
+        self.red_light_run_prob = red_light_run_prob
+
+    def reset(self, lanemap: LaneMap, agent_id: int, seed: int) -> None:
+        """Start an episode: the route queue, the event clock, this driver's speed and noise states."""
+        super().reset(lanemap, agent_id, seed)
+        p: HumanParams = self.params
+        self.factor = float(np.clip(p.speed_factor * (1.0 + p.speed_spread * self.rng.standard_normal()), 0.5, 1.5))
+        self.next_event = 0
+        self.run_next_red = False
+        self.steer_state = 0.0
+        self.noise = {"steer": 0.0, "wander": 0.0, "speed": 0.0}
+        self.history: deque[Snapshot] = deque(maxlen=max(1, round(p.reaction_s / FRAME_DT) + 1))
+
+    # ------------------------------------------------------------- events
+    def _events(self, obs: Observation) -> None:
+        now = obs.snapshot.time_s
+        while self.next_event < len(self.events) and self.events[self.next_event].t <= now + 1e-9:
+            ev = self.events[self.next_event]
+            self.next_event += 1
+            if ev.do in _AT_NEXT:
+                self.intend_at_next(_AT_NEXT[ev.do])
+            elif ev.do == "lane_change_left":
+                self.request_lane_change(Policy.LANE_CHANGE_LEFT, now)
+            elif ev.do == "lane_change_right":
+                self.request_lane_change(Policy.LANE_CHANGE_RIGHT, now)
+            elif ev.do == "run_red_light":
+                self.run_next_red = True
+            elif ev.do == "brake_hard":
+                self.brake_until = now + (ev.value if ev.value is not None else 2.0)
+            elif ev.do == "set_speed":
+                self.v_override = ev.value
+        self.plan.update(obs.me.x, obs.me.y)  # extend a truncated plan
+        self.history.append(obs.snapshot)
+        p: HumanParams = self.params
+        self.noise["steer"] = ou_step(self.noise["steer"], self.rng, p.steer_noise, p.steer_noise_tau_s)
+        self.noise["wander"] = ou_step(self.noise["wander"], self.rng, p.wander_m, p.wander_tau_s)
+        self.noise["speed"] = ou_step(self.noise["speed"], self.rng, p.speed_wander, p.speed_wander_tau_s)
+
+    # -------------------------------------------------------------- traits
+    def _perceive(self, snapshot: Snapshot) -> Snapshot:
+        return self.history[0] if self.history else snapshot
+
+    def _runs_red(self, stop: StopLine) -> bool:
+        if self.run_next_red:
+            self.run_next_red = False
+            return True
+        return bool(self.rng.random() < self.red_light_run_prob)
+
+    def _lateral_offset(self, obs: Observation) -> float:
+        return self.noise["wander"]
+
+    def _shape_steer(self, steer: float) -> float:
+        k = FRAME_DT / (self.params.steer_lag_s + FRAME_DT)
+        self.steer_state += k * (steer - self.steer_state)
+        return self.steer_state + self.noise["steer"]
+
+    def _cruise_speed(self, limit: float) -> float:
+        return self.factor * (1.0 + self.noise["speed"]) * limit
+
+
+def steering_noise(params: HumanParams, seed: int, frames: int) -> np.ndarray:
+    """The driver's steering-noise sequence (frames,) [rad] alone, e.g. to inspect its spectrum."""
+    rng = np.random.default_rng(seed)
+    x, out = 0.0, np.empty(frames)
+    for k in range(frames):
+        x = ou_step(x, rng, params.steer_noise, params.steer_noise_tau_s)
+        out[k] = x
+    return out
+

@@ -1,0 +1,519 @@
+"""Scenarios: the declarative spec tree, TOML loading, the registry of named presets, and map rebuilding.
+
+A `Scenario` says which map (a preset map or a seeded town), where the player starts and how it drives
+(personality, route of intentions, timeline events or a replayed recording), the observer's gap, traffic
+(explicit cars and a count of randomly placed autopilot cars), pedestrians, construction obstacles, light
+timings, the red-light-running probability, the seed and the duration. `sim.episode.run_episode` runs it.
+
+Agent ids: player 0, observer 1, traffic 2.., pedestrians 100.. .
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+import types
+import typing
+from collections.abc import Callable, Mapping
+from dataclasses import MISSING, dataclass, fields, is_dataclass, replace
+from functools import lru_cache
+from pathlib import Path
+
+from controllers.base import dead_ends
+from controllers.script import (
+    INTENTIONS,
+    PERSONALITIES,
+    Recording,
+    ScriptEvent,
+    parse_drive_script,
+    parse_events,
+)
+from sim.lanemap import LaneMap, TrafficLight
+from sim.town import Town, crossing_town, curved_road_town, generate_town, intersection_town, multilane_town
+from sim.world import OBSTACLE_SIZE
+
+PLAYER_ID, OBSERVER_ID, FIRST_TRAFFIC_ID, FIRST_PEDESTRIAN_ID = 0, 1, 2, 100
+
+# Map name -> builder of the preset Town; "town" is generate_town(town_seed).
+MAPS: dict[str, Callable[[], Town]] = {
+    "curved_road": curved_road_town,
+    "intersection": lambda: intersection_town(lanes=1),
+    "intersection_2lane": lambda: intersection_town(lanes=2),
+    "multilane": multilane_town,
+    "crossing": crossing_town,
+}
+
+
+def _check(owner: str, name: str, ok: bool, value: object, expected: str) -> None:
+    if not ok:
+        raise ValueError(f"{owner}.{name} = {value!r}; expected {expected}")
+
+
+def _finite(v: object) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
+@dataclass(frozen=True)
+class Placement:
+    """A start pose on a lane: arc length `s` and lateral offset `d` (left +) on `lane`, initial speed."""
+
+    lane: int
+    s: float  # [m] along the lane centre line
+    speed: float = 0.0  # [m/s]
+    d: float = 0.0  # [m]
+
+    def __post_init__(self) -> None:
+        _check("Placement", "s", _finite(self.s) and self.s >= 0, self.s, "a finite arc length >= 0 [m]")
+        _check("Placement", "speed", _finite(self.speed) and self.speed >= 0, self.speed, "a speed >= 0 [m/s]")
+        _check("Placement", "d", _finite(self.d) and abs(self.d) < 5, self.d, "a lateral offset in (-5, 5) [m]")
+
+
+@dataclass(frozen=True)
+class PlayerSpec:
+    """The player car (id 0): where it starts and how the scripted human drives it."""
+
+    start: Placement
+    personality: str = "calm"  # calm | sporty | distracted
+    route: tuple[str, ...] = ()  # intentions at the next intersections: left | straight | right
+    events: tuple[ScriptEvent, ...] = ()  # timeline commands (see controllers.script)
+    recording: Recording | None = None  # when set, replayed instead of the human driver
+
+    def __post_init__(self) -> None:
+        _check("PlayerSpec", "personality", self.personality in PERSONALITIES, self.personality,
+               f"one of {list(PERSONALITIES)}")
+        for r in self.route:
+            _check("PlayerSpec", "route", r in INTENTIONS, self.route, f"intentions from {list(INTENTIONS)}")
+
+
+@dataclass(frozen=True)
+class ObserverSpec:
+    """The observer car (id 1), starting `gap_m` behind the player in its lane and following it."""
+
+    enabled: bool = True
+    gap_m: float = 15.0  # [m] bumper gap
+
+    def __post_init__(self) -> None:
+        _check("ObserverSpec", "gap_m", _finite(self.gap_m) and 3 <= self.gap_m <= 60, self.gap_m, "3..60 [m]")
+
+
+@dataclass(frozen=True)
+class TrafficCar:
+    """An autopilot car at a given start, with an optional route of intentions."""
+
+    start: Placement
+    speed_factor: float = 0.9  # [-] cruise speed / speed limit
+    route: tuple[str, ...] = ()
+
+    def __post_init__(self) -> None:
+        _check("TrafficCar", "speed_factor", _finite(self.speed_factor) and 0 < self.speed_factor <= 1.5,
+               self.speed_factor, "a factor in (0, 1.5]")
+        for r in self.route:
+            _check("TrafficCar", "route", r in INTENTIONS, self.route, f"intentions from {list(INTENTIONS)}")
+
+
+@dataclass(frozen=True)
+class Walker:
+    """A pedestrian: walks `crosswalk` (p0 to p1, or back when `reverse`) or an explicit `path`, from a time."""
+
+    start_time_s: float  # [s]
+    speed: float = 1.4  # [m/s]
+    crosswalk: int = -1  # crosswalk id, or -1 to use `path`
+    reverse: bool = False
+    path: tuple[tuple[float, float], ...] = ()  # [m] world, when crosswalk is -1
+
+    def __post_init__(self) -> None:
+        _check("Walker", "start_time_s", _finite(self.start_time_s) and self.start_time_s >= 0, self.start_time_s,
+               "a time >= 0 [s]")
+        _check("Walker", "speed", _finite(self.speed) and 0 < self.speed < 5, self.speed, "a speed in (0, 5) [m/s]")
+        _check("Walker", "path", self.crosswalk >= 0 or len(self.path) >= 2, self.path,
+               ">= 2 points [m] when no crosswalk is given")
+
+
+@dataclass(frozen=True)
+class Obstacle:
+    """A construction-site obstacle ("cone" or "barrier") at a world pose."""
+
+    kind: str
+    x: float  # [m]
+    y: float  # [m]
+    yaw: float = 0.0  # [rad]
+
+    def __post_init__(self) -> None:
+        _check("Obstacle", "kind", self.kind in OBSTACLE_SIZE, self.kind, f"one of {sorted(OBSTACLE_SIZE)}")
+        for n in ("x", "y", "yaw"):
+            _check("Obstacle", n, _finite(getattr(self, n)), getattr(self, n), "a finite number")
+
+
+@dataclass(frozen=True)
+class LightTiming:
+    """Overrides the cycle of traffic light `light_id` (phase = f((frame * dt + offset_s) mod cycle))."""
+
+    light_id: int
+    green_s: float  # [s]
+    amber_s: float  # [s]
+    red_s: float  # [s]
+    offset_s: float = 0.0  # [s]
+
+    def __post_init__(self) -> None:
+        for n in ("green_s", "amber_s", "red_s", "offset_s"):
+            v = getattr(self, n)
+            _check("LightTiming", n, _finite(v) and v >= 0, v, "a finite duration >= 0 [s]")
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """One reproducible episode (see the module docstring)."""
+
+    name: str
+    map: str  # a key of MAPS, or "town" (generate_town(town_seed))
+    player: PlayerSpec
+    duration_s: float = 30.0  # [s]
+    seed: int = 0
+    town_seed: int | None = None
+    observer: ObserverSpec = ObserverSpec()
+    traffic: int = 0  # autopilot cars placed at random from the seed, besides `cars`
+    cars: tuple[TrafficCar, ...] = ()
+    pedestrians: tuple[Walker, ...] = ()
+    obstacles: tuple[Obstacle, ...] = ()
+    lights: tuple[LightTiming, ...] = ()
+    red_light_run_prob: float = 0.0  # [-] the player's chance of running each red light
+    physics_dt: float = 0.005  # [s]
+
+    def __post_init__(self) -> None:
+        _check("Scenario", "name", isinstance(self.name, str) and self.name != "", self.name, "a non-empty name")
+        _check("Scenario", "map", self.map in MAPS or self.map == "town", self.map, f"one of {sorted(MAPS) + ['town']}")
+        _check("Scenario", "town_seed", (self.map == "town") == isinstance(self.town_seed, int), self.town_seed,
+               "an int exactly when map = 'town'")
+        _check("Scenario", "duration_s", _finite(self.duration_s) and 0 < self.duration_s <= 3600, self.duration_s,
+               "a duration in (0, 3600] [s]")
+        _check("Scenario", "seed", isinstance(self.seed, int) and self.seed >= 0, self.seed, "an int >= 0")
+        _check("Scenario", "traffic", isinstance(self.traffic, int) and 0 <= self.traffic <= 40, self.traffic,
+               "an int in [0, 40]")
+        _check("Scenario", "cars", len(self.cars) + self.traffic <= 60, len(self.cars), "cars + traffic <= 60")
+        _check("Scenario", "red_light_run_prob", _finite(self.red_light_run_prob) and 0 <= self.red_light_run_prob <= 1,
+               self.red_light_run_prob, "a probability in [0, 1]")
+        _check("Scenario", "physics_dt", _finite(self.physics_dt) and 0 < self.physics_dt <= 0.02, self.physics_dt,
+               "a step in (0, 0.02] [s]")
+
+    @property
+    def frames(self) -> int:
+        """Number of 0.1 s frames."""
+        return int(round(self.duration_s / 0.1))
+
+
+# ----------------------------------------------------------------------------------------------- maps
+@lru_cache(maxsize=32)
+def scenario_town(map_name: str, town_seed: int | None = None) -> Town:
+    """The Town of a map name (cached: towns are immutable)."""
+    if map_name == "town":
+        if not isinstance(town_seed, int):
+            raise ValueError(f"scenario_town: town_seed = {town_seed!r}; expected an int for map 'town'")
+        return generate_town(town_seed)
+    if map_name not in MAPS:
+        raise ValueError(f"map = {map_name!r}; expected one of {sorted(MAPS) + ['town']}")
+    return MAPS[map_name]()
+
+
+def scenario_lanemap(scenario: Scenario) -> LaneMap:
+    """The scenario's lane map with its light timings applied."""
+    lm = scenario_town(scenario.map, scenario.town_seed).lanemap
+    if not scenario.lights:
+        return lm
+    known = {lt.light_id for lt in lm.lights}
+    over = {}
+    for t in scenario.lights:
+        if t.light_id not in known:
+            raise ValueError(f"Scenario {scenario.name!r}: lights light_id = {t.light_id}; map has {sorted(known)}")
+        over[t.light_id] = t
+    lights = [
+        TrafficLight(lt.light_id, lt.position, o.green_s, o.amber_s, o.red_s, o.offset_s) if (o := over.get(lt.light_id))
+        else lt for lt in lm.lights
+    ]
+    return LaneMap(lanes=lm.lanes, stop_lines=lm.stop_lines, lights=lights, crosswalks=lm.crosswalks,
+                   junctions=lm.junctions, name=lm.name)
+
+
+def scenario_map(meta_or_scenario: Scenario | Mapping[str, object]) -> LaneMap:
+    """The lane map of a scenario, or of an episode's meta (keys scenario, seed, town_seed, map).
+
+    A registered scenario name is rebuilt from its preset (light timings included); otherwise the map is
+    rebuilt from `map` and `town_seed` ("town_<seed>" names mean a generated town).
+    """
+    if isinstance(meta_or_scenario, Scenario):
+        return scenario_lanemap(meta_or_scenario)
+    meta = meta_or_scenario
+    name, seed = meta.get("scenario"), meta.get("seed", 0)
+    if name in PRESETS and isinstance(seed, int):
+        return scenario_lanemap(PRESETS[name](seed))
+    map_name, town_seed = str(meta.get("map", "")), meta.get("town_seed")
+    if map_name.startswith("town") or map_name not in MAPS:
+        map_name = "town"
+    return scenario_town(map_name, town_seed if isinstance(town_seed, int) else None).lanemap
+
+
+# ------------------------------------------------------------------------------------------------ TOML
+def _convert(tp: object, raw: object, source: str, where: str) -> object:
+    """Convert TOML data `raw` to type `tp` (int, float, str, bool, X | None, tuple[...], dataclass)."""
+    origin = typing.get_origin(tp)
+    if origin in (typing.Union, types.UnionType):
+        args = [a for a in typing.get_args(tp) if a is not type(None)]
+        return None if raw is None else _convert(args[0], raw, source, where)
+    if tp is ScriptEvent or (origin is tuple and typing.get_args(tp)[0] is ScriptEvent):
+        return parse_events(source, raw, where)
+    if origin is tuple:
+        args = typing.get_args(tp)
+        if not isinstance(raw, list):
+            raise ValueError(f"{source}: {where} = {raw!r}; expected an array")
+        if len(args) == 2 and args[1] is Ellipsis:
+            return tuple(_convert(args[0], r, source, f"{where}[{i}]") for i, r in enumerate(raw))
+        if len(raw) != len(args):
+            raise ValueError(f"{source}: {where} = {raw!r}; expected {len(args)} items")
+        return tuple(_convert(a, r, source, f"{where}[{i}]") for i, (a, r) in enumerate(zip(args, raw)))
+    if is_dataclass(tp):
+        return _build(tp, raw, source, where)
+    ok = {int: isinstance(raw, int) and not isinstance(raw, bool), bool: isinstance(raw, bool),
+          str: isinstance(raw, str), float: isinstance(raw, (int, float)) and not isinstance(raw, bool)}.get(tp)
+    if not ok:
+        name = getattr(tp, "__name__", str(tp))
+        raise ValueError(f"{source}: {where} = {raw!r}; expected {'a number' if tp is float else 'a ' + name}")
+    return float(raw) if tp is float else raw
+
+
+def _build(cls: type, raw: object, source: str, where: str) -> object:
+    if not isinstance(raw, dict):
+        raise ValueError(f"{source}: {where} = {raw!r}; expected a table")
+    hints = typing.get_type_hints(cls)
+    names = [f.name for f in fields(cls)]
+    unknown = sorted(set(raw) - set(names))
+    if unknown:
+        raise ValueError(f"{source}: {where} has unknown keys {unknown}; expected keys from {names}")
+    kwargs = {}
+    for f in fields(cls):
+        key = f"{where}.{f.name}" if where else f.name
+        if f.name not in raw:
+            if f.default is MISSING and f.default_factory is MISSING:
+                raise ValueError(f"{source}: {key} is missing")
+            continue
+        kwargs[f.name] = _convert(hints[f.name], raw[f.name], source, key)
+    try:
+        return cls(**kwargs)
+    except ValueError as exc:
+        raise ValueError(f"{source}: {where or 'scenario'}: {exc}") from None
+
+
+def parse_scenario(text: str, source: str = "<string>", base_dir: Path | None = None) -> Scenario:
+    """A Scenario from TOML text; `[player] script = "file.toml"` loads a drive script relative to `base_dir`.
+
+    Raises:
+        ValueError: naming `source`, the field and the bad value (unknown key, missing field, wrong type,
+        bad value, bad drive script).
+    """
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ValueError(f"{source}: not valid TOML: {exc}") from None
+    player = data.get("player")
+    if isinstance(player, dict) and "script" in player:
+        player = dict(player)
+        script_path = player.pop("script")
+        if not isinstance(script_path, str):
+            raise ValueError(f"{source}: player.script = {script_path!r}; expected a path string")
+        path = (base_dir or Path.cwd()) / script_path
+        if not path.is_file():
+            raise ValueError(f"{source}: player.script = {script_path!r}; no such file {path}")
+        script = parse_drive_script(path.read_text(), str(path))
+        if script.recording is not None:
+            player["recording"] = {"steer": list(script.recording.steer), "pedal": list(script.recording.pedal),
+                                   "rate_hz": script.recording.rate_hz}
+        else:
+            player["events"] = [{"t": e.t, "do": e.do, **({"value": e.value} if e.value is not None else {})}
+                                for e in script.events]
+        player.setdefault("route", list(script.route))
+        if script.personality is not None:
+            player.setdefault("personality", script.personality)
+        data = {**data, "player": player}
+    return _build(Scenario, data, source, "")
+
+
+def load_scenario(path: str | Path) -> Scenario:
+    """Read and parse a scenario TOML file (read only); errors name the file, the field and the value."""
+    p = Path(path)
+    if not p.is_file():
+        raise ValueError(f"load_scenario: {p} is not a file")
+    return parse_scenario(p.read_text(), str(p), p.parent)
+
+
+# -------------------------------------------------------------------------------------------- registry
+PRESETS: dict[str, Callable[[int], Scenario]] = {}
+
+
+def register(fn: Callable[[int], Scenario]) -> Callable[[int], Scenario]:
+    """Add a preset `def name(seed: int = 0) -> Scenario` under its function name; duplicates are refused."""
+    if fn.__name__ in PRESETS:
+        raise ValueError(f"register: scenario {fn.__name__!r} is already registered; known: {sorted(PRESETS)}")
+    PRESETS[fn.__name__] = fn
+    return fn
+
+
+def get_scenario(name: str, seed: int = 0) -> Scenario:
+    """The preset `name` built with `seed`; ValueError lists the known names."""
+    if name not in PRESETS:
+        raise ValueError(f"unknown scenario {name!r}; known scenarios: {sorted(PRESETS)}")
+    return PRESETS[name](seed)
+
+
+def with_duration(scenario: Scenario, seconds: float) -> Scenario:
+    """The same scenario with another duration [s]."""
+    return replace(scenario, duration_s=float(seconds))
+
+
+
+# --------------------------------------------------------------------------------------------- presets
+def _pose(town: Town, lane: int, s: float, d: float = 0.0) -> tuple[float, float, float]:
+    """World (x, y, heading) at arc length s and offset d on a lane."""
+    lm = town.lanemap
+    s = min(max(s, 0.0), lm.lane(lane).length)
+    x, y = lm.frenet_to_xy(lane, [s], [d])[0]
+    return float(x), float(y), float(lm.lane_heading(lane, [s])[0])
+
+
+def _cones(town: Town, lane: int, s_from: float, s_to: float, d: float, spacing: float = 3.0) -> list[Obstacle]:
+    n = max(1, int(round((s_to - s_from) / spacing)) + 1)
+    out = []
+    for k in range(n):
+        x, y, h = _pose(town, lane, s_from + k * (s_to - s_from) / max(n - 1, 1), d)
+        out.append(Obstacle("cone", x, y, h))
+    return out
+
+
+def _barrier(town: Town, lane: int, s: float, d: float, across: bool = False) -> Obstacle:
+    x, y, h = _pose(town, lane, s, d)
+    return Obstacle("barrier", x, y, h + (math.pi / 2 if across else 0.0))
+
+
+def _light_ids(town: Town, arms: str) -> list[int]:
+    return [town.light_id(0, a) for a in arms]
+
+
+@register
+def curved_road(seed: int = 0) -> Scenario:
+    """The paper's case 1: the player follows a two-way road with strong curves; oncoming traffic."""
+    town = scenario_town("curved_road")
+    back = town.road_lanes(0, -1)[0]
+    cars = tuple(TrafficCar(Placement(back, s, 10.0)) for s in (200.0, 420.0))
+    return Scenario("curved_road", "curved_road", PlayerSpec(Placement(town.road_lanes(0, 1)[0], 30.0, 10.0)),
+                    duration_s=40.0, seed=seed, cars=cars)
+
+
+@register
+def intersection_construction(seed: int = 0) -> Scenario:
+    """Case 3: the player turns left (W -> N) into a construction site, giving way to an oncoming car first.
+
+    The southbound lane of the north road is closed next to the box (a barrier and a cone taper along the
+    centre line) and cones line the right edge of the exit lane: the turn ends in a cone corridor.
+    """
+    town = scenario_town("intersection")
+    app, onc = town.approach(0, "W")[0], town.approach(0, "E")[0]
+    exit_lane, closed = town.exit(0, "N")[0], town.approach(0, "N")[0]
+    L, closed_len = town.lanemap.lane(app).length, town.lanemap.lane(closed).length
+    obstacles = _cones(town, exit_lane, 3.0, 18.0, -1.45)
+    obstacles += _cones(town, closed, closed_len - 20.0, closed_len - 2.0, -1.3)
+    obstacles += [_barrier(town, closed, closed_len - 21.0, 0.0, across=True)]
+    lights = [LightTiming(i, 40.0, 3.0, 40.0, 0.0) for i in _light_ids(town, "EW")]
+    lights += [LightTiming(i, 40.0, 3.0, 40.0, 43.0) for i in _light_ids(town, "NS")]
+    player = PlayerSpec(Placement(app, L - 70.0, 10.0), route=("left",))
+    oncoming = TrafficCar(Placement(onc, L - 85.0, 10.0), speed_factor=0.8, route=("straight",))
+    return Scenario("intersection_construction", "intersection", player, duration_s=24.0, seed=seed,
+                    observer=ObserverSpec(gap_m=12.0), cars=(oncoming,), obstacles=tuple(obstacles),
+                    lights=tuple(lights))
+
+
+@register
+def red_light_construction(seed: int = 0) -> Scenario:
+    """Case 4: the player heads for a red light past cones narrowing its lane, stops, and goes on green."""
+    town = scenario_town("intersection")
+    app = town.approach(0, "W")[0]
+    L = town.lanemap.lane(app).length
+    obstacles = _cones(town, app, L - 48.0, L - 30.0, -1.25) + [_barrier(town, app, L - 39.0, -2.7)]
+    lights = [LightTiming(i, 15.0, 3.0, 20.0, 24.0) for i in _light_ids(town, "EW")]  # red until t = 14 s
+    lights += [LightTiming(i, 15.0, 3.0, 20.0, 5.0) for i in _light_ids(town, "NS")]
+    player = PlayerSpec(Placement(app, L - 80.0, 10.0), route=("straight",))
+    return Scenario("red_light_construction", "intersection", player, duration_s=24.0, seed=seed,
+                    obstacles=tuple(obstacles), lights=tuple(lights))
+
+
+@register
+def pedestrian_crossing(seed: int = 0) -> Scenario:
+    """Case 2: a pedestrian steps onto a mid-block crosswalk ahead of the fast player, who brakes hard."""
+    town = scenario_town("crossing")
+    cw = town.road_crosswalks(0)[0]
+    player = PlayerSpec(Placement(town.road_lanes(0, 1)[0], 30.0, 12.0))
+    return Scenario("pedestrian_crossing", "crossing", player, duration_s=16.0, seed=seed,
+                    pedestrians=(Walker(start_time_s=6.4, speed=1.4, crosswalk=cw),))
+
+
+@register
+def red_light_offence(seed: int = 0) -> Scenario:
+    """Case 5: the player drives through a red light on purpose (the light is red for its whole approach)."""
+    town = scenario_town("intersection")
+    app = town.approach(0, "W")[0]
+    L = town.lanemap.lane(app).length
+    lights = [LightTiming(i, 10.0, 3.0, 25.0, 13.0) for i in _light_ids(town, "EW")]  # red for t in [0, 25) s
+    lights += [LightTiming(i, 20.0, 3.0, 15.0, 0.0) for i in _light_ids(town, "NS")]
+    player = PlayerSpec(Placement(app, L - 70.0, 11.0), personality="sporty", route=("straight",),
+                        events=(ScriptEvent(0.0, "run_red_light"),))
+    return Scenario("red_light_offence", "intersection", player, duration_s=14.0, seed=seed,
+                    lights=tuple(lights), red_light_run_prob=1.0)
+
+
+@register
+def lane_change(seed: int = 0) -> Scenario:
+    """Multi-lane road: the player overtakes a slow car with a lane change left, then changes back."""
+    town = scenario_town("multilane")
+    right, middle, left = town.road_lanes(0, 1)
+    player = PlayerSpec(Placement(right, 50.0, 13.0), events=(
+        ScriptEvent(3.0, "lane_change_left"), ScriptEvent(14.0, "lane_change_left"),
+        ScriptEvent(24.0, "lane_change_right")))
+    cars = (TrafficCar(Placement(right, 110.0, 9.0), speed_factor=0.55),
+            TrafficCar(Placement(left, 30.0, 12.0), speed_factor=0.7))
+    return Scenario("lane_change", "multilane", player, duration_s=32.0, seed=seed, cars=cars)
+
+
+@register
+def random_town(seed: int = 0) -> Scenario:
+    """A seeded town (town seed = seed) mixing everything: traffic, personalities, routes, lane changes,
+    lights, red-light running, pedestrians on crosswalks and a construction site."""
+    import numpy as np
+
+    town = scenario_town("town", seed)
+    lm = town.lanemap
+    rng = np.random.default_rng([seed, 2019])
+    dead = dead_ends(lm)
+    road_lanes = [ln for ln in lm.lanes if ln.intersection_id == -1 and ln.length >= 60.0 and ln.lane_id not in dead]
+    start = road_lanes[int(rng.integers(len(road_lanes)))]
+    duration = 60.0
+    events = tuple(sorted((ScriptEvent(round(float(rng.uniform(2, duration - 10)), 1),
+                                       str(rng.choice(["lane_change_left", "lane_change_right"]))) for _ in range(2)),
+                          key=lambda e: e.t))
+    player = PlayerSpec(Placement(start.lane_id, round(float(rng.uniform(30.0, start.length - 15.0)), 2),
+                                  round(float(rng.uniform(5.0, 10.0)), 2)),
+                        personality=str(rng.choice(list(PERSONALITIES))),
+                        route=tuple(str(r) for r in rng.choice(list(INTENTIONS), size=8)), events=events)
+    walkers = []
+    for cw in rng.permutation(len(lm.crosswalks))[:6]:
+        walkers.append(Walker(start_time_s=round(float(rng.uniform(0.0, duration - 10.0)), 1),
+                              speed=round(float(rng.uniform(1.0, 1.8)), 2), crosswalk=int(cw),
+                              reverse=bool(rng.integers(2))))
+    # A construction site on the right edge of the rightmost lane of some other road.
+    rights = [town.road_lanes(r.road_id, d)[0] for r in town.spec.roads for d in (1, -1) if town.road_lanes(r.road_id, d)]
+    rights = [lid for lid in rights if lid != start.lane_id and lm.lane(lid).length >= 80.0]
+    obstacles: list[Obstacle] = []
+    if rights:
+        site = int(rights[int(rng.integers(len(rights)))])
+        half = 0.5 * lm.lane(site).width
+        mid = lm.lane(site).length / 2
+        obstacles = _cones(town, site, mid - 6.0, mid + 6.0, -(half - 0.35)) + [
+            _barrier(town, site, mid, -(half + 0.5))]
+    return Scenario("random_town", "town", player, duration_s=duration, seed=seed, town_seed=seed,
+                    traffic=int(rng.integers(5, 11)), pedestrians=tuple(walkers), obstacles=tuple(obstacles),
+                    red_light_run_prob=round(float(rng.uniform(0.05, 0.25)), 3))
