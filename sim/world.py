@@ -391,11 +391,11 @@ def _add_environment(ms: mujoco.MjSpec, lm: LaneMap) -> None:
         n = f"light{lt.light_id}"
         ms.worldbody.add_geom(name=f"{n}_pole", type=mujoco.mjtGeom.mjGEOM_CYLINDER, size=[0.08, 2.0, 0],
                               pos=[x, y, 2.0], rgba=[0.3, 0.3, 0.32, 1], **_VISUAL)
-        ms.worldbody.add_geom(name=f"{n}_head", type=mujoco.mjtGeom.mjGEOM_BOX, size=[0.2, 0.2, 0.5],
+        ms.worldbody.add_geom(name=f"{n}_head", type=mujoco.mjtGeom.mjGEOM_BOX, size=[0.1, 0.1, 0.5],
                               pos=[x, y, 4.3], rgba=[0.1, 0.1, 0.1, 1], **_VISUAL)
         for k, ph in enumerate((LightPhase.GREEN, LightPhase.AMBER, LightPhase.RED)):
             ms.worldbody.add_geom(name=f"{n}_lamp_{ph.name.lower()}", type=mujoco.mjtGeom.mjGEOM_SPHERE,
-                                  size=[0.22, 0, 0], pos=[x, y, 3.98 + 0.32 * k], **_VISUAL)
+                                  size=[0.16, 0, 0], pos=[x, y, 3.98 + 0.32 * k], **_VISUAL)
 
 
 def _lamp_rgba(phase: LightPhase) -> np.ndarray:
