@@ -308,7 +308,9 @@ class RoadSpec:
         object.__setattr__(self, "crosswalks", tuple(float(c) for c in self.crosswalks))
         for c in self.crosswalks:
             if not 0 < c < self.length:
-                raise ValueError(f"{owner}.crosswalks has {c!r}; expected arc lengths in (0, {self.length:.1f}) m")
+                raise ValueError(
+                    f"{owner}.crosswalks = {self.crosswalks!r}; {c!r} is not an arc length in (0, {self.length:.1f}) m"
+                )
 
     @property
     def length(self) -> float:
