@@ -10,7 +10,7 @@ from dataclasses import dataclass, field
 import mujoco
 import numpy as np
 
-from sim.car import BIT_GROUND, BIT_OBSTACLE, WHEELS, CarParams, ackermann, add_car, yaw_quat
+from sim.car import BIT_GROUND, BIT_OBSTACLE, WHEELS, CarParams, add_car, yaw_quat
 from sim.lanemap import LaneMap, arc_length
 from sim.types import FRAME_DT, AgentKind, AgentState, BoundaryType, Command, LightPhase, Snapshot
 
@@ -187,6 +187,8 @@ class World:
     prev_yaw: np.ndarray = field(default_factory=lambda: np.zeros(0))  # (C,) [rad] at the previous frame
     bad_warnings: int = 0
     lane_index: LaneIndex | None = None
+    dyn_index: np.ndarray = field(default_factory=lambda: np.zeros(0, int))  # indices of the dynamic cars
+    car_consts: np.ndarray = field(default_factory=lambda: np.zeros((0, 4)))  # (D, 4) wheelbase, track/2, max_steer, brake
     lamp_phase: dict[int, LightPhase] = field(default_factory=dict)  # phase shown by each light's lamps
 
     def car_index(self, agent_id: int) -> int:
@@ -494,6 +496,9 @@ def build_world(lanemap: LaneMap, spec: WorldSpec) -> World:
                   lane_index=LaneIndex(lanemap))
     world.body = np.array([oid(B, s) for s in n], int)
     world.dynamic = dyn
+    world.dyn_index = np.flatnonzero(dyn)
+    world.car_consts = np.array([[c.params.wheelbase, c.params.track / 2, c.params.max_steer,
+                                  c.params.max_brake_torque] for c in spec.cars if not c.kinematic]).reshape(-1, 4)
     world.qvel_adr = np.array([jnt(f"{s}_free") if d else -1 for s, d in zip(n, dyn)], int)
     world.steer_act = np.array([[oid(A, f"{s}_steer_{w}") for w in ("fl", "fr")] if d else [-1, -1]
                                 for s, d in zip(n, dyn)], int).reshape(-1, 2)
@@ -562,14 +567,23 @@ def _car_arrays(world: World):
 
 
 def _apply(world: World, commands: Mapping[int, Command]) -> None:
+    """Ackermann steering targets, drive torque and brake friction of every dynamic car (vectorised)."""
     m, d = world.model, world.data
-    for i, c in enumerate(world.spec.cars):
-        if c.kinematic:
-            continue
-        cmd = commands.get(c.agent_id, Command(0.0, 0.0))
-        d.ctrl[world.steer_act[i]] = ackermann(cmd.steer, c.params)
-        d.ctrl[world.drive_act[i]] = max(cmd.pedal, 0.0)
-        m.dof_frictionloss[world.spin_dof[i]] = max(-cmd.pedal, 0.0) * c.params.max_brake_torque
+    dyn = world.dyn_index
+    if not len(dyn):
+        return
+    steer = np.zeros(len(dyn))
+    pedal = np.zeros(len(dyn))
+    for k, i in enumerate(dyn):
+        cmd = commands.get(world.car_ids[i])
+        if cmd is not None:
+            steer[k], pedal[k] = cmd.steer, cmd.pedal
+    wb, half, lim, brake = world.car_consts.T
+    t = np.tan(np.clip(steer, -lim, lim))
+    d.ctrl[world.steer_act[dyn, 0]] = np.arctan(wb * t / (wb - half * t))
+    d.ctrl[world.steer_act[dyn, 1]] = np.arctan(wb * t / (wb + half * t))
+    d.ctrl[world.drive_act[dyn].ravel()] = np.repeat(np.maximum(pedal, 0.0), 2)
+    m.dof_frictionloss[world.spin_dof[dyn].ravel()] = np.repeat(np.maximum(-pedal, 0.0) * brake, 4)
 
 
 def _check(world: World) -> None:

@@ -91,6 +91,17 @@ def test_ackermann_inner_wheel_turns_more():
     assert ackermann(5.0, p) == ackermann(p.max_steer, p)
 
 
+def test_step_sets_ackermann_targets_and_brakes():
+    world = one_car(5.0)
+    step(world, {0: Command(0.3, -0.5)})
+    assert world.data.ctrl[world.steer_act[0]] == pytest.approx(ackermann(0.3, CarParams()))
+    assert world.model.dof_frictionloss[world.spin_dof[0]] == pytest.approx([0.5 * CarParams().max_brake_torque] * 4)
+    step(world, {0: Command(-0.9, 0.7)})
+    assert world.data.ctrl[world.steer_act[0]] == pytest.approx(ackermann(-0.9, CarParams()))
+    assert world.data.ctrl[world.drive_act[0]] == pytest.approx([0.7, 0.7])
+    assert (world.model.dof_frictionloss[world.spin_dof[0]] == 0).all()
+
+
 def test_car_model_shape_and_names():
     world = one_car(0.0)
     m = world.model
