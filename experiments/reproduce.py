@@ -27,7 +27,13 @@ from experiments.report import LOOKAHEADS_S, write_results
 from predictor import metrics
 from sim.types import FRAME_DT, LightPhase
 
-PAPER_CASES = ("curved_road", "intersection_construction", "red_light_construction", "pedestrian_crossing", "red_light_offence")
+PAPER_CASES = (
+    "curved_road",
+    "intersection_construction",
+    "red_light_construction",
+    "pedestrian_crossing",
+    "red_light_offence",
+)
 EXTRA_CASES = ("lane_change",)
 TITLES = {
     "curved_road": "Curved road",
@@ -39,7 +45,14 @@ TITLES = {
     "random_towns": "Held-out random towns",
 }
 MAIN_METHODS = ("ours", "poly", "rnn", "cv", "ctrv")
-ABLATIONS = ("ours_no_policy", "ours_no_opt", "ours_no_static", "ours_no_moving", "ours_no_context", "ours_no_nonholonomic")
+ABLATIONS = (
+    "ours_no_policy",
+    "ours_no_opt",
+    "ours_no_static",
+    "ours_no_moving",
+    "ours_no_context",
+    "ours_no_nonholonomic",
+)
 EVAL_SEED0 = 100_000  # first held-out town seed; training uses seeds below it
 HORIZON = 40  # [frames] T_pred
 PLAYER_ID, OBSERVER_ID = 0, 1
@@ -83,8 +96,8 @@ class ReproduceConfig:
         for name in ("town_stride", "video_stride"):
             if getattr(self, name) < 1:
                 raise ValueError(f"ReproduceConfig.{name} = {getattr(self, name)!r}; expected >= 1 [frames]")
-        if "ours" not in self.methods:
-            raise ValueError(f"ReproduceConfig.methods = {self.methods!r}; expected 'ours' among them")
+        if not self.methods or self.methods[0] != "ours":
+            raise ValueError(f"ReproduceConfig.methods = {self.methods!r}; expected 'ours' first")
         unknown = sorted(set(self.cases) - set(PAPER_CASES + EXTRA_CASES))
         if unknown:
             raise ValueError(f"ReproduceConfig.cases: unknown {unknown}; expected some of {PAPER_CASES + EXTRA_CASES}")
@@ -124,7 +137,8 @@ class EpisodeLog:
         preds: (method, frame, agent_id, (H, 2) [m] points) for every scored prediction.
         tracks: agent_id -> {frame: (x, y, yaw, speed, yaw_rate, accel)} ground truth of every agent.
         timings: per ours-prediction stage timings [ms] (network, cost map, optimization, total).
-        warnings: (frame, agent_id) red-light offence warnings.
+        warnings: (frame, agent_id) red-light offence warnings of "ours".
+        observed: agent_id -> frames at which the online predictor predicted it.
         lights: frame -> light phases.
         media: file names relative to the output folder, and the figure frame's data.
     """
@@ -134,6 +148,7 @@ class EpisodeLog:
     tracks: dict = field(default_factory=dict)
     timings: list = field(default_factory=list)
     warnings: list = field(default_factory=list)
+    observed: dict = field(default_factory=dict)
     lights: dict = field(default_factory=dict)
     media: dict = field(default_factory=dict)
     elapsed_s: float = 0.0  # [s]
@@ -176,19 +191,26 @@ def csv_rows(log: EpisodeLog, methods: tuple[str, ...], dt: float = FRAME_DT) ->
     return buf.getvalue()
 
 
-def event_frame(track: dict, dt: float = FRAME_DT) -> int | None:
+def event_frame(track: dict, frames: np.ndarray | None = None, dt: float = FRAME_DT) -> int | None:
     """The frame of the player's strongest manoeuvre: max of |v * yaw_rate| + |accel| (1 s moving mean).
 
     A method-independent definition of the paper's "event" around which the instantaneous error is shown.
+
+    Args:
+        track: {frame: (x, y, yaw, speed, yaw_rate, accel)} of the player.
+        frames: only these frames are candidates (e.g. those with a prediction), or None for all.
+        dt: frame period [s].
     """
     if not track:
         return None
-    frames = np.array(sorted(track))
-    rows = np.array([track[f] for f in frames])
+    fr = np.array(sorted(track))
+    rows = np.array([track[f] for f in fr])
     intensity = np.abs(rows[:, 3] * rows[:, 4]) + np.abs(rows[:, 5])
     k = max(1, int(round(1.0 / dt)))
     smooth = np.convolve(intensity, np.ones(k) / k, mode="same")
-    return int(frames[int(np.argmax(smooth))])
+    if frames is not None and len(frames):
+        smooth = np.where(np.isin(fr, frames), smooth, -np.inf)
+    return int(fr[int(np.argmax(smooth))])
 
 
 def summarize(logs: list[EpisodeLog], methods: tuple[str, ...], event: int | None = None) -> dict:
@@ -203,7 +225,12 @@ def summarize(logs: list[EpisodeLog], methods: tuple[str, ...], event: int | Non
         st = metrics.lookahead_stats(err)
         inst = metrics.instantaneous_error(err)
         r = {"n": st.count, **{f"rmse_{int(t)}s": st.at(t) for t in LOOKAHEADS_S}}
-        r.update(ade=metrics.ade(err), fde=metrics.fde(err), miss_rate=metrics.miss_rate(err, 2.0), max_inst_error=float(inst.max()))
+        r.update(
+            ade=metrics.ade(err),
+            fde=metrics.fde(err),
+            miss_rate=metrics.miss_rate(err, 2.0),
+            max_inst_error=float(inst.max()),
+        )
         out["methods"][m] = r
         out["curves"][m] = {"t_ahead": st.t_ahead, "rmse": st.rmse, "mean": st.mean, "std": st.std, "count": st.count}
         if event is not None and len(logs) == 1:
@@ -244,6 +271,9 @@ def _crossings(track: dict, p0: np.ndarray, p1: np.ndarray) -> list[int]:
 def red_light_events(log: EpisodeLog, lanemap, lookback_s: float = 6.0, stop_speed: float = 0.5) -> dict:
     """Red-light offences (crossing a stop line on red) and normal red stops, with the warnings around them.
 
+    Only stops of vehicles the observer predicted for at least half of the look-back window count (a
+    vehicle never seen cannot be warned about).
+
     Args:
         log: one episode.
         lanemap: its map (stop lines, lights).
@@ -273,20 +303,33 @@ def red_light_events(log: EpisodeLog, lanemap, lookback_s: float = 6.0, stop_spe
                 continue
             ws = warn.get(aid, [])
             for f in _crossings(tr, p0, p1):
-                if log.lights.get(f, ())[sl.light_id:sl.light_id + 1] == (LightPhase.RED,):
+                if log.lights.get(f, ())[sl.light_id : sl.light_id + 1] == (LightPhase.RED,):
                     prior = [w for w in ws if f - look <= w <= f]
-                    offences.append({"agent_id": aid, "frame": f, "stop_id": sl.stop_id,
-                                     "warning_lead_s": (f - min(prior)) * FRAME_DT if prior else None})
+                    offences.append(
+                        {
+                            "agent_id": aid,
+                            "frame": f,
+                            "stop_id": sl.stop_id,
+                            "warning_lead_s": (f - min(prior)) * FRAME_DT if prior else None,
+                        }
+                    )
             stopped_at = None
             for f in sorted(tr):
                 x, y, _, v = tr[f][:4]
                 rel = np.array([x, y]) - mid
                 ahead, lat = rel @ normal, abs(rel @ (along / max(2 * half, 1e-9)))
-                red = log.lights.get(f, ())[sl.light_id:sl.light_id + 1] == (LightPhase.RED,)
+                red = log.lights.get(f, ())[sl.light_id : sl.light_id + 1] == (LightPhase.RED,)
                 if v < stop_speed and -15.0 <= ahead <= 0.5 and lat <= half + 1.0 and red:
-                    if stopped_at is None or f > stopped_at + look:
-                        stops.append({"agent_id": aid, "frame": f, "stop_id": sl.stop_id,
-                                      "warned": any(f - look <= w <= f for w in ws)})
+                    seen = sum(k in log.observed.get(aid, ()) for k in range(f - look, f + 1))
+                    if (stopped_at is None or f > stopped_at + look) and seen >= look // 2:
+                        stops.append(
+                            {
+                                "agent_id": aid,
+                                "frame": f,
+                                "stop_id": sl.stop_id,
+                                "warned": any(f - look <= w <= f for w in ws),
+                            }
+                        )
                     stopped_at = f
     return {"offences": offences, "stops": stops}
 
@@ -322,6 +365,8 @@ def build_predictors(methods: tuple[str, ...], policy_net: str | None, rnn: str 
     net = None
     if any(m in OURS_VARIANTS and m != "ours_no_policy" for m in methods):
         net = load_policy_net(need(policy_net, "policy network", "trajpred train policy --data DIR --out FILE"))
+    if methods[0] != "ours":
+        raise ValueError(f"methods = {methods!r}; expected 'ours' first (its previous round feeds the moving-obstacle term)")
     out = []
     for m in methods:
         if m in OURS_VARIANTS:
@@ -335,12 +380,38 @@ def build_predictors(methods: tuple[str, ...], policy_net: str | None, rnn: str 
     return out
 
 
-def _predictors(cfg: ReproduceConfig) -> list:
-    """`build_predictors` of the config, once per process."""
+class EveryNth:
+    """A predictor that runs only on frames divisible by `stride` and returns no predictions otherwise.
+
+    The online predictor pairs the returned list with the vehicles (zip), so an empty list means no
+    prediction of this method at that frame. Used for the methods that are only scored (baselines and
+    ablations in the random towns); "ours" runs every frame since its previous round feeds the
+    moving-obstacle term of the next.
+    """
+
+    def __init__(self, inner, stride: int) -> None:
+        self.inner, self.stride, self.name = inner, int(stride), inner.name
+
+    def predict_many(self, histories: list, horizon: int, ctxs: list) -> list:
+        """The inner predictions on a scored frame, else []."""
+        if not ctxs or ctxs[0].frame % self.stride:
+            return []
+        if hasattr(self.inner, "predict_many"):
+            return self.inner.predict_many(histories, horizon, ctxs)
+        return [self.inner.predict(h, horizon, c) for h, c in zip(histories, ctxs)]
+
+    def predict(self, history, horizon: int, ctx):
+        """The Predictor protocol (always predicts)."""
+        return self.inner.predict(history, horizon, ctx)
+
+
+def _predictors(cfg: ReproduceConfig, stride: int = 1) -> list:
+    """`build_predictors` of the config (once per process); all but "ours" only every `stride` frames."""
     key = cfg.key()
     if key not in _PREDICTORS:
         _PREDICTORS[key] = build_predictors(cfg.methods, cfg.policy_net, cfg.rnn)
-    return _PREDICTORS[key]
+    preds = _PREDICTORS[key]
+    return [p if p.name == "ours" or stride == 1 else EveryNth(p, stride) for p in preds]
 
 
 class _Live:
@@ -356,6 +427,7 @@ class _Live:
             log.tracks.setdefault(a.agent_id, {})[f] = (a.x, a.y, a.yaw, a.speed, a.yaw_rate, a.accel)
         out = self.online.update(snapshot, OBSERVER_ID)
         for aid, by_method in out.items():
+            log.observed.setdefault(aid, set()).add(f)
             ours = by_method.get("ours")
             if ours is not None and all(k in ours.info for k in STAGES):
                 t = [float(ours.info[k]) for k in STAGES]
@@ -407,7 +479,10 @@ class CaseMedia:
         for m, pred in out.get(PLAYER_ID, {}).items():
             if m in MAIN_METHODS:
                 uv[m] = self._uv(world, pred.points)
-        self.log.media["frames"][f] = (cv2.imencode(".jpg", img[:, :, ::-1], [cv2.IMWRITE_JPEG_QUALITY, 85])[1].tobytes(), uv)
+        self.log.media["frames"][f] = (
+            cv2.imencode(".jpg", img[:, :, ::-1], [cv2.IMWRITE_JPEG_QUALITY, 85])[1].tobytes(),
+            uv,
+        )
         frame = img.copy()
         for m, pts in uv.items():
             colour = figs.rgb255(figs.PAST_COLOR if m == "past" else figs.method_color(m))
@@ -417,7 +492,9 @@ class CaseMedia:
         self.video.write(frame)
         self.rrd.log_frame(snapshot, {"observer": frame})
         for m, pred in out.get(PLAYER_ID, {}).items():
-            self.rrd.rec.log(f"predictions/{m}", rr.LineStrips2D([pred.points], colors=figs.rgb255(figs.method_color(m)), radii=0.1))
+            self.rrd.rec.log(
+                f"predictions/{m}", rr.LineStrips2D([pred.points], colors=figs.rgb255(figs.method_color(m)), radii=0.1)
+            )
 
     def _uv(self, world, xy: np.ndarray) -> np.ndarray:
         if len(xy) == 0:
@@ -432,7 +509,9 @@ class CaseMedia:
         self.renderer.close()
 
 
-def run_case_episode(case: str, seed: int | None, cfg: ReproduceConfig, out_dir: Path | None, seconds=None) -> EpisodeLog:
+def run_case_episode(
+    case: str, seed: int | None, cfg: ReproduceConfig, out_dir: Path | None, seconds=None
+) -> EpisodeLog:
     """Run one case (a paper case, or random_town_<seed>) closed loop and return its log.
 
     Args:
@@ -442,9 +521,12 @@ def run_case_episode(case: str, seed: int | None, cfg: ReproduceConfig, out_dir:
         out_dir: output folder for the mp4/rrd, or None for no media.
         seconds: episode length [s], or None for the scenario's own.
     """
+    import torch
+
     from predictor.online import OnlinePredictor
     from sim.episode import run_episode
 
+    torch.set_num_threads(1)  # batch-1 inference is fastest on one thread (PLATFORM.md); workers run in parallel
     t0 = time.perf_counter()
     scenario = _scenario(case, seed)
     log = EpisodeLog(case=case)
@@ -454,7 +536,7 @@ def run_case_episode(case: str, seed: int | None, cfg: ReproduceConfig, out_dir:
     def start(snapshot, world):  # the first frame builds what needs the world
         if "live" not in state:
             obstacles = tuple(o.footprint() for o in world.spec.obstacles)
-            online = OnlinePredictor(world.lanemap, _predictors(cfg), obstacles=obstacles)
+            online = OnlinePredictor(world.lanemap, _predictors(cfg, cfg.town_stride if town else 1), obstacles=obstacles)
             media = CaseMedia(world, out_dir, case, cfg, log) if out_dir is not None else None
             state["live"] = _Live(log, online, score_all=town, stride=cfg.town_stride if town else 1, media=media)
             state["media"], state["lanemap"] = media, world.lanemap
@@ -471,7 +553,9 @@ def run_case_episode(case: str, seed: int | None, cfg: ReproduceConfig, out_dir:
         if out_dir is not None:
             from sim.types import BoundaryType
 
-            log.media["map_lines"] = lanemap.boundary_polylines(BoundaryType.SOLID) + lanemap.boundary_polylines(BoundaryType.BROKEN)
+            log.media["map_lines"] = lanemap.boundary_polylines(BoundaryType.SOLID) + lanemap.boundary_polylines(
+                BoundaryType.BROKEN
+            )
     log.elapsed_s = time.perf_counter() - t0
     return log
 
@@ -503,33 +587,51 @@ def _case_figures(out_dir: Path, name: str, logs: list[EpisodeLog], summary: dic
     rel = Path("cases") / name
     (out_dir / rel).mkdir(parents=True, exist_ok=True)
     files: dict = {}
-    stats = {m: metrics.LookaheadStats(c["t_ahead"], c["rmse"], c["mean"], c["std"], c["count"]) for m, c in summary["curves"].items()}
+    stats = {
+        m: metrics.LookaheadStats(c["t_ahead"], c["rmse"], c["mean"], c["std"], c["count"])
+        for m, c in summary["curves"].items()
+    }
     if stats:
-        _save(figs.lookahead_figure(stats, f"{TITLES.get(name, name)}: RMSE vs look-ahead"), out_dir / rel / "lookahead.png")
+        _save(
+            figs.lookahead_figure(stats, f"{TITLES.get(name, name)}: RMSE vs look-ahead"),
+            out_dir / rel / "lookahead.png",
+        )
         files["lookahead"] = str(rel / "lookahead.png")
     if summary["inst_series"]:
         ser = {m: (v["t"], v["err"]) for m, v in summary["inst_series"].items()}
         ev = event * FRAME_DT if event is not None else None
         win = (ev - 4.0, ev + 4.0) if ev is not None else None
-        _save(figs.instantaneous_figure(ser, ev, win, f"{TITLES.get(name, name)}: instantaneous error"), out_dir / rel / "instantaneous.png")
+        _save(
+            figs.instantaneous_figure(ser, ev, win, f"{TITLES.get(name, name)}: instantaneous error"),
+            out_dir / rel / "instantaneous.png",
+        )
         files["instantaneous"] = str(rel / "instantaneous.png")
     lg = next((g for g in logs if g.media.get("frames")), None)
     if lg is not None:
         frames = lg.media["frames"]
-        target = (event if event is not None else max(frames)) - 10
-        f = min(frames, key=lambda k: (abs(k - target), k))
+        with_pred = [k for k, (_, uv) in frames.items() if any(len(v) > 1 for m, v in uv.items() if m != "past")]
+        target = (event if event is not None else max(frames)) - 10  # 1 s before the event
+        f = min(with_pred or list(frames), key=lambda k: (abs(k - target), k))
         jpg, uv = frames[f]
         img = cv2.imdecode(np.frombuffer(jpg, np.uint8), cv2.IMREAD_COLOR)[:, :, ::-1]
         preds_uv = {m: v for m, v in uv.items() if m != "past"}
-        _save(figs.sensor_figure(img, uv["past"], preds_uv, title=f"{TITLES.get(name, name)}, t = {f * FRAME_DT:.1f} s"), out_dir / rel / "sensor.png")
+        _save(
+            figs.sensor_figure(img, uv["past"], preds_uv, title=f"{TITLES.get(name, name)}, t = {f * FRAME_DT:.1f} s"),
+            out_dir / rel / "sensor.png",
+        )
         files["sensor"] = str(rel / "sensor.png")
         tr = lg.tracks.get(PLAYER_ID, {})
         past = np.array([tr[k][:2] for k in range(f - HORIZON + 1, f + 1) if k in tr])
         true = np.array([tr[k][:2] for k in range(f + 1, f + HORIZON + 1) if k in tr])
         preds = {m: p for m, fr, aid, p in lg.preds if fr == f and aid == PLAYER_ID and m in MAIN_METHODS}
         if len(past) and preds:
-            fig = figs.birdseye_figure(lg.media.get("map_lines", []), past, preds, true if len(true) else None,
-                                       f"{TITLES.get(name, name)}, t = {f * FRAME_DT:.1f} s (top view)")
+            fig = figs.birdseye_figure(
+                lg.media.get("map_lines", []),
+                past,
+                preds,
+                true if len(true) else None,
+                f"{TITLES.get(name, name)}, t = {f * FRAME_DT:.1f} s (top view)",
+            )
             _save(fig, out_dir / rel / "birdseye.png")
             files["birdseye"] = str(rel / "birdseye.png")
         files.update(video=lg.media["video"], rrd=lg.media["rrd"])
@@ -571,8 +673,14 @@ def _red_light_summary(logs: list[EpisodeLog]) -> dict:
     return out
 
 
-def reproduce(out_dir: str | Path, quick: bool = False, seeds: int | None = None, workers: int = 1,
-              config: ReproduceConfig | None = None, progress: bool = True) -> dict:
+def reproduce(
+    out_dir: str | Path,
+    quick: bool = False,
+    seeds: int | None = None,
+    workers: int = 1,
+    config: ReproduceConfig | None = None,
+    progress: bool = True,
+) -> dict:
     """Run the paper's experiments and write predictions.csv, figures, media, results.md and results.json.
 
     Args:
@@ -619,30 +727,49 @@ def reproduce(out_dir: str | Path, quick: bool = False, seeds: int | None = None
     cases: dict = {}
     for name in cfg.cases:
         lg = logs[name]
-        ev = event_frame(lg.tracks.get(PLAYER_ID, {}))
+        scored = np.array(sorted({f for m, f, aid, _ in lg.preds if m == "ours" and aid == PLAYER_ID}))
+        ev = event_frame(lg.tracks.get(PLAYER_ID, {}), scored)
+        offence = [o for o in lg.media.get("red_light", {}).get("offences", []) if o["agent_id"] == PLAYER_ID]
+        if name == "red_light_offence" and offence:
+            ev = offence[0]["frame"]
         summ = summarize([lg], cfg.methods, ev)
         files = _case_figures(out, name, [lg], summ, ev)
-        cases[name] = {"title": TITLES[name], "kind": "paper" if name in PAPER_CASES else "extra", "n_episodes": 1,
-                       "event_time_s": ev * FRAME_DT if ev is not None else None, "files": files,
-                       **{k: v for k, v in summ.items() if k != "inst_series"}}
+        cases[name] = {
+            "title": TITLES[name],
+            "kind": "paper" if name in PAPER_CASES else "extra",
+            "n_episodes": 1,
+            "event_time_s": ev * FRAME_DT if ev is not None else None,
+            "files": files,
+            **{k: v for k, v in summ.items() if k != "inst_series"},
+        }
     if town_seeds:
         tl = [logs[f"random_town_{s}"] for s in town_seeds]
         summ = summarize(tl, cfg.methods)
         files = _case_figures(out, "random_towns", tl, summ, None)
-        cases["random_towns"] = {"title": TITLES["random_towns"], "kind": "towns", "n_episodes": len(tl),
-                                 "seeds": [town_seeds[0], town_seeds[-1]], "files": files,
-                                 "note": f"{len(tl)} towns, seeds {town_seeds[0]}..{town_seeds[-1]} (training uses seeds < {EVAL_SEED0}); "
-                                         f"every observed vehicle, scored every {cfg.town_stride * FRAME_DT:.1f} s.",
-                                 **{k: v for k, v in summ.items() if k != "inst_series"}}
+        cases["random_towns"] = {
+            "title": TITLES["random_towns"],
+            "kind": "towns",
+            "n_episodes": len(tl),
+            "seeds": [town_seeds[0], town_seeds[-1]],
+            "files": files,
+            "note": f"{len(tl)} towns, seeds {town_seeds[0]}..{town_seeds[-1]} (training uses seeds < {EVAL_SEED0}); "
+            f"every observed vehicle, scored every {cfg.town_stride * FRAME_DT:.1f} s.",
+            **{k: v for k, v in summ.items() if k != "inst_series"},
+        }
     timings = np.array([t for lg in ordered for t in lg.timings]).reshape(-1, len(STAGES) + 1)
     runtime = None
     if len(timings):
-        runtime = {"count": int(len(timings)), "stages": {
-            k: asdict(metrics.runtime_stats(timings[:, i])) for i, k in enumerate(STAGES + ("total_ms",))}}
+        runtime = {
+            "count": int(len(timings)),
+            "stages": {k: asdict(metrics.runtime_stats(timings[:, i])) for i, k in enumerate(STAGES + ("total_ms",))},
+        }
     n_rows = _write_csv(out / "predictions.csv", ordered, cfg.methods)
     results = {
         "schema_version": 1,
-        "command": "trajpred reproduce --out " + str(out_dir) + (" --quick" if cfg.quick else "") + (f" --seeds {seeds}" if seeds is not None else ""),
+        "command": "trajpred reproduce --out "
+        + str(out_dir)
+        + (" --quick" if cfg.quick else "")
+        + (f" --seeds {seeds}" if seeds is not None else ""),
         "machine": f"{platform.machine()} {platform.processor() or ''}, Python {platform.python_version()}, {workers} worker(s)",
         "quick": cfg.quick,
         "config": asdict(cfg),
