@@ -12,24 +12,23 @@ from dataclasses import dataclass, fields
 import numpy as np
 
 from controllers.base import (
+    DEFAULT_CAR,
     FRONT_OFFSET,
     MAX_DECEL,
     LanePlan,
     Observation,
     accel_pedal,
     cars_on_path,
-    curve_speed_limit,
     dead_ends,
     idm_accel,
     lane_geom,
     pedestrian_stop,
     pure_pursuit,
 )
-from sim.car import CarParams
 from sim.lanemap import Lane, LaneMap, StopLine
 from sim.types import AgentKind, AgentState, BoundaryType, Command, LightPhase, Policy, Snapshot
 
-_LEADER_REAR = CarParams().rear_overhang  # [m] leader rear axle to its rear bumper
+_LEADER_REAR = DEFAULT_CAR.rear_overhang  # [m] leader rear axle to its rear bumper
 INTENT_POLICY = {"left": Policy.TURN_LEFT, "straight": Policy.FORWARD, "right": Policy.TURN_RIGHT}
 
 
@@ -223,13 +222,18 @@ class Autopilot:
         offset += self._obstacle_nudge(obs, pts, q, ld + 8.0)
         target = a + offset * nrm
         steer = pure_pursuit(me, target)
-        return float(np.clip(self._shape_steer(steer), -CarParams().max_steer, CarParams().max_steer))
+        steer = self._shape_steer(steer)
+        return min(max(steer, -DEFAULT_CAR.max_steer), DEFAULT_CAR.max_steer)
 
     def _obstacle_nudge(self, obs: Observation, pts: np.ndarray, q: np.ndarray, reach: float) -> float:
         """Lateral shift [m] that keeps the car body clear of static obstacles near its path."""
-        clear = 0.5 * CarParams().width + 0.9
+        if not obs.obstacles:
+            return 0.0
+        clear = 0.5 * DEFAULT_CAR.width + 0.9
+        o = np.asarray(obs.obstacles)
+        o = o[np.hypot(o[:, 0] - pts[0, 0], o[:, 1] - pts[0, 1]) < reach + clear]
         lo, hi = 0.0, 0.0
-        for ox, oy in obs.obstacles:
+        for ox, oy in o:
             d2 = (pts[:, 0] - ox) ** 2 + (pts[:, 1] - oy) ** 2
             j = int(np.argmin(d2))
             if q[j] > reach or d2[j] > clear * clear or j >= len(pts) - 1:
@@ -262,7 +266,7 @@ class Autopilot:
         accel = idm(math.inf, 0.0, 0.0)
         # Curves and lower limits ahead: the deceleration b_req needed to be at the allowed speed there enters
         # like IDM's interaction term, a_free - b_req^2 / b, so braking starts smoothly and only when needed.
-        v_ok = np.minimum(curve_speed_limit(pts, q, p.lat_accel), self._limits_along(q))
+        v_ok = np.minimum(np.sqrt(p.lat_accel / np.maximum(self.plan.curvature(q), 1e-6)), self._limits_along(q))
         b_req = (v * v - v_ok**2) / (2.0 * np.maximum(q, 2.0))
         if len(b_req) and float(np.max(b_req)) > 0:
             accel = min(accel, accel - float(np.max(b_req)) ** 2 / p.comfort_decel)

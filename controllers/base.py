@@ -107,16 +107,36 @@ class _LaneGeom:
         self.seg_len = np.linalg.norm(d, axis=1)
         self.dir = d / self.seg_len[:, None]
         self.length = float(self.s[-1])
+        # Unsigned curvature [1/m] at the points: heading change over arc length, smoothed over ~5 m.
+        if len(self.pts) >= 3:
+            h = np.unwrap(np.arctan2(self.dir[:, 1], self.dir[:, 0]))
+            mid = 0.5 * (self.s[:-1] + self.s[1:])
+            k = np.abs(np.diff(h)) / np.maximum(np.diff(mid), 1e-6)
+            k = np.concatenate([k[:1], k, k[-1:]])  # interior points carry the turn between their segments
+            kernel = min(len(k), max(1, int(round(5.0 / max(self.length / len(self.pts), 1e-6)))))
+            self.kappa = np.convolve(k, np.ones(kernel) / kernel, mode="same") if kernel > 1 else k
+        else:
+            self.kappa = np.zeros(len(self.pts))
 
-    def project(self, x: float, y: float) -> tuple[float, float, float]:
-        """Arc length s [m], signed lateral offset d [m] (left +) and distance [m] of a point."""
-        rel = np.array([x, y]) - self.pts[:-1]
-        t = np.clip(np.einsum("mk,mk->m", rel, self.dir), 0.0, self.seg_len)
-        diff = rel - t[:, None] * self.dir
+    def project(self, x: float, y: float, s_hint: float | None = None) -> tuple[float, float, float]:
+        """Arc length s [m], signed lateral offset d [m] (left +) and distance [m] of a point.
+
+        With `s_hint` [m] (the last known s) only segments from 20 m before to 40 m after it are searched,
+        falling back to the whole lane when the point is not within 3 m of that window.
+        """
+        a, b = 0, len(self.seg_len)
+        if s_hint is not None:
+            a = max(int(np.searchsorted(self.s, s_hint - 20.0)) - 1, 0)
+            b = min(int(np.searchsorted(self.s, s_hint + 40.0)) + 1, len(self.seg_len))
+        rel = np.array([x, y]) - self.pts[a:b]
+        t = np.clip(np.einsum("mk,mk->m", rel, self.dir[a:b]), 0.0, self.seg_len[a:b])
+        diff = rel - t[:, None] * self.dir[a:b]
         dist = np.einsum("mk,mk->m", diff, diff)
         j = int(np.argmin(dist))
-        cross = self.dir[j, 0] * diff[j, 1] - self.dir[j, 1] * diff[j, 0]
-        return float(self.s[j] + t[j]), math.copysign(math.sqrt(dist[j]), cross + 0.0), math.sqrt(dist[j])
+        if s_hint is not None and dist[j] > 9.0 and (a, b) != (0, len(self.seg_len)):
+            return self.project(x, y)
+        cross = self.dir[a + j, 0] * diff[j, 1] - self.dir[a + j, 1] * diff[j, 0]
+        return float(self.s[a + j] + t[j]), math.copysign(math.sqrt(dist[j]), cross + 0.0), math.sqrt(dist[j])
 
 
 _GEOM_CACHE: dict[int, tuple[LaneMap, dict[int, _LaneGeom]]] = {}
@@ -173,18 +193,21 @@ class LanePlan:
         self.s = 0.0  # [m] along lanes[0]
         self.d = 0.0  # [m] lateral offset from lanes[0]
         self.entered: list[int] = []  # every lane driven so far, in order
+        self.tracking = False  # self.s is valid on lanes[0] (windowed projection)
 
     def start(self, me: AgentState) -> None:
         """Place the plan on the lane nearest to the pose of `me`."""
         lid = me.lane_id if me.lane_id >= 0 else self.map.locate(me.x, me.y, me.yaw, max_offset=1e9)
         self.lanes = [int(lid)]
         self.entered = [int(lid)]
+        self.tracking = False
         self.update(me.x, me.y)
 
     def switch_to(self, lane_id: int, x: float, y: float) -> None:
         """Replace the current lane (a lane change) and re-plan from it."""
         self.lanes = [lane_id]
         self.entered.append(lane_id)
+        self.tracking = False
         self.update(x, y)
 
     def _extend(self) -> None:
@@ -202,12 +225,14 @@ class LanePlan:
         """Advance along the plan to the position (x, y) [m] and extend it to the horizon."""
         while True:
             g = lane_geom(self.map, self.lanes[0])
-            s, d, dist = g.project(x, y)
+            s, d, dist = g.project(x, y, self.s if self.tracking else None)
+            self.tracking = True
             if len(self.lanes) > 1 and s >= g.length - 1e-6:
                 s1, d1, dist1 = lane_geom(self.map, self.lanes[1]).project(x, y)
                 if dist1 <= dist + 0.5:
                     self.lanes.pop(0)
                     self.entered.append(self.lanes[0])
+                    self.tracking = False
                     continue
             self.s, self.d = s, d
             break
@@ -217,25 +242,36 @@ class LanePlan:
         """Forget planned lanes after `index` (0 = the current lane), so they are chosen again."""
         del self.lanes[index + 1 :]
 
-    def path(self, length: float, step: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
-        """Centre line ahead of the car: points (M, 2) [m] every `step` m from s, and their arc lengths (M,)."""
-        pieces, offset, starts = [], 0.0, []
+    def _pieces(self, length: float):
+        """(geometry, offset along the path [m], start arc length on the lane [m]) of the lanes ahead."""
+        offset = 0.0
         for i, lid in enumerate(self.lanes):
             g = lane_geom(self.map, lid)
             s0 = self.s if i == 0 else 0.0
-            pieces.append(g)
-            starts.append((offset, s0))
+            yield g, offset, s0
             offset += g.length - s0
             if offset >= length:
-                break
-        total = min(length, offset)
+                return
+
+    def path(self, length: float, step: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+        """Centre line ahead of the car: points (M, 2) [m] every `step` m from s, and their arc lengths (M,)."""
+        pieces = list(self._pieces(length))
+        total = min(length, pieces[-1][1] + pieces[-1][0].length - pieces[-1][2])
         q = np.arange(0.0, max(total, step) + 1e-9, step)
         out = np.empty((len(q), 2))
-        for g, (off, s0) in zip(pieces, starts):
-            m = (q >= off) & (q <= off + g.length - s0 + 1e-9)
+        for g, off, s0 in pieces:
+            m = q >= off - 1e-9
             out[m, 0] = np.interp(q[m] - off + s0, g.s, g.pts[:, 0])
             out[m, 1] = np.interp(q[m] - off + s0, g.s, g.pts[:, 1])
         return out, q
+
+    def curvature(self, q: np.ndarray) -> np.ndarray:
+        """Unsigned lane curvature [1/m] at path arc lengths `q` [m] (as returned by `path`)."""
+        out = np.zeros(len(q))
+        for g, off, s0 in self._pieces(float(q[-1]) if len(q) else 0.0):
+            m = q >= off - 1e-9
+            out[m] = np.interp(q[m] - off + s0, g.s, g.kappa)
+        return out
 
     def ahead_m(self) -> float:
         """Planned distance ahead [m] (smaller than the horizon at a dead end)."""
@@ -248,16 +284,6 @@ def project_on_path(pts: np.ndarray, q: np.ndarray, x: float, y: float) -> tuple
     d2 = (pts[:, 0] - x) ** 2 + (pts[:, 1] - y) ** 2
     j = int(np.argmin(d2))
     return float(q[j]), math.sqrt(float(d2[j]))
-
-
-def curve_speed_limit(pts: np.ndarray, q: np.ndarray, lat_accel: float) -> np.ndarray:
-    """Speed [m/s] at each path point that keeps lateral acceleration below `lat_accel` [m/s^2]."""
-    if len(pts) < 5:
-        return np.full(len(pts), np.inf)
-    h = np.unwrap(np.arctan2(np.gradient(pts[:, 1]), np.gradient(pts[:, 0])))
-    kappa = np.abs(np.gradient(h, q))
-    kappa = np.convolve(kappa, np.ones(5) / 5, mode="same")
-    return np.sqrt(lat_accel / np.maximum(kappa, 1e-6))
 
 
 def cars_on_path(
@@ -284,17 +310,18 @@ def cars_on_path(
 def pedestrian_stop(snapshot: Snapshot, pts: np.ndarray, q: np.ndarray, corridor: float,
                     look_s: float = 3.0) -> float:
     """Arc length [m] of the nearest pedestrian who is, or within `look_s` seconds will be, on the path; inf if none."""
-    best = math.inf
-    reach = q[-1]
-    for a in snapshot.agents:
-        if a.kind != AgentKind.PEDESTRIAN:
-            continue
-        for t in np.arange(0.0, look_s + 1e-9, 0.5):
-            px, py = a.x + t * a.speed * math.cos(a.yaw), a.y + t * a.speed * math.sin(a.yaw)
-            if (px - pts[0, 0]) ** 2 + (py - pts[0, 1]) ** 2 > reach * reach:
-                continue
-            s, lat = project_on_path(pts, q, px, py)
-            if lat < corridor and 0.0 < s < reach - 1.0:
-                best = min(best, s)
-                break
-    return best
+    peds = [a for a in snapshot.agents if a.kind == AgentKind.PEDESTRIAN]
+    if not peds:
+        return math.inf
+    st = np.array([(a.x, a.y, a.yaw, a.speed) for a in peds])
+    reach = q[-1] + look_s * 2.0
+    st = st[np.hypot(st[:, 0] - pts[0, 0], st[:, 1] - pts[0, 1]) < reach]
+    if not len(st):
+        return math.inf
+    t = np.arange(0.0, look_s + 1e-9, 0.5)
+    px = st[:, 0:1] + t[None] * (st[:, 3:4] * np.cos(st[:, 2:3]))  # (P, K) predicted positions, walking straight
+    py = st[:, 1:2] + t[None] * (st[:, 3:4] * np.sin(st[:, 2:3]))
+    d2 = (px[..., None] - pts[:, 0]) ** 2 + (py[..., None] - pts[:, 1]) ** 2  # (P, K, M)
+    j = np.argmin(d2, axis=2)
+    on = (np.take_along_axis(d2, j[..., None], axis=2)[..., 0] < corridor * corridor) & (q[j] > 0.0) & (q[j] < q[-1] - 1.0)
+    return float(np.min(q[j][on])) if on.any() else math.inf

@@ -7,8 +7,7 @@ import math
 import numpy as np
 
 from controllers.autopilot import Autopilot, AutopilotParams
-from controllers.base import FRONT_OFFSET, MAX_DECEL, Observation, project_on_path
-from sim.car import CarParams
+from controllers.base import DEFAULT_CAR, FRONT_OFFSET, MAX_DECEL, Observation, project_on_path
 from sim.lanemap import Lane, LaneMap, StopLine
 from sim.types import AgentState, Policy, Snapshot
 
@@ -85,7 +84,7 @@ class Observer(Autopilot):
         s, lat = project_on_path(pts, q, target.x, target.y)
         if lat > 3.0 or s <= 0.5:
             return accel
-        gap = s - FRONT_OFFSET - CarParams().rear_overhang
+        gap = s - FRONT_OFFSET - DEFAULT_CAR.rear_overhang
         closing = me.speed - target.speed * math.cos(target.yaw - me.yaw)
         follow = self.kp * (gap - self.gap_m) - self.kv * closing
         return float(min(max(min(accel, follow), -MAX_DECEL), self.params.max_accel))
