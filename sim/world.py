@@ -242,6 +242,8 @@ class LaneIndex:
 
     def lane_ids(self, x: np.ndarray, y: np.ndarray, yaw: np.ndarray, max_offset: float = _LANE_OFFSET_MAX) -> list[int]:
         """Lane id of each pose (N,), -1 where the nearest lane centre is farther than `max_offset` [m]."""
+        if max_offset > self.cell:
+            return [self.lanemap.locate(float(a), float(b), float(h), max_offset) for a, b, h in zip(x, y, yaw)]
         cands = [self._candidates(int(math.floor(a / self.cell)), int(math.floor(b / self.cell))) for a, b in zip(x, y)]
         sizes = np.array([len(c) for c in cands])
         out = [-2] * len(x)
@@ -257,11 +259,15 @@ class LaneIndex:
             score = dist + 4.0 * dyaw + np.where(dyaw > math.pi / 2, 1e3, 0.0)
             best = np.full(len(x), np.inf)
             np.minimum.at(best, car, score)
+            closest = np.full(len(x), np.inf)
+            np.minimum.at(closest, car, dist)
             hit = np.flatnonzero(score == best[car])
             cars_hit, first = np.unique(car[hit], return_index=True)  # lowest segment index among ties
             for i, j in zip(cars_hit, hit[first]):
                 if score[j] <= self.cell:
                     out[i] = int(self.lane[idx[j]]) if dist[j] <= max_offset else -1
+                elif closest[i] > max_offset:  # every centre line is farther than max_offset: off every lane
+                    out[i] = -1
         return [v if v != -2 else self.lanemap.locate(float(x[i]), float(y[i]), float(yaw[i]), max_offset)
                 for i, v in enumerate(out)]
 
