@@ -61,11 +61,15 @@ def velocity_trend(history: np.ndarray, n: int, h: float = FRAME_DT, dt: float =
     return np.maximum(0.0, max(float(v0), 0.0) + a * h * np.arange(1, n + 1))
 
 
-def yield_profile(v0: float, n: int, h: float, stop_distance: float | None) -> np.ndarray:
-    """Speeds (n,) [m/s] decelerating to a stop: at the stop line `stop_distance` [m] ahead, else comfortably."""
+def yield_profile(v0: float, n: int, h: float, stop_distance: float | None,
+                  decel_range: tuple[float, float] = YIELD_DECEL_RANGE) -> np.ndarray:
+    """Speeds (n,) [m/s] decelerating to a stop: at the stop line `stop_distance` [m] ahead, else comfortably.
+
+    The deceleration to stop 0.5 m before the line is clipped to `decel_range` [m/s^2].
+    """
     b = YIELD_DECEL
     if stop_distance is not None and stop_distance > 0.5:
-        b = float(np.clip(v0 * v0 / (2.0 * (stop_distance - 0.5)), *YIELD_DECEL_RANGE))
+        b = float(np.clip(v0 * v0 / (2.0 * (stop_distance - 0.5)), *decel_range))
     return np.maximum(0.0, v0 - b * h * np.arange(1, n + 1))
 
 

@@ -182,12 +182,20 @@ class _Problem:
         r = ca.vertcat(*[res[t] for t in TERMS])
         terms = ca.vertcat(*[ca.sumsqr(res[t]) for t in TERMS])
         jac = ca.jacobian(r, X)
-        fn_full = ca.Function("ls_full", [X, P], [terms, ca.densify(ca.mtimes(jac.T, jac)), ca.densify(ca.mtimes(jac.T, r))])
+        jtj = ca.mtimes(jac.T, jac)
+        fn_full = ca.Function("ls_full", [X, P], [terms, jtj, ca.densify(ca.mtimes(jac.T, r))])
         fn_cost = ca.Function("ls_cost", [X, P], [terms])
         self.x = np.zeros(2 * n)
         self.p = np.zeros(self.layout["_size"][1])
         self.terms = np.zeros(len(TERMS))
-        self.hess = np.zeros((2 * n, 2 * n))
+        sp = jtj.sparsity()
+        rows, cols = np.array(sp.row()), np.repeat(np.arange(sp.size2()), np.diff(sp.colind()))
+        if np.any(np.abs(rows - cols) > _BAND):
+            raise RuntimeError(f"J^T J has entries beyond band {_BAND}; the residual coupling changed")
+        upper = rows <= cols
+        self._upper = np.nonzero(upper)[0]
+        self._band_index = (_BAND + rows[upper] - cols[upper]) * (2 * n) + cols[upper]  # into (BAND+1, 2N)
+        self.hess = np.zeros(sp.nnz())
         self.grad = np.zeros(2 * n)
         self._full_buf, self._full = fn_full.buffer()
         self._cost_buf, self._cost = fn_cost.buffer()
@@ -195,7 +203,7 @@ class _Problem:
             buf.set_arg(0, memoryview(self.x))
             buf.set_arg(1, memoryview(self.p))
         self._full_buf.set_res(0, memoryview(self.terms))
-        self._full_buf.set_res(1, memoryview(self.hess.reshape(-1)))
+        self._full_buf.set_res(1, memoryview(self.hess))
         self._full_buf.set_res(2, memoryview(self.grad))
         self._cost_buf.set_res(0, memoryview(self.terms))
 
@@ -204,8 +212,11 @@ class _Problem:
         self.p[a:b] = np.ravel(values, order="F") if np.ndim(values) > 1 else values
 
     def full(self) -> tuple[float, np.ndarray, np.ndarray, np.ndarray]:
+        """Cost, cost per term, J^T J in upper banded storage (BAND+1, 2N), J^T r."""
         self._full()
-        return float(self.terms.sum()), self.terms.copy(), self.hess.copy(), self.grad.copy()
+        ab = np.zeros((_BAND + 1, 2 * self.n))
+        ab.flat[self._band_index] = self.hess[self._upper]
+        return float(self.terms.sum()), self.terms.copy(), ab, self.grad.copy()
 
     def cost(self) -> tuple[float, np.ndarray]:
         self._cost()
@@ -315,14 +326,11 @@ def optimize(
     return _levenberg_marquardt(prob, costmap, guess, p)
 
 
-def _solve_banded(hess: np.ndarray, rhs: np.ndarray, lam: float, band: int) -> np.ndarray:
-    """Solve (H + lam diag(H)) dx = rhs for the banded SPD Gauss-Newton matrix H (no threaded BLAS)."""
-    n = len(rhs)
-    ab = np.zeros((band + 1, n))
-    for k in range(band + 1):
-        ab[band - k, k:] = np.diagonal(hess, k)
-    d = ab[band].copy()
-    ab[band] = d + lam * (d + 1e-9 + 1e-6 * d.max())
+def _solve_banded(ab: np.ndarray, rhs: np.ndarray, lam: float) -> np.ndarray:
+    """Solve (H + lam diag(H)) dx = rhs for the banded SPD Gauss-Newton matrix H in upper band storage."""
+    ab = ab.copy()
+    d = ab[-1]
+    ab[-1] = d + lam * (d + 1e-9 + 1e-6 * d.max())
     return solveh_banded(ab, rhs, check_finite=False)
 
 
@@ -332,13 +340,16 @@ def _levenberg_marquardt(prob: _Problem, costmap: CostMap, guess: np.ndarray, p:
     corners = _corners(costmap)
     a, b = prob.layout["patch"]
 
-    def evaluate(xv):
+    def load(xv):
         prob.x[:] = xv
         prob.p[a:b] = _patches(costmap, corners, xv.reshape(n, 2)).reshape(-1)
-        return prob.full()
 
+    bad = [k for k in FIELDS if not np.all(np.isfinite(costmap.fields[k]))]
+    if bad:
+        return OptResult(guess.copy(), {t: math.nan for t in TERMS}, 0, f"fallback: non-finite cost-map field {bad}", False)
     try:
-        f, terms, hess, grad = evaluate(x)
+        load(x)
+        f, terms, hess, grad = prob.full()
         if not math.isfinite(f):
             return OptResult(guess.copy(), dict(zip(TERMS, map(float, terms))), 0,
                              "fallback: non-finite cost at the initial guess", False, f)
@@ -349,19 +360,20 @@ def _levenberg_marquardt(prob: _Problem, costmap: CostMap, guess: np.ndarray, p:
                 status = "converged: zero gradient"
                 break
             for _ in range(8):
-                step = _solve_banded(hess, -grad, lam, _BAND)
-                trial = evaluate(x + step)
-                if math.isfinite(trial[0]) and trial[0] < f:
+                step = _solve_banded(hess, -grad, lam)
+                if not np.all(np.isfinite(step)):
+                    raise ValueError("non-finite step")
+                load(x + step)
+                f_new = prob.cost()[0]
+                if math.isfinite(f_new) and f_new < f:
                     break
                 lam *= 8.0
             else:
                 status = "converged: no decreasing step"
-                load_back = evaluate(x)  # leave the buffers at the accepted point
-                f, terms = load_back[0], load_back[1]
                 break
             x = x + step
-            decrease = f - trial[0]
-            f, terms, hess, grad = trial
+            decrease = f - f_new
+            f, terms, hess, grad = prob.full()
             lam = max(lam / 4.0, 1e-7)
             if decrease <= p.tol * max(f, 1e-12) or np.max(np.abs(step)) < 1e-5:
                 status = "converged"

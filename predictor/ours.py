@@ -10,7 +10,7 @@ import numpy as np
 from predictor.base import PredictContext, Prediction, check_horizon, validate_history
 from predictor.costmap import CostMap, build_costmap, stop_line_distance
 from predictor.features import map_context
-from predictor.interpreter import Interpretation, interpret
+from predictor.interpreter import Interpretation, interpret, trajectory_along, yield_profile
 from predictor.optimizer import OptimizerParams, optimize
 from sim.types import LightPhase, Policy
 
@@ -142,6 +142,24 @@ class OursPredictor:
         net_ms = (time.perf_counter() - t0) * 1e3 / max(len(hists), 1)
         return [self._low_level(h, p, n, c, net_ms) for h, p, c in zip(hists, probs, ctxs)]
 
+    def _alternative_starts(self, cm: CostMap, it: Interpretation, state: np.ndarray, n: int, h: float):
+        """Other homotopy classes worth a solve: stopping before a repelling stop line the guess runs.
+
+        The local optimization cannot move a trajectory from one side of a stop line to the other; the
+        cost of the two optima decides whether the vehicle stops (slow, far) or runs the light (fast, near).
+        """
+        if not self.use_context or self._params.weights["r"] == 0:
+            return []
+        out = []
+        for sp, sd in zip(cm.stop_points, cm.stop_dirs):
+            d_now = float(stop_line_distance(state[:2], sp, sd, np.inf)[0])
+            d_end, gate = stop_line_distance(it.guess, sp, sd, self._params.cost.stop_half_width)
+            if d_now > 0 and np.any((d_end <= 0) & gate):
+                speeds = yield_profile(max(float(state[3]), 0.0), n, h, d_now, decel_range=(0.1, 50.0))
+                out.append(("stop", trajectory_along(it.reference, state[:3], speeds, max(float(state[3]), 0.0), h)[0]))
+                break
+        return out
+
     def _low_level(self, hist: np.ndarray, probs, n: int, ctx: PredictContext, net_ms: float) -> Prediction:
         t0 = time.perf_counter()
         it: Interpretation = interpret(ctx.lanemap, hist, probs, n=n, h=ctx.dt)
@@ -158,8 +176,13 @@ class OursPredictor:
                                shape=self.grid_shape, resolution=self.resolution,
                                max_agents=self._params.max_agents)
             t2 = time.perf_counter()
-            res = optimize(cm, it.guess, hist[-1], self._params, h=ctx.dt)
+            res, start = optimize(cm, it.guess, hist[-1], self._params, h=ctx.dt), "policy"
+            for name, guess in self._alternative_starts(cm, it, hist[-1], n, ctx.dt):
+                alt = optimize(cm, guess, hist[-1], self._params, h=ctx.dt)
+                if alt.success and alt.cost < res.cost:
+                    res, start = alt, name
             t3 = time.perf_counter()
+            info["start"] = start
             points, status = res.trajectory, res.status
             info.update(cost_map_ms=(t2 - t1) * 1e3, optimization_ms=(t3 - t2) * 1e3, iterations=res.iterations,
                         success=res.success, cost_per_term=res.cost_per_term, initial_cost=res.initial_cost,
