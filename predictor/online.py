@@ -9,7 +9,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from predictor.base import PredictContext, Prediction
-from sim.types import AgentKind, AgentState, Snapshot
+from sim.types import FRAME_DT, AgentKind, AgentState, Snapshot
 
 REAR_OVERHANG = 1.0  # [m] rear axle to the rear bumper, to place a body rectangle around the reported pose
 
@@ -176,7 +176,7 @@ class OnlinePredictor:
         for aid in [k for k in self._hist if k not in dets]:
             del self._hist[aid]
         ready = sorted(aid for aid in dets if len(self._hist[aid]) >= self.t_obs)
-        dt = 0.1
+        dt = FRAME_DT
         others_all = self._others(snapshot.frame, dets, snapshot.agent(observer_id), dt)
         hists = [self._unwrap(np.array(self._hist[aid])) for aid in ready]
         ctxs = [PredictContext(lanemap=self.lanemap, frame=snapshot.frame, light_phases=snapshot.light_phases,

@@ -1,0 +1,95 @@
+"""Online observer predictor: range, field of view, occlusion, histories, red-light warnings, determinism."""
+
+import numpy as np
+import pytest
+
+from predictor.baselines import ConstantVelocity
+from predictor.online import OnlinePredictor, visible_agents
+from predictor.ours import OursPredictor
+from sim.types import AgentKind, AgentState, LightPhase, Snapshot
+from tests.predictor.test_interpreter import W, straight_road
+
+
+def _agent(aid, x, y, v, kind=AgentKind.AGENT, yaw=0.0):
+    return AgentState(aid, kind, x, y, yaw, v, 0.0, 0.0, 0.0, 0)
+
+
+def _scene(frame, starts, phase=LightPhase.GREEN):
+    """Snapshot at `frame` of agents {id: (x0, y, v, kind)} driving east at constant speed."""
+    t = 0.1 * frame
+    agents = tuple(_agent(aid, x0 + v * t, y, v, kind) for aid, (x0, y, v, kind) in sorted(starts.items()))
+    return Snapshot(frame, t, agents, (phase,))
+
+
+STARTS = {
+    1: (20.0, -W / 2, 8.0, AgentKind.OBSERVER),
+    2: (40.0, -W / 2, 8.0, AgentKind.AGENT),  # ahead in the same lane
+    3: (60.0, -W / 2, 8.0, AgentKind.AGENT),  # behind agent 2 as seen from the observer: hidden
+    4: (50.0, W / 2, 9.0, AgentKind.AGENT),  # adjacent lane: visible
+    5: (5.0, -W / 2, 8.0, AgentKind.AGENT),  # behind the observer: outside the camera's field of view
+    6: (150.0, W / 2, 8.0, AgentKind.AGENT),  # beyond the sensing range
+    100: (45.0, 5.0, 1.0, AgentKind.PEDESTRIAN),
+}
+
+
+def test_visibility_range_fov_and_occlusion():
+    snap = _scene(0, STARTS)
+    assert visible_agents(snap, 1, 60.0, 90.0) == [2, 4]
+    assert visible_agents(snap, 1, 60.0, 360.0) == [2, 4, 5]
+    assert visible_agents(snap, 1, 200.0, 90.0) == [2, 4]  # 6 is in range now, but agent 2 hides it
+    no_blocker = _scene(0, {k: v for k, v in STARTS.items() if k != 2})
+    assert visible_agents(no_blocker, 1, 200.0, 90.0) == [3, 4, 6]
+
+
+def test_predicts_visible_vehicles_once_history_is_full():
+    online = OnlinePredictor(straight_road(), [OursPredictor(), ConstantVelocity()], t_obs=40)
+    for f in range(39):
+        assert online.update(_scene(f, STARTS), 1) == {}
+    out = online.update(_scene(39, STARTS), 1)
+    assert sorted(out) == [2, 4] and set(out[2]) == {"ours", "cv"}
+    p = out[4]["ours"]
+    assert p.points.shape == (40, 2) and p.points[-1, 0] == pytest.approx(50 + 9 * 3.9 + 9 * 4.0, abs=1.0)
+    # the next round uses this round's predictions of the other vehicles as moving obstacles
+    out = online.update(_scene(40, STARTS), 1)
+    assert sorted(out) == [2, 4] and out[2]["ours"].info["success"]
+
+
+def test_red_light_offence_warning():
+    m = straight_road(red_at=100.0)
+    starts = {1: (20.0, W / 2, 8.0, AgentKind.OBSERVER), 2: (40.0, -W / 2, 14.0, AgentKind.AGENT),
+              4: (40.0, W / 2, 6.0, AgentKind.AGENT)}
+    online = OnlinePredictor(m, [OursPredictor()], t_obs=40)
+    for f in range(40):
+        online.update(_scene(f, starts, LightPhase.RED), 1)
+    assert online.warnings, "a vehicle at 14 m/s 5 m before a red line must raise a warning"
+    w = online.warnings[0]
+    assert w.agent_id == 2 and w.stop_id == 0 and w.method == "ours" and w.speed > 13.0 and 0 < w.distance < 10
+    calm = OnlinePredictor(m, [OursPredictor()], t_obs=40)
+    for f in range(40):
+        calm.update(_scene(f, starts, LightPhase.GREEN), 1)
+    assert calm.warnings == []
+
+
+def test_noise_is_deterministic_under_the_seed():
+    def run(seed):
+        online = OnlinePredictor(straight_road(), [ConstantVelocity()], noise_std=(0.3, 0.02, 0.2), seed=seed,
+                                 t_obs=10)
+        out = {}
+        for f in range(12):
+            out = online.update(_scene(f, STARTS), 1)
+        return out[2]["cv"].points
+
+    a, b, c = run(1), run(1), run(2)
+    assert np.array_equal(a, b) and not np.array_equal(a, c)
+
+
+def test_history_restarts_after_a_missed_frame_and_input_is_validated():
+    online = OnlinePredictor(straight_road(), [ConstantVelocity()], t_obs=5)
+    for f in range(4):
+        online.update(_scene(f, STARTS), 1)
+    online.update(_scene(5, STARTS), 1)  # frame 4 missing: histories restart
+    assert online.update(_scene(6, STARTS), 1) == {}
+    with pytest.raises(ValueError, match="fov_deg"):
+        OnlinePredictor(None, [ConstantVelocity()], fov_deg=0.0)
+    with pytest.raises(ValueError, match="predictors"):
+        OnlinePredictor(None, [])
