@@ -9,6 +9,8 @@ import sys
 # Each module defines `register(subparsers)`, adding a subparser whose `func(args) -> int` does the work
 # by calling a plain, testable function of that module.
 COMMAND_MODULES: list[str] = [
+    "experiments.drive",
+    "experiments.collect",
     "experiments.bench",
     "experiments.real",
     "experiments.train",

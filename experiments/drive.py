@@ -246,18 +246,20 @@ def replay_commonroad(
 
 
 def resolve_scenario(scenario_name: str | None, town_seed: int | None, seed: int):
-    """The Scenario to drive: a preset by name, or `random_town` with `town_seed` when no name is given."""
+    """The Scenario to drive: a preset by name, or `random_town` with `town_seed` when no name is given.
+
+    `random_town`'s seed is its town seed, so `--town-seed N` means `random_town` with seed N.
+    """
     from sim.scenario import get_scenario
 
-    if scenario_name is None:
-        scenario_name = "random_town"
-    if scenario_name == "random_town" and town_seed is not None:
-        from sim.presets import random_town
-
-        return random_town(seed, town_seed=town_seed)
+    name = scenario_name or "random_town"
     if town_seed is not None:
-        raise ValueError(f"--town-seed = {town_seed}; only random_town (or no scenario name) takes a town seed")
-    return get_scenario(scenario_name, seed=seed)
+        if name != "random_town":
+            raise ValueError(f"--town-seed = {town_seed}; only random_town (or no scenario name) takes a town seed")
+        if seed not in (0, town_seed):
+            raise ValueError(f"--seed = {seed} and --town-seed = {town_seed}; random_town's seed is its town seed")
+        seed = town_seed
+    return get_scenario(name, seed=seed)
 
 
 def drive(

@@ -159,3 +159,46 @@ def test_bad_params_and_inputs_raise():
         LabelParams(stop_speed=-1.0)
     with pytest.raises(ValueError, match="same length"):
         label_agent(np.zeros(3), np.zeros(2), np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(3, int), None)
+
+
+# ------------------------------------------------------------------------------ the scripted presets
+def _player_labels(name: str):
+    from sim.episode import run_episode
+    from sim.recording import EpisodeMeta, episode_arrays
+    from sim.scenario import get_scenario
+
+    res = run_episode(get_scenario(name))
+    arr = episode_arrays(res.snapshots, EpisodeMeta(name, 0, None, res.lanemap.name), res.lanemap)
+    p = arr["kind"] == 0
+    return {k: arr[k][p] for k in ("label", "lane_id", "steer", "speed", "x", "y")}, res.lanemap
+
+
+def test_scripted_left_turn_preset_is_labelled_before_the_wheel_turns():
+    pl, lm = _player_labels("intersection_construction")
+    turning = np.flatnonzero(np.abs(pl["steer"]) > 0.1)
+    turns = np.flatnonzero(pl["label"] == Policy.TURN_LEFT)
+    assert len(turns) > 20 and len(turning) > 0
+    assert turns[0] < turning[0] - 10  # the label leads the wheel by more than a second
+    assert not np.any(pl["label"] == Policy.TURN_RIGHT)
+    assert not np.any(np.isin(pl["label"], [Policy.LANE_CHANGE_LEFT, Policy.LANE_CHANGE_RIGHT]))
+
+
+def test_scripted_lane_changes_preset_match_the_script():
+    pl, lm = _player_labels("lane_change")
+    lanes = pl["lane_id"]
+    changes = np.flatnonzero(np.diff(lanes)) + 1
+    sides = [
+        Policy.LANE_CHANGE_LEFT if lm.lane(int(lanes[c - 1])).left_neighbor == lanes[c] else Policy.LANE_CHANGE_RIGHT
+        for c in changes
+    ]
+    assert sides == [Policy.LANE_CHANGE_LEFT, Policy.LANE_CHANGE_LEFT, Policy.LANE_CHANGE_RIGHT]  # the script
+    for c, side in zip(changes, sides):
+        assert np.all(pl["label"][c - 30 : c] == side)
+    assert not np.any(np.isin(pl["label"], [Policy.TURN_LEFT, Policy.TURN_RIGHT]))
+
+
+def test_braking_for_a_pedestrian_is_yield():
+    pl, _ = _player_labels("pedestrian_crossing")
+    stop = int(np.flatnonzero(pl["speed"] < 1.0)[0])
+    assert np.all(pl["label"][stop - 30 : stop] == Policy.YIELD)
+    assert np.all(pl["label"][:5] == Policy.FORWARD)

@@ -1,0 +1,194 @@
+"""`trajpred collect`: many diverse labelled episodes in parallel processes, resumable, one npz file per episode."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import multiprocessing as mp
+import os
+import time
+from collections import Counter
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from experiments.io import atomic_savez, atomic_write_text
+from sim.types import Policy
+
+DEFAULT_EPISODES = 48  # 48 episodes give > 21,260 labelled player frames (the paper's data set size)
+DEFAULT_SECONDS = 60.0  # [s] random-town episode length
+PRESET_EVERY = 4  # every 4th episode is a paper preset with a fresh seed
+TOWN_SEEDS = 1000  # town seeds are drawn from range(TOWN_SEEDS)
+
+
+def episode_path(out_dir: str | Path, index: int) -> Path:
+    """File of episode `index`."""
+    return Path(out_dir) / f"episode_{index:05d}.npz"
+
+
+def episode_scenario(index: int, seed: int = 0, seconds: float = DEFAULT_SECONDS):
+    """The scenario of collection episode `index`: a pure function of (seed, index).
+
+    Every `PRESET_EVERY`-th episode is one of the paper's presets (in turn) with its own seed. The others
+    are `random_town` on a random town seed (which draws the player's start, personality, route of
+    intentions and lane-change times, pedestrians and a construction site) with a fresh episode seed for
+    the drivers and the traffic, a random traffic density and red-light-running chance. They are named
+    ``collect_town``, so that the episode meta rebuilds the map from `town_seed`.
+    """
+    from sim.scenario import PRESETS, get_scenario
+
+    rng = np.random.default_rng([seed, index, 2019])
+    ep_seed = int(rng.integers(0, 2**31 - 1))
+    presets = sorted(n for n in PRESETS if n != "random_town")
+    if presets and index % PRESET_EVERY == PRESET_EVERY - 1:
+        return get_scenario(presets[(index // PRESET_EVERY) % len(presets)], seed=ep_seed)
+    sc = get_scenario("random_town", seed=int(rng.integers(0, TOWN_SEEDS)))
+    return replace(
+        sc,
+        name="collect_town",
+        seed=ep_seed,
+        duration_s=float(seconds),
+        traffic=int(rng.integers(2, 13)),
+        red_light_run_prob=float(rng.choice([0.0, 0.1, 0.2, 0.5])),
+    )
+
+
+def run_one(index: int, seed: int, seconds: float, out_dir: str) -> dict:
+    """Run, label and save collection episode `index` (atomically); returns its statistics."""
+    from sim.episode import run_episode
+    from sim.recording import EpisodeMeta, episode_arrays
+
+    start = time.perf_counter()
+    sc = episode_scenario(index, seed, seconds)
+    res = run_episode(sc)
+    meta = EpisodeMeta(scenario=sc.name, seed=sc.seed, town_seed=sc.town_seed, map=res.lanemap.name or sc.map)
+    arrays = episode_arrays(res.snapshots, meta, res.lanemap)
+    wall = time.perf_counter() - start
+    atomic_savez(episode_path(out_dir, index), **arrays)
+    return {
+        "index": index,
+        "frames": len(res.snapshots) - 1,
+        "rows": int(len(arrays["frame"])),
+        "wall_s": wall,
+        "reason": res.reason,
+        "scenario": sc.name,
+    }
+
+
+def _run_task(task: tuple[int, int, float, str]) -> dict:
+    return run_one(*task)
+
+
+def label_counts(out_dir: str | Path, indices) -> dict:
+    """Label counts over the given episode files: player rows and all car rows, by policy name."""
+    player, cars = Counter(), Counter()
+    frames = 0
+    for i in indices:
+        with np.load(episode_path(out_dir, i)) as d:
+            lab, kind = d["label"], d["kind"]
+            frames += int(np.sum(kind == 0))
+            for counter, mask in ((player, kind == 0), (cars, kind != 3)):
+                vals, cnt = np.unique(lab[mask & (lab >= 0)], return_counts=True)
+                counter.update({Policy(int(v)).name: int(c) for v, c in zip(vals, cnt)})
+    order = [p.name for p in Policy]
+    return {
+        "player_frames": frames,
+        "labelled_player_frames": int(sum(player.values())),
+        "player": {k: int(player.get(k, 0)) for k in order},
+        "all_cars": {k: int(cars.get(k, 0)) for k in order},
+    }
+
+
+def collect(
+    n_episodes: int = DEFAULT_EPISODES,
+    workers: int = 2,
+    out_dir: str | Path = "data/collect",
+    seed: int = 0,
+    seconds: float = DEFAULT_SECONDS,
+    progress: bool = True,
+) -> dict:
+    """Collect `n_episodes` episodes into `out_dir` with `workers` processes, skipping finished ones.
+
+    Each finished episode is one atomically written `episode_<index>.npz`, so an interrupted run keeps
+    its finished episodes and a rerun runs only the missing indices (no duplicates). Ends by writing
+    `summary.json` with the label counts and the simulation rate.
+
+    Returns:
+        The summary dict (also printed by the CLI).
+    """
+    if not isinstance(n_episodes, int) or n_episodes < 1:
+        raise ValueError(f"collect: n_episodes = {n_episodes!r}; expected an int >= 1")
+    if not isinstance(workers, int) or workers < 1:
+        raise ValueError(f"collect: workers = {workers!r}; expected an int >= 1")
+    if not (isinstance(seconds, (int, float)) and 1.0 <= seconds <= 3600):
+        raise ValueError(f"collect: seconds = {seconds!r}; expected a duration in [1, 3600] [s]")
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    for stale in out.glob(".episode_*.tmp"):  # temporary files of a killed run
+        stale.unlink(missing_ok=True)
+    todo = [i for i in range(n_episodes) if not episode_path(out, i).exists()]
+    tasks = [(i, seed, float(seconds), str(out)) for i in todo]
+    results: list[dict] = []
+    start = time.perf_counter()
+    from tqdm import tqdm
+
+    bar = tqdm(total=n_episodes, initial=n_episodes - len(todo), unit="ep", disable=not progress, desc="collect")
+    try:
+        if workers == 1 or len(tasks) <= 1:
+            for t in tasks:
+                results.append(_run_task(t))
+                bar.update(1)
+        else:
+            with mp.get_context("spawn").Pool(min(workers, len(tasks))) as pool:
+                for r in pool.imap_unordered(_run_task, tasks):
+                    results.append(r)
+                    bar.update(1)
+    finally:
+        bar.close()
+    wall = time.perf_counter() - start
+    core_s = sum(r["wall_s"] for r in results)
+    summary = {
+        "episodes": n_episodes,
+        "ran_now": len(results),
+        "skipped_existing": n_episodes - len(todo),
+        "seed": seed,
+        "seconds": float(seconds),
+        "workers": workers,
+        "wall_s": round(wall, 3),
+        "frames_per_s_per_core": round(sum(r["frames"] for r in results) / core_s, 1) if core_s > 0 else None,
+        "agent_frames_per_s_per_core": round(sum(r["rows"] for r in results) / core_s, 1) if core_s > 0 else None,
+        "diverged": sorted(r["index"] for r in results if r["reason"] != "duration"),
+        "labels": label_counts(out, range(n_episodes)),
+    }
+    atomic_write_text(out / "summary.json", json.dumps(summary, indent=2) + "\n")
+    return summary
+
+
+def _cmd(args: argparse.Namespace) -> int:
+    s = collect(args.episodes, args.workers, args.out, seed=args.seed, seconds=args.seconds)
+    lab = s["labels"]
+    print(
+        f"trajpred collect: {s['episodes']} episodes in {args.out} ({s['ran_now']} run now, "
+        f"{s['skipped_existing']} already there); {lab['player_frames']} player frames, "
+        f"{lab['labelled_player_frames']} labelled"
+    )
+    print("player label counts: " + ", ".join(f"{k}={v}" for k, v in lab["player"].items()))
+    print("all-car label counts: " + ", ".join(f"{k}={v}" for k, v in lab["all_cars"].items()))
+    if s["frames_per_s_per_core"] is not None:
+        print(
+            f"simulation: {s['frames_per_s_per_core']} frames/s per core "
+            f"({s['agent_frames_per_s_per_core']} agent-frames/s per core), no rendering"
+        )
+    return 0
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    """Add the `collect` subcommand."""
+    p = sub.add_parser("collect", help="collect labelled episodes in parallel (resumable)")
+    p.add_argument("--episodes", type=int, default=DEFAULT_EPISODES, help=f"number of episodes ({DEFAULT_EPISODES})")
+    p.add_argument("--workers", type=int, default=max(1, min(4, os.cpu_count() or 1)), help="processes")
+    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--seed", type=int, default=0, help="collection seed")
+    p.add_argument("--seconds", type=float, default=DEFAULT_SECONDS, help="random-town episode length [s]")
+    p.set_defaults(func=_cmd)
