@@ -229,7 +229,7 @@ class Autopilot:
         """Lateral shift [m] that keeps the car body clear of static obstacles near its path."""
         if not obs.obstacles:
             return 0.0
-        clear = 0.5 * DEFAULT_CAR.width + 0.9
+        clear = 0.5 * DEFAULT_CAR.width + 1.1  # [m] centre-line distance a driver keeps from a cone
         o = np.asarray(obs.obstacles)
         o = o[np.hypot(o[:, 0] - pts[0, 0], o[:, 1] - pts[0, 1]) < reach + clear]
         lo, hi = 0.0, 0.0

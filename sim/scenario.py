@@ -416,9 +416,9 @@ def intersection_construction(seed: int = 0) -> Scenario:
     app, onc = town.approach(0, "W")[0], town.approach(0, "E")[0]
     exit_lane, closed = town.exit(0, "N")[0], town.approach(0, "N")[0]
     L, closed_len = town.lanemap.lane(app).length, town.lanemap.lane(closed).length
-    obstacles = _cones(town, exit_lane, 3.0, 18.0, -1.45)
-    obstacles += _cones(town, closed, closed_len - 20.0, closed_len - 2.0, -1.3)
-    obstacles += [_barrier(town, closed, closed_len - 21.0, 0.0, across=True)]
+    obstacles = _cones(town, exit_lane, 4.0, 19.0, -1.6)
+    obstacles += _cones(town, closed, closed_len - 20.0, closed_len - 2.0, 1.0)
+    obstacles += [_barrier(town, closed, closed_len - 21.5, 0.0, across=True)]
     lights = [LightTiming(i, 40.0, 3.0, 40.0, 0.0) for i in _light_ids(town, "EW")]
     lights += [LightTiming(i, 40.0, 3.0, 40.0, 43.0) for i in _light_ids(town, "NS")]
     player = PlayerSpec(Placement(app, L - 70.0, 10.0), route=("left",))

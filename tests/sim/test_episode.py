@@ -1,0 +1,221 @@
+"""The closed loop: every preset runs and does what it says; same seed, bit-identical snapshots."""
+
+from __future__ import annotations
+
+import math
+
+import mujoco
+import numpy as np
+import pytest
+
+from sim import episode as episode_mod
+from sim.episode import Episode, run_episode
+from sim.scenario import PRESETS, get_scenario, scenario_town
+from sim.types import AgentKind, LightPhase
+from sim.world import Divergence
+
+# Seconds each preset is run for its behaviour check (long enough for its event, short for the suite).
+RUN_S = {
+    "curved_road": 12.0,
+    "intersection_construction": 22.0,
+    "red_light_construction": 22.0,
+    "pedestrian_crossing": 12.0,
+    "red_light_offence": 8.0,
+    "lane_change": 10.0,
+    "random_town": 10.0,
+}
+FRONT = 3.6  # [m] rear axle to front bumper of the default car
+
+
+class ConeContacts:
+    """Callback: records MuJoCo contacts between the player's geoms and any cone geom."""
+
+    def __init__(self) -> None:
+        self.hits: list[int] = []
+
+    def __call__(self, snapshot, world) -> None:
+        m, d = world.model, world.data
+        for c in d.contact[: d.ncon]:
+            names = {mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, g) or "" for g in (c.geom1, c.geom2)}
+            agents = {int(world.geom_agent[g]) for g in (c.geom1, c.geom2)}
+            if 0 in agents and any(n.startswith("cone") for n in names):
+                self.hits.append(snapshot.frame)
+
+
+@pytest.fixture(scope="module")
+def runs():
+    """One run of every preset (seed 0), with a cone-contact recorder on the construction case."""
+    out = {}
+    for name in sorted(PRESETS):
+        contacts = ConeContacts()
+        res = run_episode(get_scenario(name, 0), seconds=RUN_S[name], callbacks=[contacts])
+        out[name] = (res, contacts)
+    return out
+
+
+def test_every_preset_has_a_behaviour_check():
+    assert set(RUN_S) == set(PRESETS)
+
+
+@pytest.mark.parametrize("name", sorted(RUN_S))
+def test_preset_runs_to_completion(runs, name):
+    res, _ = runs[name]
+    assert res.completed, res.reason
+    assert len(res.snapshots) == round(RUN_S[name] / 0.1) + 1
+    assert [s.frame for s in res.snapshots] == list(range(len(res.snapshots)))
+    kinds = {a.agent_id: a.kind for a in res.snapshots[0].agents}
+    assert kinds[0] == AgentKind.PLAYER and kinds[1] == AgentKind.OBSERVER
+    assert all(k == AgentKind.AGENT for i, k in kinds.items() if 2 <= i < 100)
+    assert all(k == AgentKind.PEDESTRIAN for i, k in kinds.items() if i >= 100)
+    for s in res.snapshots:
+        for a in s.agents:
+            assert math.isfinite(a.x) and math.isfinite(a.y) and math.isfinite(a.speed)
+
+
+@pytest.mark.parametrize("name", sorted(RUN_S))
+def test_same_seed_gives_bit_identical_snapshots(runs, name):
+    res, _ = runs[name]
+    again = run_episode(get_scenario(name, 0), seconds=3.0)
+    assert again.snapshots == res.snapshots[: len(again.snapshots)]
+
+
+def test_other_seed_gives_other_random_town():
+    a = run_episode(get_scenario("random_town", 1), seconds=1.0)
+    b = run_episode(get_scenario("random_town", 2), seconds=1.0)
+    assert a.snapshots[-1].agent(0) != b.snapshots[-1].agent(0)
+
+
+def test_pedestrian_crossing_fast_player_brakes_to_a_stop_before_the_crosswalk(runs):
+    res, _ = runs["pedestrian_crossing"]
+    cw = res.lanemap.crosswalks[res.scenario.pedestrians[0].crosswalk]
+    near_edge = min(cw.p0[0], cw.p1[0]) - cw.width / 2  # the road runs east; the crosswalk is across x
+    player = [s.agent(0) for s in res.snapshots]
+    v = np.array([a.speed for a in player])
+    front = np.array([a.x + FRONT * math.cos(a.yaw) for a in player])
+    fast = int(np.argmax(v > 8.0))
+    assert v[fast] > 8.0
+    slow = fast + int(np.argmax(v[fast:] < 1.0))
+    assert v[slow] < 1.0, f"min speed after being fast: {v[fast:].min():.2f} m/s"
+    assert front[slow] < near_edge, f"front bumper at x={front[slow]:.2f}, crosswalk edge {near_edge:.2f}"
+    assert np.all(front[: slow + 1] < near_edge)
+    assert np.max(v) - v[slow] > 7.0
+
+
+def test_red_light_offence_player_crosses_the_stop_line_on_red(runs):
+    res, _ = runs["red_light_offence"]
+    town = scenario_town("intersection")
+    app = town.approach(0, "W")[0]
+    stop = res.lanemap.stop_lines_on(app)[0]
+    crossed = None
+    for s in res.snapshots:
+        p = s.agent(0)
+        if p.lane_id != app:  # past the approach lane end = past the stop line
+            crossed = s
+            break
+        _, s_on, _ = res.lanemap.project(np.array([[p.x, p.y]]), lane_id=app)
+        if s_on[0] + FRONT > stop.s:
+            crossed = s
+            break
+    assert crossed is not None, "the player never reached the stop line"
+    assert crossed.light_phases[stop.light_id] == LightPhase.RED
+    assert crossed.agent(0).speed > 5.0
+
+
+def test_lane_change_moves_the_player_to_the_adjacent_lane(runs):
+    res, _ = runs["lane_change"]
+    lanes = [s.agent(0).lane_id for s in res.snapshots]
+    first = lanes[0]
+    changed = next(lid for lid in lanes if lid != first)
+    assert changed == res.lanemap.lane(first).left_neighbor
+    assert lanes[-1] == changed
+
+
+def test_intersection_construction_turns_left_without_touching_a_cone(runs):
+    res, contacts = runs["intersection_construction"]
+    town = scenario_town("intersection")
+    lanes = [s.agent(0).lane_id for s in res.snapshots]
+    assert town.connectors(0, "W", "N")[0] in lanes
+    assert lanes[-1] == town.exit(0, "N")[0]
+    assert contacts.hits == []
+    cones = [o for o in res.scenario.obstacles if o.kind == "cone"]
+    assert len(cones) >= 6
+    min_clear = math.inf
+    for s in res.snapshots:
+        p = s.agent(0)
+        c, sn = math.cos(p.yaw), math.sin(p.yaw)
+        for o in cones:  # distance from the cone centre to the player's footprint rectangle
+            lx, ly = c * (o.x - p.x) + sn * (o.y - p.y), -sn * (o.x - p.x) + c * (o.y - p.y)
+            dx = max(-0.9 - lx, 0.0, lx - FRONT)
+            dy = max(abs(ly) - 0.9, 0.0)
+            min_clear = min(min_clear, math.hypot(dx, dy))
+    assert min_clear > 0.25, f"closest cone {min_clear:.2f} m from the car body"
+    assert min_clear < 1.5, "the cones should be close enough to matter"
+
+
+def test_left_turn_waits_for_the_oncoming_car(runs):
+    res, _ = runs["intersection_construction"]
+    town = scenario_town("intersection")
+    conn = town.connectors(0, "W", "N")[0]
+    onc_through = next(s.frame for s in res.snapshots if s.agent(2).x < -2.0)  # oncoming car past the centre
+    player_enters = next(s.frame for s in res.snapshots if s.agent(0).lane_id == conn)
+    assert player_enters > onc_through - 5
+
+
+def test_red_light_construction_stops_at_red_then_goes(runs):
+    res, _ = runs["red_light_construction"]
+    town = scenario_town("intersection")
+    app = town.approach(0, "W")[0]
+    stop = res.lanemap.stop_lines_on(app)[0]
+    x_stop = stop.p0[0]
+    for s in res.snapshots:
+        p = s.agent(0)
+        if s.light_phases[stop.light_id] == LightPhase.RED:
+            assert p.x + FRONT < x_stop + 0.5
+    assert min(s.agent(0).speed for s in res.snapshots) < 0.3
+    assert res.snapshots[-1].agent(0).x > x_stop  # went on at green
+
+
+def test_observer_follows_the_player_in_its_lane(runs):
+    res, _ = runs["curved_road"]
+    gaps = [math.hypot(s.agent(0).x - s.agent(1).x, s.agent(0).y - s.agent(1).y) for s in res.snapshots]
+    assert 10.0 < min(gaps) and max(gaps) < 35.0
+    same = [s.agent(0).lane_id == s.agent(1).lane_id for s in res.snapshots]
+    assert np.mean(same) > 0.95
+
+
+def test_callbacks_see_every_frame_and_the_world():
+    seen = []
+    res = run_episode(get_scenario("red_light_offence"), seconds=1.0,
+                      callbacks=[lambda snap, world: seen.append((snap.frame, world.frame))])
+    assert seen == [(i, i) for i in range(11)]
+    assert len(res.player_commands) == 10
+
+
+def test_divergence_ends_the_episode_with_its_reason(monkeypatch):
+    real_step = episode_mod.step
+
+    def flaky(world, commands):
+        if world.frame == 5:
+            raise Divergence("car 0 flipped at frame 5")
+        return real_step(world, commands)
+
+    monkeypatch.setattr(episode_mod, "step", flaky)
+    res = run_episode(get_scenario("curved_road"), seconds=2.0)
+    assert res.reason == "divergence: car 0 flipped at frame 5"
+    assert not res.completed
+    assert len(res.snapshots) == 6
+
+
+def test_episode_step_accepts_an_external_player_command():
+    from sim.types import Command
+
+    ep = Episode(get_scenario("curved_road"))
+    for _ in range(20):
+        snap, cmds = ep.step({0: Command(0.0, -1.0)})
+    assert cmds[0].pedal == -1.0
+    assert snap.agent(0).speed < 1.0
+
+
+def test_bad_seconds_is_refused():
+    with pytest.raises(ValueError, match="seconds"):
+        run_episode(get_scenario("curved_road"), seconds=-1.0)
