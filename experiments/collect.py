@@ -18,7 +18,16 @@ from sim.types import Policy
 
 DEFAULT_EPISODES = 48  # 48 episodes give > 21,260 labelled player frames (the paper's data set size)
 DEFAULT_SECONDS = 60.0  # [s] random-town episode length
-PRESET_EVERY = 4  # every 4th episode is a paper preset with a fresh seed
+PRESET_EVERY = 4  # episodes 0, 4, 8, ... are paper presets with fresh seeds
+# Preset order: the richest in labels first, so that a small collection already holds every label.
+PRESET_ORDER = (
+    "lane_change",
+    "intersection_construction",
+    "pedestrian_crossing",
+    "curved_road",
+    "red_light_construction",
+    "red_light_offence",
+)
 TOWN_SEEDS = 1000  # town seeds are drawn from range(TOWN_SEEDS)
 
 
@@ -30,7 +39,8 @@ def episode_path(out_dir: str | Path, index: int) -> Path:
 def episode_scenario(index: int, seed: int = 0, seconds: float = DEFAULT_SECONDS):
     """The scenario of collection episode `index`: a pure function of (seed, index).
 
-    Every `PRESET_EVERY`-th episode is one of the paper's presets (in turn) with its own seed. The others
+    Episodes 0, `PRESET_EVERY`, 2 `PRESET_EVERY`, ... are the paper's presets (in `PRESET_ORDER`, then
+    any other registered ones) with their own seeds. The others
     are `random_town` on a random town seed (which draws the player's start, personality, route of
     intentions and lane-change times, pedestrians and a construction site) with a fresh episode seed for
     the drivers and the traffic, a random traffic density and red-light-running chance. They are named
@@ -40,8 +50,9 @@ def episode_scenario(index: int, seed: int = 0, seconds: float = DEFAULT_SECONDS
 
     rng = np.random.default_rng([seed, index, 2019])
     ep_seed = int(rng.integers(0, 2**31 - 1))
-    presets = sorted(n for n in PRESETS if n != "random_town")
-    if presets and index % PRESET_EVERY == PRESET_EVERY - 1:
+    presets = [n for n in PRESET_ORDER if n in PRESETS]
+    presets += sorted(n for n in PRESETS if n not in presets and n != "random_town")
+    if presets and index % PRESET_EVERY == 0:
         return get_scenario(presets[(index // PRESET_EVERY) % len(presets)], seed=ep_seed)
     sc = get_scenario("random_town", seed=int(rng.integers(0, TOWN_SEEDS)))
     return replace(

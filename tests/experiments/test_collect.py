@@ -1,0 +1,92 @@
+"""`trajpred collect`: label coverage of a small collection, resumption without duplicates, a killed run."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from experiments.cli import main
+from experiments.collect import collect, episode_path, episode_scenario
+from sim.recording import validate_episode
+from sim.scenario import get_scenario, scenario_map
+from sim.types import Policy
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+def test_a_small_collection_holds_every_label(tmp_path):
+    s = collect(4, 2, tmp_path, seconds=15, progress=False)
+    counts = s["labels"]["all_cars"]
+    assert set(counts) == {p.name for p in Policy}
+    assert all(counts[p.name] > 0 for p in Policy), counts
+    assert s["labels"]["player"]["LANE_CHANGE_LEFT"] > 0 and s["labels"]["player"]["LANE_CHANGE_RIGHT"] > 0
+    assert json.loads((tmp_path / "summary.json").read_text())["labels"] == s["labels"]
+    assert s["frames_per_s_per_core"] > 0 and s["diverged"] == []
+    for i in range(4):
+        with np.load(episode_path(tmp_path, i)) as d:
+            meta = validate_episode(d)
+            # The meta rebuilds the very map the lane ids refer to.
+            lm = scenario_map(json.loads(str(d["meta"])))
+            ids = np.unique(d["lane_id"][d["lane_id"] >= 0])
+            assert all(lm.lane(int(k)) is not None for k in ids), meta
+
+
+def test_episode_plan_is_a_pure_function_of_seed_and_index():
+    assert episode_scenario(5, seed=1) == episode_scenario(5, seed=1)
+    assert episode_scenario(5, seed=1) != episode_scenario(5, seed=2)
+    assert episode_scenario(0).name == "lane_change" and episode_scenario(1).name == "collect_town"
+    assert get_scenario("random_town", seed=3).town_seed == 3
+
+
+def test_rerun_completes_without_duplicates_and_skips_finished_episodes(tmp_path):
+    collect(3, 1, tmp_path, seconds=2, progress=False)
+    first = {i: episode_path(tmp_path, i).read_bytes() for i in range(3)}
+    mtimes = {i: episode_path(tmp_path, i).stat().st_mtime_ns for i in (0, 2)}
+    episode_path(tmp_path, 1).unlink()  # as if the run had stopped before episode 1 finished
+    s = collect(3, 1, tmp_path, seconds=2, progress=False)
+    assert s["ran_now"] == 1 and s["skipped_existing"] == 2
+    assert sorted(p.name for p in tmp_path.glob("episode_*.npz")) == [f"episode_{i:05d}.npz" for i in range(3)]
+    assert {i: episode_path(tmp_path, i).stat().st_mtime_ns for i in (0, 2)} == mtimes
+    assert episode_path(tmp_path, 1).read_bytes() == first[1]  # re-collected bit-identically
+
+
+def test_a_killed_collection_keeps_its_episodes_and_completes_on_rerun(tmp_path):
+    code = f"from experiments.collect import collect; collect(3, 1, {str(tmp_path)!r}, seconds=2, progress=False)"
+    env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "osmesa")}
+    proc = subprocess.Popen([sys.executable, "-c", code], cwd=REPO, env=env)
+    try:
+        deadline = time.monotonic() + 120
+        while not episode_path(tmp_path, 0).exists() and time.monotonic() < deadline and proc.poll() is None:
+            time.sleep(0.05)
+        proc.send_signal(signal.SIGKILL)
+    finally:
+        proc.wait()
+    kept = sorted(tmp_path.glob("episode_*.npz"))
+    assert kept, "no episode finished before the kill"
+    for p in kept:  # every visible file is complete
+        with np.load(p) as d:
+            validate_episode(d)
+    s = collect(3, 1, tmp_path, seconds=2, progress=False)
+    assert s["skipped_existing"] == len(kept) and s["ran_now"] == 3 - len(kept)
+    assert sorted(p.name for p in tmp_path.iterdir()) == [f"episode_{i:05d}.npz" for i in range(3)] + ["summary.json"]
+
+
+def test_cli_collect_prints_label_counts(tmp_path, capsys):
+    assert main(["collect", "--episodes", "1", "--workers", "1", "--seconds", "1", "--out", str(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    assert "player label counts: FORWARD=" in out and "frames/s per core" in out
+
+
+def test_bad_arguments_raise():
+    with pytest.raises(ValueError, match="n_episodes"):
+        collect(0, 1, "/nonexistent-never-created")
+    with pytest.raises(ValueError, match="workers"):
+        collect(1, 0, "/nonexistent-never-created")
