@@ -184,7 +184,7 @@ def parse_drive_script(text: str, source: str = "<string>") -> DriveScript:
 
 def recording_toml(steer: list[float], pedal: list[float], rate_hz: float = 10.0) -> str:
     """TOML text of a recording (e.g. of a drive to replay later); the caller writes it."""
-    fmt = lambda xs: "[" + ", ".join(f"{float(x):.6g}" for x in xs) + "]"  # noqa: E731
+    fmt = lambda xs: "[" + ", ".join(repr(float(x)) for x in xs) + "]"  # noqa: E731  (repr round-trips exactly)
     return f"[recording]\nrate_hz = {rate_hz}\nsteer = {fmt(steer)}\npedal = {fmt(pedal)}\n"
 
 
