@@ -246,7 +246,8 @@ def scenario_map(meta_or_scenario: Scenario | Mapping[str, object]) -> LaneMap:
     if name in PRESETS and isinstance(seed, int):
         return scenario_lanemap(PRESETS[name](seed))
     map_name, town_seed = str(meta.get("map", "")), meta.get("town_seed")
-    if map_name.startswith("town") or map_name not in MAPS:
+    map_name = {"intersection_1lane": "intersection"}.get(map_name, map_name)  # lane-map names of the presets
+    if map_name not in MAPS:
         map_name = "town"
     return scenario_town(map_name, town_seed if isinstance(town_seed, int) else None).lanemap
 

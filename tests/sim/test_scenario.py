@@ -1,0 +1,205 @@
+"""Scenario specs: the registry, TOML loading with clear errors, validation, and map rebuilding from meta."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from sim import scenario as sc_mod
+from sim.scenario import (
+    PRESETS,
+    Placement,
+    PlayerSpec,
+    Scenario,
+    get_scenario,
+    load_scenario,
+    parse_scenario,
+    register,
+    scenario_map,
+)
+
+ROOT = Path(__file__).resolve().parents[2]
+PAPER = {"curved_road", "intersection_construction", "red_light_construction", "pedestrian_crossing",
+         "red_light_offence", "lane_change", "random_town"}
+
+GOOD = """
+name = "my_case"
+map = "intersection"
+seed = 3
+duration_s = 12.5
+traffic = 2
+red_light_run_prob = 0.5
+
+[player]
+start = { lane = 25, s = 80.0, speed = 10.0 }
+personality = "sporty"
+route = ["left", "straight"]
+events = [{ t = 2.0, do = "lane_change_left" }, { t = 1.0, do = "set_speed", value = 8 }]
+
+[observer]
+gap_m = 20.0
+
+[[cars]]
+start = { lane = 5, s = 40.0, speed = 8.0 }
+route = ["straight"]
+
+[[pedestrians]]
+crosswalk = 0
+start_time_s = 4.0
+
+[[pedestrians]]
+path = [[0.0, 20.0], [0.0, -20.0]]
+speed = 1.2
+start_time_s = 1.0
+
+[[obstacles]]
+kind = "cone"
+x = 1.0
+y = 2.0
+
+[[lights]]
+light_id = 2
+green_s = 30.0
+amber_s = 3.0
+red_s = 10.0
+offset_s = 5.0
+"""
+
+
+def test_registry_holds_the_paper_cases_and_more():
+    assert PAPER <= set(PRESETS)
+    for name in PRESETS:
+        s = get_scenario(name, 4)
+        assert isinstance(s, Scenario) and s.name == name and s.seed == 4
+        assert get_scenario(name, 4) == s  # a pure function of the seed
+
+
+def test_unknown_scenario_lists_the_known_ones():
+    with pytest.raises(ValueError) as err:
+        get_scenario("curvy_road")
+    assert "curvy_road" in str(err.value) and "curved_road" in str(err.value) and "random_town" in str(err.value)
+
+
+def test_duplicate_registration_is_refused(monkeypatch):
+    monkeypatch.setattr(sc_mod, "PRESETS", dict(PRESETS))
+
+    def curved_road(seed: int = 0) -> Scenario:  # same name as a preset
+        return get_scenario("lane_change", seed)
+
+    with pytest.raises(ValueError, match="already registered"):
+        register(curved_road)
+
+
+def test_random_town_varies_with_the_seed():
+    a, b = get_scenario("random_town", 1), get_scenario("random_town", 2)
+    assert a.town_seed == 1 and b.town_seed == 2
+    assert a.player != b.player and a.pedestrians and a.obstacles and a.traffic > 0
+
+
+def test_load_scenario_reads_every_field(tmp_path):
+    path = tmp_path / "case.toml"
+    path.write_text(GOOD)
+    s = load_scenario(path)
+    assert s.name == "my_case" and s.seed == 3 and s.duration_s == 12.5 and s.traffic == 2
+    assert s.player.start == Placement(25, 80.0, 10.0)
+    assert s.player.route == ("left", "straight") and s.player.personality == "sporty"
+    assert [e.t for e in s.player.events] == [1.0, 2.0] and s.player.events[0].value == 8.0
+    assert s.observer.gap_m == 20.0
+    assert s.cars[0].route == ("straight",) and s.cars[0].speed_factor == 0.9
+    assert s.pedestrians[0].crosswalk == 0 and s.pedestrians[1].path == ((0.0, 20.0), (0.0, -20.0))
+    assert s.obstacles[0].kind == "cone" and s.lights[0].offset_s == 5.0
+    lm = scenario_map(s)
+    assert lm.light(2).green_s == 30.0 and lm.light(0).green_s != 30.0
+
+
+def test_shipped_toml_scenarios_load():
+    files = sorted((ROOT / "sim" / "scenarios").glob("*.toml"))
+    assert files
+    for f in files:
+        s = load_scenario(f)
+        assert s.player.events or s.player.recording is not None
+
+
+@pytest.mark.parametrize(
+    "edit, field, value",
+    [
+        (("duration_s = 12.5", 'duration_s = "long"'), "duration_s", "'long'"),  # wrong type
+        (("duration_s = 12.5", "duration_s = -2.0"), "duration_s", "-2.0"),  # bad value
+        (('map = "intersection"', 'map = "moon"'), "map", "'moon'"),
+        (("seed = 3", "seed = 3.5"), "seed", "3.5"),
+        (("start = { lane = 25, s = 80.0, speed = 10.0 }", ""), "player.start", "missing"),  # missing field
+        (("start = { lane = 25, s = 80.0, speed = 10.0 }", "start = { lane = 25, s = -8.0 }"), "s", "-8.0"),
+        (('do = "lane_change_left"', 'do = "moonwalk"'), "player.events[0].do", "'moonwalk'"),  # unknown command
+        (("t = 2.0", "t = -2.0"), "player.events", "-2.0"),  # negative time
+        (('personality = "sporty"', 'personality = "grumpy"'), "personality", "'grumpy'"),
+        (('route = ["left", "straight"]', 'route = "left"'), "player.route", "'left'"),
+        (('kind = "cone"', 'kind = "tree"'), "kind", "'tree'"),
+        (("gap_m = 20.0", "gap_m = 20.0\nzoom = 2"), "observer", "zoom"),  # unknown key
+        (("traffic = 2", "traffic = true"), "traffic", "True"),
+        (("red_light_run_prob = 0.5", "red_light_run_prob = 1.5"), "red_light_run_prob", "1.5"),
+    ],
+)
+def test_malformed_scenario_error_names_file_field_and_value(tmp_path, edit, field, value):
+    path = tmp_path / "broken_case.toml"
+    old, new = edit
+    assert old in GOOD
+    path.write_text(GOOD.replace(old, new, 1))
+    with pytest.raises(ValueError) as err:
+        load_scenario(path)
+    msg = str(err.value)
+    assert "broken_case.toml" in msg and field in msg and value in msg, msg
+
+
+def test_missing_name_and_bad_toml(tmp_path):
+    with pytest.raises(ValueError, match=r"x\.toml: name is missing"):
+        parse_scenario('map = "crossing"\n[player]\nstart = { lane = 0, s = 5 }\n', "x.toml")
+    with pytest.raises(ValueError, match="not valid TOML"):
+        parse_scenario("name = \n", "x.toml")
+    with pytest.raises(ValueError, match="no such file"):
+        parse_scenario('name = "a"\nmap = "crossing"\n[player]\nscript = "nope.toml"\nstart = { lane = 0, s = 5 }\n',
+                       "x.toml", tmp_path)
+    with pytest.raises(ValueError, match="is not a file"):
+        load_scenario(tmp_path / "absent.toml")
+
+
+def test_script_errors_name_the_script_file(tmp_path):
+    (tmp_path / "drive.toml").write_text('[[events]]\nt = 1.0\ndo = "jump"\n')
+    (tmp_path / "case.toml").write_text('name = "a"\nmap = "crossing"\n[player]\nscript = "drive.toml"\n'
+                                        "start = { lane = 0, s = 5 }\n")
+    with pytest.raises(ValueError) as err:
+        load_scenario(tmp_path / "case.toml")
+    assert "drive.toml" in str(err.value) and "'jump'" in str(err.value)
+
+
+def test_scenario_validation_in_code():
+    player = PlayerSpec(Placement(0, 10.0))
+    with pytest.raises(ValueError, match="town_seed"):
+        Scenario("x", "town", player)
+    with pytest.raises(ValueError, match="town_seed"):
+        Scenario("x", "crossing", player, town_seed=3)
+    with pytest.raises(ValueError, match="duration_s"):
+        Scenario("x", "crossing", player, duration_s=0.0)
+    with pytest.raises(ValueError, match="personality"):
+        PlayerSpec(Placement(0, 1.0), personality="sleepy")
+    with pytest.raises(ValueError, match="lights light_id"):
+        scenario_map(Scenario("x", "crossing", player, lights=(sc_mod.LightTiming(7, 1, 1, 1),)))
+
+
+@pytest.mark.parametrize("name", ["red_light_offence", "random_town"])
+def test_scenario_map_rebuilds_from_episode_meta(name):
+    s = get_scenario(name, 5)
+    meta = {"scenario": name, "seed": 5, "town_seed": s.town_seed, "map": scenario_map(s).name, "frame_dt": 0.1}
+    a, b = scenario_map(s), scenario_map(meta)
+    assert [ln.lane_id for ln in a.lanes] == [ln.lane_id for ln in b.lanes]
+    assert [(lt.green_s, lt.offset_s) for lt in a.lights] == [(lt.green_s, lt.offset_s) for lt in b.lights]
+    assert all(np.array_equal(x.centerline, y.centerline) for x, y in zip(a.lanes, b.lanes))
+
+
+def test_scenario_map_of_an_unregistered_scenario_uses_map_and_town_seed():
+    lm = scenario_map({"scenario": "someone_elses", "seed": 0, "town_seed": 7, "map": "town_7"})
+    assert lm.name == "town_7"
+    assert scenario_map({"scenario": "x", "seed": 0, "town_seed": None, "map": "crossing"}).name == "crossing"
+    lm = scenario_map({"scenario": "x", "seed": 0, "town_seed": None, "map": "intersection_1lane"})
+    assert lm.name == "intersection_1lane"
