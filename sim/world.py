@@ -477,7 +477,6 @@ def build_world(lanemap: LaneMap, spec: WorldSpec) -> World:
     ms.modelname = lanemap.name or "trajpred"
     ms.option.timestep = spec.physics_dt
     ms.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
-    ms.option.disableflags |= mujoco.mjtDisableBit.mjDSBL_ISLAND  # measured ~10 % faster for many small cars
     _add_environment(ms, lanemap)
     _add_obstacles(ms, list(spec.obstacles))
     for p in spec.pedestrians:
