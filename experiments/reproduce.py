@@ -609,7 +609,8 @@ def _case_figures(out_dir: Path, name: str, logs: list[EpisodeLog], summary: dic
     lg = next((g for g in logs if g.media.get("frames")), None)
     if lg is not None:
         frames = lg.media["frames"]
-        with_pred = [k for k, (_, uv) in frames.items() if any(len(v) > 1 for m, v in uv.items() if m != "past")]
+        scored = {fr for m, fr, aid, _ in lg.preds if aid == PLAYER_ID and m != "ours"}
+        with_pred = [k for k, (_, uv) in frames.items() if k in scored and any(len(v) > 1 for m, v in uv.items() if m != "past")]
         target = (event if event is not None else max(frames)) - 10  # 1 s before the event
         f = min(with_pred or list(frames), key=lambda k: (abs(k - target), k))
         jpg, uv = frames[f]
