@@ -593,7 +593,8 @@ def _apply(world: World, commands: Mapping[int, Command]) -> None:
 
 
 def _check(world: World) -> None:
-    m, d = world.model, world.data
+    """Raise Divergence on a bad state (MuJoCo warns and resets on NaN/Inf or huge accelerations) or a flipped car."""
+    d = world.data
     bad = sum(int(d.warning[w].number) for w in (mujoco.mjtWarning.mjWARN_BADQPOS, mujoco.mjtWarning.mjWARN_BADQVEL,
                                                   mujoco.mjtWarning.mjWARN_BADQACC))
     if bad > world.bad_warnings or not (np.all(np.isfinite(d.qpos)) and np.all(np.isfinite(d.qvel))):
@@ -601,9 +602,10 @@ def _check(world: World) -> None:
         raise Divergence(f"NaN/Inf or unstable physics state at frame {world.frame} (t = {d.time:.3f} s); "
                          "MuJoCo reset the state")
     up_z = d.xmat[world.body][:, 8]
-    for i in np.flatnonzero(world.dynamic & (up_z < _FLIP_UP_Z)):
+    flipped = np.flatnonzero(world.dynamic & (up_z < _FLIP_UP_Z))
+    if len(flipped):
+        i = flipped[0]
         raise Divergence(f"car {world.car_ids[i]} flipped at frame {world.frame} (up axis z = {up_z[i]:.2f})")
-    del m
 
 
 def step(
