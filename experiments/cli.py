@@ -14,6 +14,7 @@ COMMAND_MODULES: list[str] = [
     "experiments.bench",
     "experiments.real",
     "experiments.train",
+    "experiments.reproduce",
 ]
 
 
