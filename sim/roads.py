@@ -400,7 +400,7 @@ class TownSpec:
         attach_roads(self)
         problem = find_overlap(self)
         if problem:
-            raise ValueError(f"TownSpec({self.name!r}): {problem}")
+            raise ValueError(f"TownSpec({self.name!r}).roads: {problem}")
 
 
 def attach_roads(town: TownSpec, tol_m: float = 0.5, tol_rad: float = 0.02) -> dict[tuple[int, str], tuple[RoadSpec, bool]]:
@@ -458,7 +458,16 @@ def _road_polygon(road: RoadSpec, shrink: float = 0.0) -> np.ndarray:
 
 
 def find_overlap(town: TownSpec) -> str | None:
-    """A sentence naming two overlapping road surfaces (or a road and a foreign intersection box), else None."""
+    """A sentence naming two overlapping road surfaces (or a road and a foreign intersection box, or a road
+    that runs over itself), else None."""
+    for r in town.roads:
+        pts, _ = r.sample()
+        s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(pts, axis=0), axis=1))])
+        width = sum(r.half_widths)
+        far = np.abs(s[:, None] - s[None, :]) > math.pi * width + 1.0  # farther apart along the road than a U-turn
+        near = np.linalg.norm(pts[:, None] - pts[None, :], axis=2) < width - 0.1
+        if np.any(far & near):
+            return f"road {r.road_id} overlaps itself; expected a road that does not cross or touch itself"
     shapes = [(f"road {r.road_id}", _road_polygon(r), _road_polygon(r, 0.05), {r.start_node, r.end_node}) for r in town.roads]
     for n in town.intersections:
         box = junction_polygon(n, road_widths_at(town, n))

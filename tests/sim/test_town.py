@@ -118,6 +118,9 @@ def test_overlapping_roads_are_refused():
     b = RoadSpec(1, (50.0, -50.0, math.pi / 2), (Segment.straight(100.0),))
     with pytest.raises(ValueError, match="road 0 and road 1 overlap|road 1 and road 0 overlap"):
         TownSpec((a, b))
+    loop = RoadSpec(2, (0.0, 0.0, 0.0), (Segment.straight(50.0), Segment.arc(20.0, 3 * math.pi / 2), Segment.straight(50.0)))
+    with pytest.raises(ValueError, match=r"roads: road 2 overlaps itself"):
+        TownSpec((loop,))
     parallel = RoadSpec(1, (0.0, 8.0, 0.0), (Segment.straight(100.0),))
     assert find_overlap(TownSpec((a, parallel))) is None
     with pytest.raises(ValueError, match="overlap"):
