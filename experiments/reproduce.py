@@ -58,6 +58,7 @@ HORIZON = 40  # [frames] T_pred
 PLAYER_ID, OBSERVER_ID = 0, 1
 CSV_HEADER = "case,method,frame,agent_id,step,t_ahead,x_pred,y_pred,x_true,y_true"
 STAGES = ("network_ms", "cost_map_ms", "optimization_ms")
+ASSETS = Path(__file__).resolve().parents[1] / "assets"
 
 
 @dataclass(frozen=True)
@@ -85,8 +86,8 @@ class ReproduceConfig:
     cases: tuple[str, ...] = PAPER_CASES + EXTRA_CASES
     video_stride: int = 1  # [frames]
     image_size: tuple[int, int] = (640, 480)  # [px]
-    policy_net: str | None = "assets/policy_net.pt"
-    rnn: str | None = "assets/rnn.pt"
+    policy_net: str | None = str(ASSETS / "policy_net.pt")
+    rnn: str | None = str(ASSETS / "rnn.pt")
 
     def __post_init__(self) -> None:
         if self.n_towns < 0:
@@ -674,6 +675,18 @@ def _red_light_summary(logs: list[EpisodeLog]) -> dict:
     return out
 
 
+def _machine(workers: int) -> str:
+    import os
+
+    cpu = platform.processor() or platform.machine()
+    try:
+        with open("/proc/cpuinfo") as f:
+            cpu = next((ln.split(":", 1)[1].strip() for ln in f if ln.startswith("model name")), cpu)
+    except OSError:
+        pass
+    return f"{cpu}, {os.cpu_count()} cores, Python {platform.python_version()}, {workers} worker process(es), no GPU"
+
+
 def reproduce(
     out_dir: str | Path,
     quick: bool = False,
@@ -767,11 +780,8 @@ def reproduce(
     n_rows = _write_csv(out / "predictions.csv", ordered, cfg.methods)
     results = {
         "schema_version": 1,
-        "command": "trajpred reproduce --out "
-        + str(out_dir)
-        + (" --quick" if cfg.quick else "")
-        + (f" --seeds {seeds}" if seeds is not None else ""),
-        "machine": f"{platform.machine()} {platform.processor() or ''}, Python {platform.python_version()}, {workers} worker(s)",
+        "command": f"trajpred reproduce --out {out_dir}{' --quick' if cfg.quick else ''} --seeds {cfg.n_towns} --workers {workers}",
+        "machine": _machine(workers),
         "quick": cfg.quick,
         "config": asdict(cfg),
         "checkpoints": {"policy_net": cfg.policy_net, "rnn": cfg.rnn},
@@ -791,7 +801,9 @@ def reproduce(
 
 # -------------------------------------------------------------------------------------------- the CLI
 def _parse_args(args: argparse.Namespace) -> int:
-    res = reproduce(args.out, quick=args.quick, seeds=args.seeds, workers=args.workers)
+    ckpt = {k: v for k, v in (("policy_net", args.policy_net), ("rnn", args.rnn)) if v is not None}
+    cfg = ReproduceConfig.make(quick=args.quick, seeds=args.seeds, **ckpt)
+    res = reproduce(args.out, workers=args.workers, config=cfg)
     print(f"trajpred reproduce: wrote {res['files']['results_md']}")
     return 0
 
@@ -803,4 +815,6 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--quick", action="store_true", help="reduced run (about 3 minutes)")
     p.add_argument("--seeds", type=int, default=None, help="number of held-out random towns (default 50; quick 2)")
     p.add_argument("--workers", type=int, default=1, help="parallel processes for the episodes")
+    p.add_argument("--policy-net", default=None, help="policy network checkpoint (default assets/policy_net.pt)")
+    p.add_argument("--rnn", default=None, help="RNN baseline checkpoint (default assets/rnn.pt)")
     p.set_defaults(func=_parse_args)
