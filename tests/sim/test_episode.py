@@ -181,6 +181,9 @@ def test_observer_follows_the_player_in_its_lane(runs):
     assert 10.0 < min(gaps) and max(gaps) < 35.0
     same = [s.agent(0).lane_id == s.agent(1).lane_id for s in res.snapshots]
     assert np.mean(same) > 0.95
+    bearing = [abs(math.remainder(math.atan2(s.agent(0).y - s.agent(1).y, s.agent(0).x - s.agent(1).x)
+                                  - s.agent(1).yaw, 2 * math.pi)) for s in res.snapshots]
+    assert np.mean(np.array(bearing) < math.radians(30)) > 0.95  # inside the 60 deg camera's view
 
 
 def test_callbacks_see_every_frame_and_the_world():
