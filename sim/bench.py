@@ -30,8 +30,12 @@ def spawn_cars(lanemap: LaneMap, n: int, speed: float = 8.0) -> tuple[CarSpec, .
     return tuple(cars)
 
 
-def bench_sim(town_seed: int = 3, n_cars: int = 10, sim_seconds: float = 20.0, render_frames: int = 60) -> dict:
+def bench_sim(
+    town_seed: int = 3, n_cars: int = 10, sim_seconds: float = 20.0, render_frames: int = 60, repeats: int = 3
+) -> dict:
     """Measure the simulator on this machine (one core for the physics; rendering on the chosen GL backend).
+
+    Each timing is the best of `repeats` runs (other processes only ever slow a run down).
 
     Returns:
         A dict with
@@ -67,22 +71,24 @@ def bench_sim(town_seed: int = 3, n_cars: int = 10, sim_seconds: float = 20.0, r
         log.append(cmds)
     closed_s = time.perf_counter() - t0
 
-    world = build_world(lanemap, spec)
-    t0 = time.perf_counter()
-    for cmds in log:
-        step(world, cmds)
-    step_s = time.perf_counter() - t0
-
-    t0 = time.perf_counter()
-    mujoco.mj_step(world.model, world.data, nstep=frames * spec.substeps)
-    physics_s = time.perf_counter() - t0
+    step_s = physics_s = render_s = float("inf")
+    for _ in range(repeats):
+        world = build_world(lanemap, spec)
+        t0 = time.perf_counter()
+        for cmds in log:
+            step(world, cmds)
+        step_s = min(step_s, time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        mujoco.mj_step(world.model, world.data, nstep=frames * spec.substeps)
+        physics_s = min(physics_s, time.perf_counter() - t0)
 
     with SceneRenderer(world, RenderSettings()) as renderer:
         renderer.observer(world)
-        t0 = time.perf_counter()
-        for _ in range(render_frames):
-            renderer.observer(world)
-        render_s = time.perf_counter() - t0
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            for _ in range(render_frames):
+                renderer.observer(world)
+            render_s = min(render_s, time.perf_counter() - t0)
     return {
         "realtime_factor_10_cars": round(sim_seconds / step_s, 2),
         "closed_loop_factor": round(sim_seconds / closed_s, 2),
@@ -91,6 +97,7 @@ def bench_sim(town_seed: int = 3, n_cars: int = 10, sim_seconds: float = 20.0, r
         "town_build_s": round(town_build_s, 3),
         "n_cars": n_cars,
         "sim_seconds": sim_seconds,
+        "repeats": repeats,
         "physics_dt": spec.physics_dt,
         "town_seed": town_seed,
         "gl_backend": os.environ.get("MUJOCO_GL", ""),
