@@ -285,8 +285,10 @@ def red_light_events(log: EpisodeLog, lanemap, lookback_s: float = 6.0, stop_spe
         {"offences": [{agent_id, frame, warning_lead_s}], "stops": [{agent_id, frame, warned}]}.
     """
     warn: dict[int, list[int]] = {}
-    for f, aid in log.warnings:
+    dist: dict[tuple[int, int], float] = {}
+    for f, aid, *d in log.warnings:
         warn.setdefault(aid, []).append(f)
+        dist.setdefault((aid, f), d[0] if d else float("nan"))
     look = int(round(lookback_s / FRAME_DT))
     offences, stops = [], []
     for sl in lanemap.stop_lines:
@@ -312,6 +314,7 @@ def red_light_events(log: EpisodeLog, lanemap, lookback_s: float = 6.0, stop_spe
                             "frame": f,
                             "stop_id": sl.stop_id,
                             "warning_lead_s": (f - min(prior)) * FRAME_DT if prior else None,
+                            "warning_distance_m": dist[(aid, min(prior))] if prior else None,
                         }
                     )
             stopped_at = None
@@ -436,7 +439,7 @@ class _Live:
             if (self.score_all or aid == PLAYER_ID) and f % self.stride == 0:
                 for m, pred in by_method.items():
                     log.preds.append((m, f, aid, np.asarray(pred.points, dtype=np.float64)))
-        log.warnings += [(f, w.agent_id) for w in self.online.last_warnings if w.method == "ours"]
+        log.warnings += [(f, w.agent_id, w.distance) for w in self.online.last_warnings if w.method == "ours"]
         if self.media is not None:
             self.media(snapshot, world, out)
 
@@ -663,6 +666,8 @@ def _red_light_summary(logs: list[EpisodeLog]) -> dict:
         if ev:
             out["player_crosses_red_stop_line_at_s"] = ev[0]["frame"] * FRAME_DT
             out["warning_lead_s"] = ev[0]["warning_lead_s"]
+            out["warning_distance_m"] = ev[0]["warning_distance_m"]
+            out["predictions_start_s"] = min((f for m, f, aid, _ in offence.preds if aid == PLAYER_ID), default=0) * FRAME_DT
             out["warning_fired"] = ev[0]["warning_lead_s"] is not None
     stops = [s for g in logs for s in g.media.get("red_light", {}).get("stops", [])]
     offences = [o for g in logs for o in g.media.get("red_light", {}).get("offences", [])]

@@ -82,12 +82,13 @@ def test_red_light_offence_and_normal_stop():
         x2 = min(f * 1.0, 47.0)
         log.tracks.setdefault(2, {})[f] = (x2, 1.0, 0.0, 0.0 if x2 >= 47.0 else 10.0, 0.0, 0.0)
         log.lights[f] = (LightPhase.RED,)
-    log.warnings = [(30, 0), (31, 0)]
+    log.warnings = [(30, 0, 20.0), (31, 0, 19.0)]
     log.observed = {0: set(range(100)), 2: set(range(100))}
     ev = rp.red_light_events(log, _Map())
     assert [o["agent_id"] for o in ev["offences"]] == [0]
     assert ev["offences"][0]["frame"] == 50
     assert ev["offences"][0]["warning_lead_s"] == pytest.approx(2.0)
+    assert ev["offences"][0]["warning_distance_m"] == pytest.approx(20.0)
     assert [s["agent_id"] for s in ev["stops"]] == [2]
     assert ev["stops"][0]["warned"] is False
     log.observed = {0: set(range(100))}  # agent 2 never seen: its stop does not count
