@@ -14,7 +14,7 @@ import numpy as np
 
 from controllers.autopilot import Autopilot, AutopilotParams
 from controllers.base import Controller, Observation, dead_ends
-from controllers.human import HumanDriver, personality
+from controllers.human import HumanDriver
 from controllers.observer import Observer
 from controllers.script import ReplayDriver
 from sim.car import CarParams
@@ -110,7 +110,7 @@ def build_agents(scenario: Scenario, lm: LaneMap) -> tuple[WorldSpec, dict[int, 
     if pl.recording is not None:
         ctrl: dict[int, Controller] = {PLAYER_ID: ReplayDriver(pl.recording)}
     else:
-        ctrl = {PLAYER_ID: HumanDriver(personality(pl.personality), pl.route, pl.events, scenario.red_light_run_prob)}
+        ctrl = {PLAYER_ID: HumanDriver(scenario.player_params, pl.route, pl.events, scenario.red_light_run_prob)}
     if scenario.observer.enabled:
         back = _behind(lm, pl.start.lane, pl.start.s, scenario.observer.gap_m + CarParams().length)
         cars.append(CarSpec(OBSERVER_ID, AgentKind.OBSERVER, *_placement_pose(lm, back), pl.start.speed))

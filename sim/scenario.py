@@ -15,11 +15,12 @@ import tomllib
 import types
 import typing
 from collections.abc import Callable, Mapping
-from dataclasses import MISSING, dataclass, fields, is_dataclass, replace
+from dataclasses import MISSING, asdict, dataclass, fields, is_dataclass, replace
 from functools import lru_cache
 from pathlib import Path
 
 from controllers.base import dead_ends
+from controllers.human import HumanParams, personality
 from controllers.script import (
     INTENTIONS,
     PERSONALITIES,
@@ -74,6 +75,7 @@ class PlayerSpec:
 
     start: Placement
     personality: str = "calm"  # calm | sporty | distracted
+    params: HumanParams | None = None  # the driver's parameters; None: the personality's preset
     route: tuple[str, ...] = ()  # intentions at the next intersections: left | straight | right
     events: tuple[ScriptEvent, ...] = ()  # timeline commands (see controllers.script)
     recording: Recording | None = None  # when set, replayed instead of the human driver
@@ -81,6 +83,8 @@ class PlayerSpec:
     def __post_init__(self) -> None:
         _check("PlayerSpec", "personality", self.personality in PERSONALITIES, self.personality,
                f"one of {list(PERSONALITIES)}")
+        _check("PlayerSpec", "params", self.params is None or isinstance(self.params, HumanParams), self.params,
+               "a HumanParams or None")
         for r in self.route:
             _check("PlayerSpec", "route", r in INTENTIONS, self.route, f"intentions from {list(INTENTIONS)}")
 
@@ -194,6 +198,11 @@ class Scenario:
                self.red_light_run_prob, "a probability in [0, 1]")
         _check("Scenario", "physics_dt", _finite(self.physics_dt) and 0 < self.physics_dt <= 0.02, self.physics_dt,
                "a step in (0, 0.02] [s]")
+
+    @property
+    def player_params(self) -> HumanParams:
+        """The player's driving parameters: `player.params`, else its personality's preset."""
+        return self.player.params if self.player.params is not None else personality(self.player.personality)
 
     @property
     def frames(self) -> int:
@@ -333,6 +342,12 @@ def parse_scenario(text: str, source: str = "<string>", base_dir: Path | None = 
         if script.personality is not None:
             player.setdefault("personality", script.personality)
         data = {**data, "player": player}
+    player = data.get("player")
+    if isinstance(player, dict) and isinstance(player.get("params"), dict):
+        # [player.params] overrides single fields of the personality's preset.
+        name = player.get("personality", "calm")
+        base = asdict(personality(name)) if name in PERSONALITIES else {}
+        data = {**data, "player": {**player, "params": {**base, **player["params"]}}}
     return _build(Scenario, data, source, "")
 
 

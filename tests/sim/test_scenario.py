@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from controllers.human import personality
 from sim import scenario as sc_mod
 from sim.scenario import (
     PRESETS,
@@ -35,6 +36,7 @@ red_light_run_prob = 0.5
 [player]
 start = { lane = 25, s = 80.0, speed = 10.0 }
 personality = "sporty"
+params = { reaction_s = 0.7, wander_m = 0.3 }
 route = ["left", "straight"]
 events = [{ t = 2.0, do = "lane_change_left" }, { t = 1.0, do = "set_speed", value = 8 }]
 
@@ -105,6 +107,8 @@ def test_load_scenario_reads_every_field(tmp_path):
     assert s.name == "my_case" and s.seed == 3 and s.duration_s == 12.5 and s.traffic == 2
     assert s.player.start == Placement(25, 80.0, 10.0)
     assert s.player.route == ("left", "straight") and s.player.personality == "sporty"
+    assert s.player_params.reaction_s == 0.7 and s.player_params.wander_m == 0.3
+    assert s.player_params.max_accel == personality("sporty").max_accel  # the rest from the preset
     assert [e.t for e in s.player.events] == [1.0, 2.0] and s.player.events[0].value == 8.0
     assert s.observer.gap_m == 20.0
     assert s.cars[0].route == ("straight",) and s.cars[0].speed_factor == 0.9
@@ -138,6 +142,8 @@ def test_shipped_toml_scenarios_load():
         (('kind = "cone"', 'kind = "tree"'), "kind", "'tree'"),
         (("gap_m = 20.0", "gap_m = 20.0\nzoom = 2"), "observer", "zoom"),  # unknown key
         (("traffic = 2", "traffic = true"), "traffic", "True"),
+        (("reaction_s = 0.7", "reaction_s = -0.7"), "reaction_s", "-0.7"),
+        (("reaction_s = 0.7", "reaction_time = 0.7"), "player.params", "reaction_time"),
         (("red_light_run_prob = 0.5", "red_light_run_prob = 1.5"), "red_light_run_prob", "1.5"),
     ],
 )
