@@ -14,10 +14,12 @@ from __future__ import annotations
 import math
 import weakref
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import casadi as ca
 import cv2
 import numpy as np
+from scipy.spatial import cKDTree
 
 from sim.lanemap import LaneMap, Reference
 from sim.types import LightPhase
@@ -36,7 +38,7 @@ class CostParams:
     alpha_broken: float = 0.5  # [1/m^2] lane geometry, broken boundaries (f_g)
     alpha_static: float = 20.0  # [1/m^2] static obstacles (f_s)
     alpha_moving: float = 20.0  # [1/m^2] moving obstacles (f_d)
-    alpha_red: float = 0.1  # [1/m^2] red light (f_r), times (m/s)^2
+    alpha_red: float = 0.3  # [s^2/m^4] red light (f_r)
     alpha_kappa: float = 200.0  # [m^2] curvature above kappa_max (f_k)
     alpha_accel: float = 2.0  # [s^4/m^2] acceleration above a_max (f_a)
     tau_b: float = 1.2  # [m] boundary distance threshold
@@ -44,8 +46,8 @@ class CostParams:
     tau_o: float = 10.0  # [m] moving obstacle threshold, along the other's heading
     moving_aspect: float = 3.5  # [-] longitudinal / lateral extent of the moving-obstacle ellipse
     follow_half_width: float = 1.8  # [m] lateral band in which a vehicle ahead is followed, not passed
-    tau_r: float = 10.0  # [m] red-light threshold before the stop line
-    tau_pass: float = 4.0  # [m] the red-light force decays to 0 this far past the line (continuity)
+    tau_r: float = 6.0  # [m] red-light threshold before the stop line
+    tau_pass: float = 2.0  # [m] the red-light force decays to 0 this far past the line (continuity)
     stop_half_width: float = 2.5  # [m] lateral reach of a stop line's force around the lane centre
     kappa_max: float = 0.2  # [1/m] curvature limit
     a_max: float = 5.0  # [m/s^2] acceleration limit (norm)
@@ -134,31 +136,47 @@ def f_a(acc_norm, p: CostParams):
 # ----------------------------------------------------------------------------- the record
 @dataclass(frozen=True)
 class Grid:
-    """A local raster frame: cell (r, c) centre = origin + resolution * (c * e_x + r * e_y), e_x along `yaw`."""
+    """A local raster frame: cell (r, c) centre = origin + c * resolution * e_x + r * resolution_y * e_y.
+
+    e_x points along `yaw` (the vehicle's heading), e_y to its left. Cells may be finer across the
+    heading than along it (`resolution_y`), so the distance ridge along a lane centre stays sharp.
+    """
 
     origin: tuple[float, float]  # [m] world position of the centre of cell (0, 0)
     yaw: float  # [rad] direction of the column axis
-    resolution: float  # [m] cell size
+    resolution: float  # [m] cell size along e_x (columns)
     shape: tuple[int, int]  # (rows, cols)
+    resolution_y: float | None = None  # [m] cell size along e_y (rows); None: square cells
 
     def __post_init__(self) -> None:
-        if not (self.resolution > 0 and math.isfinite(self.resolution)):
-            raise ValueError(f"Grid.resolution = {self.resolution!r}; expected a finite size > 0 [m]")
+        for name in ("resolution", "resolution_y"):
+            v = getattr(self, name)
+            if v is not None and not (v > 0 and math.isfinite(v)):
+                raise ValueError(f"Grid.{name} = {v!r}; expected a finite size > 0 [m]")
+        if self.resolution_y is None:
+            object.__setattr__(self, "resolution_y", float(self.resolution))
         if len(self.shape) != 2 or min(self.shape) < 2:
             raise ValueError(f"Grid.shape = {self.shape!r}; expected (rows, cols) both >= 2")
 
-    def cell_centers(self) -> np.ndarray:
-        """(rows, cols, 2) [m] world positions of the cell centres."""
+    @cached_property
+    def _centres(self) -> np.ndarray:
         rows, cols = self.shape
         c, s = math.cos(self.yaw), math.sin(self.yaw)
-        cc, rr = np.meshgrid(np.arange(cols) * self.resolution, np.arange(rows) * self.resolution)
-        return np.stack([self.origin[0] + c * cc - s * rr, self.origin[1] + s * cc + c * rr], axis=-1)
+        cc, rr = np.meshgrid(np.arange(cols) * self.resolution, np.arange(rows) * self.resolution_y)
+        out = np.stack([self.origin[0] + c * cc - s * rr, self.origin[1] + s * cc + c * rr], axis=-1)
+        out.flags.writeable = False
+        return out
+
+    def cell_centers(self) -> np.ndarray:
+        """(rows, cols, 2) [m] world positions of the cell centres (read-only, computed once)."""
+        return self._centres
 
     def to_cells(self, points: np.ndarray) -> np.ndarray:
         """World points (..., 2) [m] to fractional (col, row) cell coordinates (..., 2)."""
         c, s = math.cos(self.yaw), math.sin(self.yaw)
         d = np.asarray(points, dtype=float) - np.asarray(self.origin)
-        return np.stack([c * d[..., 0] + s * d[..., 1], -s * d[..., 0] + c * d[..., 1]], axis=-1) / self.resolution
+        return np.stack([(c * d[..., 0] + s * d[..., 1]) / self.resolution,
+                         (-s * d[..., 0] + c * d[..., 1]) / self.resolution_y], axis=-1)
 
 
 @dataclass(frozen=True)
@@ -250,10 +268,10 @@ def static_raster(lanemap: LaneMap) -> StaticRaster:
 
 def _crop(src: np.ndarray, raster: StaticRaster, grid: Grid) -> np.ndarray:
     c, s = math.cos(grid.yaw), math.sin(grid.yaw)
-    k = grid.resolution / raster.resolution
+    kx, ky = grid.resolution / raster.resolution, grid.resolution_y / raster.resolution
     m = np.array([
-        [k * c, -k * s, (grid.origin[0] - raster.origin[0]) / raster.resolution],
-        [k * s, k * c, (grid.origin[1] - raster.origin[1]) / raster.resolution],
+        [kx * c, -ky * s, (grid.origin[0] - raster.origin[0]) / raster.resolution],
+        [kx * s, ky * c, (grid.origin[1] - raster.origin[1]) / raster.resolution],
     ])
     rows, cols = grid.shape
     return cv2.warpAffine(src, m, (cols, rows), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
@@ -316,7 +334,7 @@ def static_layer(
     d_solid = sign * _crop(raster.dist_solid, raster, grid)
     d_broken = sign * _crop(raster.dist_broken, raster, grid)
     centres = grid.cell_centers()
-    half = 0.5 * grid.resolution * math.hypot(*grid.shape)
+    half = 0.5 * math.hypot(grid.resolution * grid.shape[1], grid.resolution_y * grid.shape[0])
     mid = centres[grid.shape[0] // 2, grid.shape[1] // 2]
     near = [o for o in obstacles if np.min(np.linalg.norm(np.asarray(o) - mid, axis=1)) < half + 2 * p.tau_s]
     d_static = (obstacle_sdf(centres, near) if near else np.full(grid.shape, _FAR)).astype(np.float32)
@@ -327,15 +345,18 @@ def static_layer(
 
 # ----------------------------------------------------------------------------- moving layer
 def moving_layer(
-    grid: Grid, pose: np.ndarray, others: dict[int, np.ndarray], n: int, max_agents: int, p: CostParams
+    grid: Grid, pose: np.ndarray, guess: np.ndarray, others: dict[int, np.ndarray], max_agents: int, p: CostParams
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """The other agents' predicted positions per step, the nearest `max_agents`, and their raster.
+    """The other agents' predicted positions per step, the nearest `max_agents` that matter, and their raster.
+
+    An agent matters when at some step it comes within tau_o + 5 m of the guess at that step (the
+    term compares same-time positions, so farther agents cannot contribute).
 
     Args:
         grid: the window.
         pose: (3,) ego (x [m], y [m], yaw [rad]).
+        guess: (N, 2) [m] the ego's initial trajectory.
         others: {agent_id: (H, 2) [m]} predictions whose row k is at t + (k + 1) dt (aligned to ours).
-        n: the number of steps N.
         max_agents: padded count M.
         p: cost parameters.
 
@@ -343,6 +364,7 @@ def moving_layer(
         obstacles (K, N, 2), dirs (K, N, 2), follow (K,), raster (rows, cols) float32 with K <= M real rows.
     """
     ego = np.asarray(pose[:2], dtype=float)
+    n = len(guess)
     ehat = np.array([math.cos(pose[2]), math.sin(pose[2])])
     tracks = []
     for aid in sorted(others):
@@ -350,7 +372,9 @@ def moving_layer(
         if tr.ndim != 2 or tr.shape[1] != 2 or len(tr) == 0 or not np.all(np.isfinite(tr)):
             continue
         tr = tr[:n] if len(tr) >= n else np.concatenate([tr, np.repeat(tr[-1:], n - len(tr), 0)])
-        tracks.append((float(np.min(np.linalg.norm(tr - ego, axis=1))), aid, tr))
+        closest = float(np.min(np.linalg.norm(tr - guess, axis=1)))
+        if closest < p.tau_o + 5.0:
+            tracks.append((closest, aid, tr))
     tracks = sorted(tracks)[:max_agents]
     obs = np.array([t[2] for t in tracks]).reshape(-1, n, 2)
     dirs = np.zeros_like(obs)
@@ -364,13 +388,8 @@ def moving_layer(
         follow[j] = float(lon > 0 and abs(lat) < p.follow_half_width and dirs[j, 0] @ ehat > 0.7)
     raster = np.zeros(grid.shape, np.float32)
     if len(obs):
-        img = np.full(grid.shape, 255, np.uint8)
-        cells = np.round(grid.to_cells(obs.reshape(-1, 2))).astype(int)
-        ok = (cells[:, 0] >= 0) & (cells[:, 0] < grid.shape[1]) & (cells[:, 1] >= 0) & (cells[:, 1] < grid.shape[0])
-        img[cells[ok, 1], cells[ok, 0]] = 0
-        if ok.any():
-            d = cv2.distanceTransform(img, cv2.DIST_L2, cv2.DIST_MASK_PRECISE) * grid.resolution
-            raster = f_d(d, p).astype(np.float32)
+        d, _ = cKDTree(obs.reshape(-1, 2)).query(grid.cell_centers().reshape(-1, 2), distance_upper_bound=p.tau_o)
+        raster = f_d(np.minimum(d, p.tau_o), p).reshape(grid.shape).astype(np.float32)
     return obs, dirs, follow, raster
 
 
@@ -436,7 +455,11 @@ def nonholonomic_layer(grid: Grid, pose: np.ndarray, p: CostParams) -> np.ndarra
 # ----------------------------------------------------------------------------- assembly
 def window_for(pose: np.ndarray, guess: np.ndarray, shape: tuple[int, int], resolution: float | None,
                margin: float = 6.0, min_resolution: float = 0.25) -> Grid:
-    """A heading-aligned grid covering the pose and the guess with `margin` [m] (auto resolution when None)."""
+    """A heading-aligned grid covering the pose and the guess with `margin` [m].
+
+    With `resolution` None each axis gets the finest cells that cover the guess (at least
+    `min_resolution`); otherwise square cells of that size.
+    """
     yaw = float(pose[2])
     c, s = math.cos(yaw), math.sin(yaw)
     pts = np.concatenate([np.asarray(pose[None, :2], dtype=float), guess])
@@ -445,11 +468,14 @@ def window_for(pose: np.ndarray, guess: np.ndarray, shape: tuple[int, int], reso
     lo, hi = loc.min(axis=0) - margin, loc.max(axis=0) + margin
     rows, cols = shape
     if resolution is None:
-        resolution = max(min_resolution, float(np.max((hi - lo) / (np.array([cols, rows]) - 1))))
+        res = np.maximum(min_resolution, (hi - lo) / (np.array([cols, rows]) - 1))
+    else:
+        res = np.array([resolution, resolution], dtype=float)
     mid = 0.5 * (lo + hi)
-    o_loc = mid - 0.5 * resolution * (np.array([cols, rows]) - 1)
+    o_loc = mid - 0.5 * res * (np.array([cols, rows]) - 1)
     origin = (float(pose[0] + c * o_loc[0] - s * o_loc[1]), float(pose[1] + s * o_loc[0] + c * o_loc[1]))
-    return Grid(origin=origin, yaw=yaw, resolution=float(resolution), shape=(int(rows), int(cols)))
+    return Grid(origin=origin, yaw=yaw, resolution=float(res[0]), shape=(int(rows), int(cols)),
+                resolution_y=float(res[1]))
 
 
 def build_costmap(
@@ -488,7 +514,7 @@ def build_costmap(
     grid = window_for(pose, guess, shape, resolution)
     lanes = travel_lanes(lanemap, reference.lane_ids)
     fields, static = static_layer(lanemap, grid, lanes, [np.asarray(o) for o in obstacles], p)
-    obs, dirs, follow, moving = moving_layer(grid, pose, others or {}, len(guess), max_agents, p)
+    obs, dirs, follow, moving = moving_layer(grid, pose, guess, others or {}, max_agents, p)
     sp, sd, ids = red_stop_lines(lanemap, reference, light_phases, p, pose[:2])
     speed = float(np.linalg.norm(v_des[0])) if len(v_des) else 0.0
     context = context_layer(grid, sp, sd, speed, p)

@@ -15,6 +15,7 @@ TREND_WINDOW = 20  # frames of speed history fitted for the velocity trend (2 s)
 ACCEL_RANGE = (-3.0, 2.0)  # [m/s^2] the trend's acceleration is clipped to a comfortable range
 YIELD_DECEL = 2.5  # [m/s^2] yield deceleration without a stop line ahead
 YIELD_DECEL_RANGE = (1.0, 6.0)  # [m/s^2] yield deceleration bounds when stopping at a line
+LIMIT_DECEL = 2.0  # [m/s^2] a vehicle above the speed limit is expected to slow to it at this rate
 
 
 @dataclass(frozen=True)
@@ -34,8 +35,9 @@ class Interpretation:
         policy: the most likely feasible policy.
         reference: its reference line.
         guess: (N, 2) [m] initial trajectory at t + h .. t + N h, world frame.
-        speeds: (N,) [m/s] speed profile of the guess.
-        v_des: (N, 2) [m/s] desired velocity: magnitude min(v_max, v_trend) along the reference.
+        speeds: (N,) [m/s] speed profile of the guess: min(v_max, v_trend) (YIELD: the stopping profile),
+            with v_max approached from above at LIMIT_DECEL.
+        v_des: (N, 2) [m/s] desired velocity: `speeds` along the reference direction.
         v_trend: (N,) [m/s] the velocity trend extrapolated from the history.
         candidates: every feasible policy, most likely first.
     """
@@ -59,6 +61,12 @@ def velocity_trend(history: np.ndarray, n: int, h: float = FRAME_DT, dt: float =
         a, v0 = 0.0, float(v[-1])
     a = float(np.clip(a, *ACCEL_RANGE))
     return np.maximum(0.0, max(float(v0), 0.0) + a * h * np.arange(1, n + 1))
+
+
+def desired_speeds(speeds: np.ndarray, v0: float, v_max: float, h: float = FRAME_DT) -> np.ndarray:
+    """min(v_max, v_trend) per step, reached from the current speed `v0` at LIMIT_DECEL (no instant jump)."""
+    ramp = np.maximum(v_max, v0 - LIMIT_DECEL * h * np.arange(1, len(speeds) + 1))
+    return np.minimum(speeds, ramp)
 
 
 def yield_profile(v0: float, n: int, h: float, stop_distance: float | None,
@@ -125,6 +133,7 @@ def interpret(
     n: int = 40,
     h: float = FRAME_DT,
     all_references: bool = False,
+    speed_limit: bool = True,
 ) -> Interpretation:
     """Turn the policy distribution into the initial guess of the optimization.
 
@@ -139,6 +148,7 @@ def interpret(
         n: number of trajectory points N.
         h: step between points [s].
         all_references: also build the reference line of every feasible policy (multimodal output).
+        speed_limit: cap the speeds at the reference's speed limit (off: the velocity trend alone).
 
     Raises:
         ValueError: on a bad history or probability vector.
@@ -179,7 +189,10 @@ def interpret(
         speeds = yield_profile(v0, n, h, _stop_distance(lanemap, reference, pose))
     else:
         speeds = v_trend
+    if speed_limit:
+        speeds = desired_speeds(speeds, v0, reference.speed_limit, h)
     guess, tangent = trajectory_along(reference, pose, speeds, v0, h)
-    v_des = np.minimum(speeds, reference.speed_limit)[:, None] * tangent
+    step = np.linalg.norm(np.diff(np.concatenate([pose[None, :2], guess]), axis=0), axis=1) / h
+    v_des = step[:, None] * tangent  # the guess's own finite-difference speed: f_v(guess) ~ 0
     return Interpretation(policy=chosen, reference=reference, guess=guess, speeds=speeds, v_des=v_des,
                           v_trend=v_trend, candidates=candidates)

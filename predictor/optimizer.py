@@ -34,7 +34,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from types import MappingProxyType
 
 import casadi as ca
@@ -59,6 +59,7 @@ class OptimizerParams:
     max_agents: int = 6  # M, other agents in the moving-obstacle term (padded and masked)
     max_stop_lines: int = 2  # S, repelling stop lines (padded and masked)
     tol: float = 1e-3  # relative cost decrease below which the iteration stops
+    atol: float = 1e-3  # a cost below this counts as zero (about 0.1 m/s off the desired speed at one step)
 
     def __post_init__(self) -> None:
         w = dict(self.weights)
@@ -73,8 +74,9 @@ class OptimizerParams:
         for name in ("max_agents", "max_stop_lines"):
             if int(getattr(self, name)) != getattr(self, name) or getattr(self, name) < 0:
                 raise ValueError(f"OptimizerParams.{name} = {getattr(self, name)!r}; expected an integer >= 0")
-        if not self.tol >= 0:
-            raise ValueError(f"OptimizerParams.tol = {self.tol!r}; expected >= 0")
+        for name in ("tol", "atol"):
+            if not getattr(self, name) >= 0:
+                raise ValueError(f"OptimizerParams.{name} = {getattr(self, name)!r}; expected >= 0")
 
 
 @dataclass(frozen=True)
@@ -101,9 +103,18 @@ _SCALARS = ("tau_b", "tau_s", "tau_o", "moving_aspect", "follow_half_width", "ta
 _SCALES = ("solid", "broken", "s", "d", "r", "v", "k", "a")
 
 
+def _soft_relu(z, eps: float):
+    """max(z, 0) with its kink rounded over [-eps, eps] (C1, exactly 0 below -eps, z above eps).
+
+    Used for the nonholonomic terms, whose finite-difference residuals (1/h^2) are stiff: the
+    Gauss-Newton model then sees a limit coming; it exceeds max(z, 0) by at most eps / 4 (at z = 0).
+    """
+    return ca.if_else(z <= -eps, 0.0, ca.if_else(z >= eps, z, (z + eps) ** 2 / (4 * eps)))
+
+
 def _layout(n: int, m: int, s: int) -> dict[str, tuple[int, int]]:
     sizes = {
-        "anchor": 4, "grid": 5, "patch": _PATCH * n, "obs": 2 * n * m, "odir": 2 * n * m, "omask": n * m,
+        "anchor": 4, "grid": 6, "patch": _PATCH * n, "obs": 2 * n * m, "odir": 2 * n * m, "omask": n * m,
         "follow": m, "stop": 4 * s, "smask": s, "vdes": 2 * n, "scale": len(_SCALES), "scalar": len(_SCALARS),
     }
     out, off = {}, 0
@@ -141,7 +152,7 @@ class _Problem:
         patch = ca.reshape(par("patch"), _PATCH, n)
         rel = x - ca.repmat(grid[0:2], 1, n)
         u = (rel[0, :] * grid[2] + rel[1, :] * grid[3]) * grid[4] - patch[0, :]
-        v = (-rel[0, :] * grid[3] + rel[1, :] * grid[2]) * grid[4] - patch[1, :]
+        v = (-rel[0, :] * grid[3] + rel[1, :] * grid[2]) * grid[5] - patch[1, :]
         d = []
         for f in range(len(FIELDS)):
             c = patch[2 + 4 * f : 6 + 4 * f, :]  # v00, v10 (col+1), v01 (row+1), v11
@@ -177,8 +188,8 @@ class _Problem:
             rr.append(sc["r"] * (gate * r_red(d_r, v_along, q["tau_r"], q["tau_pass"])).T)
         res["r"] = ca.vertcat(*rr) if rr else ca.SX(0, 1)
         res["v"] = sc["v"] * ca.vec(vel - ca.reshape(par("vdes"), 2, n))
-        res["k"] = sc["k"] * ca.fmax(ca.fabs(kappa) - q["kappa_max"], 0.0).T
-        res["a"] = sc["a"] * ca.fmax(anorm - q["a_max"], 0.0).T
+        res["k"] = sc["k"] * _soft_relu(ca.sqrt(kappa**2 + 1e-8) - q["kappa_max"], 0.02).T
+        res["a"] = sc["a"] * _soft_relu(anorm - q["a_max"], 0.5).T
         r = ca.vertcat(*[res[t] for t in TERMS])
         terms = ca.vertcat(*[ca.sumsqr(res[t]) for t in TERMS])
         jac = ca.jacobian(r, X)
@@ -253,7 +264,7 @@ def _patches(costmap: CostMap, corners: np.ndarray, pts: np.ndarray) -> np.ndarr
     g = costmap.grid
     rows, cols = g.shape
     c, s = math.cos(g.yaw), math.sin(g.yaw)
-    uv = np.floor((pts - g.origin) @ np.array([[c, -s], [s, c]]) / g.resolution)
+    uv = np.floor((pts - g.origin) @ np.array([[c, -s], [s, c]]) / np.array([g.resolution, g.resolution_y]))
     c0 = np.minimum(np.maximum(uv[:, 0], 0), cols - 2).astype(np.intp)
     r0 = np.minimum(np.maximum(uv[:, 1], 0), rows - 2).astype(np.intp)
     out = np.empty((len(pts), _PATCH))
@@ -295,7 +306,8 @@ def optimize(
     x0 = st[:2]
     prob.put("anchor", np.concatenate([x0 - h * st[3] * np.array([math.cos(st[2]), math.sin(st[2])]), x0]))
     g = costmap.grid
-    prob.put("grid", [g.origin[0], g.origin[1], math.cos(g.yaw), math.sin(g.yaw), 1.0 / g.resolution])
+    prob.put("grid", [g.origin[0], g.origin[1], math.cos(g.yaw), math.sin(g.yaw), 1.0 / g.resolution,
+                      1.0 / g.resolution_y])
     k = min(m, len(costmap.obstacles))
     obs = np.zeros((m, n, 2))
     odir = np.zeros((m, n, 2))
@@ -318,12 +330,12 @@ def optimize(
     prob.put("smask", smask)
     prob.put("vdes", costmap.v_des.T)
     w, c = p.weights, p.cost
-    prob.put("scale", np.sqrt(h * np.array([
+    scales = np.sqrt(h * np.array([
         w["g"] * c.alpha_solid, w["g"] * c.alpha_broken, w["s"] * c.alpha_static, w["d"] * c.alpha_moving,
         w["r"] * c.alpha_red, w["v"], w["k"] * c.alpha_kappa, w["a"] * c.alpha_accel,
-    ])))
+    ]))
     prob.put("scalar", [getattr(c, name) for name in _SCALARS])
-    return _levenberg_marquardt(prob, costmap, guess, p)
+    return _solve(prob, costmap, guess, scales, p)
 
 
 def _solve_banded(ab: np.ndarray, rhs: np.ndarray, lam: float) -> np.ndarray:
@@ -334,11 +346,54 @@ def _solve_banded(ab: np.ndarray, rhs: np.ndarray, lam: float) -> np.ndarray:
     return solveh_banded(ab, rhs, check_finite=False)
 
 
-def _levenberg_marquardt(prob: _Problem, costmap: CostMap, guess: np.ndarray, p: OptimizerParams) -> OptResult:
+class _Fallback(Exception):
+    """The solve cannot go on; the message says why."""
+
+
+def _levenberg_marquardt(prob: _Problem, load, x: np.ndarray, max_iter: int, tol: float, atol: float):
+    """Minimise the loaded problem from x; returns (x, cost, terms, iterations, status). Never raises cost."""
+    load(x)
+    f, terms, hess, grad = prob.full()
+    if not math.isfinite(f):
+        raise _Fallback("non-finite cost at the initial guess")
+    lam, it, status = 1e-3, 0, "max_iter"
+    for it in range(1, max_iter + 1):
+        if f <= atol or np.max(np.abs(grad)) <= 1e-9 * max(1.0, f):
+            it -= 1
+            status = "converged: zero cost" if f <= atol else "converged: zero gradient"
+            break
+        for _ in range(8):
+            step = _solve_banded(hess, -grad, lam)
+            if not np.all(np.isfinite(step)):
+                raise _Fallback("non-finite step")
+            load(x + step)
+            f_new = prob.cost()[0]
+            if math.isfinite(f_new) and f_new < f:
+                break
+            lam *= 8.0
+        else:
+            status = "converged: no decreasing step"
+            break
+        x = x + step
+        decrease = f - f_new
+        f, terms, hess, grad = prob.full()
+        lam = max(lam / 4.0, 1e-7)
+        if decrease <= tol * f + 0.01 * atol or np.max(np.abs(step)) < 1e-5:
+            status = "converged"
+            break
+    return x, f, terms, it, status
+
+
+def _solve(prob: _Problem, costmap: CostMap, guess: np.ndarray, scales: np.ndarray, p: OptimizerParams) -> OptResult:
+    """Two phases: the map terms alone (half the iterations), then every term from the better start.
+
+    The nonholonomic residuals are finite differences (stiff, 1/h^2); with them active from the start
+    the Gauss-Newton steps that pull points back over a boundary keep violating them and stall.
+    """
     n = len(guess)
-    x = guess.reshape(-1).copy()
     corners = _corners(costmap)
     a, b = prob.layout["patch"]
+    sa, sb = prob.layout["scale"]
 
     def load(xv):
         prob.x[:] = xv
@@ -348,38 +403,26 @@ def _levenberg_marquardt(prob: _Problem, costmap: CostMap, guess: np.ndarray, p:
     if bad:
         return OptResult(guess.copy(), {t: math.nan for t in TERMS}, 0, f"fallback: non-finite cost-map field {bad}", False)
     try:
-        load(x)
-        f, terms, hess, grad = prob.full()
-        if not math.isfinite(f):
-            return OptResult(guess.copy(), dict(zip(TERMS, map(float, terms))), 0,
-                             "fallback: non-finite cost at the initial guess", False, f)
-        f0, lam, it, status = f, 1e-3, 0, "max_iter"
-        for it in range(1, p.max_iter + 1):
-            if np.max(np.abs(grad)) <= 1e-9 * max(1.0, f):
-                it -= 1
-                status = "converged: zero gradient"
-                break
-            for _ in range(8):
-                step = _solve_banded(hess, -grad, lam)
-                if not np.all(np.isfinite(step)):
-                    raise ValueError("non-finite step")
-                load(x + step)
-                f_new = prob.cost()[0]
-                if math.isfinite(f_new) and f_new < f:
-                    break
-                lam *= 8.0
-            else:
-                status = "converged: no decreasing step"
-                break
-            x = x + step
-            decrease = f - f_new
-            f, terms, hess, grad = prob.full()
-            lam = max(lam / 4.0, 1e-7)
-            if decrease <= p.tol * max(f, 1e-12) or np.max(np.abs(step)) < 1e-5:
-                status = "converged"
-                break
-        return OptResult(x.reshape(n, 2), dict(zip(TERMS, map(float, terms))), it, status, True, f0)
-    except (np.linalg.LinAlgError, ValueError, RuntimeError) as e:
+        x0 = guess.reshape(-1).copy()
+        prob.p[sa:sb] = scales
+        load(x0)
+        f0, terms0 = prob.cost()
+        if not math.isfinite(f0):
+            raise _Fallback("non-finite cost at the initial guess")
+        it1, start = 0, x0
+        nonholonomic = scales[_SCALES.index("k")] > 0 or scales[_SCALES.index("a")] > 0
+        if nonholonomic and p.max_iter >= 2 and f0 > p.atol:
+            map_only = scales.copy()
+            map_only[[_SCALES.index("k"), _SCALES.index("a")]] = 0.0
+            prob.p[sa:sb] = map_only
+            x1, _, _, it1, _ = _levenberg_marquardt(prob, load, x0, p.max_iter // 2, p.tol, p.atol)
+            prob.p[sa:sb] = scales
+            load(x1)
+            if prob.cost()[0] < f0:
+                start = x1
+        x, f, terms, it2, status = _levenberg_marquardt(prob, load, start, p.max_iter - it1, p.tol, p.atol)
+        return OptResult(x.reshape(n, 2), dict(zip(TERMS, map(float, terms))), it1 + it2, status, True, f0)
+    except (_Fallback, np.linalg.LinAlgError, ValueError, RuntimeError) as e:
         return OptResult(guess.copy(), {t: math.nan for t in TERMS}, 0, f"fallback: {type(e).__name__}: {e}", False)
 
 
@@ -387,5 +430,5 @@ def trajectory_cost(costmap: CostMap, trajectory: np.ndarray, state: np.ndarray,
                     params: OptimizerParams | None = None, h: float = 0.1) -> dict[str, float]:
     """Weighted cost per term of a given trajectory (N, 2) under a cost map (no optimization)."""
     p = params or OptimizerParams()
-    res = optimize(costmap, trajectory, state, OptimizerParams(p.weights, p.cost, 0, p.max_agents, p.max_stop_lines), h)
+    res = optimize(costmap, trajectory, state, replace(p, max_iter=0), h)
     return res.cost_per_term

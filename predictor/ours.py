@@ -162,15 +162,13 @@ class OursPredictor:
 
     def _low_level(self, hist: np.ndarray, probs, n: int, ctx: PredictContext, net_ms: float) -> Prediction:
         t0 = time.perf_counter()
-        it: Interpretation = interpret(ctx.lanemap, hist, probs, n=n, h=ctx.dt)
+        it: Interpretation = interpret(ctx.lanemap, hist, probs, n=n, h=ctx.dt, speed_limit=self.use_context)
         info = {"network_ms": net_ms, "interpreter_ms": (time.perf_counter() - t0) * 1e3,
                 "candidates": [(c.policy.name, c.probability) for c in it.candidates]}
         points, status = it.guess, "guess (no optimization)"
         if ctx.lanemap is not None and self.use_optimization:
-            v_des = it.v_des if self.use_context else it.v_trend[:, None] * (it.v_des / np.maximum(
-                np.linalg.norm(it.v_des, axis=1, keepdims=True), 1e-9))
             t1 = time.perf_counter()
-            cm = build_costmap(ctx.lanemap, hist[-1, :3], it.guess, it.reference, v_des,
+            cm = build_costmap(ctx.lanemap, hist[-1, :3], it.guess, it.reference, it.v_des,
                                light_phases=ctx.light_phases, obstacles=ctx.obstacles,
                                others=ctx.others if self.use_moving else None, params=self._params.cost,
                                shape=self.grid_shape, resolution=self.resolution,

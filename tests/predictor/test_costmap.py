@@ -107,7 +107,7 @@ def test_context_layer_red_vs_green():
     assert np.all(green.layers["context"] == 0.0) and len(green.stop_points) == 0
     red = _costmap(m, phases=(LightPhase.RED,))
     assert red.stop_ids == (0,)
-    s = _sample(red, [[68.0, -W / 2], [50.0, -W / 2], [80.0, -W / 2], [68.0, 8.0]])
+    s = _sample(red, [[68.0, -W / 2], [50.0, -W / 2], [80.0, -W / 2], [68.0, W / 2]])
     assert s["context"][0] > 0  # just before the line
     assert s["context"][1] == 0.0 and s["context"][2] == 0.0  # beyond tau_r before it, well past it
     assert s["context"][3] == 0.0  # not on this lane

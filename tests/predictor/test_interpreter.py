@@ -122,9 +122,18 @@ def test_guess_follows_velocity_trend_and_is_anchored():
     h = history(50, -W / 2, 10.0, accel=1.0)
     it = interpret(straight_road(), h, None)
     assert it.policy == Policy.FORWARD
-    assert np.all(np.diff(it.speeds) > 0) and it.speeds[-1] == pytest.approx(14.0, abs=0.2)
+    assert np.all(np.diff(it.speeds) >= 0) and it.speeds[-1] == pytest.approx(13.9)  # the trend, capped
+    assert it.speeds[20] == pytest.approx(12.1, abs=0.1)
     assert it.guess[0, 0] - 50 == pytest.approx(1.0, abs=0.05)  # first point one step from the pose
-    assert np.allclose(np.linalg.norm(it.v_des, axis=1), np.minimum(it.speeds, 13.9))
+    assert np.allclose(np.linalg.norm(it.v_des, axis=1), it.speeds, atol=0.06)
+    free = interpret(straight_road(), h, None, speed_limit=False)
+    assert free.speeds[-1] == pytest.approx(14.0, abs=0.1)
+
+
+def test_speeding_vehicle_slows_to_the_limit_gradually():
+    it = interpret(straight_road(), history(50, -W / 2, 18.0), None)
+    assert it.speeds[0] == pytest.approx(18.0 - 0.2) and it.speeds[-1] == pytest.approx(13.9)
+    assert np.all(np.diff(it.speeds) >= -0.2 - 1e-9)
 
 
 def test_yield_stops_at_the_stop_line():

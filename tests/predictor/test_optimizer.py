@@ -42,13 +42,13 @@ def test_slow_vehicle_stops_before_red_line_and_fast_one_runs_it():
     ctx = PredictContext(lanemap=m, light_phases=(LightPhase.RED,))
     slow = OURS.predict(history(80, -W / 2, 6.0), 40, ctx)
     assert slow.points[:, 0].max() < 100.0  # stops before the line
-    assert _speeds(slow.points, np.array([80, -W / 2]))[-1] < 2.5
-    assert slow.info["red_crossings"] == [] and slow.info["start"] == "stop"
+    assert _speeds(slow.points, np.array([80, -W / 2]))[-1] < 3.0  # from 6 m/s: braking for the line
+    assert slow.info["red_crossings"] == [] and slow.info["start"] in ("policy", "stop")
     assert slow.info["cost_per_term"]["r"] < slow.info["initial_cost"]
     fast = OURS.predict(history(90, -W / 2, 14.0), 40, ctx)
     assert fast.points[-1, 0] > 130.0  # too fast to stop within 10 m at a_max: the offence is predicted
     (crossing,) = fast.info["red_crossings"]
-    assert crossing.stop_id == 0 and crossing.speed > 3.0 and crossing.distance == pytest.approx(10.0)
+    assert crossing.stop_id == 0 and crossing.speed > 10.0 and crossing.distance == pytest.approx(10.0)
     green = OURS.predict(history(80, -W / 2, 6.0), 40, PredictContext(lanemap=m, light_phases=(LightPhase.GREEN,)))
     assert green.points[-1, 0] > 100.0  # the same slow vehicle drives on at green
 
