@@ -157,25 +157,27 @@ def build_samples(
         for rows in _tracks(ep):
             hist = np.stack([c["x"][rows], c["y"][rows], c["yaw"][rows], c["speed"][rows]], axis=1).astype(float)
             lab = c["label"][rows]
-            for i in range(t_obs - 1, len(rows) - t_pred, stride):
-                if lab[i] < 0:
-                    continue
-                win = hist[i - t_obs + 1 : i + 1]
-                ctx = map_context(maps[e], *win[-1, :3]) if use_ctx else None
-                feats.append(window_features(win, ctx))
-                futs.append(to_local(hist[i + 1 : i + 1 + t_pred, :2], win[-1, :3]).astype(np.float32))
-                labels.append(int(lab[i]))
-                epi.append(e)
-                agent.append(int(c["agent_id"][rows[i]]))
-                frame.append(int(c["frame"][rows[i]]))
-                lane.append(int(c["lane_id"][rows[i]]))
+            ends = np.arange(t_obs - 1, len(rows) - t_pred, stride)
+            ends = ends[lab[ends] >= 0]
+            if len(ends) == 0:
+                continue
+            wins = np.stack([hist[i - t_obs + 1 : i + 1] for i in ends])
+            ctx = np.stack([map_context(maps[e], *w[-1, :3]) for w in wins]) if use_ctx else None
+            feats.append(window_features(wins, ctx))
+            fut = np.stack([hist[i + 1 : i + 1 + t_pred, :2] for i in ends])
+            futs.append(np.stack([to_local(f, w[-1, :3]) for f, w in zip(fut, wins)]).astype(np.float32))
+            labels.append(lab[ends])
+            epi.append(np.full(len(ends), e))
+            agent.append(c["agent_id"][rows[ends]])
+            frame.append(c["frame"][rows[ends]])
+            lane.append(c["lane_id"][rows[ends]])
     n_f = N_KIN + (8 if use_ctx else 0)
     if not labels:
         return Samples(np.zeros((0, t_obs, n_f), np.float32), np.zeros(0, np.int64), np.zeros((0, t_pred, 2), np.float32),
                        *(np.zeros(0, np.int64) for _ in range(4)), use_ctx)
     return Samples(
-        np.stack(feats), np.array(labels, np.int64), np.stack(futs),
-        *(np.array(v, np.int64) for v in (epi, agent, frame, lane)), use_ctx,
+        np.concatenate(feats), np.concatenate(labels).astype(np.int64), np.concatenate(futs),
+        *(np.concatenate(v).astype(np.int64) for v in (epi, agent, frame, lane)), use_ctx,
     )
 
 

@@ -48,42 +48,58 @@ def to_world(points: np.ndarray, pose: np.ndarray) -> np.ndarray:
 
 
 def window_features(history: np.ndarray, context: np.ndarray | None = None, dt: float = FRAME_DT) -> np.ndarray:
-    """Features of one observation window, in the vehicle's current frame.
+    """Features of one observation window (or a batch of them), in the vehicle's current frame.
 
     Each row k holds: the position relative to the latest pose, rotated so the latest heading is +x
     (x, y [m]); cos/sin of the heading relative to the latest heading; speed v [m/s]; yaw rate
     [rad/s] and longitudinal acceleration [m/s^2] by backward differences (row 0 copies row 1).
     A map `context` (C,) from `map_context` is appended to every row. The result is invariant to a
-    rigid motion of the world frame.
+    rigid motion of the world frame. Training (`predictor.dataset`) and the online predictors both
+    call this function.
 
     Args:
-        history: (T_obs, 4) rows (x [m], y [m], yaw [rad], v [m/s]) at `dt`, oldest first, world frame.
-        context: optional (C,) map context of the latest pose.
+        history: (T_obs, 4) rows (x [m], y [m], yaw [rad], v [m/s]) at `dt`, oldest first, world
+            frame; or a batch (B, T_obs, 4).
+        context: optional (C,) map context of the latest pose; (B, C) for a batch.
         dt: frame period [s].
 
     Returns:
-        (T_obs, 7 + C) float32.
+        (T_obs, 7 + C) float32, or (B, T_obs, 7 + C) for a batch.
 
     Raises:
-        ValueError: on NaN/inf, a wrong shape, or a non-finite context.
+        ValueError: on NaN/inf, a wrong shape (naming the batch index), or a non-finite context.
     """
-    h = validate_history(history)
-    pose = h[-1, :3]
-    xy = to_local(h[:, :2], pose)
-    dyaw = h[:, 2] - pose[2]
-    rate = np.empty(len(h))
-    acc = np.empty(len(h))
-    rate[1:] = wrap_angle(np.diff(h[:, 2])) / dt
-    acc[1:] = np.diff(h[:, 3]) / dt
-    rate[0], acc[0] = rate[1], acc[1]
-    cols = [xy[:, 0], xy[:, 1], np.cos(dyaw), np.sin(dyaw), h[:, 3], rate, acc]
-    out = np.stack(cols, axis=1)
+    h = np.asarray(history, dtype=np.float64)
+    single = h.ndim == 2
+    if single:
+        h = validate_history(h)[None]
+    elif h.ndim != 3 or h.shape[-1] != 4 or h.shape[1] < 2:
+        raise ValueError(f"history has shape {h.shape}; expected (T_obs, 4) or (B, T_obs, 4) with T_obs >= 2")
+    elif not np.all(np.isfinite(h)):
+        i = int(np.flatnonzero(~np.isfinite(h).all(axis=(1, 2)))[0])
+        try:
+            validate_history(h[i])
+        except ValueError as exc:
+            raise ValueError(f"batch item {i}: {exc}") from None
+    pose = h[:, -1, :3]
+    c, s = np.cos(pose[:, 2:3]), np.sin(pose[:, 2:3])
+    dx, dy = h[:, :, 0] - pose[:, 0:1], h[:, :, 1] - pose[:, 1:2]
+    dyaw = h[:, :, 2] - pose[:, 2:3]
+    rate = wrap_angle(np.diff(h[:, :, 2], axis=1)) / dt
+    acc = np.diff(h[:, :, 3], axis=1) / dt
+    cols = [c * dx + s * dy, -s * dx + c * dy, np.cos(dyaw), np.sin(dyaw), h[:, :, 3],
+            np.concatenate([rate[:, :1], rate], axis=1), np.concatenate([acc[:, :1], acc], axis=1)]
+    out = np.stack(cols, axis=-1)
     if context is not None:
-        ctx = np.asarray(context, dtype=np.float64).reshape(-1)
+        ctx = np.asarray(context, dtype=np.float64)
+        ctx = ctx.reshape(1, -1) if single else ctx
+        if ctx.ndim != 2 or len(ctx) != len(h):
+            raise ValueError(f"context has shape {np.shape(context)}; expected (C,) or ({len(h)}, C)")
         if not np.all(np.isfinite(ctx)):
             raise ValueError(f"context = {ctx!r}; expected finite values")
-        out = np.concatenate([out, np.broadcast_to(ctx, (len(h), len(ctx)))], axis=1)
-    return out.astype(np.float32)
+        out = np.concatenate([out, np.broadcast_to(ctx[:, None, :], (*out.shape[:2], ctx.shape[1]))], axis=-1)
+    out = out.astype(np.float32)
+    return out[0] if single else out
 
 
 def _stop_distance(lanemap: LaneMap, lane_id: int, s: float, cap: float) -> float:

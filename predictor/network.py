@@ -60,8 +60,8 @@ class PolicyNet(nn.Module):
         if self.config["use_context"]:
             if contexts is None or np.shape(contexts) != (len(h), N_CONTEXT):
                 raise ValueError(f"contexts shape {np.shape(contexts)}; this network needs ({len(h)}, {N_CONTEXT})")
-            return np.stack([window_features(w, c) for w, c in zip(h, contexts)])
-        return np.stack([window_features(w) for w in h])
+            return window_features(h, contexts)
+        return window_features(h)
 
     def predict_proba(self, histories: np.ndarray, contexts: np.ndarray | None = None) -> np.ndarray:
         """Policy probabilities (B, 6) of a batch of histories (B, T, 4); NaN inputs raise ValueError.

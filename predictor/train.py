@@ -35,9 +35,10 @@ class TrainConfig:
     layers: int = 2
     class_weighting: str = "sqrt"  # "none" or "sqrt" (weights ~ 1/sqrt(class frequency))
     progress: bool = True
+    threads: int = 1  # torch intra-op threads while training (more threads thrash on a shared 2-core machine)
 
     def __post_init__(self) -> None:
-        for name in ("epochs", "batch_size", "patience", "hidden", "layers"):
+        for name in ("epochs", "batch_size", "patience", "hidden", "layers", "threads"):
             v = getattr(self, name)
             if isinstance(v, bool) or int(v) != v or v < 1:
                 raise ValueError(f"TrainConfig.{name} = {v!r}; expected a positive integer")
@@ -190,6 +191,15 @@ def _class_weights(labels: np.ndarray, how: str) -> torch.Tensor:
 
 def _fit(model, loss_fn: Callable, metric_fn: Callable, x_tr, y_tr, x_va, y_va, cfg: TrainConfig, label: str):
     """Adam with early stopping on the validation loss; returns (best model, history, best epoch, epochs run)."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(cfg.threads)
+    try:
+        return _fit_loop(model, loss_fn, metric_fn, x_tr, y_tr, x_va, y_va, cfg, label)
+    finally:
+        torch.set_num_threads(threads)
+
+
+def _fit_loop(model, loss_fn, metric_fn, x_tr, y_tr, x_va, y_va, cfg: TrainConfig, label: str):
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
     rng = np.random.default_rng(cfg.seed)
     best, best_loss, best_epoch, bad, history = copy.deepcopy(model.state_dict()), float("inf"), 0, 0, []

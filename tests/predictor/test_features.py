@@ -108,3 +108,15 @@ def test_map_context_on_small_map():
     c2 = map_context(m, 60.0, 0.0, 0.0)
     np.testing.assert_array_equal(c2[:2], [0, 1])  # inside the intersection
     assert map_context(m, 10, 0, 0).shape == (N_CONTEXT,)
+
+
+def test_batched_features_equal_single_windows_and_name_the_bad_item():
+    hs = np.stack([_curvy_history(30, seed=k) for k in range(4)])
+    ctx = np.arange(4 * N_CONTEXT, dtype=float).reshape(4, N_CONTEXT)
+    batch = window_features(hs, ctx)
+    assert batch.shape == (4, 30, N_KIN + N_CONTEXT)
+    for k in range(4):
+        np.testing.assert_array_equal(batch[k], window_features(hs[k], ctx[k]))
+    hs[2, 5, 1] = np.nan
+    with pytest.raises(ValueError, match="batch item 2"):
+        window_features(hs)
