@@ -77,7 +77,9 @@ def evaluate_goals(results: dict) -> list[dict]:
                     "measured": ours,
                     "target": ref,
                     "met": met,
-                    "shortfall": "" if met else f"ours {ours:.2f} m vs {b} {ref:.2f} m (+{ours - ref:.2f} m, {100 * (ours / ref - 1):.0f} % worse)",
+                    "shortfall": ""
+                    if met
+                    else f"ours {ours:.2f} m vs {b} {ref:.2f} m (+{ours - ref:.2f} m, {100 * (ours / ref - 1):.0f} % worse)",
                 }
             )
         if case in GOAL_IMPROVEMENT and c.get("end_frame_improvement_pct") is not None:
@@ -130,6 +132,24 @@ def _case_table(c: dict) -> list[str]:
     return lines
 
 
+def summary_table(cases: dict) -> list[str]:
+    """RMSE at 4 s of every method (rows) in every case (columns), the best per case in bold."""
+    names = list(cases)
+    methods = list(dict.fromkeys(m for c in cases.values() for m in c["methods"]))
+    lines = ["| method | " + " | ".join(f"`{n}`" for n in names) + " |", "|---|" + "---|" * len(names)]
+    best = {n: min((r["rmse_4s"] for r in cases[n]["methods"].values()), default=None) for n in names}
+    for m in methods:
+        cells = []
+        for n in names:
+            r = cases[n]["methods"].get(m)
+            v = None if r is None else r["rmse_4s"]
+            cells.append("n/a" if v is None else (f"**{v:.2f}**" if v == best[n] else f"{v:.2f}"))
+        lines.append(f"| {m} | " + " | ".join(cells) + " |")
+    imp = [_f(cases[n].get("end_frame_improvement_pct"), "{:.0f} %") for n in names]
+    lines.append("| ours vs best baseline | " + " | ".join(imp) + " |")
+    return lines
+
+
 def runtime_table(runtime: dict) -> list[str]:
     """The paper's Table I layout, ours beside the paper's, as markdown lines."""
     lines = [
@@ -138,7 +158,9 @@ def runtime_table(runtime: dict) -> list[str]:
     ]
     for label, src in (("this run", runtime), ("paper", PAPER_RUNTIME)):
         for i, stat in enumerate(("avg", "std", "max")):
-            cells = [_f(src["stages"].get(k, {}).get(stat), "{:.1f}" if label == "paper" else "{:.2f}") for k in STAGE_TITLES]
+            cells = [
+                _f(src["stages"].get(k, {}).get(stat), "{:.1f}" if label == "paper" else "{:.2f}") for k in STAGE_TITLES
+            ]
             head = f"{src['count']} ({label})" if i == 0 else ""
             lines.append(f"| {head} | {stat} | " + " | ".join(cells) + " |")
     return lines
@@ -161,6 +183,8 @@ def render_markdown(results: dict) -> str:
         "every prediction in [predictions.csv](predictions.csv).",
         "",
     ]
+    if results["cases"]:
+        out += ["## Summary: RMSE at 4 s [m] per case (best in bold)", "", *summary_table(results["cases"]), ""]
     goals = results.get("goals", [])
     missed = [g for g in goals if not g["met"]]
     out += ["## Goals", "", f"{len(goals) - len(missed)} of {len(goals)} goals met."]
@@ -201,11 +225,30 @@ def render_markdown(results: dict) -> str:
     if results.get("red_light"):
         rl = results["red_light"]
         out += ["## Red-light offence warning", ""]
-        out += [f"- {k}: {_f(v) if isinstance(v, float) else v}" for k, v in rl.items()]
+        if rl.get("player_offence_detected"):
+            line = f"- `red_light_offence`: the player crosses the red stop line at t = {_f(rl['player_crosses_red_stop_line_at_s'], '{:.1f}')} s"
+            if rl.get("warning_fired"):
+                line += (f"; ours' warning fires **{_f(rl['warning_lead_s'], '{:.1f}')} s before** the line "
+                         f"({_f(rl.get('warning_distance_m'), '{:.1f}')} m before it)")
+            else:
+                line += "; **no warning fired** before the crossing"
+            line += f". Predictions start at t = {_f(rl.get('predictions_start_s'), '{:.1f}')} s (4 s of history needed)."
+            out.append(line)
+        elif "player_offence_detected" in rl:
+            out.append("- `red_light_offence`: the player's red-light crossing was not detected in the episode.")
+        out.append(f"- Normal red-light stops of observed vehicles (all cases): {rl.get('normal_red_stops', 0)}; "
+                   f"with a warning in the 6 s before the stop (false warnings): {rl.get('false_warnings', 0)}"
+                   + (f" ({100 * rl['false_warning_rate']:.0f} %)." if rl.get("false_warning_rate") is not None else "."))
+        out.append(f"- Red-light crossings by any vehicle (all cases): {rl.get('red_offences_all_cases', 0)}, "
+                   f"warned beforehand: {rl.get('red_offences_warned', 0)}; warnings in total: {rl.get('warnings_total', 0)}.")
         out.append("")
     if results.get("runtime"):
         rt = results["runtime"]
         out += ["## Runtime (ours, per vehicle per round)", "", *runtime_table(rt), ""]
+        med = rt["stages"].get("total_ms", {}).get("median")
+        if med is not None:
+            out.append(f"Median total {med:.2f} ms per vehicle. Timings are wall-clock on a shared machine, so the "
+                       "avg/max include other processes' load (see the load average in the machine line).")
         out.append(f"Paper machine: {PAPER_RUNTIME['machine']}. This run: {results.get('machine', '?')}, CPU only.")
         out.append("")
     return "\n".join(out)

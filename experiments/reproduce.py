@@ -124,8 +124,18 @@ class ReproduceConfig:
         return cls(**base)
 
     def key(self) -> str:
-        """A short hash of the config (cache entries of another config are not reused)."""
-        return hashlib.sha1(json.dumps(asdict(self), sort_keys=True).encode()).hexdigest()[:10]
+        """A short hash of the config, the checkpoints and the closed loop's source code.
+
+        Cached episodes of another config, checkpoint or code version are not reused.
+        """
+        h = hashlib.sha1(json.dumps(asdict(self), sort_keys=True).encode())
+        root = Path(__file__).resolve().parents[1]
+        files = [Path(p) for p in (self.policy_net, self.rnn) if p is not None and Path(p).exists()]
+        files += sorted(f for pkg in ("sim", "predictor", "controllers") for f in (root / pkg).rglob("*.py"))
+        files += sorted((root / "sim" / "scenarios").rglob("*.toml"))
+        for f in files:
+            h.update(f.read_bytes())
+        return h.hexdigest()[:12]
 
 
 # --------------------------------------------------------------------------------------------- logging
@@ -689,7 +699,9 @@ def _machine(workers: int) -> str:
             cpu = next((ln.split(":", 1)[1].strip() for ln in f if ln.startswith("model name")), cpu)
     except OSError:
         pass
-    return f"{cpu}, {os.cpu_count()} cores, Python {platform.python_version()}, {workers} worker process(es), no GPU"
+    load = ", ".join(f"{x:.1f}" for x in os.getloadavg())
+    return (f"{cpu}, {os.cpu_count()} cores, Python {platform.python_version()}, {workers} worker process(es), "
+            f"no GPU; load average {load} at the end")
 
 
 def reproduce(
