@@ -495,13 +495,23 @@ class LaneMap:
             resolution: cell size [m].
 
         Returns:
-            (rows, cols) bool.
+            (rows, cols) bool, filled with cv2 from the lane and junction polygons that reach the window
+            (cells whose centre is within about half a cell of a polygon edge may differ from
+            `inside_drivable`).
         """
-        rows, cols = shape
-        ys = origin[1] + resolution * np.arange(rows)
-        xs = origin[0] + resolution * np.arange(cols)
-        gx, gy = np.meshgrid(xs, ys)
-        return self.inside_drivable(np.stack([gx.ravel(), gy.ravel()], axis=1)).reshape(rows, cols)
+        import cv2
+
+        rows, cols = (int(v) for v in shape)
+        if rows <= 0 or cols <= 0 or not resolution > 0:
+            raise ValueError(f"drivable_raster: shape = {shape!r}, resolution = {resolution!r}; expected positive values")
+        lo = np.asarray(origin, float)
+        hi = lo + resolution * np.array([cols - 1, rows - 1])
+        img = np.zeros((rows, cols), np.uint8)
+        hit = np.all((self._poly_hi >= lo - resolution) & (self._poly_lo <= hi + resolution), axis=1)
+        for k in np.flatnonzero(hit):  # one call each: cv2 fills overlapping polygons of one call even-odd
+            px = np.round((self._polygons[k] - lo) / resolution * 16).astype(np.int32)
+            cv2.fillPoly(img, [px], 1, cv2.LINE_8, 4)
+        return img.astype(bool)
 
     def static_sdf_raster(
         self, resolution: float = 0.25, margin: float = 20.0
