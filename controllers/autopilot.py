@@ -21,7 +21,6 @@ from controllers.base import (
     cars_on_path,
     dead_ends,
     idm_accel,
-    lane_geom,
     pedestrian_stop,
     pure_pursuit,
 )
@@ -298,7 +297,7 @@ class Autopilot:
         for i, lid in enumerate(self.plan.lanes):
             v = self.v_override if self.v_override is not None else self._cruise_speed(self.map.lane(lid).speed_limit)
             out[q >= off - 1e-9] = v
-            off += lane_geom(self.map, lid).length - (self.plan.s if i == 0 else 0.0)
+            off += self.plan.geoms[lid].length - (self.plan.s if i == 0 else 0.0)
             if off > q[-1]:
                 break
         return out
@@ -310,7 +309,7 @@ class Autopilot:
             for sl in self.stop_lines.get(lid, ()):
                 if sl.s > s_here:
                     yield sl, off + sl.s - s_here
-            off += lane_geom(self.map, lid).length - s_here
+            off += self.plan.geoms[lid].length - s_here
             if off > max_s:
                 return
 
@@ -341,7 +340,7 @@ class Autopilot:
 
     def _left_turn_wait(self, percept: Snapshot, me: AgentState) -> float | None:
         """Distance [m] to the start of a left-turn connector ahead while oncoming traffic is near, else None."""
-        off = lane_geom(self.map, self.plan.lanes[0]).length - self.plan.s
+        off = self.plan.geoms[self.plan.lanes[0]].length - self.plan.s
         for k in range(1, len(self.plan.lanes)):
             prev, cur = self.map.lane(self.plan.lanes[k - 1]), self.map.lane(self.plan.lanes[k])
             if cur.intersection_id != -1 and cur.lane_id in prev.successors:

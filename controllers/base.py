@@ -129,7 +129,7 @@ class _LaneGeom:
             a = max(int(np.searchsorted(self.s, s_hint - 20.0)) - 1, 0)
             b = min(int(np.searchsorted(self.s, s_hint + 40.0)) + 1, len(self.seg_len))
         rel = np.array([x, y]) - self.pts[a:b]
-        t = np.clip(np.einsum("mk,mk->m", rel, self.dir[a:b]), 0.0, self.seg_len[a:b])
+        t = np.minimum(np.maximum(np.einsum("mk,mk->m", rel, self.dir[a:b]), 0.0), self.seg_len[a:b])
         diff = rel - t[:, None] * self.dir[a:b]
         dist = np.einsum("mk,mk->m", diff, diff)
         j = int(np.argmin(dist))
@@ -139,20 +139,34 @@ class _LaneGeom:
         return float(self.s[a + j] + t[j]), math.copysign(math.sqrt(dist[j]), cross + 0.0), math.sqrt(dist[j])
 
 
-_GEOM_CACHE: dict[int, tuple[LaneMap, dict[int, _LaneGeom]]] = {}
+_GEOM_CACHE: dict[int, tuple[LaneMap, dict]] = {}
+
+
+class _GeomTable(dict):
+    """lane id -> _LaneGeom of one map, built on first use."""
+
+    def __init__(self, lanemap: LaneMap) -> None:
+        super().__init__()
+        self.lanemap = lanemap
+
+    def __missing__(self, lane_id: int) -> _LaneGeom:
+        g = self[lane_id] = _LaneGeom(self.lanemap.lane(lane_id))
+        return g
+
+
+def geom_table(lanemap: LaneMap) -> _GeomTable:
+    """The lane-geometry table of a map (cached per map object; the 16 most recent maps are kept)."""
+    entry = _GEOM_CACHE.get(id(lanemap))
+    if entry is None or entry[0] is not lanemap:
+        entry = _GEOM_CACHE[id(lanemap)] = (lanemap, _GeomTable(lanemap))
+        for k in list(_GEOM_CACHE)[:-16]:
+            del _GEOM_CACHE[k]
+    return entry[1]
 
 
 def lane_geom(lanemap: LaneMap, lane_id: int) -> _LaneGeom:
-    """The cached geometry of a lane (per map object; the cache holds the 16 most recent maps)."""
-    entry = _GEOM_CACHE.get(id(lanemap))
-    if entry is None or entry[0] is not lanemap:
-        entry = _GEOM_CACHE[id(lanemap)] = (lanemap, {})
-        for k in list(_GEOM_CACHE)[:-16]:
-            del _GEOM_CACHE[k]
-    g = entry[1].get(lane_id)
-    if g is None:
-        g = entry[1][lane_id] = _LaneGeom(lanemap.lane(lane_id))
-    return g
+    """The cached geometry of a lane."""
+    return geom_table(lanemap)[lane_id]
 
 
 _DEAD_CACHE: dict[int, tuple[LaneMap, frozenset[int]]] = {}
@@ -187,6 +201,7 @@ class LanePlan:
 
     def __init__(self, lanemap: LaneMap, choose: Callable[[Lane], int | None], horizon_m: float = 90.0) -> None:
         self.map = lanemap
+        self.geoms = geom_table(lanemap)
         self.choose = choose
         self.horizon_m = horizon_m
         self.lanes: list[int] = []
@@ -211,24 +226,24 @@ class LanePlan:
         self.update(x, y)
 
     def _extend(self) -> None:
-        ahead = lane_geom(self.map, self.lanes[0]).length - self.s
+        ahead = self.geoms[self.lanes[0]].length - self.s
         for lid in self.lanes[1:]:
-            ahead += lane_geom(self.map, lid).length
+            ahead += self.geoms[lid].length
         while ahead < self.horizon_m:
             nxt = self.choose(self.map.lane(self.lanes[-1]))
             if nxt is None:
                 break
             self.lanes.append(nxt)
-            ahead += lane_geom(self.map, nxt).length
+            ahead += self.geoms[nxt].length
 
     def update(self, x: float, y: float) -> None:
         """Advance along the plan to the position (x, y) [m] and extend it to the horizon."""
         while True:
-            g = lane_geom(self.map, self.lanes[0])
+            g = self.geoms[self.lanes[0]]
             s, d, dist = g.project(x, y, self.s if self.tracking else None)
             self.tracking = True
             if len(self.lanes) > 1 and s >= g.length - 1e-6:
-                s1, d1, dist1 = lane_geom(self.map, self.lanes[1]).project(x, y)
+                s1, d1, dist1 = self.geoms[self.lanes[1]].project(x, y)
                 if dist1 <= dist + 0.5:
                     self.lanes.pop(0)
                     self.entered.append(self.lanes[0])
@@ -246,7 +261,7 @@ class LanePlan:
         """(geometry, offset along the path [m], start arc length on the lane [m]) of the lanes ahead."""
         offset = 0.0
         for i, lid in enumerate(self.lanes):
-            g = lane_geom(self.map, lid)
+            g = self.geoms[lid]
             s0 = self.s if i == 0 else 0.0
             yield g, offset, s0
             offset += g.length - s0
@@ -275,8 +290,8 @@ class LanePlan:
 
     def ahead_m(self) -> float:
         """Planned distance ahead [m] (smaller than the horizon at a dead end)."""
-        total = lane_geom(self.map, self.lanes[0]).length - self.s
-        return total + sum(lane_geom(self.map, lid).length for lid in self.lanes[1:])
+        total = self.geoms[self.lanes[0]].length - self.s
+        return total + sum(self.geoms[lid].length for lid in self.lanes[1:])
 
 
 def project_on_path(pts: np.ndarray, q: np.ndarray, x: float, y: float) -> tuple[float, float]:
@@ -310,14 +325,13 @@ def cars_on_path(
 def pedestrian_stop(snapshot: Snapshot, pts: np.ndarray, q: np.ndarray, corridor: float,
                     look_s: float = 3.0) -> float:
     """Arc length [m] of the nearest pedestrian who is, or within `look_s` seconds will be, on the path; inf if none."""
-    peds = [a for a in snapshot.agents if a.kind == AgentKind.PEDESTRIAN]
-    if not peds:
-        return math.inf
-    st = np.array([(a.x, a.y, a.yaw, a.speed) for a in peds])
     reach = q[-1] + look_s * 2.0
-    st = st[np.hypot(st[:, 0] - pts[0, 0], st[:, 1] - pts[0, 1]) < reach]
-    if not len(st):
+    x0, y0 = pts[0]
+    near = [(a.x, a.y, a.yaw, a.speed) for a in snapshot.agents
+            if a.kind == AgentKind.PEDESTRIAN and (a.x - x0) ** 2 + (a.y - y0) ** 2 < reach * reach]
+    if not near:
         return math.inf
+    st = np.array(near)
     t = np.arange(0.0, look_s + 1e-9, 0.5)
     px = st[:, 0:1] + t[None] * (st[:, 3:4] * np.cos(st[:, 2:3]))  # (P, K) predicted positions, walking straight
     py = st[:, 1:2] + t[None] * (st[:, 3:4] * np.sin(st[:, 2:3]))
