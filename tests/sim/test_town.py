@@ -17,6 +17,7 @@ from sim.town import (
     Segment,
     TownSpec,
     build_map,
+    build_town,
     crossing_town,
     curved_road_town,
     generate_town,
@@ -249,3 +250,20 @@ def test_preset_maps_are_stable_and_as_documented():
         assert len(town.lanemap.lights) == 4
     for make in (curved_road_town, multilane_town, crossing_town):
         assert make().spec == make().spec
+
+
+def test_rotated_t_junction_connects_and_with_lights_keeps_every_field():
+    node = IntersectionSpec(0, (10.0, -5.0), ("N", "W", "S"), yaw=0.3, half_size=12.0)
+    roads = tuple(RoadSpec(k, node.mouth(a), (Segment.straight(80.0), Segment.arc(60.0, 0.4)), 2, 1, start_node=0)
+                  for k, a in enumerate(node.arms))
+    town = build_town(TownSpec(roads, (node,), "rotated_t"))
+    lm = town.lanemap
+    for ln in lm.lanes:
+        for s in ln.successors:
+            assert np.linalg.norm(ln.centerline[-1] - lm.lane(s).centerline[0]) < 1e-9
+    (stem_right,) = town.approach(0, "W")  # one backward lane approaches on each arm
+    assert set(lm.lane(stem_right).successor_policies) == {Policy.TURN_LEFT, Policy.TURN_RIGHT}
+    assert len(lm.curbs) == 3  # two corners and the closed east side
+    copy = lm.with_lights(lm.lights[::-1])
+    assert copy.curbs is not lm.curbs and len(copy.curbs) == 3 and copy.junctions[0].shape == lm.junctions[0].shape
+    np.testing.assert_array_equal(copy.boundary_sdf(np.array([[10.0, -5.0]]))[0], lm.boundary_sdf(np.array([[10.0, -5.0]]))[0])
