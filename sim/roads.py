@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -323,8 +324,15 @@ class RoadSpec:
         return self.lanes_backward * self.lane_width, self.lanes_forward * self.lane_width
 
     def sample(self) -> tuple[np.ndarray, np.ndarray]:
-        """Reference line points (K, 2) [m] and headings (K,) [rad], every ~1 m."""
-        return sample_segments(self.start, self.segments)
+        """Reference line points (K, 2) [m] and headings (K,) [rad], every ~1 m (read-only, computed once)."""
+        return self._samples
+
+    @functools.cached_property
+    def _samples(self) -> tuple[np.ndarray, np.ndarray]:
+        pts, yaws = sample_segments(self.start, self.segments)
+        pts.setflags(write=False)
+        yaws.setflags(write=False)
+        return pts, yaws
 
 
 @dataclass(frozen=True)
