@@ -16,7 +16,7 @@ import numpy as np
 from experiments.io import atomic_savez, atomic_write_text
 from sim.types import Policy
 
-DEFAULT_EPISODES = 48  # 48 episodes give > 21,260 labelled player frames (the paper's data set size)
+DEFAULT_EPISODES = 52  # about 26,600 player frames, 24,500 labelled: more than the paper's 21,260
 DEFAULT_SECONDS = 60.0  # [s] random-town episode length
 PRESET_EVERY = 4  # episodes 0, 4, 8, ... are paper presets with fresh seeds
 # Preset order: the richest in labels first, so that a small collection already holds every label.

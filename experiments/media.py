@@ -9,11 +9,13 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from experiments.io import AtomicVideoWriter
 from sim.car import CarParams
 from sim.lanemap import LaneMap
-from sim.types import AgentKind, AgentState, BoundaryType, Snapshot
+from sim.types import FRAME_DT, AgentKind, AgentState, BoundaryType, Snapshot
 
 _WHEELBASE = CarParams().wheelbase  # [m] reported poses are rear-axle centres
+_PLAYER_ID, _OBSERVER_ID = 0, 1
 BOX_COLOUR = (255, 40, 40)  # RGB
 PLAYER_COLOUR = (40, 220, 40)  # RGB
 
@@ -168,3 +170,91 @@ class RerunRecorder:
         """Close and delete the partial recording."""
         self.rec.disconnect()
         self._tmp.unlink(missing_ok=True)
+
+
+class FrameMedia:
+    """Episode callback rendering each frame headless: annotated observer and bird's-eye images to
+    `observer.mp4` / `birdseye.mp4` and/or `episode.rrd` in `out_dir` (renderer and files opened on the first
+    frame; `close()` moves the files into place, `abort()` drops them)."""
+
+    def __init__(
+        self,
+        out_dir: Path,
+        lanemap,
+        title: str,
+        video: bool,
+        rerun: bool,
+        width: int = 640,
+        height: int = 480,
+        birdseye_extent_m: float = 80.0,
+    ) -> None:
+        self.out_dir, self.lanemap, self.title = out_dir, lanemap, title
+        self.video, self.rerun = video, rerun
+        self.width, self.height, self.extent = width, height, birdseye_extent_m
+        self.renderer = None
+        self.writers: dict[str, AtomicVideoWriter] = {}
+        self.recorder: RerunRecorder | None = None
+        self.frames = 0
+
+    def _open(self, world) -> None:
+        from sim.render import RenderSettings, SceneRenderer
+
+        self.renderer = SceneRenderer(world, RenderSettings(width=self.width, height=self.height))
+        self.lanemap = self.lanemap or world.lanemap
+        if self.video:
+            for name in ("observer", "birdseye"):
+                self.writers[name] = AtomicVideoWriter(
+                    self.out_dir / f"{name}.mp4", 1.0 / FRAME_DT, (self.width, self.height)
+                )
+        if self.rerun:
+            self.recorder = RerunRecorder(self.out_dir / "episode.rrd", self.lanemap)
+
+    def __call__(self, snap: Snapshot, world) -> None:
+        """Render and write one frame."""
+        if self.renderer is None:
+            self._open(world)
+        r = self.renderer
+        size = (self.width, self.height)
+        obs = r.observer(world, seg=True)
+        boxes = image_boxes(
+            snap, lambda p: r.project(world, p, "observer"), size, exclude=(_OBSERVER_ID,), seg_agents=obs.seg
+        )
+        text = f"{self.title}  frame {snap.frame}  t = {snap.time_s:.1f} s"
+        observer = caption(annotate(obs.rgb, boxes), text)
+        centre = _focus(snap)
+        bird_rgb = r.birdseye(world, center=centre, extent_m=self.extent).rgb
+        bird_boxes = image_boxes(
+            snap, lambda p: r.project(world, p, "birdseye"), size, eye=centre, max_range=self.extent
+        )
+        bird = caption(annotate(bird_rgb, bird_boxes), text)
+        if self.video:
+            self.writers["observer"].write(observer)
+            self.writers["birdseye"].write(bird)
+        if self.recorder is not None:
+            self.recorder.log_frame(snap, {"observer": observer, "birdseye": bird})
+        self.frames += 1
+
+    def close(self) -> list[Path]:
+        """Finish every file (atomic renames); returns the paths written."""
+        out = [w.close() for w in self.writers.values()]
+        if self.recorder is not None:
+            out.append(self.recorder.close())
+        if self.renderer is not None:
+            self.renderer.close()
+        return out
+
+    def abort(self) -> None:
+        """Drop every partial file."""
+        for w in self.writers.values():
+            w.abort()
+        if self.recorder is not None:
+            self.recorder.abort()
+        if self.renderer is not None:
+            self.renderer.close()
+
+
+def _focus(snap: Snapshot) -> tuple[float, float]:
+    for a in snap.agents:
+        if a.agent_id == _PLAYER_ID:
+            return (a.x, a.y)
+    return (snap.agents[0].x, snap.agents[0].y) if snap.agents else (0.0, 0.0)

@@ -9,8 +9,9 @@ import numpy as np
 import pytest
 
 from experiments.cli import main
-from experiments.drive import FrameMedia, drive
+from experiments.drive import drive
 from experiments.io import AtomicVideoWriter, atomic_savez, atomic_write_text
+from experiments.media import FrameMedia
 from sim.recording import TRACKS_HEADER, validate_episode
 
 CR_FILE = Path("/work/shared/data/commonroad/USA_Peach-4_8_T-1.xml")
