@@ -69,7 +69,7 @@ def _others(lanemap, hists: np.ndarray) -> list[dict[int, np.ndarray]]:
 
 
 def _policy_net():
-    """The shipped policy network if there is one, else an untrained one of the same size (same run time)."""
+    """An untrained policy network of the shipped size (2-layer LSTM, hidden 64): the same run time."""
     import torch
 
     from predictor.features import N_KIN
@@ -79,17 +79,24 @@ def _policy_net():
     return PolicyNet(N_KIN, t_obs=T_OBS).eval()
 
 
-def bench_predictor(rounds: int = 500, town_seed: int = 3) -> dict:
+def bench_predictor(rounds: int = 500, town_seed: int = 3, policy_net=None) -> dict:
     """Median run times [ms] of the two-level predictor on one core (torch 1 thread, process pinned).
 
     Ten vehicles on the longest road lanes of `generate_town(town_seed)`, every second light red, the
     others' lane-following guesses as their previous-round predictions (moving obstacles). Each round predicts every vehicle alone
     (batch-1 network: the per-vehicle stages) and then all ten in one batched `predict_many` call.
 
+    Args:
+        rounds: measured rounds (after 3 warm-up rounds).
+        town_seed: the town.
+        policy_net: the network to time (e.g. the shipped checkpoint); default an untrained one of
+            the same size, whose arbitrary policies also exercise lane changes and turns.
+
     Returns:
-        network_ms, cost_map_ms, optimization_ms, interpreter_ms, total_ms_per_vehicle (medians over
-        rounds x vehicles), round_10_vehicles_ms (median over rounds), mean_iterations, the share of
-        solves that used the second (stop-line) start, and the set-up.
+        network_ms, cost_map_ms, optimization_ms, interpreter_ms, total_ms_per_vehicle (wall-clock
+        medians over rounds x vehicles), round_10_vehicles_ms (median over rounds), the same as thread
+        CPU time under "cpu_*" keys (robust when other processes share the core), mean_iterations,
+        the share of solves won by the second (stop-line) start, and the set-up.
     """
     from sim.town import generate_town
 
@@ -97,11 +104,13 @@ def bench_predictor(rounds: int = 500, town_seed: int = 3) -> dict:
         raise ValueError(f"bench_predictor: rounds = {rounds!r}; expected a positive integer")
     lanemap = generate_town(town_seed).lanemap
     variants, phases = bench_vehicles(lanemap, N_VEHICLES)
-    ours = OursPredictor(policy_net=_policy_net())
+    ours = OursPredictor(policy_net=policy_net if policy_net is not None else _policy_net())
     ctxs = [[PredictContext(lanemap=lanemap, frame=r, light_phases=phases, others=o)
              for o in _others(lanemap, h)] for r, h in enumerate(variants)]
-    stages = {k: [] for k in ("network_ms", "interpreter_ms", "cost_map_ms", "optimization_ms", "total_ms")}
-    iters, second, round_ms = [], [], []
+    keys = ("network_ms", "interpreter_ms", "cost_map_ms", "optimization_ms", "total_ms")
+    stages = {k: [] for k in keys}
+    cpu = {k: [] for k in keys}
+    iters, second, round_ms, round_cpu = [], [], [], []
     with one_core():
         for r in range(3):  # warm-up: build the solver sizes, the static raster, torch kernels
             ours.predict_many(list(variants[r % len(variants)]), HORIZON, ctxs[r % len(variants)])
@@ -109,15 +118,20 @@ def bench_predictor(rounds: int = 500, town_seed: int = 3) -> dict:
             hists, cs = variants[r % len(variants)], ctxs[r % len(variants)]
             for i in range(N_VEHICLES):
                 p = ours.predict(hists[i], HORIZON, cs[i])
-                for k in stages:
+                for k in keys:
                     stages[k].append(p.info.get(k, 0.0))
+                    cpu[k].append(p.info["cpu"].get(k, 0.0))
                 iters.append(p.info.get("iterations", 0))
                 second.append(p.info.get("start") == "stop")
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.thread_time()
             ours.predict_many(list(hists), HORIZON, cs)
             round_ms.append((time.perf_counter() - t0) * 1e3)
+            round_cpu.append((time.thread_time() - c0) * 1e3)
     med = {k: float(np.median(v)) for k, v in stages.items()}
-    return {
+    out = {f"cpu_{k.removesuffix('_ms')}_ms": float(np.median(v)) for k, v in cpu.items()}
+    out["cpu_total_ms"] = out.pop("cpu_total_ms")
+    out["cpu_round_10_vehicles_ms"] = float(np.median(round_cpu))
+    return out | {
         "network_ms": med["network_ms"],
         "interpreter_ms": med["interpreter_ms"],
         "cost_map_ms": med["cost_map_ms"],

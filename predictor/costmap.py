@@ -19,7 +19,7 @@ from functools import cached_property
 import casadi as ca
 import cv2
 import numpy as np
-from scipy.spatial import cKDTree
+from scipy.spatial.distance import cdist
 
 from sim.lanemap import LaneMap, Reference
 from sim.types import LightPhase
@@ -183,10 +183,12 @@ class Grid:
 class CostMap:
     """The four-layer cost map of one vehicle at one frame.
 
+    What the optimizer reads is stored: the static layer's signed distance fields, the moving-obstacle
+    points per step, the context layer's stop lines and desired velocities; the four display rasters
+    (`layers`) are computed from them on first access, so a prediction that is not drawn skips them.
+
     Attributes:
         grid: the local raster frame (`frame` names it).
-        layers: {"static", "moving", "context", "nonholonomic"} -> (rows, cols) float32 cost rasters
-            (for display; the moving and context layers are drawn at the desired speed / over all steps).
         fields: {"d_solid", "d_broken", "d_static"} -> (rows, cols) float32 signed distances [m] that the
             optimizer interpolates.
         obstacles: (M, N, 2) [m] other agents' predicted positions per time step (moving-obstacle term).
@@ -196,11 +198,12 @@ class CostMap:
         stop_dirs: (S, 2) unit lane direction at the line (the force r_hat points against it).
         stop_ids: stop_id of each row of stop_points.
         v_des: (N, 2) [m/s] desired velocity per time step.
+        pose: (3,) the vehicle's (x [m], y [m], yaw [rad]).
+        params: the cost parameters the map was built with.
         frame: "local" (heading-aligned grid, world coordinates for every point parameter).
     """
 
     grid: Grid
-    layers: dict[str, np.ndarray]
     fields: dict[str, np.ndarray]
     obstacles: np.ndarray
     obstacle_dirs: np.ndarray
@@ -209,8 +212,9 @@ class CostMap:
     stop_dirs: np.ndarray
     stop_ids: tuple[int, ...]
     v_des: np.ndarray
+    pose: np.ndarray
+    params: CostParams = field(default_factory=CostParams)
     frame: str = "local"
-    info: dict = field(default_factory=dict)
 
     @property
     def origin(self) -> tuple[float, float]:
@@ -219,8 +223,25 @@ class CostMap:
 
     @property
     def resolution(self) -> float:
-        """Cell size [m]."""
+        """Cell size [m] along the heading (see `grid.resolution_y` across it)."""
         return self.grid.resolution
+
+    @cached_property
+    def layers(self) -> dict[str, np.ndarray]:
+        """{"static", "moving", "context", "nonholonomic"} -> (rows, cols) float32 cost rasters (display).
+
+        static: f_g + f_s; moving: f_d of the nearest predicted point of any agent at any step;
+        context: f_r of a vehicle moving along the lane at the current desired speed; nonholonomic: f_k
+        of the arc from the pose to each cell.
+        """
+        p = self.params
+        speed = float(np.linalg.norm(self.v_des[0])) if len(self.v_des) else 0.0
+        return {
+            "static": static_cost_layer(self.fields, p),
+            "moving": moving_cost_layer(self.grid, self.obstacles, p),
+            "context": context_layer(self.grid, self.stop_points, self.stop_dirs, speed, p),
+            "nonholonomic": nonholonomic_layer(self.grid, self.pose, p),
+        }
 
 
 # ----------------------------------------------------------------------------- static layer
@@ -234,7 +255,7 @@ class StaticRaster:
     dist_broken: np.ndarray  # (H, W) float32 [m]
 
 
-_STATIC_CACHE: dict[int, tuple[weakref.ref, StaticRaster]] = {}
+_STATIC_CACHE: dict = {}  # id(lanemap) or (what, id(lanemap)) -> (weakref to the map, cached value)
 _SHIFT = 4  # fractional bits of cv2 polygon coordinates
 
 
@@ -291,11 +312,29 @@ def travel_lanes(lanemap: LaneMap, lane_ids: tuple[int, ...]) -> list[int]:
     return out
 
 
+def _polygon_index(lanemap: LaneMap) -> tuple[dict[int, np.ndarray], list[np.ndarray], np.ndarray]:
+    """Per-map cache: lane id -> its polygon, the junction polygons, and every junction's bounding box."""
+    raster_key = ("polygons", id(lanemap))
+    hit = _STATIC_CACHE.get(raster_key)
+    if hit is not None and hit[0]() is lanemap:
+        return hit[1]
+    polys = lanemap.lane_polygons
+    by_lane = {ln.lane_id: polys[k] for k, ln in enumerate(lanemap.lanes)}
+    junctions = polys[len(lanemap.lanes):]
+    boxes = np.array([[j.min(axis=0), j.max(axis=0)] for j in junctions]).reshape(-1, 2, 2)
+    value = (by_lane, junctions, boxes)
+    _STATIC_CACHE[raster_key] = (weakref.ref(lanemap, lambda _r, k=raster_key: _STATIC_CACHE.pop(k, None)), value)
+    return value
+
+
 def travelable_mask(lanemap: LaneMap, grid: Grid, lane_ids: list[int]) -> np.ndarray:
     """(rows, cols) bool: cell centres inside the given lanes' polygons or a junction polygon."""
     mask = np.zeros(grid.shape, np.uint8)
-    polys = [np.concatenate([lanemap.lane(i).left, lanemap.lane(i).right[::-1]]) for i in lane_ids]
-    polys += list(lanemap.junctions)
+    by_lane, junctions, boxes = _polygon_index(lanemap)
+    corners = grid.cell_centers()[[0, 0, -1, -1], [0, -1, 0, -1]]
+    lo, hi = corners.min(axis=0), corners.max(axis=0)
+    near = np.nonzero(np.all(boxes[:, 0] <= hi, axis=1) & np.all(boxes[:, 1] >= lo, axis=1))[0]
+    polys = [by_lane[i] for i in lane_ids] + [junctions[k] for k in near]
     for poly in polys:  # one call each: cv2 fills the overlap of polygons given together even-odd
         cv2.fillPoly(mask, [np.round(grid.to_cells(poly) * (1 << _SHIFT)).astype(np.int32)], 1, cv2.LINE_8, _SHIFT)
     return mask.astype(bool)
@@ -320,14 +359,14 @@ def obstacle_sdf(points: np.ndarray, polygons: list[np.ndarray]) -> np.ndarray:
 
 def static_layer(
     lanemap: LaneMap, grid: Grid, lane_ids: list[int], obstacles: list[np.ndarray], p: CostParams
-) -> tuple[dict[str, np.ndarray], np.ndarray]:
-    """Signed distance fields and the static cost raster f_g + f_s of a window.
+) -> dict[str, np.ndarray]:
+    """The static layer's signed distance fields of a window.
 
     The unsigned boundary distances are cropped from the per-map raster; the sign comes from the
     vehicle's travelable lanes, so crossing a solid line into the oncoming lane also counts as out.
 
     Returns:
-        ({"d_solid", "d_broken", "d_static"} -> (rows, cols) float32 [m], (rows, cols) float32 cost).
+        {"d_solid", "d_broken", "d_static"} -> (rows, cols) float32 [m].
     """
     raster = static_raster(lanemap)
     sign = np.where(travelable_mask(lanemap, grid, lane_ids), 1.0, -1.0).astype(np.float32)
@@ -338,22 +377,24 @@ def static_layer(
     mid = centres[grid.shape[0] // 2, grid.shape[1] // 2]
     near = [o for o in obstacles if np.min(np.linalg.norm(np.asarray(o) - mid, axis=1)) < half + 2 * p.tau_s]
     d_static = (obstacle_sdf(centres, near) if near else np.full(grid.shape, _FAR)).astype(np.float32)
-    fields = {"d_solid": d_solid, "d_broken": d_broken, "d_static": d_static}
-    cost = (f_g(d_solid, d_broken, p) + f_s(d_static, p)).astype(np.float32)
-    return fields, cost
+    return {"d_solid": d_solid, "d_broken": d_broken, "d_static": d_static}
+
+
+def static_cost_layer(fields: dict[str, np.ndarray], p: CostParams) -> np.ndarray:
+    """The static layer's cost raster f_g + f_s (rows, cols) float32 from its distance fields."""
+    return (f_g(fields["d_solid"], fields["d_broken"], p) + f_s(fields["d_static"], p)).astype(np.float32)
 
 
 # ----------------------------------------------------------------------------- moving layer
 def moving_layer(
-    grid: Grid, pose: np.ndarray, guess: np.ndarray, others: dict[int, np.ndarray], max_agents: int, p: CostParams
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """The other agents' predicted positions per step, the nearest `max_agents` that matter, and their raster.
+    pose: np.ndarray, guess: np.ndarray, others: dict[int, np.ndarray], max_agents: int, p: CostParams
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The moving-obstacle layer: the other agents' predicted positions per step, the nearest `max_agents` that matter.
 
     An agent matters when at some step it comes within tau_o + 5 m of the guess at that step (the
     term compares same-time positions, so farther agents cannot contribute).
 
     Args:
-        grid: the window.
         pose: (3,) ego (x [m], y [m], yaw [rad]).
         guess: (N, 2) [m] the ego's initial trajectory.
         others: {agent_id: (H, 2) [m]} predictions whose row k is at t + (k + 1) dt (aligned to ours).
@@ -361,7 +402,7 @@ def moving_layer(
         p: cost parameters.
 
     Returns:
-        obstacles (K, N, 2), dirs (K, N, 2), follow (K,), raster (rows, cols) float32 with K <= M real rows.
+        obstacles (K, N, 2), dirs (K, N, 2), follow (K,) with K <= M.
     """
     ego = np.asarray(pose[:2], dtype=float)
     n = len(guess)
@@ -369,28 +410,29 @@ def moving_layer(
     tracks = []
     for aid in sorted(others):
         tr = np.asarray(others[aid], dtype=float)
-        if tr.ndim != 2 or tr.shape[1] != 2 or len(tr) == 0 or not np.all(np.isfinite(tr)):
-            continue
-        tr = tr[:n] if len(tr) >= n else np.concatenate([tr, np.repeat(tr[-1:], n - len(tr), 0)])
-        closest = float(np.min(np.linalg.norm(tr - guess, axis=1)))
-        if closest < p.tau_o + 5.0:
-            tracks.append((closest, aid, tr))
-    tracks = sorted(tracks)[:max_agents]
-    obs = np.array([t[2] for t in tracks]).reshape(-1, n, 2)
-    dirs = np.zeros_like(obs)
-    follow = np.zeros(len(obs))
-    for j, tr in enumerate(obs):
-        step = np.diff(np.concatenate([tr[:1] - (tr[-1] - tr[0]) / max(n - 1, 1), tr]), axis=0)
-        nrm = np.linalg.norm(step, axis=1, keepdims=True)
-        dirs[j] = np.where(nrm > 1e-3, step / np.maximum(nrm, 1e-9), ehat)
-        rel = tr[0] - ego
-        lon, lat = rel @ ehat, ehat[0] * rel[1] - ehat[1] * rel[0]
-        follow[j] = float(lon > 0 and abs(lat) < p.follow_half_width and dirs[j, 0] @ ehat > 0.7)
-    raster = np.zeros(grid.shape, np.float32)
-    if len(obs):
-        d, _ = cKDTree(obs.reshape(-1, 2)).query(grid.cell_centers().reshape(-1, 2), distance_upper_bound=p.tau_o)
-        raster = f_d(np.minimum(d, p.tau_o), p).reshape(grid.shape).astype(np.float32)
-    return obs, dirs, follow, raster
+        if tr.ndim == 2 and tr.shape[1] == 2 and len(tr) and np.isfinite(tr).all():
+            tracks.append(tr[:n] if len(tr) >= n else np.concatenate([tr, np.repeat(tr[-1:], n - len(tr), 0)]))
+    obs = np.zeros((0, n, 2))
+    if tracks:
+        allt = np.stack(tracks)
+        closest = np.sqrt(np.min(np.sum((allt - guess) ** 2, axis=2), axis=1))
+        keep = np.nonzero(closest < p.tau_o + 5.0)[0]
+        obs = allt[keep[np.argsort(closest[keep], kind="stable")][:max_agents]]
+    step = np.diff(np.concatenate([obs[:, :1] - (obs[:, -1:] - obs[:, :1]) / max(n - 1, 1), obs], axis=1), axis=1)
+    nrm = np.linalg.norm(step, axis=2, keepdims=True)
+    dirs = np.where(nrm > 1e-3, step / np.maximum(nrm, 1e-9), ehat)
+    rel = obs[:, 0] - ego
+    lon, lat = rel @ ehat, ehat[0] * rel[:, 1] - ehat[1] * rel[:, 0]
+    follow = ((lon > 0) & (np.abs(lat) < p.follow_half_width) & (dirs[:, 0] @ ehat > 0.7)).astype(float)
+    return obs, dirs, follow
+
+
+def moving_cost_layer(grid: Grid, obstacles: np.ndarray, p: CostParams) -> np.ndarray:
+    """Display raster of the moving layer: f_d of the (isotropic) distance to any agent's point at any step."""
+    if len(obstacles) == 0:
+        return np.zeros(grid.shape, np.float32)
+    d2 = cdist(grid.cell_centers().reshape(-1, 2), obstacles.reshape(-1, 2), "sqeuclidean").min(axis=1)
+    return f_d(np.sqrt(d2), p).reshape(grid.shape).astype(np.float32)
 
 
 # ----------------------------------------------------------------------------- context layer
@@ -513,15 +555,12 @@ def build_costmap(
     guess = np.asarray(guess, dtype=float)
     grid = window_for(pose, guess, shape, resolution)
     lanes = travel_lanes(lanemap, reference.lane_ids)
-    fields, static = static_layer(lanemap, grid, lanes, [np.asarray(o) for o in obstacles], p)
-    obs, dirs, follow, moving = moving_layer(grid, pose, guess, others or {}, max_agents, p)
+    fields = static_layer(lanemap, grid, lanes, [np.asarray(o) for o in obstacles], p)
+    obs, dirs, follow = moving_layer(pose, guess, others or {}, max_agents, p)
     sp, sd, ids = red_stop_lines(lanemap, reference, light_phases, p, pose[:2])
-    speed = float(np.linalg.norm(v_des[0])) if len(v_des) else 0.0
-    context = context_layer(grid, sp, sd, speed, p)
-    layers = {"static": static, "moving": moving, "context": context, "nonholonomic": nonholonomic_layer(grid, pose, p)}
-    return CostMap(grid=grid, layers=layers, fields=fields, obstacles=obs, obstacle_dirs=dirs,
-                   obstacle_follow=follow, stop_points=sp, stop_dirs=sd, stop_ids=ids,
-                   v_des=np.asarray(v_des, dtype=float))
+    return CostMap(grid=grid, fields=fields, obstacles=obs, obstacle_dirs=dirs, obstacle_follow=follow,
+                   stop_points=sp, stop_dirs=sd, stop_ids=ids, v_des=np.asarray(v_des, dtype=float),
+                   pose=pose[:3].copy(), params=p)
 
 
 def render_layers(costmap: CostMap) -> dict[str, np.ndarray]:

@@ -54,9 +54,11 @@ class Interpretation:
 def velocity_trend(history: np.ndarray, n: int, h: float = FRAME_DT, dt: float = FRAME_DT) -> np.ndarray:
     """Speed trend (n,) [m/s] at t + h .. t + n h from a line fit of the last 2 s of observed speeds."""
     v = history[-TREND_WINDOW:, 3]
-    if len(v) >= 3:
+    if len(v) >= 3:  # least-squares line v(t) = v0 + a t, t = 0 now (closed form)
         t = (np.arange(len(v)) - (len(v) - 1)) * dt
-        a, v0 = np.polyfit(t, v, 1)
+        tc = t - t.mean()
+        a = float(tc @ (v - v.mean()) / (tc @ tc))
+        v0 = float(v.mean() - a * t.mean())
     else:
         a, v0 = 0.0, float(v[-1])
     a = float(np.clip(a, *ACCEL_RANGE))

@@ -23,7 +23,8 @@ and the cost is the paper's Eq. (7),
 Each term is f = alpha r^2, so J = sum r'^2 with r' = sqrt(w alpha h) r: a nonlinear least-squares
 problem. It is solved by Levenberg-Marquardt (at most 20 iterations, warm-started at the
 interpreter's guess, a step is taken only when it lowers J, so the result is never worse than the
-guess). The residuals, J^T J and J^T r come from one casadi SX Function built once per problem size
+guess). The residuals, J^T J and J^T r come from one casadi MX Function (vectorised; about 3x faster than
+the scalar SX virtual machine here) built once per problem size
 (module cache) and called through casadi's low-overhead buffer interface; the cost-map fields enter
 as parameters: for each point the four corner values of its grid cell, i.e. exactly the bilinear
 (casadi 'linear') interpolant, re-gathered whenever a point moves. Measured choice: IPOPT built once
@@ -39,7 +40,7 @@ from types import MappingProxyType
 
 import casadi as ca
 import numpy as np
-from scipy.linalg import solveh_banded
+from scipy.linalg.lapack import get_lapack_funcs
 
 from predictor.costmap import FIELDS, CostMap, CostParams, r_barrier, r_red
 
@@ -58,7 +59,7 @@ class OptimizerParams:
     max_iter: int = 20
     max_agents: int = 6  # M, other agents in the moving-obstacle term (padded and masked)
     max_stop_lines: int = 2  # S, repelling stop lines (padded and masked)
-    tol: float = 1e-3  # relative cost decrease below which the iteration stops
+    tol: float = 1e-2  # relative cost decrease below which the iteration stops
     atol: float = 1e-3  # a cost below this counts as zero (about 0.1 m/s off the desired speed at one step)
 
     def __post_init__(self) -> None:
@@ -131,8 +132,8 @@ class _Problem:
     def __init__(self, n: int, h: float, m: int, s: int):
         self.n, self.m, self.s = n, m, s
         self.layout = _layout(n, m, s)
-        X = ca.SX.sym("X", 2 * n)
-        P = ca.SX.sym("P", self.layout["_size"][1])
+        X = ca.MX.sym("X", 2 * n)
+        P = ca.MX.sym("P", self.layout["_size"][1])
 
         def par(name):
             a, b = self.layout[name]
@@ -186,7 +187,7 @@ class _Problem:
             v_along = -(vel[0, :] * sd[0] + vel[1, :] * sd[1])
             gate = ca.if_else(ca.fabs(lat_r) < q["stop_half_width"], 1.0, 0.0) * par("smask")[k]
             rr.append(sc["r"] * (gate * r_red(d_r, v_along, q["tau_r"], q["tau_pass"])).T)
-        res["r"] = ca.vertcat(*rr) if rr else ca.SX(0, 1)
+        res["r"] = ca.vertcat(*rr) if rr else ca.MX(0, 1)
         res["v"] = sc["v"] * ca.vec(vel - ca.reshape(par("vdes"), 2, n))
         res["k"] = sc["k"] * _soft_relu(ca.sqrt(kappa**2 + 1e-8) - q["kappa_max"], 0.02).T
         res["a"] = sc["a"] * _soft_relu(anorm - q["a_max"], 0.5).T
@@ -338,12 +339,18 @@ def optimize(
     return _solve(prob, costmap, guess, scales, p)
 
 
+_PBSV = get_lapack_funcs("pbsv", (np.zeros(1),))
+
+
 def _solve_banded(ab: np.ndarray, rhs: np.ndarray, lam: float) -> np.ndarray:
-    """Solve (H + lam diag(H)) dx = rhs for the banded SPD Gauss-Newton matrix H in upper band storage."""
+    """Solve (H + lam diag(H)) dx = rhs for the banded SPD Gauss-Newton matrix H in upper band storage (LAPACK pbsv)."""
     ab = ab.copy()
     d = ab[-1]
     ab[-1] = d + lam * (d + 1e-9 + 1e-6 * d.max())
-    return solveh_banded(ab, rhs, check_finite=False)
+    _, x, info = _PBSV(ab, rhs, lower=0, overwrite_ab=1, overwrite_b=0)
+    if info != 0:
+        raise np.linalg.LinAlgError(f"pbsv info {info}: damped J^T J is not positive definite")
+    return x
 
 
 class _Fallback(Exception):

@@ -53,11 +53,30 @@ def red_crossings(costmap: CostMap, lanemap, light_phases, state: np.ndarray, po
     return out
 
 
+class _Clock:
+    """Wall-clock and thread-CPU laps [ms] of the stages of one prediction."""
+
+    def __init__(self) -> None:
+        self.wall: dict[str, float] = {}
+        self.cpu: dict[str, float] = {}
+        self._t, self._c = time.perf_counter(), time.thread_time()
+
+    def lap(self, name: str | None) -> None:
+        t, c = time.perf_counter(), time.thread_time()
+        if name is not None:
+            self.wall[name] = (t - self._t) * 1e3
+            self.cpu[name] = (c - self._c) * 1e3
+        self._t, self._c = t, c
+
+
 @dataclass
 class OursPredictor:
     """Two-level predictor (Ding & Shen 2019): anticipated policy -> reference -> cost-map optimization.
 
-    Without a network (or with `use_policy=False`) the policy is FORWARD. The flags switch parts off
+    Without a network (or with `use_policy=False`) the policy is FORWARD. `Prediction.info` holds the
+    stage times network_ms, interpreter_ms, cost_map_ms, optimization_ms, total_ms (wall clock; thread
+    CPU time of the same stages under info["cpu"]), the optimizer's status, iterations, cost per term,
+    and the predicted RED stop-line crossings ("red_crossings"). The flags switch parts off
     for the ablations in `ABLATIONS`; `name` follows them. `ctx.others[j][k]` is taken as agent j's
     position at t + (k + 1) dt (the online predictor aligns the previous round's predictions so).
 
@@ -137,10 +156,11 @@ class OursPredictor:
         """Predict several vehicles of one frame, batching the network; `ctxs[i]` belongs to `histories[i]`."""
         n = check_horizon(horizon)
         hists = [validate_history(h) for h in histories]
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.thread_time()
         probs = self.policy_probs(hists, ctxs[0]) if hists else []
-        net_ms = (time.perf_counter() - t0) * 1e3 / max(len(hists), 1)
-        return [self._low_level(h, p, n, c, net_ms) for h, p, c in zip(hists, probs, ctxs)]
+        k = max(len(hists), 1)
+        net = ((time.perf_counter() - t0) * 1e3 / k, (time.thread_time() - c0) * 1e3 / k)
+        return [self._low_level(h, p, n, c, net) for h, p, c in zip(hists, probs, ctxs)]
 
     def _alternative_starts(self, cm: CostMap, it: Interpretation, state: np.ndarray, n: int, h: float):
         """Other homotopy classes worth a solve: stopping before a repelling stop line the guess runs.
@@ -160,29 +180,29 @@ class OursPredictor:
                 break
         return out
 
-    def _low_level(self, hist: np.ndarray, probs, n: int, ctx: PredictContext, net_ms: float) -> Prediction:
-        t0 = time.perf_counter()
+    def _low_level(self, hist: np.ndarray, probs, n: int, ctx: PredictContext, net: tuple[float, float]) -> Prediction:
+        """Interpreter, cost map and optimization of one vehicle; `net` is its share of the network time (wall, CPU)."""
+        clock = _Clock()
         it: Interpretation = interpret(ctx.lanemap, hist, probs, n=n, h=ctx.dt, speed_limit=self.use_context)
-        info = {"network_ms": net_ms, "interpreter_ms": (time.perf_counter() - t0) * 1e3,
-                "candidates": [(c.policy.name, c.probability) for c in it.candidates]}
+        clock.lap("interpreter_ms")
+        info = {"candidates": [(c.policy.name, c.probability) for c in it.candidates]}
         points, status = it.guess, "guess (no optimization)"
         if ctx.lanemap is not None and self.use_optimization:
-            t1 = time.perf_counter()
             cm = build_costmap(ctx.lanemap, hist[-1, :3], it.guess, it.reference, it.v_des,
                                light_phases=ctx.light_phases, obstacles=ctx.obstacles,
                                others=ctx.others if self.use_moving else None, params=self._params.cost,
                                shape=self.grid_shape, resolution=self.resolution,
                                max_agents=self._params.max_agents)
-            t2 = time.perf_counter()
+            clock.lap("cost_map_ms")
             res, start = optimize(cm, it.guess, hist[-1], self._params, h=ctx.dt), "policy"
             for name, guess in self._alternative_starts(cm, it, hist[-1], n, ctx.dt):
                 alt = optimize(cm, guess, hist[-1], self._params, h=ctx.dt)
                 if alt.success and alt.cost < res.cost:
                     res, start = alt, name
-            t3 = time.perf_counter()
+            clock.lap("optimization_ms")
             info["start"] = start
             points, status = res.trajectory, res.status
-            info.update(cost_map_ms=(t2 - t1) * 1e3, optimization_ms=(t3 - t2) * 1e3, iterations=res.iterations,
+            info.update(iterations=res.iterations,
                         success=res.success, cost_per_term=res.cost_per_term, initial_cost=res.initial_cost,
                         red_crossings=red_crossings(cm, ctx.lanemap, ctx.light_phases, hist[-1], points, ctx.dt))
             if self.keep_costmap:
@@ -190,7 +210,12 @@ class OursPredictor:
         elif ctx.lanemap is None:
             status = "guess (no map)"
         info["status"] = status
-        info["total_ms"] = net_ms + (time.perf_counter() - t0) * 1e3
+        clock.wall["network_ms"], clock.cpu["network_ms"] = net
+        clock.lap(None)
+        for d in (clock.wall, clock.cpu):
+            d["total_ms"] = sum(d.values())
+        info.update(clock.wall)
+        info["cpu"] = dict(clock.cpu)
         return Prediction(method=self.name, points=points, policy=Policy(it.policy),
                           policy_probs=None if probs is None else np.asarray(probs, dtype=float), info=info)
 
