@@ -10,7 +10,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from predictor.features import N_KIN, map_context, to_local, window_features
+from predictor.features import N_KIN, map_contexts, to_local, window_features
 from sim.types import FRAME_DT, Policy
 
 if TYPE_CHECKING:
@@ -162,7 +162,7 @@ def build_samples(
             if len(ends) == 0:
                 continue
             wins = np.stack([hist[i - t_obs + 1 : i + 1] for i in ends])
-            ctx = np.stack([map_context(maps[e], *w[-1, :3]) for w in wins]) if use_ctx else None
+            ctx = map_contexts(maps[e], wins[:, -1, :3]) if use_ctx else None
             feats.append(window_features(wins, ctx))
             fut = np.stack([hist[i + 1 : i + 1 + t_pred, :2] for i in ends])
             futs.append(np.stack([to_local(f, w[-1, :3]) for f, w in zip(fut, wins)]).astype(np.float32))

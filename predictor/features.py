@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
+import weakref
 from typing import TYPE_CHECKING
 
 import numpy as np
 
 from predictor.base import validate_history
-from sim.types import FRAME_DT, Policy
+from sim.types import FRAME_DT, BoundaryType, Policy
 
 if TYPE_CHECKING:
     from sim.lanemap import LaneMap
@@ -18,7 +19,7 @@ CONTEXT_FEATURES = (
     "in_intersection",  # 1 on a connector lane
     "lc_left",  # lane change left available (broken boundary + neighbour)
     "lc_right",
-    "turn_left",  # a left turn reachable ahead
+    "turn_left",  # a left turn whose connector starts within TURN_SEARCH_M along the lane graph (or is in progress)
     "turn_right",
     "lane_d",  # lateral offset from the lane centre [m], left positive
     "lane_dyaw",  # heading relative to the lane [rad]
@@ -26,6 +27,7 @@ CONTEXT_FEATURES = (
 N_KIN = len(KINEMATIC_FEATURES)
 N_CONTEXT = len(CONTEXT_FEATURES)
 STOP_CAP_M = 60.0  # [m] distances beyond this read as "none ahead"
+TURN_SEARCH_M = 80.0  # [m] a turn counts as available when its connector starts within this distance
 
 
 def wrap_angle(a: np.ndarray) -> np.ndarray:
@@ -102,53 +104,106 @@ def window_features(history: np.ndarray, context: np.ndarray | None = None, dt: 
     return out[0] if single else out
 
 
-def _stop_distance(lanemap: LaneMap, lane_id: int, s: float, cap: float) -> float:
-    """Distance [m] along forward successors to the next stop line or intersection entry (capped)."""
-    best = cap
-    nxt = lanemap.next_stop_line(lane_id, s, search_m=cap)
-    if nxt is not None:
-        best = min(best, nxt[1])
-    dist, cur, s_on = 0.0, lane_id, s
-    while dist < best:
-        ln = lanemap.lane(cur)
-        dist += ln.length - s_on
-        if not ln.successors:
-            break
-        cur, s_on = ln.successors[0], 0.0
-        if lanemap.lane(cur).intersection_id != -1:
-            best = min(best, dist)
-            break
-    return max(0.0, best)
+_LANE_CACHE: dict[int, tuple[weakref.ref, dict]] = {}
+
+
+def _lane_table(lanemap: LaneMap) -> dict:
+    """Per-lane facts of a map (built lazily, kept while the map lives)."""
+    key = id(lanemap)
+    hit = _LANE_CACHE.get(key)
+    if hit is None or hit[0]() is not lanemap:
+        table: dict = {}
+        _LANE_CACHE[key] = (weakref.ref(lanemap, lambda _r, k=key: _LANE_CACHE.pop(k, None)), table)
+        return table
+    return hit[1]
+
+
+def _turn_gap(lanemap: LaneMap, table: dict, lane_id: int, policy: Policy) -> float:
+    """Length [m] of the lanes between the end of `lane_id` and the first successor realising `policy`,
+    along FORWARD successors and never past a straight intersection connector (inf when none)."""
+    key = ("turn", lane_id, policy)
+    if key not in table:
+        table[key] = np.inf  # guards against cycles while recursing
+        ln = lanemap.lane(lane_id)
+        if policy in ln.successor_policies:
+            val = 0.0
+        else:
+            fwd = [sid for sid, pol in zip(ln.successors, ln.successor_policies) if pol == Policy.FORWARD]
+            nxt = lanemap.lane(fwd[0]) if fwd else None
+            if nxt is None or nxt.intersection_id != -1:
+                val = np.inf
+            else:
+                val = nxt.length + _turn_gap(lanemap, table, nxt.lane_id, policy)
+        table[key] = val
+    return table[key]
+
+
+def _lane_info(lanemap: LaneMap, table: dict, lane_id: int) -> dict:
+    if lane_id not in table:
+        lane = lanemap.lane(lane_id)
+        entered = {pol for p in lanemap.predecessors(lane_id)
+                   for sid, pol in zip(lanemap.lane(p).successors, lanemap.lane(p).successor_policies) if sid == lane_id}
+        table[lane_id] = {
+            "length": lane.length,
+            "stops": sorted(sl.s for sl in lanemap.stop_lines_on(lane_id)),
+            "in_int": float(lane.intersection_id != -1),
+            "lc": [float(lane.left_neighbor is not None and lane.left_type == BoundaryType.BROKEN),
+                   float(lane.right_neighbor is not None and lane.right_type == BoundaryType.BROKEN)],
+            "turn": [(pol in entered, _turn_gap(lanemap, table, lane_id, pol))
+                     for pol in (Policy.TURN_LEFT, Policy.TURN_RIGHT)],
+        }
+    return table[lane_id]
+
+
+def _beyond_end(lanemap: LaneMap, table: dict, lane_id: int, cap: float) -> float:
+    """Distance [m] from the end of `lane_id` along first successors to a stop line or a connector (<= cap)."""
+    key = ("end", lane_id)
+    if key not in table:
+        table[key] = cap  # guards against cycles while recursing
+        succ = lanemap.lane(lane_id).successors
+        if not succ:
+            val = cap
+        elif lanemap.lane(succ[0]).intersection_id != -1:
+            val = 0.0
+        else:
+            nxt = lanemap.lane(succ[0])
+            stops = [sl.s for sl in lanemap.stop_lines_on(nxt.lane_id)]
+            val = min(stops) if stops else min(cap, nxt.length + _beyond_end(lanemap, table, nxt.lane_id, cap))
+        table[key] = min(val, cap)
+    return table[key]
+
+
+def map_contexts(lanemap: LaneMap, poses: np.ndarray, cap: float = STOP_CAP_M) -> np.ndarray:
+    """Map context (N, 8) of many poses (N, 3) rows (x [m], y [m], yaw [rad]); see CONTEXT_FEATURES.
+
+    `stop_dist` is the distance along the lane and its first successors to the next stop line or
+    intersection connector (0 inside an intersection), divided by `cap` [m] and capped at 1. Lane
+    facts are cached per map, so repeated calls cost one projection plus table look-ups.
+    """
+    poses = np.atleast_2d(np.asarray(poses, dtype=np.float64))
+    if poses.ndim != 2 or poses.shape[1] != 3 or not np.all(np.isfinite(poses)):
+        raise ValueError(f"poses have shape {poses.shape}; expected finite (N, 3) rows (x, y, yaw)")
+    lid, s, d = lanemap.project(poses[:, :2], poses[:, 2])
+    table = _lane_table(lanemap)
+    out = np.empty((len(poses), N_CONTEXT))
+    heading = np.empty(len(poses))
+    for i, (lane_id, s0) in enumerate(zip(lid.tolist(), s.tolist())):
+        info = _lane_info(lanemap, table, lane_id)
+        turns = [float(ent or info["length"] - s0 + gap <= TURN_SEARCH_M) for ent, gap in info["turn"]]
+        ahead = [q - s0 for q in info["stops"] if q >= s0 - 1e-6]
+        if info["in_int"]:
+            stop = 0.0
+        elif ahead:
+            stop = min(ahead[0], cap)
+        else:
+            stop = min(cap, info["length"] - s0 + _beyond_end(lanemap, table, lane_id, cap))
+        out[i, :6] = [max(stop, 0.0) / cap, info["in_int"], *info["lc"], *turns]
+        heading[i] = lanemap.lane_heading(lane_id, np.array([s0]))[0]
+    out[:, 6] = d
+    out[:, 7] = wrap_angle(poses[:, 2] - heading)
+    return out
 
 
 def map_context(lanemap: LaneMap, x: float, y: float, yaw: float, cap: float = STOP_CAP_M) -> np.ndarray:
-    """Map context (8,) of a pose; see CONTEXT_FEATURES for the entries.
-
-    Args:
-        lanemap: the road map.
-        x, y: position [m], world frame.
-        yaw: heading [rad].
-        cap: distances beyond this [m] read as none ahead (stop_dist = 1).
-
-    Returns:
-        (8,) float64.
-    """
-    lid, s, d = lanemap.project(np.array([[x, y]]), np.array([yaw]))
-    lane_id, s0, d0 = int(lid[0]), float(s[0]), float(d[0])
-    lane = lanemap.lane(lane_id)
-    feas = set(lanemap.feasible_policies(x, y, yaw))
-    in_int = lane.intersection_id != -1
-    stop = 0.0 if in_int else _stop_distance(lanemap, lane_id, s0, cap)
-    dyaw = float(wrap_angle(yaw - lanemap.lane_heading(lane_id, np.array([s0]))[0]))
-    return np.array(
-        [
-            stop / cap,
-            float(in_int),
-            float(Policy.LANE_CHANGE_LEFT in feas),
-            float(Policy.LANE_CHANGE_RIGHT in feas),
-            float(Policy.TURN_LEFT in feas),
-            float(Policy.TURN_RIGHT in feas),
-            d0,
-            dyaw,
-        ]
-    )
+    """Map context (8,) of one pose; see `map_contexts`."""
+    return map_contexts(lanemap, np.array([[x, y, yaw]]), cap)[0]
