@@ -120,3 +120,24 @@ def test_batched_features_equal_single_windows_and_name_the_bad_item():
     hs[2, 5, 1] = np.nan
     with pytest.raises(ValueError, match="batch item 2"):
         window_features(hs)
+
+
+@pytest.mark.parametrize("scenario", ["lane_change", "intersection_construction"])
+def test_map_context_flags_agree_with_the_lane_map(scenario):
+    from predictor.features import map_contexts
+    from sim.scenario import scenario_map
+
+    m = scenario_map({"scenario": scenario, "seed": 0})
+    rng = np.random.default_rng(0)
+    poses = []
+    for ln in m.lanes:
+        for s in rng.uniform(0, ln.length, 4):
+            xy = m.frenet_to_xy(ln.lane_id, np.array([s]), np.array([0.0]))[0]
+            poses.append([*xy, m.lane_heading(ln.lane_id, np.array([s]))[0]])
+    ctx = map_contexts(m, np.array(poses))
+    order = (Policy.LANE_CHANGE_LEFT, Policy.LANE_CHANGE_RIGHT, Policy.TURN_LEFT, Policy.TURN_RIGHT)
+    for p, c in zip(poses, ctx):
+        feas = set(m.feasible_policies(*p))
+        np.testing.assert_array_equal(c[2:6], [float(q in feas) for q in order])
+        assert 0.0 <= c[0] <= 1.0 and c[1] in (0.0, 1.0)
+    assert ctx[:, 2:6].max(axis=0).sum() >= 2  # the map offers some lane change and some turn
