@@ -192,7 +192,7 @@ class OnlinePredictor:
             for aid, p in zip(ready, preds):
                 out[aid][pred.name] = p
         first = self.predictors[0].name
-        self._prev = {aid: (snapshot.frame, out[aid][first].points) for aid in ready}
+        self._prev = {aid: (snapshot.frame, out[aid][first].points) for aid in ready if first in out[aid]}
         self.last_warnings = []
         for aid in ready:
             for name, p in out[aid].items():

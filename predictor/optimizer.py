@@ -47,6 +47,8 @@ from predictor.costmap import FIELDS, CostMap, CostParams, r_barrier, r_red
 TERMS = ("g", "s", "d", "r", "v", "k", "a")
 DEFAULT_WEIGHTS = MappingProxyType({"g": 1.0, "s": 1.0, "d": 1.0, "r": 1.0, "v": 1.0, "k": 1.0, "a": 1.0})
 _CURV_EPS = 1.0  # [(m/s)^2] regularises the curvature of a (nearly) standing vehicle
+_LAM0, _LAM_UP, _LAM_DOWN = 1e-3, 8.0, 4.0  # Levenberg-Marquardt damping: start, after a rejected / accepted step
+_EPS_KAPPA, _EPS_ACCEL = 0.02, 0.5  # [1/m], [m/s^2] half-widths of the rounded nonholonomic hinges
 _BAND = 5  # every residual couples at most three consecutive points: J^T J has 5 off-diagonals
 
 
@@ -189,8 +191,8 @@ class _Problem:
             rr.append(sc["r"] * (gate * r_red(d_r, v_along, q["tau_r"], q["tau_pass"])).T)
         res["r"] = ca.vertcat(*rr) if rr else ca.MX(0, 1)
         res["v"] = sc["v"] * ca.vec(vel - ca.reshape(par("vdes"), 2, n))
-        res["k"] = sc["k"] * _soft_relu(ca.sqrt(kappa**2 + 1e-8) - q["kappa_max"], 0.02).T
-        res["a"] = sc["a"] * _soft_relu(anorm - q["a_max"], 0.5).T
+        res["k"] = sc["k"] * _soft_relu(ca.sqrt(kappa**2 + 1e-8) - q["kappa_max"], _EPS_KAPPA).T
+        res["a"] = sc["a"] * _soft_relu(anorm - q["a_max"], _EPS_ACCEL).T
         r = ca.vertcat(*[res[t] for t in TERMS])
         terms = ca.vertcat(*[ca.sumsqr(res[t]) for t in TERMS])
         jac = ca.jacobian(r, X)
@@ -363,7 +365,7 @@ def _levenberg_marquardt(prob: _Problem, load, x: np.ndarray, max_iter: int, tol
     f, terms, hess, grad = prob.full()
     if not math.isfinite(f):
         raise _Fallback("non-finite cost at the initial guess")
-    lam, it, status = 1e-3, 0, "max_iter"
+    lam, it, status = _LAM0, 0, "max_iter"
     for it in range(1, max_iter + 1):
         if f <= atol or np.max(np.abs(grad)) <= 1e-9 * max(1.0, f):
             it -= 1
@@ -377,14 +379,14 @@ def _levenberg_marquardt(prob: _Problem, load, x: np.ndarray, max_iter: int, tol
             f_new = prob.cost()[0]
             if math.isfinite(f_new) and f_new < f:
                 break
-            lam *= 8.0
+            lam *= _LAM_UP
         else:
             status = "converged: no decreasing step"
             break
         x = x + step
         decrease = f - f_new
         f, terms, hess, grad = prob.full()
-        lam = max(lam / 4.0, 1e-7)
+        lam = max(lam / _LAM_DOWN, 1e-7)
         if decrease <= tol * f + 0.01 * atol or np.max(np.abs(step)) < 1e-5:
             status = "converged"
             break

@@ -168,3 +168,21 @@ def test_network_probabilities_pick_the_reference_and_are_batched():
     assert preds[0].points[-1, 1] > 0.0  # turned north
     blind = OursPredictor.variant("ours_no_policy", policy_net=net).predict(history(-20, -W / 2, 8.0), 40, ctx)
     assert blind.policy == Policy.FORWARD and blind.points[-1, 1] < 0.0
+
+
+def test_ours_is_deterministic_and_handles_a_standing_vehicle():
+    m = straight_road(red_at=100.0)
+    ctx = PredictContext(lanemap=m, light_phases=(LightPhase.RED,), obstacles=(np.array(
+        [[90.0, -2.5], [90.4, -2.5], [90.4, -2.1], [90.0, -2.1]]),))
+    a = OURS.predict(history(75, -W / 2, 9.0), 40, ctx)
+    b = OURS.predict(history(75, -W / 2, 9.0), 40, ctx)
+    assert np.array_equal(a.points, b.points) and a.info["iterations"] == b.info["iterations"]
+    still = OURS.predict(history(99, -W / 2, 0.0), 40, ctx)
+    assert np.allclose(still.points, [99, -W / 2], atol=1e-6) and still.info["success"]
+
+
+def test_amber_repels_but_only_red_counts_as_an_offence():
+    m = straight_road(red_at=100.0)
+    amber = OURS.predict(history(90, -W / 2, 14.0), 40, PredictContext(lanemap=m, light_phases=(LightPhase.AMBER,)))
+    assert amber.points[-1, 0] > 100.0 and amber.info["red_crossings"] == []
+    assert amber.info["cost_per_term"]["r"] > 0  # the amber line still pushes back
