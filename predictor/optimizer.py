@@ -20,15 +20,27 @@ and the cost is the paper's Eq. (7),
     f_k = alpha_k (|kappa_i| - kappa_max)^2 1[|kappa_i| > kappa_max]
     f_a = alpha_a (||xddot_i|| - a_max)^2 1[||xddot_i|| > a_max]
 
+Refinements of the paper's terms (all in predictor.costmap): d_o is measured in agent j's heading
+frame with its lateral part scaled by `moving_aspect` (an ellipse, so a car in the next lane does
+not count), and for an agent ahead in the ego's lane it is the signed gap behind it (negative past
+it: the ego is held behind, not pushed through); f_r decays linearly to 0 over `tau_pass` past the
+line, so it is continuous; f_k and f_a use a C1-rounded hinge (+-eps) that the Gauss-Newton model
+can see coming.
+
 Each term is f = alpha r^2, so J = sum r'^2 with r' = sqrt(w alpha h) r: a nonlinear least-squares
 problem. It is solved by Levenberg-Marquardt (at most 20 iterations, warm-started at the
 interpreter's guess, a step is taken only when it lowers J, so the result is never worse than the
-guess). The residuals, J^T J and J^T r come from one casadi MX Function (vectorised; about 3x faster than
-the scalar SX virtual machine here) built once per problem size
-(module cache) and called through casadi's low-overhead buffer interface; the cost-map fields enter
-as parameters: for each point the four corner values of its grid cell, i.e. exactly the bilinear
-(casadi 'linear') interpolant, re-gathered whenever a point moves. Measured choice: IPOPT built once
-with an MX linear interpolant took about 3.4 ms per solve; this takes about 1 ms (see predictor.bench).
+guess). It runs in two phases: the map terms alone for up to half the iterations, then every term
+from the better start (the stiff finite-difference nonholonomic hinges otherwise stall the steps).
+The residuals, J^T J (banded, 5 off-diagonals) and J^T r come from one casadi MX Function built once
+per problem size (module cache, keyed by N, h and the padded obstacle / stop-line counts) and called
+through casadi's low-overhead buffer interface; the damped normal equations are solved with LAPACK
+pbsv. The cost-map fields enter as parameters: for each point the four corner values of its grid
+cell, i.e. exactly a bilinear (casadi 'linear') interpolant, re-gathered whenever a point moves.
+
+Measured choice (thread CPU time, bench cases of predictor.bench on the shared 2-core machine):
+IPOPT (nlpsol, exact Hessian, max_iter 20) over the same residual graph built once: median 21 ms;
+this Levenberg-Marquardt: 4.4 ms; the same graph as scalar SX instead of MX: about 3x slower.
 """
 
 from __future__ import annotations
@@ -129,7 +141,7 @@ def _layout(n: int, m: int, s: int) -> dict[str, tuple[int, int]]:
 
 
 class _Problem:
-    """The SX residual function of one problem size and its evaluation buffers."""
+    """The MX residual function (cost per term, J^T J, J^T r) of one problem size and its evaluation buffers."""
 
     def __init__(self, n: int, h: float, m: int, s: int):
         self.n, self.m, self.s = n, m, s
