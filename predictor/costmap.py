@@ -255,7 +255,7 @@ class StaticRaster:
     dist_broken: np.ndarray  # (H, W) float32 [m]
 
 
-_STATIC_CACHE: dict = {}  # id(lanemap) or (what, id(lanemap)) -> (weakref to the map, cached value)
+_STATIC_CACHE: dict = {}  # (what, id(lanemap)) -> (weakref to the map, cached value)
 _SHIFT = 4  # fractional bits of cv2 polygon coordinates
 
 
@@ -276,15 +276,20 @@ def build_static_raster(lanemap: LaneMap, resolution: float | None = None, margi
                         dist_solid=unsigned[0], dist_broken=unsigned[1])
 
 
-def static_raster(lanemap: LaneMap) -> StaticRaster:
-    """The map's static raster, built on first use and cached for the lifetime of the map object."""
-    key = id(lanemap)
+def _per_map(lanemap: LaneMap, what: str, build):
+    """`build(lanemap)`, computed once per map object and dropped with it."""
+    key = (what, id(lanemap))
     hit = _STATIC_CACHE.get(key)
     if hit is not None and hit[0]() is lanemap:
         return hit[1]
-    raster = build_static_raster(lanemap)
-    _STATIC_CACHE[key] = (weakref.ref(lanemap, lambda _r, k=key: _STATIC_CACHE.pop(k, None)), raster)
-    return raster
+    value = build(lanemap)
+    _STATIC_CACHE[key] = (weakref.ref(lanemap, lambda _r, k=key: _STATIC_CACHE.pop(k, None)), value)
+    return value
+
+
+def static_raster(lanemap: LaneMap) -> StaticRaster:
+    """The map's static raster, built on first use and cached for the lifetime of the map object."""
+    return _per_map(lanemap, "raster", build_static_raster)
 
 
 def _crop(src: np.ndarray, raster: StaticRaster, grid: Grid) -> np.ndarray:
@@ -313,24 +318,17 @@ def travel_lanes(lanemap: LaneMap, lane_ids: tuple[int, ...]) -> list[int]:
 
 
 def _polygon_index(lanemap: LaneMap) -> tuple[dict[int, np.ndarray], list[np.ndarray], np.ndarray]:
-    """Per-map cache: lane id -> its polygon, the junction polygons, and every junction's bounding box."""
-    raster_key = ("polygons", id(lanemap))
-    hit = _STATIC_CACHE.get(raster_key)
-    if hit is not None and hit[0]() is lanemap:
-        return hit[1]
+    """Lane id -> its polygon, the junction polygons, and their bounding boxes (J, 2, 2)."""
     polys = lanemap.lane_polygons
-    by_lane = {ln.lane_id: polys[k] for k, ln in enumerate(lanemap.lanes)}
     junctions = polys[len(lanemap.lanes):]
     boxes = np.array([[j.min(axis=0), j.max(axis=0)] for j in junctions]).reshape(-1, 2, 2)
-    value = (by_lane, junctions, boxes)
-    _STATIC_CACHE[raster_key] = (weakref.ref(lanemap, lambda _r, k=raster_key: _STATIC_CACHE.pop(k, None)), value)
-    return value
+    return {ln.lane_id: polys[k] for k, ln in enumerate(lanemap.lanes)}, junctions, boxes
 
 
 def travelable_mask(lanemap: LaneMap, grid: Grid, lane_ids: list[int]) -> np.ndarray:
     """(rows, cols) bool: cell centres inside the given lanes' polygons or a junction polygon."""
     mask = np.zeros(grid.shape, np.uint8)
-    by_lane, junctions, boxes = _polygon_index(lanemap)
+    by_lane, junctions, boxes = _per_map(lanemap, "polygons", _polygon_index)
     corners = grid.cell_centers()[[0, 0, -1, -1], [0, -1, 0, -1]]
     lo, hi = corners.min(axis=0), corners.max(axis=0)
     near = np.nonzero(np.all(boxes[:, 0] <= hi, axis=1) & np.all(boxes[:, 1] >= lo, axis=1))[0]
