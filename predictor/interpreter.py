@@ -167,7 +167,6 @@ def interpret(
     length = max(20.0, float(v_trend.max(initial=0.0)) * n * h + 15.0, v0 * n * h + 15.0)
     feasible = [Policy.FORWARD] if lanemap is None else lanemap.feasible_policies(*pose)
     order = sorted(feasible, key=lambda q: (-probs[q], int(q)))
-    total = float(sum(probs[q] for q in feasible))
     refs: dict[Policy, Reference | None] = {}
 
     def ref_of(q: Policy) -> Reference | None:
@@ -182,10 +181,10 @@ def interpret(
     if all_references:
         for q in order:
             ref_of(q)
+    kept = [q for q in order if not (q in refs and refs[q] is None)]  # built and empty: pruned too
+    total = float(sum(probs[q] for q in kept))
     candidates = tuple(
-        InterpretedPolicy(q, float(probs[q] / total) if total > 0 else 1.0 / len(order), refs.get(q))
-        for q in order
-        if refs.get(q, 0) is not None
+        InterpretedPolicy(q, float(probs[q] / total) if total > 0 else 1.0 / len(kept), refs.get(q)) for q in kept
     )
     if chosen == Policy.YIELD and lanemap is not None:
         speeds = yield_profile(v0, n, h, _stop_distance(lanemap, reference, pose))

@@ -163,3 +163,13 @@ def test_interpretation_is_deterministic():
     a = interpret(m, history(-40, -W / 2, 8.0), probs(turn_left=0.5, forward=0.4))
     b = interpret(m, history(-40, -W / 2, 8.0), probs(turn_left=0.5, forward=0.4))
     assert np.array_equal(a.guess, b.guess) and a.policy == b.policy
+
+
+def test_all_references_for_multimodal_output():
+    it = interpret(intersection(), history(-30, -W / 2, 8.0), probs(forward=0.5, turn_left=0.3, turn_right=0.1),
+                   all_references=True)
+    pols = [c.policy for c in it.candidates]
+    assert pols[:3] == [Policy.FORWARD, Policy.TURN_LEFT, Policy.TURN_RIGHT] and Policy.YIELD in pols
+    assert all(c.reference is not None and c.reference.policy == c.policy for c in it.candidates)
+    assert sum(c.probability for c in it.candidates) == pytest.approx(1.0)
+    assert it.candidates[0].probability > it.candidates[1].probability > it.candidates[2].probability
