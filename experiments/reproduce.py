@@ -13,6 +13,7 @@ import argparse
 import hashlib
 import io
 import json
+import os
 import pickle
 import platform
 import time
@@ -148,7 +149,7 @@ class EpisodeLog:
         preds: (method, frame, agent_id, (H, 2) [m] points) for every scored prediction.
         tracks: agent_id -> {frame: (x, y, yaw, speed, yaw_rate, accel)} ground truth of every agent.
         timings: per ours-prediction stage timings [ms] (network, cost map, optimization, total).
-        warnings: (frame, agent_id) red-light offence warnings of "ours".
+        warnings: (frame, agent_id, distance [m] to the stop line) red-light offence warnings of "ours".
         observed: agent_id -> frames at which the online predictor predicted it.
         lights: frame -> light phases.
         media: file names relative to the output folder, and the figure frame's data.
@@ -202,21 +203,34 @@ def csv_rows(log: EpisodeLog, methods: tuple[str, ...], dt: float = FRAME_DT) ->
     return buf.getvalue()
 
 
-def event_frame(track: dict, frames: np.ndarray | None = None, dt: float = FRAME_DT) -> int | None:
-    """The frame of the player's strongest manoeuvre: max of |v * yaw_rate| + |accel| (1 s moving mean).
+# What marks each case's event (the paper's ~4 s region of interest is centred on it).
+EVENT_KIND = {
+    "curved_road": "turn",
+    "intersection_construction": "turn",
+    "lane_change": "turn",
+    "red_light_construction": "brake",
+    "pedestrian_crossing": "brake",
+    "red_light_offence": "crossing",  # the red stop-line crossing (set from the red-light events)
+}
 
-    A method-independent definition of the paper's "event" around which the instantaneous error is shown.
+
+def event_frame(track: dict, frames: np.ndarray | None = None, kind: str = "turn", dt: float = FRAME_DT) -> int | None:
+    """The frame of the player's manoeuvre: max lateral acceleration |v * yaw_rate| ("turn") or max
+    deceleration ("brake"), over a 1 s moving mean. Ground truth only, so the same for every method.
 
     Args:
         track: {frame: (x, y, yaw, speed, yaw_rate, accel)} of the player.
         frames: only these frames are candidates (e.g. those with a prediction), or None for all.
+        kind: "turn" or "brake".
         dt: frame period [s].
     """
+    if kind not in ("turn", "brake"):
+        raise ValueError(f"event_frame kind = {kind!r}; expected 'turn' or 'brake'")
     if not track:
         return None
     fr = np.array(sorted(track))
     rows = np.array([track[f] for f in fr])
-    intensity = np.abs(rows[:, 3] * rows[:, 4]) + np.abs(rows[:, 5])
+    intensity = np.abs(rows[:, 3] * rows[:, 4]) if kind == "turn" else -rows[:, 5]
     k = max(1, int(round(1.0 / dt)))
     smooth = np.convolve(intensity, np.ones(k) / k, mode="same")
     if frames is not None and len(frames):
@@ -691,8 +705,6 @@ def _red_light_summary(logs: list[EpisodeLog]) -> dict:
 
 
 def _machine(workers: int) -> str:
-    import os
-
     cpu = platform.processor() or platform.machine()
     try:
         with open("/proc/cpuinfo") as f:
@@ -728,6 +740,8 @@ def reproduce(
     """
     from tqdm import tqdm
 
+    if isinstance(workers, bool) or int(workers) != workers or workers < 1:
+        raise ValueError(f"reproduce: workers = {workers!r}; expected an integer >= 1")
     t0 = time.perf_counter()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -759,9 +773,10 @@ def reproduce(
     for name in cfg.cases:
         lg = logs[name]
         scored = np.array(sorted({f for m, f, aid, _ in lg.preds if m == "ours" and aid == PLAYER_ID}))
-        ev = event_frame(lg.tracks.get(PLAYER_ID, {}), scored)
+        kind = EVENT_KIND.get(name, "turn")
+        ev = event_frame(lg.tracks.get(PLAYER_ID, {}), scored, "brake" if kind == "brake" else "turn")
         offence = [o for o in lg.media.get("red_light", {}).get("offences", []) if o["agent_id"] == PLAYER_ID]
-        if name == "red_light_offence" and offence:
+        if kind == "crossing" and offence:
             ev = offence[0]["frame"]
         summ = summarize([lg], cfg.methods, ev)
         files = _case_figures(out, name, [lg], summ, ev)
@@ -831,7 +846,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--quick", action="store_true", help="reduced run (about 3 minutes)")
     p.add_argument("--seeds", type=int, default=None, help="number of held-out random towns (default 50; quick 2)")
-    p.add_argument("--workers", type=int, default=1, help="parallel processes for the episodes")
+    p.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1),
+                   help="parallel episode processes (default: min(2, cores)); results do not depend on it")
     p.add_argument("--policy-net", default=None, help="policy network checkpoint (default assets/policy_net.pt)")
     p.add_argument("--rnn", default=None, help="RNN baseline checkpoint (default assets/rnn.pt)")
     p.set_defaults(func=_parse_args)

@@ -58,9 +58,13 @@ def test_summarize_improvement_and_curves():
     assert len(s["curves"]["ours"]["rmse"]) == 40
 
 
-def test_event_frame_finds_the_turn():
-    tr = {f: (0.0, 0.0, 0.0, 10.0, 0.5 if 50 <= f < 60 else 0.0, 0.0) for f in range(100)}
+def test_event_frame_finds_the_turn_and_the_braking():
+    tr = {f: (0.0, 0.0, 0.0, 10.0, 0.5 if 50 <= f < 60 else 0.0, -4.0 if 20 <= f < 25 else 0.0) for f in range(100)}
     assert 50 <= rp.event_frame(tr) <= 60
+    assert 20 <= rp.event_frame(tr, kind="brake") <= 25
+    assert rp.event_frame(tr, frames=np.arange(70, 100)) >= 70
+    with pytest.raises(ValueError, match="kind"):
+        rp.event_frame(tr, kind="swerve")
 
 
 class _Map:
