@@ -18,6 +18,7 @@ from controllers.base import (
     LanePlan,
     Observation,
     accel_pedal,
+    cars_converging,
     cars_on_path,
     dead_ends,
     idm_accel,
@@ -170,7 +171,8 @@ class Autopilot:
             self.started = True
         self.plan.update(me.x, me.y)
         self._events(obs)
-        self._try_lane_change(me, now)
+        self._lane_for_route(now)
+        self._try_lane_change(obs, me, now)
         v = max(me.speed, 0.0)
         look = max(40.0, v * v / (2 * p.comfort_decel) + 30.0)
         pts, q = self.plan.path(look)
@@ -181,7 +183,22 @@ class Autopilot:
         return Command(steer=steer, pedal=accel_pedal(accel, v))
 
     # ---------------------------------------------------------------- lateral
-    def _try_lane_change(self, me: AgentState, now: float) -> None:
+    def _lane_for_route(self, now: float) -> None:
+        """On a multi-lane approach, move to the neighbour lane that offers the turn the route wants next."""
+        ln = self.map.lane(self.plan.lanes[0])
+        n = self._branches(0)
+        if len(ln.successors) < 2 or not 0 < n <= len(self.consumed) or self.pending_change or self.lane_change:
+            return
+        intent = self.consumed[-n]
+        if intent is None or INTENT_POLICY[intent] in ln.successor_policies:
+            return
+        for nb, direction in ((ln.left_neighbor, Policy.LANE_CHANGE_LEFT), (ln.right_neighbor, Policy.LANE_CHANGE_RIGHT)):
+            if nb is not None and INTENT_POLICY[intent] in self.map.lane(nb).successor_policies:
+                self.request_lane_change(direction, now)
+                return
+
+    def _try_lane_change(self, obs: Observation, me: AgentState, now: float) -> None:
+        """Start a requested lane change once the marking, the room left on the lane and the target lane allow."""
         if self.pending_change is None:
             return
         direction, expiry = self.pending_change
@@ -194,6 +211,15 @@ class Autopilot:
         btype = ln.left_type if left else ln.right_type
         if nb is None or btype != BoundaryType.BROKEN or ln.intersection_id != -1 or self.lane_change is not None:
             return
+        dead = dead_ends(self.map)
+        if nb in dead and ln.lane_id not in dead:
+            return  # the neighbour only leads out of the map
+        room = self.plan.geoms[ln.lane_id].length - self.plan.s
+        if room < max(25.0, 0.8 * me.speed * self.params.lane_change_s):
+            return  # too close to the end of the lane to finish the manoeuvre
+        for a in obs.snapshot.agents:  # a car alongside in the target lane: wait for a gap
+            if a.lane_id == nb and a.agent_id != me.agent_id and (a.x - me.x) ** 2 + (a.y - me.y) ** 2 < 12.0**2:
+                return
         self._forget_plan(0)
         self.plan.switch_to(nb, me.x, me.y)
         self.lane_change = (now, self.plan.d, self.params.lane_change_s)
@@ -271,6 +297,9 @@ class Autopilot:
             accel = min(accel, accel - float(np.max(b_req)) ** 2 / p.comfort_decel)
         # Cars ahead on the path.
         for s, along, _ in cars_on_path(percept, me, pts, q, half_width=1.7):
+            accel = min(accel, idm(s - FRONT_OFFSET - _LEADER_REAR, v - along, p.min_gap))
+        # Cars about to cut in: merging from another connector, crossing ahead.
+        for s, along, _ in cars_converging(percept, me, pts, q, half_width=1.7):
             accel = min(accel, idm(s - FRONT_OFFSET - _LEADER_REAR, v - along, p.min_gap))
         # Red and amber lights.
         stop_s = self._light_stop(percept, v)

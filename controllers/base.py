@@ -322,6 +322,47 @@ def cars_on_path(
     return out
 
 
+def cars_converging(
+    snapshot: Snapshot, me: AgentState, pts: np.ndarray, q: np.ndarray, half_width: float,
+    horizon: tuple[float, ...] = (1.0, 2.0),
+) -> list[tuple[float, float, AgentState]]:
+    """Cars not on the path now whose constant-turn-rate prediction puts them on it ahead of this car.
+
+    Catches merges (two connectors into one lane) and crossing traffic. Near-ties go to the lower agent id,
+    so two cars merging side by side do not both yield or both go.
+
+    Returns:
+        (gap-equivalent arc length [m] = their predicted arc length minus this car's predicted travel,
+        their speed along the path [m/s], state) per car.
+    """
+    out = []
+    reach = q[-1]
+    v = max(me.speed, 0.0)
+    for a in snapshot.agents:
+        if a.agent_id == me.agent_id or a.kind == AgentKind.PEDESTRIAN or a.speed < 0.5:
+            continue
+        if (a.x - me.x) ** 2 + (a.y - me.y) ** 2 > reach * reach:
+            continue
+        s_now, lat_now = project_on_path(pts, q, a.x, a.y)
+        if lat_now <= half_width:  # on the path already: cars_on_path handles it
+            continue
+        for t in horizon:
+            yaw = a.yaw + a.yaw_rate * t
+            px = a.x + a.speed * t * math.cos(0.5 * (a.yaw + yaw))
+            py = a.y + a.speed * t * math.sin(0.5 * (a.yaw + yaw))
+            s, lat = project_on_path(pts, q, px, py)
+            if lat > half_width or s <= 0.5 or s >= q[-1] - 0.5:
+                continue
+            margin = -1.0 if a.agent_id < me.agent_id else 1.0
+            if s - v * t > margin:
+                j = min(int(round(s / max(q[1] - q[0], 1e-6))), len(pts) - 2)
+                hx, hy = pts[j + 1] - pts[j]
+                along = a.speed * (math.cos(yaw) * hx + math.sin(yaw) * hy) / max(math.hypot(hx, hy), 1e-9)
+                out.append((s - v * t, max(along, 0.0), a))
+            break
+    return out
+
+
 def pedestrian_stop(snapshot: Snapshot, pts: np.ndarray, q: np.ndarray, corridor: float,
                     look_s: float = 3.0) -> float:
     """Arc length [m] of the nearest pedestrian who is, or within `look_s` seconds will be, on the path; inf if none."""

@@ -37,6 +37,7 @@ class Observer(Autopilot):
     def _choose(self, lane: Lane) -> int | None:
         if len(lane.successors) < 2:
             return int(lane.successors[0]) if lane.successors else None
+        self.consumed.append(None)  # a branch decision without a route intention
         seen = set(self.visited)
         for sid in lane.successors:
             nxt = self.map.lane(sid).successors
@@ -57,6 +58,7 @@ class Observer(Autopilot):
             if len(ln.successors) > 1 and self.plan.lanes[i + 1] not in seen:
                 took = [s for s in ln.successors if s in seen or any(n in seen for n in self.map.lane(s).successors)]
                 if took and took[-1] != self.plan.lanes[i + 1]:
+                    self._forget_plan(i)
                     self.plan.truncate_after(i)
                     break
         here = self.map.lane(self.plan.lanes[0])

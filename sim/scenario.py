@@ -31,6 +31,7 @@ from controllers.script import (
 )
 from sim.lanemap import LaneMap, TrafficLight
 from sim.town import Town, crossing_town, curved_road_town, generate_town, intersection_town, multilane_town
+from sim.types import FRAME_DT
 from sim.world import OBSTACLE_SIZE
 
 PLAYER_ID, OBSERVER_ID, FIRST_TRAFFIC_ID, FIRST_PEDESTRIAN_ID = 0, 1, 2, 100
@@ -207,7 +208,7 @@ class Scenario:
     @property
     def frames(self) -> int:
         """Number of 0.1 s frames."""
-        return int(round(self.duration_s / 0.1))
+        return int(round(self.duration_s / FRAME_DT))
 
 
 # ----------------------------------------------------------------------------------------------- maps
@@ -509,7 +510,7 @@ def random_town(seed: int = 0) -> Scenario:
     start = road_lanes[int(rng.integers(len(road_lanes)))]
     duration = 60.0
     events = tuple(sorted((ScriptEvent(round(float(rng.uniform(2, duration - 10)), 1),
-                                       str(rng.choice(["lane_change_left", "lane_change_right"]))) for _ in range(2)),
+                                       str(rng.choice(["lane_change_left", "lane_change_right"]))) for _ in range(3)),
                           key=lambda e: e.t))
     player = PlayerSpec(Placement(start.lane_id, round(float(rng.uniform(30.0, start.length - 15.0)), 2),
                                   round(float(rng.uniform(5.0, 10.0)), 2)),

@@ -118,3 +118,19 @@ def test_params_validation():
         AutopilotParams(comfort_decel=0.0)
     with pytest.raises(ValueError, match="route"):
         Autopilot(route=("backwards",))
+
+
+def test_no_two_cars_touch_in_a_busy_town():
+    """Seed 10 has two approach lanes merging into one exit lane; the autopilots must take turns."""
+    touching = []
+
+    def contacts(snapshot, world):
+        d = world.data
+        for c in d.contact[: d.ncon]:
+            a, b = int(world.geom_agent[c.geom1]), int(world.geom_agent[c.geom2])
+            if a >= 0 and b >= 0 and a != b:
+                touching.append((snapshot.time_s, a, b))
+
+    res = run_episode(get_scenario("random_town", 10), seconds=38.0, callbacks=[contacts])
+    assert res.completed
+    assert touching == []
