@@ -510,7 +510,7 @@ def random_town(seed: int = 0) -> Scenario:
     start = road_lanes[int(rng.integers(len(road_lanes)))]
     duration = 60.0
     events = tuple(sorted((ScriptEvent(round(float(rng.uniform(2, duration - 10)), 1),
-                                       str(rng.choice(["lane_change_left", "lane_change_right"]))) for _ in range(3)),
+                                       str(rng.choice(["lane_change_left", "lane_change_right"]))) for _ in range(2)),
                           key=lambda e: e.t))
     player = PlayerSpec(Placement(start.lane_id, round(float(rng.uniform(30.0, start.length - 15.0)), 2),
                                   round(float(rng.uniform(5.0, 10.0)), 2)),
