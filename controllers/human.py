@@ -58,6 +58,13 @@ def personality(name: str) -> HumanParams:
 class HumanDriver(Autopilot):
     """A person-like driver of the player car.
 
+    On top of the autopilot's driving (preview-point pure pursuit along its planned lanes, IDM behind cars,
+    stops at lights and for pedestrians, curve speeds from a lateral-acceleration limit, left turns that
+    wait for oncoming traffic) it adds: a speed factor drawn per driver and drifting slowly; a perception
+    lag of `reaction_s` for other agents and lights; hands on the wheel as a first-order lag; Ornstein-
+    Uhlenbeck (low-frequency) steering noise and lateral wander; a seeded chance of running each red light;
+    and timeline commands from a drive script.
+
     Args:
         params: personality (see `PERSONALITIES`).
         route: intentions at the next intersections in order ("left" | "straight" | "right"); when they run
