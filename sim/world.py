@@ -190,6 +190,8 @@ class World:
     dyn_index: np.ndarray = field(default_factory=lambda: np.zeros(0, int))  # indices of the dynamic cars
     car_consts: np.ndarray = field(default_factory=lambda: np.zeros((0, 4)))  # (D, 4) wheelbase, track/2, max_steer, brake
     lamp_phase: dict[int, LightPhase] = field(default_factory=dict)  # phase shown by each light's lamps
+    phases: tuple[int, tuple[LightPhase, ...]] = (-1, ())  # (frame, light phases) of the last scenery update
+    last_motion: tuple[int, np.ndarray, np.ndarray] = (-1, np.zeros(0), np.zeros(0))  # (frame, yaw, speed) snapshotted
 
     def car_index(self, agent_id: int) -> int:
         """Index of a car in the handle arrays; KeyError names the id."""
@@ -244,7 +246,9 @@ class LaneIndex:
         """Lane id of each pose (N,), -1 where the nearest lane centre is farther than `max_offset` [m]."""
         if max_offset > self.cell:
             return [self.lanemap.locate(float(a), float(b), float(h), max_offset) for a, b, h in zip(x, y, yaw)]
-        cands = [self._candidates(int(math.floor(a / self.cell)), int(math.floor(b / self.cell))) for a, b in zip(x, y)]
+        yaw = np.remainder(yaw + math.pi, 2 * math.pi) - math.pi  # headings in [-pi, pi) like the segments'
+        cx, cy = np.floor(x / self.cell).astype(int).tolist(), np.floor(y / self.cell).astype(int).tolist()
+        cands = [self._candidates(a, b) for a, b in zip(cx, cy)]
         sizes = np.array([len(c) for c in cands])
         out = [-2] * len(x)
         if sizes.sum():
@@ -255,19 +259,20 @@ class LaneIndex:
             t = np.clip(rx * ux + ry * uy, 0.0, self.len[idx])
             fx, fy = rx - t * ux, ry - t * uy
             dist = np.sqrt(fx * fx + fy * fy)
-            dyaw = np.abs(np.remainder(yaw[car] - self.yaw[idx] + math.pi, 2 * math.pi) - math.pi)
+            dyaw = np.abs(yaw[car] - self.yaw[idx])  # in [0, 2 pi): fold to [0, pi] (np.remainder is 10x slower)
+            dyaw = np.where(dyaw > math.pi, 2 * math.pi - dyaw, dyaw)
             score = dist + 4.0 * dyaw + np.where(dyaw > math.pi / 2, 1e3, 0.0)
-            best = np.full(len(x), np.inf)
-            np.minimum.at(best, car, score)
-            closest = np.full(len(x), np.inf)
-            np.minimum.at(closest, car, dist)
-            hit = np.flatnonzero(score == best[car])
-            cars_hit, first = np.unique(car[hit], return_index=True)  # lowest segment index among ties
-            for i, j in zip(cars_hit, hit[first]):
-                if score[j] <= self.cell:
-                    out[i] = int(self.lane[idx[j]]) if dist[j] <= max_offset else -1
-                elif closest[i] > max_offset:  # every centre line is farther than max_offset: off every lane
-                    out[i] = -1
+            starts = np.cumsum(sizes) - sizes
+            some = sizes > 0
+            st = starts[some]
+            best = np.minimum.reduceat(score, st)
+            closest = np.minimum.reduceat(dist, st)
+            ties = np.flatnonzero(score == np.repeat(best, sizes[some]))
+            j = ties[np.searchsorted(ties, st)]  # first minimum of each car: the lowest segment index among ties
+            lane = np.where(dist[j] <= max_offset, self.lane[idx[j]], -1)
+            res = np.where(best <= self.cell, lane, np.where(closest > max_offset, -1, -2))
+            for i, v in zip(np.flatnonzero(some).tolist(), res.tolist()):
+                out[i] = v
         return [v if v != -2 else self.lanemap.locate(float(x[i]), float(y[i]), float(yaw[i]), max_offset)
                 for i, v in enumerate(out)]
 
@@ -541,8 +546,8 @@ def build_world(lanemap: LaneMap, spec: WorldSpec) -> World:
 def _update_scenery(world: World) -> None:
     """Lamp colours and pedestrian poses for the current frame (pure functions of the frame)."""
     m, d = world.model, world.data
-    for k, (light, geoms) in enumerate(zip(world.lanemap.lights, world.lamp_geoms)):
-        phase = light.phase(world.frame, world.spec.frame_dt)
+    world.phases = (world.frame, tuple(lt.phase(world.frame, world.spec.frame_dt) for lt in world.lanemap.lights))
+    for k, (phase, geoms) in enumerate(zip(world.phases[1], world.lamp_geoms)):
         if world.lamp_phase.get(k) != phase:
             m.geom_rgba[geoms] = _LAMP_TABLE[phase]
             world.lamp_phase[k] = phase
@@ -625,7 +630,10 @@ def step(
         Divergence: NaN state or a flipped car, with the reason.
     """
     m, d = world.model, world.data
-    _, _, world.prev_yaw, world.prev_speed, _, _ = _car_arrays(world)
+    if world.last_motion[0] == world.frame:  # the snapshot of this frame already read them
+        _, world.prev_yaw, world.prev_speed = world.last_motion
+    else:
+        _, _, world.prev_yaw, world.prev_speed, _, _ = _car_arrays(world)
     _apply(world, commands)
     for aid, (x, y, yaw, v) in (kinematic_poses or {}).items():
         i = world.car_index(aid)
@@ -652,16 +660,20 @@ def snapshot(world: World) -> Snapshot:
         yaw_rate[kin] = np.angle(np.exp(1j * (yaw[kin] - world.prev_yaw[kin]))) / fdt
     else:
         accel = np.zeros_like(speed)
+    world.last_motion = (world.frame, yaw.copy(), speed.copy())
     agents: list[AgentState] = []
     if len(x):
         lid = world.lane_index.lane_ids(x, y, yaw)
-        for i, c in enumerate(world.spec.cars):
-            agents.append(AgentState(c.agent_id, c.kind, float(x[i]), float(y[i]), float(yaw[i]), float(speed[i]),
-                                     float(yaw_rate[i]), float(accel[i]), float(steer[i]), int(lid[i]),
-                                     c.params.length, c.params.width))
+        cols = zip(x.tolist(), y.tolist(), yaw.tolist(), speed.tolist(), yaw_rate.tolist(), accel.tolist(),
+                   steer.tolist(), lid)
+        for c, row in zip(world.spec.cars, cols):
+            agents.append(AgentState(c.agent_id, c.kind, *row, c.params.length, c.params.width))
     for p in world.spec.pedestrians:
         px, py, pyaw, pv = p.position_at(world.frame, fdt)
         agents.append(AgentState(p.agent_id, AgentKind.PEDESTRIAN, px, py, pyaw, pv, 0.0, 0.0, 0.0, -1,
                                  PEDESTRIAN_SIZE, PEDESTRIAN_SIZE))
-    phases = tuple(lt.phase(world.frame, fdt) for lt in lm.lights)
+    if world.phases[0] == world.frame:
+        phases = world.phases[1]
+    else:
+        phases = tuple(lt.phase(world.frame, fdt) for lt in lm.lights)
     return Snapshot(frame=world.frame, time_s=round(world.frame * fdt, 9), agents=tuple(agents), light_phases=phases)
