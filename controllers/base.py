@@ -225,7 +225,8 @@ class LanePlan:
         self.tracking = False
         self.update(x, y)
 
-    def _extend(self) -> None:
+    def extend(self) -> None:
+        """Plan successors until `horizon_m` metres lie ahead (after a truncation, say)."""
         ahead = self.geoms[self.lanes[0]].length - self.s
         for lid in self.lanes[1:]:
             ahead += self.geoms[lid].length
@@ -251,7 +252,7 @@ class LanePlan:
                     continue
             self.s, self.d = s, d
             break
-        self._extend()
+        self.extend()
 
     def truncate_after(self, index: int) -> None:
         """Forget planned lanes after `index` (0 = the current lane), so they are chosen again."""

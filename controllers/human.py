@@ -110,7 +110,7 @@ class HumanDriver(Autopilot):
                 self.brake_until = now + (ev.value if ev.value is not None else 2.0)
             elif ev.do == "set_speed":
                 self.v_override = ev.value
-        self.plan.update(obs.me.x, obs.me.y)  # extend a truncated plan
+        self.plan.extend()  # after a truncation
         self.history.append(obs.snapshot)
         p: HumanParams = self.params
         self.noise["steer"] = ou_step(self.noise["steer"], self.rng, p.steer_noise, p.steer_noise_tau_s)

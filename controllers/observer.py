@@ -73,7 +73,7 @@ class Observer(Autopilot):
         except KeyError:
             return
         self._follow_target(target)
-        self.plan.update(obs.me.x, obs.me.y)
+        self.plan.extend()  # after a truncation
 
     def _runs_red(self, stop: StopLine) -> bool:
         return True
