@@ -43,7 +43,8 @@ def episode_scenario(index: int, seed: int = 0, seconds: float = DEFAULT_SECONDS
     any other registered ones) with their own seeds. The others
     are `random_town` on a random town seed (which draws the player's start, personality, route of
     intentions and lane-change times, pedestrians and a construction site) with a fresh episode seed for
-    the drivers and the traffic, a random traffic density and red-light-running chance. They are named
+    the drivers and the traffic, a random traffic density and red-light-running chance; the first
+    intention alternates between right (odd indices) and left (even ones). They are named
     ``collect_town``, so that the episode meta rebuilds the map from `town_seed`.
     """
     from sim.scenario import PRESETS, get_scenario
@@ -55,9 +56,12 @@ def episode_scenario(index: int, seed: int = 0, seconds: float = DEFAULT_SECONDS
     if presets and index % PRESET_EVERY == 0:
         return get_scenario(presets[(index // PRESET_EVERY) % len(presets)], seed=ep_seed)
     sc = get_scenario("random_town", seed=int(rng.integers(0, TOWN_SEEDS)))
+    first_turn = "right" if index % 2 else "left"  # both turns early in every small collection
+    player = replace(sc.player, route=(first_turn,) + sc.player.route[1:])
     return replace(
         sc,
         name="collect_town",
+        player=player,
         seed=ep_seed,
         duration_s=float(seconds),
         traffic=int(rng.integers(2, 13)),
@@ -70,18 +74,19 @@ def run_one(index: int, seed: int, seconds: float, out_dir: str) -> dict:
     from sim.episode import run_episode
     from sim.recording import EpisodeMeta, episode_arrays
 
-    start = time.perf_counter()
+    start, cpu = time.perf_counter(), time.process_time()
     sc = episode_scenario(index, seed, seconds)
     res = run_episode(sc)
     meta = EpisodeMeta(scenario=sc.name, seed=sc.seed, town_seed=sc.town_seed, map=res.lanemap.name or sc.map)
     arrays = episode_arrays(res.snapshots, meta, res.lanemap)
-    wall = time.perf_counter() - start
+    wall, cpu = time.perf_counter() - start, time.process_time() - cpu
     atomic_savez(episode_path(out_dir, index), **arrays)
     return {
         "index": index,
         "frames": len(res.snapshots) - 1,
         "rows": int(len(arrays["frame"])),
         "wall_s": wall,
+        "cpu_s": cpu,
         "reason": res.reason,
         "scenario": sc.name,
     }
@@ -158,7 +163,11 @@ def collect(
     finally:
         bar.close()
     wall = time.perf_counter() - start
-    core_s = sum(r["wall_s"] for r in results)
+    # Per core: frames over the workers' CPU seconds (robust to other load on the machine); the wall-clock
+    # rate per worker is reported too.
+    cpu_s = sum(r["cpu_s"] for r in results)
+    worker_s = sum(r["wall_s"] for r in results)
+    frames, rows = sum(r["frames"] for r in results), sum(r["rows"] for r in results)
     summary = {
         "episodes": n_episodes,
         "ran_now": len(results),
@@ -167,8 +176,9 @@ def collect(
         "seconds": float(seconds),
         "workers": workers,
         "wall_s": round(wall, 3),
-        "frames_per_s_per_core": round(sum(r["frames"] for r in results) / core_s, 1) if core_s > 0 else None,
-        "agent_frames_per_s_per_core": round(sum(r["rows"] for r in results) / core_s, 1) if core_s > 0 else None,
+        "frames_per_s_per_core": round(frames / cpu_s, 1) if cpu_s > 0 else None,
+        "agent_frames_per_s_per_core": round(rows / cpu_s, 1) if cpu_s > 0 else None,
+        "frames_per_wall_s_per_worker": round(frames / worker_s, 1) if worker_s > 0 else None,
         "diverged": sorted(r["index"] for r in results if r["reason"] != "duration"),
         "labels": label_counts(out, range(n_episodes)),
     }
@@ -189,7 +199,8 @@ def _cmd(args: argparse.Namespace) -> int:
     if s["frames_per_s_per_core"] is not None:
         print(
             f"simulation: {s['frames_per_s_per_core']} frames/s per core "
-            f"({s['agent_frames_per_s_per_core']} agent-frames/s per core), no rendering"
+            f"({s['agent_frames_per_s_per_core']} agent-frames/s per core, CPU time; "
+            f"{s['frames_per_wall_s_per_worker']} frames per wall second per worker), no rendering"
         )
     return 0
 

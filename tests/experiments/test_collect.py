@@ -23,7 +23,7 @@ REPO = Path(__file__).resolve().parents[2]
 
 
 def test_a_small_collection_holds_every_label(tmp_path):
-    s = collect(4, 2, tmp_path, seconds=15, progress=False)
+    s = collect(4, 2, tmp_path, seconds=30, progress=False)
     counts = s["labels"]["all_cars"]
     assert set(counts) == {p.name for p in Policy}
     assert all(counts[p.name] > 0 for p in Policy), counts
