@@ -31,7 +31,12 @@ def spawn_cars(lanemap: LaneMap, n: int, speed: float = 8.0) -> tuple[CarSpec, .
 
 
 def bench_sim(
-    town_seed: int = 3, n_cars: int = 10, sim_seconds: float = 20.0, render_frames: int = 60, repeats: int = 3
+    town_seed: int = 3,
+    n_cars: int = 10,
+    sim_seconds: float = 20.0,
+    render_frames: int = 60,
+    repeats: int = 3,
+    physics_dt: float | None = None,  # [s] None: the WorldSpec default
 ) -> dict:
     """Measure the simulator on this machine (one core for the physics; rendering on the chosen GL backend).
 
@@ -43,6 +48,8 @@ def bench_sim(
             with lane ids) for `n_cars` cars replaying recorded lane-keeping commands, no rendering;
         closed_loop_factor: the same with the 10 LaneKeeping controllers run at 10 Hz in the loop;
         physics_only_factor: bare `mj_step` on the same model;
+        *_cpu_time: the same per second of this thread's CPU time (what a quiet machine would show when other
+            processes share the cores);
         render_fps_640x480: observer RGB frames per second (shadows, reflections, multisampling off);
         town_build_s: `generate_town` + `build_world` (MjSpec build and compile);
         and the set-up (cars, seconds, physics_dt, backend, model size).
@@ -54,7 +61,8 @@ def bench_sim(
 
     t0 = time.perf_counter()
     lanemap = generate_town(town_seed).lanemap
-    spec = WorldSpec(cars=spawn_cars(lanemap, n_cars))
+    cars = spawn_cars(lanemap, n_cars)
+    spec = WorldSpec(cars=cars) if physics_dt is None else WorldSpec(cars=cars, physics_dt=physics_dt)
     world = build_world(lanemap, spec)
     town_build_s = time.perf_counter() - t0
     frames = round(sim_seconds / spec.frame_dt)
@@ -71,16 +79,16 @@ def bench_sim(
         log.append(cmds)
     closed_s = time.perf_counter() - t0
 
-    step_s = physics_s = render_s = float("inf")
+    step_s = physics_s = render_s = step_cpu = physics_cpu = float("inf")
     for _ in range(repeats):
         world = build_world(lanemap, spec)
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.thread_time()
         for cmds in log:
             step(world, cmds)
-        step_s = min(step_s, time.perf_counter() - t0)
-        t0 = time.perf_counter()
+        step_s, step_cpu = min(step_s, time.perf_counter() - t0), min(step_cpu, time.thread_time() - c0)
+        t0, c0 = time.perf_counter(), time.thread_time()
         mujoco.mj_step(world.model, world.data, nstep=frames * spec.substeps)
-        physics_s = min(physics_s, time.perf_counter() - t0)
+        physics_s, physics_cpu = min(physics_s, time.perf_counter() - t0), min(physics_cpu, time.thread_time() - c0)
 
     with SceneRenderer(world, RenderSettings()) as renderer:
         renderer.observer(world)
@@ -91,8 +99,10 @@ def bench_sim(
             render_s = min(render_s, time.perf_counter() - t0)
     return {
         "realtime_factor_10_cars": round(sim_seconds / step_s, 2),
+        "realtime_factor_10_cars_cpu_time": round(sim_seconds / step_cpu, 2),
         "closed_loop_factor": round(sim_seconds / closed_s, 2),
         "physics_only_factor": round(sim_seconds / physics_s, 2),
+        "physics_only_factor_cpu_time": round(sim_seconds / physics_cpu, 2),
         "render_fps_640x480": round(render_frames / render_s, 1),
         "town_build_s": round(town_build_s, 3),
         "n_cars": n_cars,
