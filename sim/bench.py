@@ -16,8 +16,10 @@ from sim.world import CarSpec, WorldSpec, build_world, snapshot, step
 
 def spawn_cars(lanemap: LaneMap, n: int, speed: float = 8.0) -> tuple[CarSpec, ...]:
     """`n` cars, one per road lane (longest lanes first), a third of the way along; car 0 player, car 1 observer."""
-    lanes = sorted((ln for ln in lanemap.lanes if ln.intersection_id == -1 and ln.length > 30.0),
-                   key=lambda ln: (-round(ln.length), ln.lane_id))
+    lanes = sorted(
+        (ln for ln in lanemap.lanes if ln.intersection_id == -1 and ln.length > 30.0),
+        key=lambda ln: (-round(ln.length), ln.lane_id),
+    )
     if len(lanes) < n:
         raise ValueError(f"spawn_cars: n = {n}; the map has only {len(lanes)} road lanes longer than 30 m")
     cars = []

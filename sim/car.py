@@ -41,9 +41,23 @@ class CarParams:
     steer_kv: float = 2e3  # [N m s/rad]
 
     def __post_init__(self) -> None:
-        for name in ("length", "width", "height", "wheelbase", "track", "mass", "wheel_radius", "wheel_width",
-                     "wheel_mass", "max_steer", "max_drive_torque", "max_brake_torque", "friction",
-                     "steer_kp", "steer_kv"):
+        for name in (
+            "length",
+            "width",
+            "height",
+            "wheelbase",
+            "track",
+            "mass",
+            "wheel_radius",
+            "wheel_width",
+            "wheel_mass",
+            "max_steer",
+            "max_drive_torque",
+            "max_brake_torque",
+            "friction",
+            "steer_kp",
+            "steer_kv",
+        ):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ValueError(f"CarParams.{name} = {v!r}; expected a finite number > 0")
@@ -87,8 +101,9 @@ def id_texture(agent_id: int, size: int = 64) -> np.ndarray:
     text = str(agent_id)
     scale = size / 30.0
     (tw, th), _ = cv2.getTextSize(text, cv2.FONT_HERSHEY_SIMPLEX, scale, 3)
-    cv2.putText(img, text, ((2 * size - tw) // 2, (size + th) // 2), cv2.FONT_HERSHEY_SIMPLEX, scale, (0, 0, 0), 3,
-                cv2.LINE_AA)
+    cv2.putText(
+        img, text, ((2 * size - tw) // 2, (size + th) // 2), cv2.FONT_HERSHEY_SIMPLEX, scale, (0, 0, 0), 3, cv2.LINE_AA
+    )
     cv2.rectangle(img, (1, 1), (2 * size - 2, size - 2), (0, 0, 0), 2)
     return img
 
@@ -137,8 +152,14 @@ def add_car(
     n = f"car{agent_id}"
     r = p.wheel_radius
     plate = f"{n}_plate"
-    spec.add_texture(name=f"{plate}_tex", type=mujoco.mjtTexture.mjTEXTURE_2D, width=128, height=64, nchannel=3,
-                     data=id_texture(agent_id).ravel().tolist())
+    spec.add_texture(
+        name=f"{plate}_tex",
+        type=mujoco.mjtTexture.mjTEXTURE_2D,
+        width=128,
+        height=64,
+        nchannel=3,
+        data=id_texture(agent_id).ravel().tolist(),
+    )
     mat = spec.add_material(name=f"{plate}_mat")
     mat.textures[mujoco.mjtTextureRole.mjTEXROLE_RGB] = f"{plate}_tex"
     _plate_mesh(spec, f"{plate}_roof_mesh", 1.1, 0.55, vertical=False)
@@ -152,18 +173,44 @@ def add_car(
     cx = p.wheelbase / 2
     body_mass = p.mass - 4 * p.wheel_mass - (0 if kinematic else 2 * 5.0)
     lower_h = 0.5 * p.height
-    body.add_geom(name=f"{n}_chassis", type=mujoco.mjtGeom.mjGEOM_BOX, size=[p.length / 2, p.width / 2, lower_h / 2],
-                  pos=[cx, 0, 0.2 - r + lower_h / 2], rgba=list(rgba), mass=0.9 * body_mass, **chassis_bits)
+    body.add_geom(
+        name=f"{n}_chassis",
+        type=mujoco.mjtGeom.mjGEOM_BOX,
+        size=[p.length / 2, p.width / 2, lower_h / 2],
+        pos=[cx, 0, 0.2 - r + lower_h / 2],
+        rgba=list(rgba),
+        mass=0.9 * body_mass,
+        **chassis_bits,
+    )
     cab_h = p.height - 0.2 - lower_h
     cab_top = p.height - r
-    body.add_geom(name=f"{n}_cabin", type=mujoco.mjtGeom.mjGEOM_BOX, size=[0.3 * p.length, 0.45 * p.width, cab_h / 2],
-                  pos=[cx - 0.1 * p.length, 0, cab_top - cab_h / 2], rgba=[0.15, 0.18, 0.22, 1.0],
-                  mass=0.1 * body_mass, **no_bits)  # visual: the chassis box takes the car-to-car contacts
-    body.add_geom(name=f"{n}_plate_roof", type=mujoco.mjtGeom.mjGEOM_MESH, meshname=f"{plate}_roof_mesh",
-                  material=f"{plate}_mat", pos=[cx - 0.1 * p.length, 0, cab_top + 0.005], mass=0.0, **no_bits)
-    body.add_geom(name=f"{n}_plate_rear", type=mujoco.mjtGeom.mjGEOM_MESH, meshname=f"{plate}_rear_mesh",
-                  material=f"{plate}_mat", pos=[-p.rear_overhang - 0.005, 0, 0.2 - r + lower_h / 2], mass=0.0,
-                  **no_bits)
+    body.add_geom(
+        name=f"{n}_cabin",
+        type=mujoco.mjtGeom.mjGEOM_BOX,
+        size=[0.3 * p.length, 0.45 * p.width, cab_h / 2],
+        pos=[cx - 0.1 * p.length, 0, cab_top - cab_h / 2],
+        rgba=[0.15, 0.18, 0.22, 1.0],
+        mass=0.1 * body_mass,
+        **no_bits,
+    )  # visual: the chassis box takes the car-to-car contacts
+    body.add_geom(
+        name=f"{n}_plate_roof",
+        type=mujoco.mjtGeom.mjGEOM_MESH,
+        meshname=f"{plate}_roof_mesh",
+        material=f"{plate}_mat",
+        pos=[cx - 0.1 * p.length, 0, cab_top + 0.005],
+        mass=0.0,
+        **no_bits,
+    )
+    body.add_geom(
+        name=f"{n}_plate_rear",
+        type=mujoco.mjtGeom.mjGEOM_MESH,
+        meshname=f"{plate}_rear_mesh",
+        material=f"{plate}_mat",
+        pos=[-p.rear_overhang - 0.005, 0, 0.2 - r + lower_h / 2],
+        mass=0.0,
+        **no_bits,
+    )
     wheel_bits = dict(contype=BIT_WHEEL, conaffinity=BIT_GROUND | BIT_OBSTACLE)
     wheel_quat = [math.sqrt(0.5), math.sqrt(0.5), 0, 0]  # cylinder axis (local z) -> body y
     for w in WHEELS:
@@ -171,30 +218,55 @@ def add_car(
         wy = p.track / 2 if w[1] == "l" else -p.track / 2
         parent = body
         if w[0] == "f" and not kinematic:
-            parent = body.add_body(name=f"{n}_knuckle_{w}", pos=[wx, wy, 0], mass=5.0, inertia=[0.1, 0.1, 0.1],
-                                    explicitinertial=True)
-            parent.add_joint(name=f"{n}_steer_{w}", type=mujoco.mjtJoint.mjJNT_HINGE, axis=[0, 0, 1],
-                             range=[-1.3 * p.max_steer, 1.3 * p.max_steer])
-            act = spec.add_actuator(name=f"{n}_steer_{w}", target=f"{n}_steer_{w}",
-                                    trntype=mujoco.mjtTrn.mjTRN_JOINT)
+            parent = body.add_body(
+                name=f"{n}_knuckle_{w}", pos=[wx, wy, 0], mass=5.0, inertia=[0.1, 0.1, 0.1], explicitinertial=True
+            )
+            parent.add_joint(
+                name=f"{n}_steer_{w}",
+                type=mujoco.mjtJoint.mjJNT_HINGE,
+                axis=[0, 0, 1],
+                range=[-1.3 * p.max_steer, 1.3 * p.max_steer],
+            )
+            act = spec.add_actuator(name=f"{n}_steer_{w}", target=f"{n}_steer_{w}", trntype=mujoco.mjtTrn.mjTRN_JOINT)
             act.set_to_position(kp=p.steer_kp, kv=p.steer_kv)
             act.ctrlrange = [-1.3 * p.max_steer, 1.3 * p.max_steer]
             wx, wy = 0.0, 0.0
         wb = parent.add_body(name=f"{n}_wheel_{w}", pos=[wx, wy, 0])
         if not kinematic:
-            wb.add_joint(name=f"{n}_spin_{w}", type=mujoco.mjtJoint.mjJNT_HINGE, axis=[0, 1, 0],
-                         damping=p.rolling_damping)
-        wb.add_geom(name=f"{n}_tyre_{w}", type=mujoco.mjtGeom.mjGEOM_CYLINDER, size=[r, p.wheel_width / 2, 0],
-                    quat=wheel_quat, rgba=[0.08, 0.08, 0.08, 1.0], mass=p.wheel_mass, **no_bits)
+            wb.add_joint(
+                name=f"{n}_spin_{w}", type=mujoco.mjtJoint.mjJNT_HINGE, axis=[0, 1, 0], damping=p.rolling_damping
+            )
+        wb.add_geom(
+            name=f"{n}_tyre_{w}",
+            type=mujoco.mjtGeom.mjGEOM_CYLINDER,
+            size=[r, p.wheel_width / 2, 0],
+            quat=wheel_quat,
+            rgba=[0.08, 0.08, 0.08, 1.0],
+            mass=p.wheel_mass,
+            **no_bits,
+        )
         if not kinematic:  # a sphere contacts the ground at one point (a cylinder gives two): half the contacts
-            wb.add_geom(name=f"{n}_contact_{w}", type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[r, 0, 0], mass=0.0,
-                        friction=[p.friction, 0.005, 1e-4], group=3, rgba=[0, 0, 0, 0], **wheel_bits)
-        wb.add_geom(name=f"{n}_hub_{w}", type=mujoco.mjtGeom.mjGEOM_CYLINDER,
-                    size=[0.55 * r, p.wheel_width / 2 + 0.005, 0], quat=wheel_quat, rgba=[0.7, 0.7, 0.72, 1.0],
-                    mass=0.0, **no_bits)
+            wb.add_geom(
+                name=f"{n}_contact_{w}",
+                type=mujoco.mjtGeom.mjGEOM_SPHERE,
+                size=[r, 0, 0],
+                mass=0.0,
+                friction=[p.friction, 0.005, 1e-4],
+                group=3,
+                rgba=[0, 0, 0, 0],
+                **wheel_bits,
+            )
+        wb.add_geom(
+            name=f"{n}_hub_{w}",
+            type=mujoco.mjtGeom.mjGEOM_CYLINDER,
+            size=[0.55 * r, p.wheel_width / 2 + 0.005, 0],
+            quat=wheel_quat,
+            rgba=[0.7, 0.7, 0.72, 1.0],
+            mass=0.0,
+            **no_bits,
+        )
         if w[0] == "r" and not kinematic:
-            act = spec.add_actuator(name=f"{n}_drive_{w}", target=f"{n}_spin_{w}",
-                                    trntype=mujoco.mjtTrn.mjTRN_JOINT)
+            act = spec.add_actuator(name=f"{n}_drive_{w}", target=f"{n}_spin_{w}", trntype=mujoco.mjtTrn.mjTRN_JOINT)
             act.set_to_motor()
             act.gear = [p.max_drive_torque, 0, 0, 0, 0, 0]
             act.ctrlrange = [0.0, 1.0]

@@ -45,8 +45,10 @@ def select_backend(requested: str | None = None) -> str:
         raise ValueError(f"GL backend {name!r} ({why}) is unknown; expected one of {', '.join(BACKENDS)}")
     loaded = _loaded_backend()
     if loaded is not None and loaded != key:
-        raise RuntimeError(f"mujoco was imported with MUJOCO_GL={loaded!r} before select_backend({key!r}); "
-                           "call select_backend before importing mujoco (or set MUJOCO_GL)")
+        raise RuntimeError(
+            f"mujoco was imported with MUJOCO_GL={loaded!r} before select_backend({key!r}); "
+            "call select_backend before importing mujoco (or set MUJOCO_GL)"
+        )
     os.environ["MUJOCO_GL"] = key
     print(f"trajpred render: MUJOCO_GL={key} ({why})")
     return key
@@ -150,8 +152,14 @@ class SceneRenderer:
         """The view from the observer car's roof camera (a chase camera behind the player if there is none)."""
         return self._render(world, "observer", depth, seg)
 
-    def birdseye(self, world, center: tuple[float, float] = (0.0, 0.0), extent_m: float = 60.0,
-                 depth: bool = False, seg: bool = False) -> RenderOutput:
+    def birdseye(
+        self,
+        world,
+        center: tuple[float, float] = (0.0, 0.0),
+        extent_m: float = 60.0,
+        depth: bool = False,
+        seg: bool = False,
+    ) -> RenderOutput:
         """Top-down view centred on `center` [m]; the image height spans `extent_m` [m] of ground, +x right, +y up."""
         if not (math.isfinite(extent_m) and extent_m > 0):
             raise ValueError(f"birdseye extent_m = {extent_m!r}; expected a finite span > 0 [m]")

@@ -139,7 +139,9 @@ class WorldSpec:
             raise ValueError(f"WorldSpec.frame_dt = {self.frame_dt!r}; expected >= physics_dt {self.physics_dt} [s]")
         ratio = self.frame_dt / self.physics_dt
         if abs(ratio - round(ratio)) > 1e-6:
-            raise ValueError(f"WorldSpec.frame_dt = {self.frame_dt!r}; expected a multiple of physics_dt {self.physics_dt}")
+            raise ValueError(
+                f"WorldSpec.frame_dt = {self.frame_dt!r}; expected a multiple of physics_dt {self.physics_dt}"
+            )
 
     @property
     def substeps(self) -> int:
@@ -188,7 +190,9 @@ class World:
     bad_warnings: int = 0
     lane_index: LaneIndex | None = None
     dyn_index: np.ndarray = field(default_factory=lambda: np.zeros(0, int))  # indices of the dynamic cars
-    car_consts: np.ndarray = field(default_factory=lambda: np.zeros((0, 4)))  # (D, 4) wheelbase, track/2, max_steer, brake
+    car_consts: np.ndarray = field(
+        default_factory=lambda: np.zeros((0, 4))
+    )  # (D, 4) wheelbase, track/2, max_steer, brake
     lamp_phase: dict[int, LightPhase] = field(default_factory=dict)  # phase shown by each light's lamps
     phases: tuple[int, tuple[LightPhase, ...]] = (-1, ())  # (frame, light phases) of the last scenery update
     last_motion: tuple[int, np.ndarray, np.ndarray] = (-1, np.zeros(0), np.zeros(0))  # (frame, yaw, speed) snapshotted
@@ -242,7 +246,9 @@ class LaneIndex:
             got = self._near[(ix, iy)] = np.unique(np.array([k for p in parts for k in p], int))
         return got
 
-    def lane_ids(self, x: np.ndarray, y: np.ndarray, yaw: np.ndarray, max_offset: float = _LANE_OFFSET_MAX) -> list[int]:
+    def lane_ids(
+        self, x: np.ndarray, y: np.ndarray, yaw: np.ndarray, max_offset: float = _LANE_OFFSET_MAX
+    ) -> list[int]:
         """Lane id of each pose (N,), -1 where the nearest lane centre is farther than `max_offset` [m]."""
         if max_offset > self.cell:
             return [self.lanemap.locate(float(a), float(b), float(h), max_offset) for a, b, h in zip(x, y, yaw)]
@@ -273,8 +279,10 @@ class LaneIndex:
             res = np.where(best <= self.cell, lane, np.where(closest > max_offset, -1, -2))
             for i, v in zip(np.flatnonzero(some).tolist(), res.tolist()):
                 out[i] = v
-        return [v if v != -2 else self.lanemap.locate(float(x[i]), float(y[i]), float(yaw[i]), max_offset)
-                for i, v in enumerate(out)]
+        return [
+            v if v != -2 else self.lanemap.locate(float(x[i]), float(y[i]), float(yaw[i]), max_offset)
+            for i, v in enumerate(out)
+        ]
 
     def lane_id(self, x: float, y: float, yaw: float, max_offset: float = _LANE_OFFSET_MAX) -> int:
         """Lane id of one pose (see `lane_ids`)."""
@@ -328,8 +336,9 @@ class _MeshBuilder:
         mesh.userface = np.concatenate(self.faces).ravel().tolist()
         mesh.inertia = mujoco.mjtMeshInertia.mjMESH_INERTIA_SHELL
         ms.add_material(name=f"{name}_mat", rgba=list(rgba), specular=0.1, shininess=0.1)
-        ms.worldbody.add_geom(name=name, type=mujoco.mjtGeom.mjGEOM_MESH, meshname=f"{name}_mesh",
-                              material=f"{name}_mat", **_VISUAL)
+        ms.worldbody.add_geom(
+            name=name, type=mujoco.mjtGeom.mjGEOM_MESH, meshname=f"{name}_mesh", material=f"{name}_mat", **_VISUAL
+        )
 
 
 def _resample_n(poly: np.ndarray, n: int) -> np.ndarray:
@@ -364,18 +373,43 @@ def _add_environment(ms: mujoco.MjSpec, lm: LaneMap) -> None:
     ms.visual.global_.offwidth, ms.visual.global_.offheight = 1280, 960
     ms.visual.headlight.ambient = [0.45, 0.45, 0.45]
     ms.visual.headlight.diffuse = [0.35, 0.35, 0.35]
-    ms.add_texture(name="sky", type=mujoco.mjtTexture.mjTEXTURE_SKYBOX, builtin=mujoco.mjtBuiltin.mjBUILTIN_GRADIENT,
-                   rgb1=[0.55, 0.7, 0.9], rgb2=[0.9, 0.93, 0.97], width=64, height=64)
-    ms.add_texture(name="grass", type=mujoco.mjtTexture.mjTEXTURE_2D, builtin=mujoco.mjtBuiltin.mjBUILTIN_CHECKER,
-                   rgb1=[0.36, 0.5, 0.3], rgb2=[0.33, 0.47, 0.28], width=64, height=64)
+    ms.add_texture(
+        name="sky",
+        type=mujoco.mjtTexture.mjTEXTURE_SKYBOX,
+        builtin=mujoco.mjtBuiltin.mjBUILTIN_GRADIENT,
+        rgb1=[0.55, 0.7, 0.9],
+        rgb2=[0.9, 0.93, 0.97],
+        width=64,
+        height=64,
+    )
+    ms.add_texture(
+        name="grass",
+        type=mujoco.mjtTexture.mjTEXTURE_2D,
+        builtin=mujoco.mjtBuiltin.mjBUILTIN_CHECKER,
+        rgb1=[0.36, 0.5, 0.3],
+        rgb2=[0.33, 0.47, 0.28],
+        width=64,
+        height=64,
+    )
     mat = ms.add_material(name="grass", texrepeat=[1.0, 1.0], texuniform=True)
     mat.textures[mujoco.mjtTextureRole.mjTEXROLE_RGB] = "grass"
-    ms.worldbody.add_light(name="sun", type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL, dir=[0.3, 0.2, -1.0],
-                           diffuse=[0.6, 0.6, 0.6], castshadow=True)
+    ms.worldbody.add_light(
+        name="sun",
+        type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL,
+        dir=[0.3, 0.2, -1.0],
+        diffuse=[0.6, 0.6, 0.6],
+        castshadow=True,
+    )
     lo, hi = lm.bounds_min, lm.bounds_max
     centre, half = (lo + hi) / 2, (hi - lo) / 2 + 150.0
-    ms.worldbody.add_geom(name="ground", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[half[0], half[1], 1.0],
-                          pos=[centre[0], centre[1], 0.0], material="grass", **_GROUND)
+    ms.worldbody.add_geom(
+        name="ground",
+        type=mujoco.mjtGeom.mjGEOM_PLANE,
+        size=[half[0], half[1], 1.0],
+        pos=[centre[0], centre[1], 0.0],
+        material="grass",
+        **_GROUND,
+    )
     road, marks = _MeshBuilder(), _MeshBuilder()
     for ln in lm.lanes:
         n = max(2, int(math.ceil(max(arc_length(ln.left)[-1], arc_length(ln.right)[-1]) / 1.0)) + 1)
@@ -402,13 +436,30 @@ def _add_environment(ms: mujoco.MjSpec, lm: LaneMap) -> None:
     for lt in lm.lights:
         x, y = lt.position
         n = f"light{lt.light_id}"
-        ms.worldbody.add_geom(name=f"{n}_pole", type=mujoco.mjtGeom.mjGEOM_CYLINDER, size=[0.08, 2.0, 0],
-                              pos=[x, y, 2.0], rgba=[0.3, 0.3, 0.32, 1], **_VISUAL)
-        ms.worldbody.add_geom(name=f"{n}_head", type=mujoco.mjtGeom.mjGEOM_BOX, size=[0.1, 0.1, 0.5],
-                              pos=[x, y, 4.3], rgba=[0.1, 0.1, 0.1, 1], **_VISUAL)
+        ms.worldbody.add_geom(
+            name=f"{n}_pole",
+            type=mujoco.mjtGeom.mjGEOM_CYLINDER,
+            size=[0.08, 2.0, 0],
+            pos=[x, y, 2.0],
+            rgba=[0.3, 0.3, 0.32, 1],
+            **_VISUAL,
+        )
+        ms.worldbody.add_geom(
+            name=f"{n}_head",
+            type=mujoco.mjtGeom.mjGEOM_BOX,
+            size=[0.1, 0.1, 0.5],
+            pos=[x, y, 4.3],
+            rgba=[0.1, 0.1, 0.1, 1],
+            **_VISUAL,
+        )
         for k, ph in enumerate((LightPhase.GREEN, LightPhase.AMBER, LightPhase.RED)):
-            ms.worldbody.add_geom(name=f"{n}_lamp_{ph.name.lower()}", type=mujoco.mjtGeom.mjGEOM_SPHERE,
-                                  size=[0.16, 0, 0], pos=[x, y, 3.98 + 0.32 * k], **_VISUAL)
+            ms.worldbody.add_geom(
+                name=f"{n}_lamp_{ph.name.lower()}",
+                type=mujoco.mjtGeom.mjGEOM_SPHERE,
+                size=[0.16, 0, 0],
+                pos=[x, y, 3.98 + 0.32 * k],
+                **_VISUAL,
+            )
 
 
 def _lamp_rgba(phase: LightPhase) -> np.ndarray:
@@ -421,9 +472,16 @@ _LAMP_TABLE = {ph: _lamp_rgba(ph) for ph in LightPhase}
 
 def _lamp_geom_ids(model: mujoco.MjModel, lm: LaneMap) -> np.ndarray:
     g = mujoco.mjtObj.mjOBJ_GEOM
-    return np.array([[mujoco.mj_name2id(model, g, f"light{lt.light_id}_lamp_{ph.name.lower()}")
-                      for ph in (LightPhase.GREEN, LightPhase.AMBER, LightPhase.RED)] for lt in lm.lights],
-                    int).reshape(-1, 3)
+    return np.array(
+        [
+            [
+                mujoco.mj_name2id(model, g, f"light{lt.light_id}_lamp_{ph.name.lower()}")
+                for ph in (LightPhase.GREEN, LightPhase.AMBER, LightPhase.RED)
+            ]
+            for lt in lm.lights
+        ],
+        int,
+    ).reshape(-1, 3)
 
 
 def _add_obstacles(ms: mujoco.MjSpec, obstacles: list[ObstacleSpec]) -> None:
@@ -432,25 +490,67 @@ def _add_obstacles(ms: mujoco.MjSpec, obstacles: list[ObstacleSpec]) -> None:
         quat = yaw_quat(o.yaw)
         body = ms.worldbody.add_body(name=f"{o.kind}{i}", pos=[o.x, o.y, 0.0], quat=quat)
         if o.kind == "cone":
-            body.add_geom(name=f"{o.kind}{i}_base", type=mujoco.mjtGeom.mjGEOM_BOX, size=[hx, hy, 0.02],
-                          pos=[0, 0, 0.02], rgba=[0.1, 0.1, 0.1, 1], **_STATIC)
-            body.add_geom(name=f"{o.kind}{i}_body", type=mujoco.mjtGeom.mjGEOM_CYLINDER, size=[0.13, hz, 0],
-                          pos=[0, 0, hz], rgba=[1.0, 0.45, 0.0, 1], **_STATIC)
-            body.add_geom(name=f"{o.kind}{i}_band", type=mujoco.mjtGeom.mjGEOM_CYLINDER, size=[0.135, 0.05, 0],
-                          pos=[0, 0, 1.3 * hz], rgba=[1, 1, 1, 1], **_VISUAL)
+            body.add_geom(
+                name=f"{o.kind}{i}_base",
+                type=mujoco.mjtGeom.mjGEOM_BOX,
+                size=[hx, hy, 0.02],
+                pos=[0, 0, 0.02],
+                rgba=[0.1, 0.1, 0.1, 1],
+                **_STATIC,
+            )
+            body.add_geom(
+                name=f"{o.kind}{i}_body",
+                type=mujoco.mjtGeom.mjGEOM_CYLINDER,
+                size=[0.13, hz, 0],
+                pos=[0, 0, hz],
+                rgba=[1.0, 0.45, 0.0, 1],
+                **_STATIC,
+            )
+            body.add_geom(
+                name=f"{o.kind}{i}_band",
+                type=mujoco.mjtGeom.mjGEOM_CYLINDER,
+                size=[0.135, 0.05, 0],
+                pos=[0, 0, 1.3 * hz],
+                rgba=[1, 1, 1, 1],
+                **_VISUAL,
+            )
         else:
-            body.add_geom(name=f"{o.kind}{i}_body", type=mujoco.mjtGeom.mjGEOM_BOX, size=[hx, hy, hz],
-                          pos=[0, 0, hz], rgba=[0.85, 0.1, 0.1, 1], **_STATIC)
-            body.add_geom(name=f"{o.kind}{i}_stripe", type=mujoco.mjtGeom.mjGEOM_BOX, size=[hx + 0.005, hy + 0.005,
-                          0.08], pos=[0, 0, 1.4 * hz], rgba=[1, 1, 1, 1], **_VISUAL)
+            body.add_geom(
+                name=f"{o.kind}{i}_body",
+                type=mujoco.mjtGeom.mjGEOM_BOX,
+                size=[hx, hy, hz],
+                pos=[0, 0, hz],
+                rgba=[0.85, 0.1, 0.1, 1],
+                **_STATIC,
+            )
+            body.add_geom(
+                name=f"{o.kind}{i}_stripe",
+                type=mujoco.mjtGeom.mjGEOM_BOX,
+                size=[hx + 0.005, hy + 0.005, 0.08],
+                pos=[0, 0, 1.4 * hz],
+                rgba=[1, 1, 1, 1],
+                **_VISUAL,
+            )
 
 
 def _add_pedestrian(ms: mujoco.MjSpec, agent_id: int, x: float, y: float, yaw: float) -> None:
     body = ms.worldbody.add_body(name=f"ped{agent_id}", pos=[x, y, 0.0], quat=yaw_quat(yaw), mocap=True)
-    body.add_geom(name=f"ped{agent_id}_body", type=mujoco.mjtGeom.mjGEOM_CAPSULE, size=[0.2, 0.45, 0],
-                  pos=[0, 0, 0.9], rgba=[0.2, 0.3, 0.8, 1], **_VISUAL)
-    body.add_geom(name=f"ped{agent_id}_head", type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[0.12, 0, 0],
-                  pos=[0, 0, 1.65], rgba=[0.9, 0.75, 0.6, 1], **_VISUAL)
+    body.add_geom(
+        name=f"ped{agent_id}_body",
+        type=mujoco.mjtGeom.mjGEOM_CAPSULE,
+        size=[0.2, 0.45, 0],
+        pos=[0, 0, 0.9],
+        rgba=[0.2, 0.3, 0.8, 1],
+        **_VISUAL,
+    )
+    body.add_geom(
+        name=f"ped{agent_id}_head",
+        type=mujoco.mjtGeom.mjGEOM_SPHERE,
+        size=[0.12, 0, 0],
+        pos=[0, 0, 1.65],
+        rgba=[0.9, 0.75, 0.6, 1],
+        **_VISUAL,
+    )
 
 
 def _camera_quat(pitch: float) -> list[float]:
@@ -469,8 +569,12 @@ def _add_cameras(ms: mujoco.MjSpec, cars: tuple[CarSpec, ...]) -> None:
         body = ms.body(f"car{c.agent_id}")
         r = c.params.wheel_radius
         if c.kind == AgentKind.OBSERVER:
-            body.add_camera(name=f"car{c.agent_id}_cam", pos=[1.6, 0.0, c.params.height - r + 0.1],
-                            quat=_camera_quat(0.08), fovy=60.0)
+            body.add_camera(
+                name=f"car{c.agent_id}_cam",
+                pos=[1.6, 0.0, c.params.height - r + 0.1],
+                quat=_camera_quat(0.08),
+                fovy=60.0,
+            )
         if c in chase:
             body.add_camera(name=f"car{c.agent_id}_chase", pos=[-7.0, 0.0, 2.6], quat=_camera_quat(0.2), fovy=60.0)
 
@@ -503,22 +607,41 @@ def build_world(lanemap: LaneMap, spec: WorldSpec) -> World:
     n = [f"car{c.agent_id}" for c in spec.cars]
     dyn = np.array([not c.kinematic for c in spec.cars], bool)
     jnt = lambda name: model.jnt_dofadr[oid(J, name)]  # noqa: E731
-    world = World(model=model, data=data, lanemap=lanemap, spec=spec, car_ids=tuple(c.agent_id for c in spec.cars),
-                  lane_index=LaneIndex(lanemap))
+    world = World(
+        model=model,
+        data=data,
+        lanemap=lanemap,
+        spec=spec,
+        car_ids=tuple(c.agent_id for c in spec.cars),
+        lane_index=LaneIndex(lanemap),
+    )
     world.body = np.array([oid(B, s) for s in n], int)
     world.dynamic = dyn
     world.dyn_index = np.flatnonzero(dyn)
-    world.car_consts = np.array([[c.params.wheelbase, c.params.track / 2, c.params.max_steer,
-                                  c.params.max_brake_torque] for c in spec.cars if not c.kinematic]).reshape(-1, 4)
+    world.car_consts = np.array(
+        [
+            [c.params.wheelbase, c.params.track / 2, c.params.max_steer, c.params.max_brake_torque]
+            for c in spec.cars
+            if not c.kinematic
+        ]
+    ).reshape(-1, 4)
     world.qvel_adr = np.array([jnt(f"{s}_free") if d else -1 for s, d in zip(n, dyn)], int)
-    world.steer_act = np.array([[oid(A, f"{s}_steer_{w}") for w in ("fl", "fr")] if d else [-1, -1]
-                                for s, d in zip(n, dyn)], int).reshape(-1, 2)
-    world.steer_qpos = np.array([[model.jnt_qposadr[oid(J, f"{s}_steer_{w}")] for w in ("fl", "fr")] if d
-                                 else [-1, -1] for s, d in zip(n, dyn)], int).reshape(-1, 2)
-    world.drive_act = np.array([[oid(A, f"{s}_drive_{w}") for w in ("rl", "rr")] if d else [-1, -1]
-                                for s, d in zip(n, dyn)], int).reshape(-1, 2)
-    world.spin_dof = np.array([[jnt(f"{s}_spin_{w}") for w in WHEELS] if d else [-1] * 4
-                               for s, d in zip(n, dyn)], int).reshape(-1, 4)
+    world.steer_act = np.array(
+        [[oid(A, f"{s}_steer_{w}") for w in ("fl", "fr")] if d else [-1, -1] for s, d in zip(n, dyn)], int
+    ).reshape(-1, 2)
+    world.steer_qpos = np.array(
+        [
+            [model.jnt_qposadr[oid(J, f"{s}_steer_{w}")] for w in ("fl", "fr")] if d else [-1, -1]
+            for s, d in zip(n, dyn)
+        ],
+        int,
+    ).reshape(-1, 2)
+    world.drive_act = np.array(
+        [[oid(A, f"{s}_drive_{w}") for w in ("rl", "rr")] if d else [-1, -1] for s, d in zip(n, dyn)], int
+    ).reshape(-1, 2)
+    world.spin_dof = np.array(
+        [[jnt(f"{s}_spin_{w}") for w in WHEELS] if d else [-1] * 4 for s, d in zip(n, dyn)], int
+    ).reshape(-1, 4)
     world.mocap = np.array([model.body_mocapid[b] for b in world.body], int)
     world.ped_mocap = np.array([model.body_mocapid[oid(B, f"ped{p.agent_id}")] for p in spec.pedestrians], int)
     world.lamp_geoms = _lamp_geom_ids(model, lanemap)
@@ -600,12 +723,15 @@ def _apply(world: World, commands: Mapping[int, Command]) -> None:
 def _check(world: World) -> None:
     """Raise Divergence on a bad state (MuJoCo warns and resets on NaN/Inf or huge accelerations) or a flipped car."""
     d = world.data
-    bad = sum(int(d.warning[w].number) for w in (mujoco.mjtWarning.mjWARN_BADQPOS, mujoco.mjtWarning.mjWARN_BADQVEL,
-                                                  mujoco.mjtWarning.mjWARN_BADQACC))
+    bad = sum(
+        int(d.warning[w].number)
+        for w in (mujoco.mjtWarning.mjWARN_BADQPOS, mujoco.mjtWarning.mjWARN_BADQVEL, mujoco.mjtWarning.mjWARN_BADQACC)
+    )
     if bad > world.bad_warnings or not (np.all(np.isfinite(d.qpos)) and np.all(np.isfinite(d.qvel))):
         world.bad_warnings = bad
-        raise Divergence(f"NaN/Inf or unstable physics state at frame {world.frame} (t = {d.time:.3f} s); "
-                         "MuJoCo reset the state")
+        raise Divergence(
+            f"NaN/Inf or unstable physics state at frame {world.frame} (t = {d.time:.3f} s); MuJoCo reset the state"
+        )
     up_z = d.xmat[world.body][:, 8]
     flipped = np.flatnonzero(world.dynamic & (up_z < _FLIP_UP_Z))
     if len(flipped):
@@ -664,14 +790,18 @@ def snapshot(world: World) -> Snapshot:
     agents: list[AgentState] = []
     if len(x):
         lid = world.lane_index.lane_ids(x, y, yaw)
-        cols = zip(x.tolist(), y.tolist(), yaw.tolist(), speed.tolist(), yaw_rate.tolist(), accel.tolist(),
-                   steer.tolist(), lid)
+        cols = zip(
+            x.tolist(), y.tolist(), yaw.tolist(), speed.tolist(), yaw_rate.tolist(), accel.tolist(), steer.tolist(), lid
+        )
         for c, row in zip(world.spec.cars, cols):
             agents.append(AgentState(c.agent_id, c.kind, *row, c.params.length, c.params.width))
     for p in world.spec.pedestrians:
         px, py, pyaw, pv = p.position_at(world.frame, fdt)
-        agents.append(AgentState(p.agent_id, AgentKind.PEDESTRIAN, px, py, pyaw, pv, 0.0, 0.0, 0.0, -1,
-                                 PEDESTRIAN_SIZE, PEDESTRIAN_SIZE))
+        agents.append(
+            AgentState(
+                p.agent_id, AgentKind.PEDESTRIAN, px, py, pyaw, pv, 0.0, 0.0, 0.0, -1, PEDESTRIAN_SIZE, PEDESTRIAN_SIZE
+            )
+        )
     if world.phases[0] == world.frame:
         phases = world.phases[1]
     else:

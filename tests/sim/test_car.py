@@ -107,8 +107,12 @@ def test_car_model_shape_and_names():
     m = world.model
     total = sum(m.body_mass[b] for b in range(m.nbody) if m.body_rootid[b] == world.body[0])
     assert total == pytest.approx(1500.0)
-    for kind, count in ((mujoco.mjtObj.mjOBJ_BODY, m.nbody), (mujoco.mjtObj.mjOBJ_GEOM, m.ngeom),
-                        (mujoco.mjtObj.mjOBJ_ACTUATOR, m.nu), (mujoco.mjtObj.mjOBJ_JOINT, m.njnt)):
+    for kind, count in (
+        (mujoco.mjtObj.mjOBJ_BODY, m.nbody),
+        (mujoco.mjtObj.mjOBJ_GEOM, m.ngeom),
+        (mujoco.mjtObj.mjOBJ_ACTUATOR, m.nu),
+        (mujoco.mjtObj.mjOBJ_JOINT, m.njnt),
+    ):
         for i in range(1 if kind == mujoco.mjtObj.mjOBJ_BODY else 0, count):
             assert mujoco.mj_id2name(m, kind, i), f"unnamed {kind.name} {i}"
     assert m.nu == 4  # two steering servos, two rear-wheel motors
@@ -116,7 +120,8 @@ def test_car_model_shape_and_names():
     contact = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "car0_contact_fl")
     # Separate collision bits: the chassis never collides with its own wheels.
     assert not (m.geom_contype[chassis] & m.geom_conaffinity[contact]) and not (
-        m.geom_contype[contact] & m.geom_conaffinity[chassis])
+        m.geom_contype[contact] & m.geom_conaffinity[chassis]
+    )
 
 
 def test_id_texture_shows_the_number():

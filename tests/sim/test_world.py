@@ -52,8 +52,12 @@ def rich_spec(**kw) -> WorldSpec:
 def test_every_body_geom_joint_actuator_named_and_road_is_visual_only():
     world = build_world(two_lane_map(), rich_spec())
     m = world.model
-    for kind, count, first in ((mujoco.mjtObj.mjOBJ_BODY, m.nbody, 1), (mujoco.mjtObj.mjOBJ_GEOM, m.ngeom, 0),
-                               (mujoco.mjtObj.mjOBJ_JOINT, m.njnt, 0), (mujoco.mjtObj.mjOBJ_ACTUATOR, m.nu, 0)):
+    for kind, count, first in (
+        (mujoco.mjtObj.mjOBJ_BODY, m.nbody, 1),
+        (mujoco.mjtObj.mjOBJ_GEOM, m.ngeom, 0),
+        (mujoco.mjtObj.mjOBJ_JOINT, m.njnt, 0),
+        (mujoco.mjtObj.mjOBJ_ACTUATOR, m.nu, 0),
+    ):
         names = [mujoco.mj_id2name(m, kind, i) for i in range(first, count)]
         assert all(names), f"unnamed {kind.name}"
     for name in ("road", "markings", "light0_lamp_red", "light0_pole"):
@@ -104,8 +108,10 @@ def test_lamp_colours_follow_the_phase():
 
 def test_a_car_collides_with_a_barrier():
     lm = two_lane_map()
-    spec = WorldSpec(cars=(CarSpec(0, AgentKind.PLAYER, 0.0, 0.0, 0.0, speed=6.0),),
-                     obstacles=(ObstacleSpec("barrier", 30.0, 0.0, yaw=math.pi / 2),))
+    spec = WorldSpec(
+        cars=(CarSpec(0, AgentKind.PLAYER, 0.0, 0.0, 0.0, speed=6.0),),
+        obstacles=(ObstacleSpec("barrier", 30.0, 0.0, yaw=math.pi / 2),),
+    )
     world = build_world(lm, spec)
     for _ in range(80):
         snap = step(world, {0: Command(0.0, 0.2)})
@@ -163,7 +169,10 @@ def test_flipped_car_raises_divergence():
         (lambda: ObstacleSpec("tree", 0, 0), "kind"),
         (lambda: PedestrianSpec(100, ((0, 0),), 1.0, 0.0), "path"),
         (lambda: PedestrianSpec(100, ((0, 0), (1, 0)), 0.0, 0.0), "speed"),
-        (lambda: WorldSpec(cars=(CarSpec(1, AgentKind.AGENT, 0, 0, 0), CarSpec(1, AgentKind.AGENT, 9, 0, 0))), "duplicate"),
+        (
+            lambda: WorldSpec(cars=(CarSpec(1, AgentKind.AGENT, 0, 0, 0), CarSpec(1, AgentKind.AGENT, 9, 0, 0))),
+            "duplicate",
+        ),
         (lambda: WorldSpec(cars=(), physics_dt=0.003), "frame_dt"),
     ],
 )
@@ -211,8 +220,11 @@ def test_model_compiles_and_is_named_for_20_town_seeds():
         lm = generate_town(seed).lanemap
         world = build_world(lm, WorldSpec(cars=spawn_cars(lm, 3)))
         m = world.model
-        for kind, count, first in ((mujoco.mjtObj.mjOBJ_BODY, m.nbody, 1), (mujoco.mjtObj.mjOBJ_GEOM, m.ngeom, 0),
-                                   (mujoco.mjtObj.mjOBJ_ACTUATOR, m.nu, 0)):
+        for kind, count, first in (
+            (mujoco.mjtObj.mjOBJ_BODY, m.nbody, 1),
+            (mujoco.mjtObj.mjOBJ_GEOM, m.ngeom, 0),
+            (mujoco.mjtObj.mjOBJ_ACTUATOR, m.nu, 0),
+        ):
             assert all(mujoco.mj_id2name(m, kind, i) for i in range(first, count)), (seed, kind.name)
         assert len(world.lamp_geoms) == len(lm.lights) and (world.lamp_geoms >= 0).all()
         snap = step(world, {})
