@@ -65,7 +65,8 @@ def test_video_and_rerun_outputs_open_and_have_every_frame(tmp_path):
         assert int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) == 11
         ok, frame = cap.read()
         assert ok and frame.shape == (120, 160, 3) and frame.std() > 5  # a scene, not a blank image
-    assert (out / "episode.rrd").stat().st_size > 10_000
+    rrd = (out / "episode.rrd").read_bytes()
+    assert rrd[:4] == b"RRF2" and len(rrd) > 10_000  # a rerun recording with the images in it
     assert {"tracks.csv", "episode.npz", "summary.json"} <= {p.name for p in out.iterdir()}
     assert _no_temp_files(out)
 
