@@ -21,16 +21,34 @@ def _loaded_backend() -> str | None:
     return getattr(mod, "_MUJOCO_GL", "") or "glfw"
 
 
+def _switch_loaded_backend(key: str) -> None:
+    """Point mujoco's GL-context class at backend `key` (mujoco picked one at import; contexts come later)."""
+    import importlib
+
+    gl = sys.modules["mujoco.rendering.classic.gl_context"]
+    platform = os.environ.get("PYOPENGL_PLATFORM", "").lower()
+    try:
+        if "OpenGL" in sys.modules and platform not in ("", key):
+            raise ImportError(f"PyOpenGL is already loaded for {platform!r}")
+        gl.GLContext = importlib.import_module(f"mujoco.{key}").GLContext
+    except (ImportError, AttributeError, OSError) as err:
+        raise RuntimeError(
+            f"cannot switch the GL backend to {key!r} after mujoco loaded {_loaded_backend()!r} ({err}); "
+            "call select_backend before importing mujoco, or set MUJOCO_GL"
+        ) from err
+    gl._MUJOCO_GL = key
+
+
 def select_backend(requested: str | None = None) -> str:
     """Choose the GL backend and export it as MUJOCO_GL; prints one line saying which and why.
 
     Order: `requested` (e.g. a CLI flag), then a set MUJOCO_GL, then "egl" when an NVIDIA device exists
-    (/dev/nvidia0), else the "osmesa" software fallback. mujoco reads MUJOCO_GL once, when it is imported,
-    so call this before anything imports mujoco.
+    (/dev/nvidia0), else the "osmesa" software fallback. Call it before the first GL context is created
+    (`SceneRenderer` calls it); if mujoco was imported with another backend, its context class is switched.
 
     Raises:
         ValueError: unknown backend name (the message lists egl, osmesa, glfw).
-        RuntimeError: mujoco was already imported with a different backend.
+        RuntimeError: the backend cannot be switched any more (PyOpenGL already loaded for another one).
     """
     if requested is not None:
         name, why = requested, "requested"
@@ -45,10 +63,7 @@ def select_backend(requested: str | None = None) -> str:
         raise ValueError(f"GL backend {name!r} ({why}) is unknown; expected one of {', '.join(BACKENDS)}")
     loaded = _loaded_backend()
     if loaded is not None and loaded != key:
-        raise RuntimeError(
-            f"mujoco was imported with MUJOCO_GL={loaded!r} before select_backend({key!r}); "
-            "call select_backend before importing mujoco (or set MUJOCO_GL)"
-        )
+        _switch_loaded_backend(key)
     os.environ["MUJOCO_GL"] = key
     print(f"trajpred render: MUJOCO_GL={key} ({why})")
     return key

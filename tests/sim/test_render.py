@@ -1,6 +1,9 @@
 """Offscreen rendering: backend choice, observer and bird's-eye views that show the scene, projection vs segmentation."""
 
 import os
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -91,14 +94,28 @@ def test_backend_honours_mujoco_gl(capsys):
 
 
 def test_backend_auto_choice(monkeypatch):
-    loaded = os.environ["MUJOCO_GL"]  # what mujoco was imported with
+    loaded = os.environ["MUJOCO_GL"]  # what mujoco was imported with in this session
     monkeypatch.delenv("MUJOCO_GL")
     expected = "egl" if os.path.exists("/dev/nvidia0") else "osmesa"
     if expected == loaded:
         assert select_backend() == expected
     else:
-        with pytest.raises(RuntimeError, match="before importing mujoco"):
+        with pytest.raises(RuntimeError, match="cannot switch"):
             select_backend()
+
+
+def test_renderer_works_when_mujoco_was_imported_without_mujoco_gl():
+    code = (
+        "import numpy as np; import sim.world as w; from sim.render import SceneRenderer; "
+        "from tests.sim.test_world import two_lane_map; from sim.types import AgentKind; "
+        "world = w.build_world(two_lane_map(), w.WorldSpec(cars=(w.CarSpec(0, AgentKind.PLAYER, 10.0, 0.0, 0.0),))); "
+        "r = SceneRenderer(world); img = r.observer(world).rgb; r.close(); print('std', float(img.std()))"
+    )
+    env = {k: v for k, v in os.environ.items() if k not in ("MUJOCO_GL", "PYOPENGL_PLATFORM")}
+    root = Path(__file__).resolve().parents[2]
+    out = subprocess.run([sys.executable, "-c", code], env=env, cwd=root, capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert "trajpred render: MUJOCO_GL=" in out.stdout and float(out.stdout.split("std")[-1]) > 20
 
 
 def test_bad_render_settings():
