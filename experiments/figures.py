@@ -23,14 +23,20 @@ METHOD_COLORS: dict[str, str] = {
 }
 PAST_COLOR = "tab:orange"
 TRUE_COLOR = "white"
-_ABLATION_COLORS = ("olive", "teal", "gold", "lime", "darkgreen", "cyan", "sienna")
+ABLATION_COLORS: dict[str, str] = {
+    "ours_no_policy": "tab:olive",
+    "ours_no_opt": "tab:pink",
+    "ours_no_static": "tab:brown",
+    "ours_no_moving": "tab:cyan",
+    "ours_no_context": "gold",
+    "ours_no_nonholonomic": "black",
+}
+OBSTACLE_COLOR = "darkorange"
 
 
 def method_color(method: str) -> str:
-    """The plot colour of `method`: fixed for the five methods, a stable pick for ablations."""
-    if method in METHOD_COLORS:
-        return METHOD_COLORS[method]
-    return _ABLATION_COLORS[sum(map(ord, method)) % len(_ABLATION_COLORS)]
+    """The plot colour of `method`: fixed for the five methods and the six ablations, grey otherwise."""
+    return METHOD_COLORS.get(method) or ABLATION_COLORS.get(method, "0.4")
 
 
 def _style(method: str) -> dict:
@@ -85,8 +91,11 @@ def birdseye_figure(
     preds: Mapping[str, np.ndarray],
     true: np.ndarray | None = None,
     title: str = "",
+    obstacles: Sequence[np.ndarray] = (),
+    vehicles: np.ndarray | None = None,
+    pedestrians: np.ndarray | None = None,
 ) -> Figure:
-    """A top view in world metres: map polylines, past positions, predictions and ground truth.
+    """A top view in world metres: map polylines, obstacles, past positions, predictions and ground truth.
 
     Args:
         lines: map polylines, each (M, 2) [m] (lane boundaries).
@@ -94,6 +103,9 @@ def birdseye_figure(
         preds: method -> (H, 2) [m] predicted positions.
         true: (H, 2) [m] the positions that followed, or None.
         title: the axes title.
+        obstacles: static obstacle footprints, each (K, 2) [m] (cones, barriers).
+        vehicles: (V, 2) [m] other vehicles' current positions, or None.
+        pedestrians: (P, 2) [m] pedestrians' current positions, or None.
     """
     fig, ax = plt.subplots(figsize=(6, 6), dpi=100)
     pts = [np.asarray(past)] + [np.asarray(p) for p in preds.values()]
@@ -104,6 +116,12 @@ def birdseye_figure(
     c, r = (lo + hi) / 2, max(float((hi - lo).max()) / 2 + 8.0, 15.0)
     for ln in lines:
         ax.plot(ln[:, 0], ln[:, 1], "-", color="0.6", lw=0.8)
+    for ob in obstacles:
+        ax.fill(ob[:, 0], ob[:, 1], color=OBSTACLE_COLOR, alpha=0.8, lw=0)
+    if vehicles is not None and len(vehicles):
+        ax.plot(vehicles[:, 0], vehicles[:, 1], "s", color="0.35", ms=6, label="other vehicles")
+    if pedestrians is not None and len(pedestrians):
+        ax.plot(pedestrians[:, 0], pedestrians[:, 1], "^", color="black", ms=7, label="pedestrians")
     if true is not None:
         ax.plot(true[:, 0], true[:, 1], "k:", lw=1.5, label="ground truth")
     ax.plot(past[:, 0], past[:, 1], "o", color=PAST_COLOR, ms=3, label="past observations")

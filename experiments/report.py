@@ -215,7 +215,7 @@ def render_markdown(results: dict) -> str:
             out.append(line + ".")
         out.append("")
         files = c.get("files", {})
-        for key in ("sensor", "birdseye", "lookahead", "instantaneous"):
+        for key in ("sensor", "birdseye", "lookahead", "instantaneous", "ablations"):
             if key in files:
                 out.append(f"![{case} {key}]({files[key]})")
         links = [f"[{k}]({files[k]})" for k in ("video", "rrd") if k in files]

@@ -567,7 +567,7 @@ def run_case_episode(
             online = OnlinePredictor(world.lanemap, _predictors(cfg, cfg.town_stride if town else 1), obstacles=obstacles)
             media = CaseMedia(world, out_dir, case, cfg, log) if out_dir is not None else None
             state["live"] = _Live(log, online, score_all=town, stride=cfg.town_stride if town else 1, media=media)
-            state["media"], state["lanemap"] = media, world.lanemap
+            state["media"], state["lanemap"], state["obstacles"] = media, world.lanemap, obstacles
         state["live"](snapshot, world)
 
     try:
@@ -584,6 +584,7 @@ def run_case_episode(
             log.media["map_lines"] = lanemap.boundary_polylines(BoundaryType.SOLID) + lanemap.boundary_polylines(
                 BoundaryType.BROKEN
             )
+            log.media["obstacles"] = state["obstacles"]
     log.elapsed_s = time.perf_counter() - t0
     return log
 
@@ -591,8 +592,8 @@ def run_case_episode(
 # ------------------------------------------------------------------------------------------ the run
 def _run_job(job: tuple) -> EpisodeLog:
     """One episode, or its cached log from an earlier interrupted run of the same config."""
-    case, seed, media, cfg, out_dir = job
-    cache = out_dir / "cache" / cfg.key() / f"{case}.pkl"
+    case, seed, media, cfg, out_dir, key = job
+    cache = out_dir / "cache" / key / f"{case}.pkl"
     if cache.exists():
         return pickle.loads(cache.read_bytes())
     seconds = cfg.town_seconds if seed is not None else None
@@ -608,6 +609,12 @@ def _save(fig, path: Path) -> None:
     atomic_write_bytes(path, buf.getvalue())
 
 
+def _positions(log: EpisodeLog, frame: int, which) -> np.ndarray:
+    """(K, 2) [m] positions at `frame` of the agents whose id passes `which`."""
+    pts = [tr[frame][:2] for aid, tr in log.tracks.items() if which(aid) and frame in tr]
+    return np.array(pts).reshape(-1, 2)
+
+
 def _case_figures(out_dir: Path, name: str, logs: list[EpisodeLog], summary: dict, event: int | None) -> dict:
     """The Fig. 5 set of one case as PNGs; returns their paths relative to `out_dir`."""
     import cv2
@@ -619,14 +626,16 @@ def _case_figures(out_dir: Path, name: str, logs: list[EpisodeLog], summary: dic
         m: metrics.LookaheadStats(c["t_ahead"], c["rmse"], c["mean"], c["std"], c["count"])
         for m, c in summary["curves"].items()
     }
-    if stats:
-        _save(
-            figs.lookahead_figure(stats, f"{TITLES.get(name, name)}: RMSE vs look-ahead"),
-            out_dir / rel / "lookahead.png",
-        )
+    main = {m: st for m, st in stats.items() if m in MAIN_METHODS}
+    ablations = {m: st for m, st in stats.items() if m == "ours" or m not in MAIN_METHODS}
+    if main:
+        _save(figs.lookahead_figure(main, f"{TITLES.get(name, name)}: RMSE vs look-ahead"), out_dir / rel / "lookahead.png")
         files["lookahead"] = str(rel / "lookahead.png")
+    if len(ablations) > 1:
+        _save(figs.lookahead_figure(ablations, f"{TITLES.get(name, name)}: ablations"), out_dir / rel / "ablations.png")
+        files["ablations"] = str(rel / "ablations.png")
     if summary["inst_series"]:
-        ser = {m: (v["t"], v["err"]) for m, v in summary["inst_series"].items()}
+        ser = {m: (v["t"], v["err"]) for m, v in summary["inst_series"].items() if m in MAIN_METHODS}
         ev = event * FRAME_DT if event is not None else None
         win = (ev - 4.0, ev + 4.0) if ev is not None else None
         _save(
@@ -660,6 +669,9 @@ def _case_figures(out_dir: Path, name: str, logs: list[EpisodeLog], summary: dic
                 preds,
                 true if len(true) else None,
                 f"{TITLES.get(name, name)}, t = {f * FRAME_DT:.1f} s (top view)",
+                obstacles=lg.media.get("obstacles", ()),
+                vehicles=_positions(lg, f, lambda a: a != PLAYER_ID and a < 100),
+                pedestrians=_positions(lg, f, lambda a: a >= 100),
             )
             _save(fig, out_dir / rel / "birdseye.png")
             files["birdseye"] = str(rel / "birdseye.png")
@@ -747,8 +759,9 @@ def reproduce(
     out.mkdir(parents=True, exist_ok=True)
     cfg = config or ReproduceConfig.make(quick=quick, seeds=seeds)
     town_seeds = list(range(EVAL_SEED0, EVAL_SEED0 + cfg.n_towns))
-    jobs = [(c, None, True, cfg, out) for c in cfg.cases]
-    jobs += [(f"random_town_{s}", s, i == 0, cfg, out) for i, s in enumerate(town_seeds)]
+    key = cfg.key()  # once per run: code edited mid-run does not split the cache
+    jobs = [(c, None, True, cfg, out, key) for c in cfg.cases]
+    jobs += [(f"random_town_{s}", s, i == 0, cfg, out, key) for i, s in enumerate(town_seeds)]
     logs: dict[str, EpisodeLog] = {}
     bar = tqdm(total=len(jobs), desc="reproduce", unit="episode", disable=not progress)
     if workers > 1:
