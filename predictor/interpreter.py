@@ -16,6 +16,9 @@ ACCEL_RANGE = (-3.0, 2.0)  # [m/s^2] the trend's acceleration is clipped to a co
 YIELD_DECEL = 2.5  # [m/s^2] yield deceleration without a stop line ahead
 YIELD_DECEL_RANGE = (1.0, 6.0)  # [m/s^2] yield deceleration bounds when stopping at a line
 LIMIT_DECEL = 2.0  # [m/s^2] a vehicle above the speed limit is expected to slow to it at this rate
+A_LAT = 3.0  # [m/s^2] comfortable lateral acceleration in curves and turns
+CURVE_DECEL = 2.5  # [m/s^2] braking ahead of a curve to its comfortable speed
+MAX_DECEL = 4.0  # [m/s^2] the curve cap never asks for harder braking than this
 
 
 @dataclass(frozen=True)
@@ -36,7 +39,8 @@ class Interpretation:
         reference: its reference line.
         guess: (N, 2) [m] initial trajectory at t + h .. t + N h, world frame.
         speeds: (N,) [m/s] speed profile of the guess: min(v_max, v_trend) (YIELD: the stopping profile),
-            with v_max approached from above at LIMIT_DECEL.
+            with v_max approached from above at LIMIT_DECEL, and (except for lane changes) at most the
+            comfortable curve speed sqrt(A_LAT / kappa) of the reference, braked for at CURVE_DECEL.
         v_des: (N, 2) [m/s] desired velocity: `speeds` along the reference direction.
         v_trend: (N,) [m/s] the velocity trend extrapolated from the history.
         candidates: every feasible policy, most likely first.
@@ -69,6 +73,43 @@ def desired_speeds(speeds: np.ndarray, v0: float, v_max: float, h: float = FRAME
     """min(v_max, v_trend) per step, reached from the current speed `v0` at LIMIT_DECEL (no instant jump)."""
     ramp = np.maximum(v_max, v0 - LIMIT_DECEL * h * np.arange(1, len(speeds) + 1))
     return np.minimum(speeds, ramp)
+
+
+def curve_envelope(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Arc lengths (K,) of a reference polyline and the speed envelope (K,) [m/s] of its curves.
+
+    The cap sqrt(A_LAT / |kappa|) (curvature smoothed over about 4 m) with braking at CURVE_DECEL ahead
+    of it: env(s) = min over s' >= s of sqrt(cap(s')^2 + 2 CURVE_DECEL (s' - s)).
+    """
+    cs = arc_length(points)
+    if len(points) < 3:
+        return cs, np.full(len(cs), np.inf)
+    seg = np.diff(points, axis=0)
+    heading = np.unwrap(np.arctan2(seg[:, 1], seg[:, 0]))
+    ds = np.diff(cs)
+    kappa = np.zeros(len(points))
+    kappa[1:-1] = np.abs(np.diff(heading)) / np.maximum(0.5 * (ds[1:] + ds[:-1]), 1e-6)
+    k = max(1, int(round(4.0 / max(float(np.median(ds)), 1e-3))))
+    kappa = np.convolve(kappa, np.ones(k) / k, mode="same")
+    cap2 = A_LAT / np.maximum(kappa, 1e-9)
+    reach = np.minimum.accumulate((cap2 + 2.0 * CURVE_DECEL * cs)[::-1])[::-1]
+    return cs, np.sqrt(np.maximum(reach - 2.0 * CURVE_DECEL * cs, 0.0))
+
+
+def curve_capped(speeds: np.ndarray, v0: float, reference: Reference, h: float) -> np.ndarray:
+    """Speeds (n,) limited by the reference's curve envelope at the position reached (braking <= MAX_DECEL)."""
+    cs, env = curve_envelope(reference.points)
+    if not np.isfinite(env).any() or env.min() >= max(float(speeds.max(initial=0.0)), v0):
+        return speeds
+    out = np.empty(len(speeds))
+    s, v_prev = 0.0, v0
+    for i, v_want in enumerate(speeds):
+        v = max(min(float(v_want), float(np.interp(s, cs, env))), v_prev - MAX_DECEL * h, 0.0)
+        v = min(v, float(v_want))
+        out[i] = v
+        s += 0.5 * (v_prev + v) * h
+        v_prev = v
+    return out
 
 
 def yield_profile(v0: float, n: int, h: float, stop_distance: float | None,
@@ -192,6 +233,8 @@ def interpret(
         speeds = v_trend
     if speed_limit:
         speeds = desired_speeds(speeds, v0, reference.speed_limit, h)
+    if chosen not in (Policy.LANE_CHANGE_LEFT, Policy.LANE_CHANGE_RIGHT):  # a blend's curvature is not a road's
+        speeds = curve_capped(speeds, v0, reference, h)
     guess, tangent = trajectory_along(reference, pose, speeds, v0, h)
     step = np.linalg.norm(np.diff(np.concatenate([pose[None, :2], guess]), axis=0), axis=1) / h
     v_des = step[:, None] * tangent  # the guess's own finite-difference speed: f_v(guess) ~ 0

@@ -173,3 +173,16 @@ def test_all_references_for_multimodal_output():
     assert all(c.reference is not None and c.reference.policy == c.policy for c in it.candidates)
     assert sum(c.probability for c in it.candidates) == pytest.approx(1.0)
     assert it.candidates[0].probability > it.candidates[1].probability > it.candidates[2].probability
+
+
+def test_turn_is_taken_at_a_comfortable_curve_speed():
+    from predictor.interpreter import A_LAT
+
+    it = interpret(intersection(), history(-30, -W / 2, 12.0), probs(turn_left=0.9))
+    radius = 10 + W / 2
+    assert it.speeds.min() == pytest.approx(np.sqrt(A_LAT * radius), rel=0.1)  # about 5.9 m/s in the turn
+    p = np.concatenate([[[-30, -W / 2]], it.guess])
+    acc = np.diff(p, 2, axis=0) / 0.01
+    assert np.linalg.norm(acc, axis=1).max() < 5.0  # braking plus turning stays within a_max
+    straight = interpret(intersection(), history(-30, -W / 2, 12.0), probs(forward=0.9))
+    assert np.all(straight.speeds == pytest.approx(12.0))
