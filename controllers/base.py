@@ -15,6 +15,7 @@ from sim.types import FRAME_DT, AgentKind, AgentState, Command, Snapshot
 
 DEFAULT_CAR = CarParams()
 FRONT_OFFSET = DEFAULT_CAR.length - DEFAULT_CAR.rear_overhang  # [m] rear axle to front bumper
+STANDING_CLEARANCE = 0.5 * DEFAULT_CAR.width + 0.7  # [m] path distance at which a standing pedestrian blocks
 MAX_DECEL = 8.0  # [m/s^2] hardest braking any driver asks for (tyre limit is about 9.8)
 
 
@@ -379,5 +380,8 @@ def pedestrian_stop(snapshot: Snapshot, pts: np.ndarray, q: np.ndarray, corridor
     py = st[:, 1:2] + t[None] * (st[:, 3:4] * np.sin(st[:, 2:3]))
     d2 = (px[..., None] - pts[:, 0]) ** 2 + (py[..., None] - pts[:, 1]) ** 2  # (P, K, M)
     j = np.argmin(d2, axis=2)
-    on = (np.take_along_axis(d2, j[..., None], axis=2)[..., 0] < corridor * corridor) & (q[j] > 0.0) & (q[j] < q[-1] - 1.0)
+    # A walking pedestrian blocks within `corridor`; one standing still (e.g. waiting on the kerb at a
+    # corner the path sweeps past) only when it is in the way of the car body itself.
+    c = np.where(st[:, 3:4] > 0.05, corridor, min(corridor, STANDING_CLEARANCE))
+    on = (np.take_along_axis(d2, j[..., None], axis=2)[..., 0] < c * c) & (q[j] > 0.0) & (q[j] < q[-1] - 1.0)
     return float(np.min(q[j][on])) if on.any() else math.inf

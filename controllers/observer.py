@@ -7,7 +7,7 @@ import math
 import numpy as np
 
 from controllers.autopilot import Autopilot, AutopilotParams
-from controllers.base import DEFAULT_CAR, FRONT_OFFSET, MAX_DECEL, Observation, project_on_path
+from controllers.base import DEFAULT_CAR, FRONT_OFFSET, MAX_DECEL, Observation, dead_ends, project_on_path
 from sim.lanemap import Lane, LaneMap, StopLine
 from sim.types import AgentState, Policy, Snapshot
 
@@ -34,30 +34,44 @@ class Observer(Autopilot):
         self.visited: list[int] = []  # the target's lanes, in order
         super().reset(lanemap, agent_id, seed)
 
+    def _target_took(self, lane: Lane) -> int | None:
+        """The successor of `lane` the target drove into, judged from its lane history, or None if unknown.
+
+        Connectors overlap where they leave an approach, so the target's exit lane (after the connector)
+        outweighs the connector ids it was located on; ties go to the most recently visited.
+        """
+        best, best_key = None, (0, -1)
+        for sid in lane.successors:
+            exits = self.map.lane(sid).successors
+            hits = [i for i, lid in enumerate(self.visited) if lid in exits]
+            own = [i for i, lid in enumerate(self.visited) if lid == sid]
+            key = (2, max(hits)) if hits else ((1, max(own)) if own else (0, -1))
+            if key > best_key:
+                best, best_key = int(sid), key
+        return best
+
     def _choose(self, lane: Lane) -> int | None:
         if len(lane.successors) < 2:
             return int(lane.successors[0]) if lane.successors else None
         self.consumed.append(None)  # a branch decision without a route intention
-        seen = set(self.visited)
-        for sid in lane.successors:
-            nxt = self.map.lane(sid).successors
-            if sid in seen or any(n in seen for n in nxt):
-                return int(sid)
+        took = self._target_took(lane)
+        if took is not None:
+            return took
+        dead = dead_ends(self.map)
         for sid, pol in zip(lane.successors, lane.successor_policies):  # not known yet: guess straight
-            if pol == Policy.FORWARD:
+            if pol == Policy.FORWARD and sid not in dead:
                 return int(sid)
-        return int(lane.successors[0])
+        return int(next((sid for sid in lane.successors if sid not in dead), lane.successors[0]))
 
     def _follow_target(self, target: AgentState) -> None:
         """Track the target's lanes; re-plan a branch the target took differently; copy its lane changes."""
         if target.lane_id >= 0 and (not self.visited or self.visited[-1] != target.lane_id):
             self.visited = (self.visited + [target.lane_id])[-40:]
-        seen = set(self.visited)
         for i, lid in enumerate(self.plan.lanes[:-1]):
             ln = self.map.lane(lid)
-            if len(ln.successors) > 1 and self.plan.lanes[i + 1] not in seen:
-                took = [s for s in ln.successors if s in seen or any(n in seen for n in self.map.lane(s).successors)]
-                if took and took[-1] != self.plan.lanes[i + 1]:
+            if len(ln.successors) > 1:
+                took = self._target_took(ln)
+                if took is not None and took != self.plan.lanes[i + 1]:
                     self._forget_plan(i)
                     self.plan.truncate_after(i)
                     break
@@ -66,6 +80,8 @@ class Observer(Autopilot):
             self.request_lane_change(Policy.LANE_CHANGE_LEFT, 0.0, patience_s=math.inf)
         elif target.lane_id == here.right_neighbor:
             self.request_lane_change(Policy.LANE_CHANGE_RIGHT, 0.0, patience_s=math.inf)
+        else:
+            self.pending_change = None  # the target is not beside us (any more)
 
     def _events(self, obs: Observation) -> None:
         try:
