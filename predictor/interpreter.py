@@ -97,19 +97,21 @@ def curve_envelope(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def curve_capped(speeds: np.ndarray, v0: float, reference: Reference, h: float) -> np.ndarray:
-    """Speeds (n,) limited by the reference's curve envelope at the position reached (braking <= MAX_DECEL)."""
+    """Speeds (n,) limited by the reference's curve envelope at the position reached (braking <= MAX_DECEL).
+
+    The position depends on the speeds, so the cap is applied as a fixed point (three vectorised passes).
+    """
     cs, env = curve_envelope(reference.points)
-    if not np.isfinite(env).any() or env.min() >= max(float(speeds.max(initial=0.0)), v0):
+    if env.min() >= max(float(speeds.max(initial=0.0)), v0):
         return speeds
-    out = np.empty(len(speeds))
-    s, v_prev = 0.0, v0
-    for i, v_want in enumerate(speeds):
-        v = max(min(float(v_want), float(np.interp(s, cs, env))), v_prev - MAX_DECEL * h, 0.0)
-        v = min(v, float(v_want))
-        out[i] = v
-        s += 0.5 * (v_prev + v) * h
-        v_prev = v
-    return out
+    idx = MAX_DECEL * h * np.arange(1, len(speeds) + 1)
+    v = speeds
+    for _ in range(3):
+        s = np.concatenate([[0.0], np.cumsum(0.5 * (np.concatenate([[v0], v[:-1]]) + v) * h)[:-1]])
+        capped = np.minimum(speeds, np.interp(s, cs, env))
+        floor = np.maximum.accumulate(np.concatenate([[v0], capped[:-1]]) + idx - MAX_DECEL * h) - idx
+        v = np.minimum(np.maximum(capped, floor), speeds)
+    return np.maximum(v, 0.0)
 
 
 def yield_profile(v0: float, n: int, h: float, stop_distance: float | None,
@@ -126,11 +128,12 @@ def yield_profile(v0: float, n: int, h: float, stop_distance: float | None,
 
 def _sample(points: np.ndarray, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Positions (n, 2) and unit tangents (n, 2) of a polyline at arc lengths s (clamped to its ends)."""
-    cs = arc_length(points)
+    seg_len = np.hypot(*np.diff(points, axis=0).T)
+    cs = np.concatenate([[0.0], np.cumsum(seg_len)])
     xy = np.stack([np.interp(s, cs, points[:, 0]), np.interp(s, cs, points[:, 1])], axis=1)
     k = np.clip(np.searchsorted(cs, s, side="right") - 1, 0, len(points) - 2)
     seg = points[k + 1] - points[k]
-    return xy, seg / np.maximum(np.linalg.norm(seg, axis=1, keepdims=True), 1e-9)
+    return xy, seg / np.maximum(seg_len[k], 1e-9)[:, None]
 
 
 def trajectory_along(reference: Reference, pose: np.ndarray, speeds: np.ndarray, v0: float, h: float):
@@ -236,7 +239,7 @@ def interpret(
     if chosen not in (Policy.LANE_CHANGE_LEFT, Policy.LANE_CHANGE_RIGHT):  # a blend's curvature is not a road's
         speeds = curve_capped(speeds, v0, reference, h)
     guess, tangent = trajectory_along(reference, pose, speeds, v0, h)
-    step = np.linalg.norm(np.diff(np.concatenate([pose[None, :2], guess]), axis=0), axis=1) / h
+    step = np.hypot(*np.diff(np.concatenate([pose[None, :2], guess]), axis=0).T) / h
     v_des = step[:, None] * tangent  # the guess's own finite-difference speed: f_v(guess) ~ 0
     return Interpretation(policy=chosen, reference=reference, guess=guess, speeds=speeds, v_des=v_des,
                           v_trend=v_trend, candidates=candidates)

@@ -432,7 +432,8 @@ def _solve(prob: _Problem, costmap: CostMap, guess: np.ndarray, scales: np.ndarr
             raise _Fallback("non-finite cost at the initial guess")
         it1, start = 0, x0
         nonholonomic = scales[_SCALES.index("k")] > 0 or scales[_SCALES.index("a")] > 0
-        if nonholonomic and p.max_iter >= 2 and f0 > p.atol:
+        map_cost = f0 - terms0[TERMS.index("k")] - terms0[TERMS.index("a")]
+        if nonholonomic and p.max_iter >= 2 and map_cost > p.atol:
             map_only = scales.copy()
             map_only[[_SCALES.index("k"), _SCALES.index("a")]] = 0.0
             prob.p[sa:sb] = map_only
