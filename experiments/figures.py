@@ -43,6 +43,53 @@ def _style(method: str) -> dict:
     return {"color": method_color(method), "ls": "-" if method in METHOD_COLORS else "--", "lw": 2.0 if method == "ours" else 1.4}
 
 
+def draw_sensor(ax, image: np.ndarray, past_uv: np.ndarray, preds_uv: Mapping[str, np.ndarray],
+                true_uv: np.ndarray | None = None, title: str = "", legend: bool = True) -> None:
+    """Draw the sensor image with past observations and projected predictions into `ax` (see `sensor_figure`)."""
+    img = np.asarray(image)
+    if img.ndim != 3 or img.shape[2] != 3:
+        raise ValueError(f"image has shape {img.shape}; expected (H, W, 3)")
+    h, w = img.shape[:2]
+    ax.imshow(img)
+    if true_uv is not None and len(true_uv):
+        ax.plot(true_uv[:, 0], true_uv[:, 1], ":", color=TRUE_COLOR, lw=1.5, label="ground truth")
+    if len(past_uv):
+        ax.plot(past_uv[:, 0], past_uv[:, 1], "o", color=PAST_COLOR, ms=3, label="past observations")
+    for method, uv in preds_uv.items():
+        if len(uv):
+            ax.plot(uv[:, 0], uv[:, 1], marker=".", ms=3, **_style(method), label=method)
+    ax.set_xlim(0, w)
+    ax.set_ylim(h, 0)
+    ax.set_axis_off()
+    if legend:
+        ax.legend(loc="lower right", fontsize=7, framealpha=0.6)
+    if title:
+        ax.set_title(title, fontsize=9)
+
+
+def zoom_window(shape: tuple[int, ...], points: Sequence[np.ndarray], min_frac: float = 0.45,
+                margin: float = 40.0) -> tuple[int, int, int, int]:
+    """A crop (u0, v0, u1, v1) [px] of an image of `shape` around `points` with the image's aspect ratio.
+
+    Args:
+        shape: (H, W, ...) of the image.
+        points: arrays (K, 2) [px] that should stay inside the crop.
+        min_frac: the crop is at least this fraction of the image width.
+        margin: extra pixels around the points.
+    """
+    h, w = shape[:2]
+    pts = np.concatenate([np.asarray(p, dtype=float).reshape(-1, 2) for p in points] + [np.zeros((0, 2))])
+    if len(pts) == 0:
+        return 0, 0, w, h
+    lo, hi = pts.min(axis=0) - margin, pts.max(axis=0) + margin
+    cw = float(np.clip(max(hi[0] - lo[0], (hi[1] - lo[1]) * w / h, min_frac * w), 1, w))
+    ch = cw * h / w
+    cu, cv = (lo + hi) / 2
+    u0 = int(round(np.clip(cu - cw / 2, 0, w - cw)))
+    v0 = int(round(np.clip(cv - ch / 2, 0, h - ch)))
+    return u0, v0, u0 + int(round(cw)), v0 + int(round(ch))
+
+
 def sensor_figure(
     image: np.ndarray,
     past_uv: np.ndarray,
@@ -62,25 +109,9 @@ def sensor_figure(
     Returns:
         The figure (the caller saves and closes it).
     """
-    img = np.asarray(image)
-    if img.ndim != 3 or img.shape[2] != 3:
-        raise ValueError(f"image has shape {img.shape}; expected (H, W, 3)")
-    h, w = img.shape[:2]
+    h, w = np.shape(image)[:2]
     fig, ax = plt.subplots(figsize=(w / 100, h / 100), dpi=100)
-    ax.imshow(img)
-    if true_uv is not None and len(true_uv):
-        ax.plot(true_uv[:, 0], true_uv[:, 1], ":", color=TRUE_COLOR, lw=1.5, label="ground truth")
-    if len(past_uv):
-        ax.plot(past_uv[:, 0], past_uv[:, 1], "o", color=PAST_COLOR, ms=3, label="past observations")
-    for method, uv in preds_uv.items():
-        if len(uv):
-            ax.plot(uv[:, 0], uv[:, 1], marker=".", ms=3, **_style(method), label=method)
-    ax.set_xlim(0, w)
-    ax.set_ylim(h, 0)
-    ax.set_axis_off()
-    ax.legend(loc="lower right", fontsize=7, framealpha=0.6)
-    if title:
-        ax.set_title(title, fontsize=9)
+    draw_sensor(ax, image, past_uv, preds_uv, true_uv, title)
     fig.tight_layout(pad=0.2)
     return fig
 
@@ -138,14 +169,8 @@ def birdseye_figure(
     return fig
 
 
-def lookahead_figure(stats: Mapping[str, LookaheadStats], title: str = "") -> Figure:
-    """RMSE against look-ahead time per method, with the +-1 std spread of the error as a band.
-
-    Args:
-        stats: method -> its look-ahead statistics.
-        title: the axes title.
-    """
-    fig, ax = plt.subplots(figsize=(5, 3.4), dpi=100)
+def draw_lookahead(ax, stats: Mapping[str, LookaheadStats], title: str = "", legend: bool = True) -> None:
+    """Draw RMSE against look-ahead time per method, with the mean +- 1 std band, into `ax`."""
     for method, s in stats.items():
         st = _style(method)
         ax.plot(s.t_ahead, s.rmse, **st, label=f"{method} (n={s.count})")
@@ -156,10 +181,41 @@ def lookahead_figure(stats: Mapping[str, LookaheadStats], title: str = "") -> Fi
     ax.set_xlim(0, float(max(s.t_ahead[-1] for s in stats.values())) if stats else 4.0)
     ax.set_ylim(bottom=0)
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=6, ncol=2)
+    if legend:
+        ax.legend(fontsize=6, ncol=2)
     ax.set_title(title, fontsize=9)
+
+
+def lookahead_figure(stats: Mapping[str, LookaheadStats], title: str = "") -> Figure:
+    """RMSE against look-ahead time per method, with the +-1 std spread of the error as a band.
+
+    Args:
+        stats: method -> its look-ahead statistics.
+        title: the axes title.
+    """
+    fig, ax = plt.subplots(figsize=(5, 3.4), dpi=100)
+    draw_lookahead(ax, stats, title)
     fig.tight_layout()
     return fig
+
+
+def draw_instantaneous(ax, series: Mapping[str, tuple[np.ndarray, np.ndarray]], event_t: float | None = None,
+                       window: tuple[float, float] | None = None, title: str = "", legend: bool = True) -> None:
+    """Draw the instantaneous average prediction error over time into `ax` (see `instantaneous_figure`)."""
+    for method, (t, e) in series.items():
+        order = np.argsort(t)
+        ax.plot(np.asarray(t)[order], np.asarray(e)[order], **_style(method), label=method)
+    if event_t is not None:
+        ax.axvline(event_t, color="k", ls=":", lw=1, label="event")
+    if window is not None:
+        ax.set_xlim(*window)
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel("instantaneous avg. error [m]")
+    ax.set_ylim(bottom=0)
+    ax.grid(alpha=0.3)
+    if legend:
+        ax.legend(fontsize=6, ncol=2)
+    ax.set_title(title, fontsize=9)
 
 
 def instantaneous_figure(
@@ -177,19 +233,37 @@ def instantaneous_figure(
         title: the axes title.
     """
     fig, ax = plt.subplots(figsize=(5, 3.4), dpi=100)
-    for method, (t, e) in series.items():
-        order = np.argsort(t)
-        ax.plot(np.asarray(t)[order], np.asarray(e)[order], **_style(method), label=method)
-    if event_t is not None:
-        ax.axvline(event_t, color="k", ls=":", lw=1, label="event")
-    if window is not None:
-        ax.set_xlim(*window)
-    ax.set_xlabel("time [s]")
-    ax.set_ylabel("instantaneous avg. error [m]")
-    ax.set_ylim(bottom=0)
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=6, ncol=2)
-    ax.set_title(title, fontsize=9)
+    draw_instantaneous(ax, series, event_t, window, title)
+    fig.tight_layout()
+    return fig
+
+
+def fig5_grid(columns: Sequence[Mapping]) -> Figure:
+    """The paper's Fig. 5 layout: one column per case; sensor image, RMSE vs look-ahead, instantaneous error.
+
+    Args:
+        columns: per case a mapping with "title" and optionally "sensor" (kwargs of `draw_sensor` without
+            ax), "stats" (for `draw_lookahead`) and "series", "event_t", "window" (for `draw_instantaneous`).
+    """
+    n = len(columns)
+    if n == 0:
+        raise ValueError("fig5_grid: columns is empty; expected at least one case")
+    fig, axes = plt.subplots(3, n, figsize=(3.6 * n, 8.4), dpi=100, squeeze=False)
+    for j, col in enumerate(columns):
+        first = j == 0
+        if col.get("sensor"):
+            draw_sensor(axes[0, j], **col["sensor"], title=col["title"], legend=first)
+        else:
+            axes[0, j].set_axis_off()
+            axes[0, j].set_title(col["title"], fontsize=9)
+        if col.get("stats"):
+            draw_lookahead(axes[1, j], col["stats"], legend=first)
+        else:
+            axes[1, j].set_axis_off()
+        if col.get("series"):
+            draw_instantaneous(axes[2, j], col["series"], col.get("event_t"), col.get("window"), legend=first)
+        else:
+            axes[2, j].set_axis_off()
     fig.tight_layout()
     return fig
 

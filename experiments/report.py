@@ -185,6 +185,10 @@ def render_markdown(results: dict) -> str:
     ]
     if results["cases"]:
         out += ["## Summary: RMSE at 4 s [m] per case (best in bold)", "", *summary_table(results["cases"]), ""]
+    if results.get("fig5"):
+        out += ["The paper's Fig. 5 layout (top: sensor image with past observations in orange and predictions; "
+                "middle: RMSE vs look-ahead; bottom: instantaneous error around the event):", "",
+                f"![Fig. 5]({results['fig5']})", ""]
     goals = results.get("goals", [])
     missed = [g for g in goals if not g["met"]]
     out += ["## Goals", "", f"{len(goals) - len(missed)} of {len(goals)} goals met."]

@@ -615,8 +615,14 @@ def _positions(log: EpisodeLog, frame: int, which) -> np.ndarray:
     return np.array(pts).reshape(-1, 2)
 
 
-def _case_figures(out_dir: Path, name: str, logs: list[EpisodeLog], summary: dict, event: int | None) -> dict:
-    """The Fig. 5 set of one case as PNGs; returns their paths relative to `out_dir`."""
+def _case_figures(out_dir: Path, name: str, logs: list[EpisodeLog], summary: dict, event: int | None,
+                  column: dict | None = None) -> dict:
+    """The Fig. 5 set of one case as PNGs; returns their paths relative to `out_dir`.
+
+    When `column` is a dict it is filled with this case's panels for `figures.fig5_grid`.
+    """
+    column = {} if column is None else column
+    column["title"] = TITLES.get(name, name)
     import cv2
 
     rel = Path("cases") / name
@@ -628,6 +634,7 @@ def _case_figures(out_dir: Path, name: str, logs: list[EpisodeLog], summary: dic
     }
     main = {m: st for m, st in stats.items() if m in MAIN_METHODS}
     ablations = {m: st for m, st in stats.items() if m == "ours" or m not in MAIN_METHODS}
+    column["stats"] = main
     if main:
         _save(figs.lookahead_figure(main, f"{TITLES.get(name, name)}: RMSE vs look-ahead"), out_dir / rel / "lookahead.png")
         files["lookahead"] = str(rel / "lookahead.png")
@@ -638,6 +645,7 @@ def _case_figures(out_dir: Path, name: str, logs: list[EpisodeLog], summary: dic
         ser = {m: (v["t"], v["err"]) for m, v in summary["inst_series"].items() if m in MAIN_METHODS}
         ev = event * FRAME_DT if event is not None else None
         win = (ev - 4.0, ev + 4.0) if ev is not None else None
+        column.update(series=ser, event_t=ev, window=win)
         _save(
             figs.instantaneous_figure(ser, ev, win, f"{TITLES.get(name, name)}: instantaneous error"),
             out_dir / rel / "instantaneous.png",
@@ -653,6 +661,12 @@ def _case_figures(out_dir: Path, name: str, logs: list[EpisodeLog], summary: dic
         jpg, uv = frames[f]
         img = cv2.imdecode(np.frombuffer(jpg, np.uint8), cv2.IMREAD_COLOR)[:, :, ::-1]
         preds_uv = {m: v for m, v in uv.items() if m != "past"}
+        u0, v0, u1, v1 = figs.zoom_window(img.shape, [uv["past"][-10:], *preds_uv.values()])
+        img = img[v0:v1, u0:u1]
+        shift = np.array([u0, v0], dtype=float)
+        uv = {"past": uv["past"] - shift}
+        preds_uv = {m: v - shift for m, v in preds_uv.items()}
+        column["sensor"] = {"image": img, "past_uv": uv["past"], "preds_uv": preds_uv}
         _save(
             figs.sensor_figure(img, uv["past"], preds_uv, title=f"{TITLES.get(name, name)}, t = {f * FRAME_DT:.1f} s"),
             out_dir / rel / "sensor.png",
@@ -783,6 +797,7 @@ def reproduce(
     ordered = [logs[j[0]] for j in jobs]
 
     cases: dict = {}
+    columns: list[dict] = []
     for name in cfg.cases:
         lg = logs[name]
         scored = np.array(sorted({f for m, f, aid, _ in lg.preds if m == "ours" and aid == PLAYER_ID}))
@@ -792,7 +807,8 @@ def reproduce(
         if kind == "crossing" and offence:
             ev = offence[0]["frame"]
         summ = summarize([lg], cfg.methods, ev)
-        files = _case_figures(out, name, [lg], summ, ev)
+        columns.append({})
+        files = _case_figures(out, name, [lg], summ, ev, columns[-1])
         cases[name] = {
             "title": TITLES[name],
             "kind": "paper" if name in PAPER_CASES else "extra",
@@ -801,6 +817,10 @@ def reproduce(
             "files": files,
             **{k: v for k, v in summ.items() if k != "inst_series"},
         }
+    fig5 = None
+    if columns:
+        _save(figs.fig5_grid(columns), out / "fig5.png")
+        fig5 = "fig5.png"
     if town_seeds:
         tl = [logs[f"random_town_{s}"] for s in town_seeds]
         summ = summarize(tl, cfg.methods)
@@ -833,6 +853,7 @@ def reproduce(
         "eval_seeds": town_seeds,
         "eval_seeds_note": f"{len(town_seeds)} held-out towns, seeds >= {EVAL_SEED0} (training collections use seeds from 0 upward)",
         "cases": cases,
+        "fig5": fig5,
         "runtime": runtime,
         "red_light": _red_light_summary(ordered),
         "predictions_csv_rows": n_rows,

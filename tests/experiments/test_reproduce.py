@@ -171,4 +171,5 @@ def test_reproduce_quick_end_to_end(tmp_path, checkpoints):
     assert "red_light" in data and data["red_light"]["normal_red_stops"] >= 0
     md = (tmp_path / "results.md").read_text()
     assert "Runtime" in md and "curved_road" in md
+    assert (tmp_path / "fig5.png").stat().st_size > 1000
     assert res["files"]["results_md"].endswith("results.md")
