@@ -249,10 +249,14 @@ def render_markdown(results: dict) -> str:
     if results.get("runtime"):
         rt = results["runtime"]
         out += ["## Runtime (ours, per vehicle per round)", "", *runtime_table(rt), ""]
+        if rt["count"] < 3000:
+            out.append(f"Only {rt['count']} predictions in this run (the full run needs >= 3000; the paper has 3886).")
         med = rt["stages"].get("total_ms", {}).get("median")
         if med is not None:
-            out.append(f"Median total {med:.2f} ms per vehicle. Timings are wall-clock on a shared machine, so the "
-                       "avg/max include other processes' load (see the load average in the machine line).")
+            interp = rt["stages"].get("interpreter_ms", {}).get("avg")
+            out.append(f"Median total {med:.2f} ms per vehicle. The total also holds the policy interpreter "
+                       f"(avg {_f(interp)} ms; not a column in the paper). Timings are wall-clock on a shared machine, "
+                       "so the avg/max include other processes' load (see the load average in the machine line).")
         out.append(f"Paper machine: {PAPER_RUNTIME['machine']}. This run: {results.get('machine', '?')}, CPU only.")
         out.append("")
     return "\n".join(out)

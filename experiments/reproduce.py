@@ -148,7 +148,7 @@ class EpisodeLog:
         case: case name of the CSV (a paper case, or random_town_<seed>).
         preds: (method, frame, agent_id, (H, 2) [m] points) for every scored prediction.
         tracks: agent_id -> {frame: (x, y, yaw, speed, yaw_rate, accel)} ground truth of every agent.
-        timings: per ours-prediction stage timings [ms] (network, cost map, optimization, total).
+        timings: per ours-prediction stage timings [ms] (network, cost map, optimization, interpreter, total).
         warnings: (frame, agent_id, distance [m] to the stop line) red-light offence warnings of "ours".
         observed: agent_id -> frames at which the online predictor predicted it.
         lights: frame -> light phases.
@@ -458,7 +458,7 @@ class _Live:
             log.observed.setdefault(aid, set()).add(f)
             ours = by_method.get("ours")
             if ours is not None and all(k in ours.info for k in STAGES):
-                t = [float(ours.info[k]) for k in STAGES]
+                t = [float(ours.info[k]) for k in STAGES] + [float(ours.info.get("interpreter_ms", 0.0))]
                 log.timings.append(t + [float(ours.info.get("total_ms", sum(t)))])
             if (self.score_all or aid == PLAYER_ID) and f % self.stride == 0:
                 for m, pred in by_method.items():
@@ -835,12 +835,13 @@ def reproduce(
             f"every observed vehicle, scored every {cfg.town_stride * FRAME_DT:.1f} s.",
             **{k: v for k, v in summ.items() if k != "inst_series"},
         }
-    timings = np.array([t for lg in ordered for t in lg.timings]).reshape(-1, len(STAGES) + 1)
+    names = STAGES + ("interpreter_ms", "total_ms")
+    timings = np.array([t for lg in ordered for t in lg.timings]).reshape(-1, len(names))
     runtime = None
     if len(timings):
         runtime = {
             "count": int(len(timings)),
-            "stages": {k: asdict(metrics.runtime_stats(timings[:, i])) for i, k in enumerate(STAGES + ("total_ms",))},
+            "stages": {k: asdict(metrics.runtime_stats(timings[:, i])) for i, k in enumerate(names)},
         }
     n_rows = _write_csv(out / "predictions.csv", ordered, cfg.methods)
     results = {
