@@ -173,3 +173,15 @@ def test_reproduce_quick_end_to_end(tmp_path, checkpoints):
     assert "Runtime" in md and "curved_road" in md
     assert (tmp_path / "fig5.png").stat().st_size > 1000
     assert res["files"]["results_md"].endswith("results.md")
+
+
+def test_zoom_window_keeps_points_and_aspect():
+    from experiments.figures import zoom_window
+
+    pts = [np.array([[300.0, 200.0], [350.0, 240.0]]), np.array([[420.0, 230.0]])]
+    u0, v0, u1, v1 = zoom_window((480, 640, 3), pts)
+    assert 0 <= u0 < u1 <= 640 and 0 <= v0 < v1 <= 480
+    assert (u1 - u0) / (v1 - v0) == pytest.approx(640 / 480, rel=0.02)
+    allp = np.concatenate(pts)
+    assert (allp[:, 0] >= u0).all() and (allp[:, 0] <= u1).all() and (allp[:, 1] >= v0).all() and (allp[:, 1] <= v1).all()
+    assert zoom_window((480, 640, 3), []) == (0, 0, 640, 480)
