@@ -62,7 +62,7 @@ def evaluate_goals(results: dict) -> list[dict]:
     goals: list[dict] = []
     for case, c in results["cases"].items():
         ms = c["methods"]
-        if "ours" not in ms:
+        if "ours" not in ms or not c.get("held_out", True):  # training towns (tuning) are not scored
             continue
         ours = ms["ours"]["rmse_4s"]
         for b in BASELINES:

@@ -68,7 +68,9 @@ class ReproduceConfig:
 
     Attributes:
         quick: the reduced run (fewer cases, towns and ablations, smaller video).
-        n_towns: number of held-out random towns (seeds EVAL_SEED0 ..).
+        n_towns: number of random towns (seeds town_seed0 ..).
+        town_seed0: first town seed: EVAL_SEED0 for the held-out evaluation; a seed below it selects
+            training towns, for tuning cost weights (the report then labels the set as training towns).
         town_seconds: episode length of a random town [s].
         town_stride: score a town prediction every this many frames (the predictor still runs every frame).
         methods: the predictors run and scored.
@@ -81,6 +83,7 @@ class ReproduceConfig:
 
     quick: bool = False
     n_towns: int = 50
+    town_seed0: int = EVAL_SEED0
     town_seconds: float = 30.0  # [s]
     town_stride: int = 10  # [frames]
     methods: tuple[str, ...] = MAIN_METHODS + ABLATIONS
@@ -93,6 +96,9 @@ class ReproduceConfig:
     def __post_init__(self) -> None:
         if self.n_towns < 0:
             raise ValueError(f"ReproduceConfig.n_towns = {self.n_towns!r}; expected >= 0")
+        if self.town_seed0 < 0 or (self.town_seed0 < EVAL_SEED0 < self.town_seed0 + self.n_towns):
+            raise ValueError(f"ReproduceConfig.town_seed0 = {self.town_seed0!r}; expected >= 0 and the towns either all "
+                             f"below {EVAL_SEED0} (training) or all from it (held out)")
         if not self.town_seconds > 0:
             raise ValueError(f"ReproduceConfig.town_seconds = {self.town_seconds!r}; expected > 0 [s]")
         for name in ("town_stride", "video_stride"):
@@ -772,7 +778,10 @@ def reproduce(
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     cfg = config or ReproduceConfig.make(quick=quick, seeds=seeds)
-    town_seeds = list(range(EVAL_SEED0, EVAL_SEED0 + cfg.n_towns))
+    town_seeds = list(range(cfg.town_seed0, cfg.town_seed0 + cfg.n_towns))
+    held_out = cfg.town_seed0 >= EVAL_SEED0
+    town_note = (f"{len(town_seeds)} held-out towns, seeds >= {EVAL_SEED0} (training collections use seeds from 0 upward)"
+                 if held_out else f"{len(town_seeds)} TRAINING towns (seeds < {EVAL_SEED0}): a tuning run, not an evaluation")
     key = cfg.key()  # once per run: code edited mid-run does not split the cache
     jobs = [(c, None, True, cfg, out, key) for c in cfg.cases]
     jobs += [(f"random_town_{s}", s, i == 0, cfg, out, key) for i, s in enumerate(town_seeds)]
@@ -826,12 +835,13 @@ def reproduce(
         summ = summarize(tl, cfg.methods)
         files = _case_figures(out, "random_towns", tl, summ, None)
         cases["random_towns"] = {
-            "title": TITLES["random_towns"],
+            "title": TITLES["random_towns"] if held_out else "Training towns (tuning only, not held out)",
             "kind": "towns",
             "n_episodes": len(tl),
             "seeds": [town_seeds[0], town_seeds[-1]],
             "files": files,
-            "note": f"{len(tl)} towns, seeds {town_seeds[0]}..{town_seeds[-1]} (training uses seeds < {EVAL_SEED0}); "
+            "held_out": held_out,
+            "note": f"{town_note}; seeds {town_seeds[0]}..{town_seeds[-1]}; "
             f"every observed vehicle, scored every {cfg.town_stride * FRAME_DT:.1f} s.",
             **{k: v for k, v in summ.items() if k != "inst_series"},
         }
@@ -846,13 +856,14 @@ def reproduce(
     n_rows = _write_csv(out / "predictions.csv", ordered, cfg.methods)
     results = {
         "schema_version": 1,
-        "command": f"trajpred reproduce --out {out_dir}{' --quick' if cfg.quick else ''} --seeds {cfg.n_towns} --workers {workers}",
+        "command": f"trajpred reproduce --out {out_dir}{' --quick' if cfg.quick else ''} --seeds {cfg.n_towns}"
+        + (f" --town-seed0 {cfg.town_seed0}" if not held_out else "") + f" --workers {workers}",
         "machine": _machine(workers),
         "quick": cfg.quick,
         "config": asdict(cfg),
         "checkpoints": {"policy_net": cfg.policy_net, "rnn": cfg.rnn},
         "eval_seeds": town_seeds,
-        "eval_seeds_note": f"{len(town_seeds)} held-out towns, seeds >= {EVAL_SEED0} (training collections use seeds from 0 upward)",
+        "eval_seeds_note": town_note,
         "cases": cases,
         "fig5": fig5,
         "runtime": runtime,
@@ -868,8 +879,10 @@ def reproduce(
 
 # -------------------------------------------------------------------------------------------- the CLI
 def _parse_args(args: argparse.Namespace) -> int:
-    ckpt = {k: v for k, v in (("policy_net", args.policy_net), ("rnn", args.rnn)) if v is not None}
-    cfg = ReproduceConfig.make(quick=args.quick, seeds=args.seeds, **ckpt)
+    kw = {k: v for k, v in (("policy_net", args.policy_net), ("rnn", args.rnn)) if v is not None}
+    if args.town_seed0 is not None:
+        kw["town_seed0"] = args.town_seed0
+    cfg = ReproduceConfig.make(quick=args.quick, seeds=args.seeds, **kw)
     res = reproduce(args.out, workers=args.workers, config=cfg)
     print(f"trajpred reproduce: wrote {res['files']['results_md']}")
     return 0
@@ -885,4 +898,6 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="parallel episode processes (default: min(2, cores)); results do not depend on it")
     p.add_argument("--policy-net", default=None, help="policy network checkpoint (default assets/policy_net.pt)")
     p.add_argument("--rnn", default=None, help="RNN baseline checkpoint (default assets/rnn.pt)")
+    p.add_argument("--town-seed0", type=int, default=None,
+                   help=f"first town seed (default {EVAL_SEED0}, held out); below it: training towns, for tuning")
     p.set_defaults(func=_parse_args)
