@@ -496,7 +496,7 @@ class CaseMedia:
         import cv2
         import rerun as rr
 
-        from experiments.media import annotate, caption, image_boxes
+        from experiments.media import annotate, image_boxes
 
         f = snapshot.frame
         if f % self.stride:
@@ -522,7 +522,10 @@ class CaseMedia:
             colour = figs.rgb255(figs.PAST_COLOR if m == "past" else figs.method_color(m))
             if len(pts) > 1:
                 cv2.polylines(frame, [np.round(pts).astype(np.int32)], False, colour, 2, cv2.LINE_AA)
-        frame = caption(frame, f"{self.case}  frame {f}  t = {snapshot.time_s:.1f} s")
+        text = f"{self.case}  frame {f}  t = {snapshot.time_s:.1f} s"
+        (tw, th), _ = cv2.getTextSize(text, cv2.FONT_HERSHEY_SIMPLEX, 0.5, 1)
+        cv2.rectangle(frame, (4, 4), (12 + tw, 12 + th), (0, 0, 0), -1)
+        cv2.putText(frame, text, (8, 8 + th), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (255, 255, 255), 1, cv2.LINE_AA)
         self.video.write(frame)
         self.rrd.log_frame(snapshot, {"observer": frame})
         for m, pred in out.get(PLAYER_ID, {}).items():
