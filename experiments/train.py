@@ -42,7 +42,8 @@ def _policy(args: argparse.Namespace) -> int:
         args.data, args.out, epochs=args.epochs, seed=args.seed, obs_frames=args.obs_frames, use_context=use_ctx,
         lanemap_fn=scenario_lanemap_fn() if use_ctx else None, val_fraction=args.val_fraction, stride=args.stride,
         batch_size=args.batch_size, lr=args.lr, hidden=args.hidden, layers=args.layers, patience=args.patience,
-        class_weighting=args.class_weighting, progress=not args.no_progress,
+        class_weighting=args.class_weighting, dropout=args.dropout, weight_decay=args.weight_decay,
+        progress=not args.no_progress,
     )
     return _finish(report, args)
 
@@ -68,6 +69,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     pol.add_argument("--context", choices=["off", "on"], default="off",
                      help="append the map context (rebuilt from each episode's meta via sim.scenario)")
     pol.add_argument("--class-weighting", choices=["none", "sqrt"], default="sqrt")
+    pol.add_argument("--dropout", type=float, default=0.0)
+    pol.add_argument("--weight-decay", type=float, default=0.0)
     pol.set_defaults(func=_policy)
     rnn = kinds.add_parser("rnn", help="RNN encoder-decoder trajectory regressor (MSE)")
     _common(rnn)

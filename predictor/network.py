@@ -25,7 +25,8 @@ class PolicyNet(nn.Module):
     PLATFORM.md); larger batches gain from more threads.
     """
 
-    def __init__(self, in_dim: int, hidden: int = 64, layers: int = 2, t_obs: int = 40, use_context: bool = False):
+    def __init__(self, in_dim: int, hidden: int = 64, layers: int = 2, t_obs: int = 40, use_context: bool = False,
+                 dropout: float = 0.0):
         super().__init__()
         want = N_KIN + (N_CONTEXT if use_context else 0)
         if in_dim != want:
@@ -33,9 +34,12 @@ class PolicyNet(nn.Module):
         for name, val in (("hidden", hidden), ("layers", layers), ("t_obs", t_obs)):
             if int(val) != val or val < 1:
                 raise ValueError(f"PolicyNet {name} = {val!r}; expected a positive integer")
+        if not 0.0 <= dropout < 1.0:
+            raise ValueError(f"PolicyNet dropout = {dropout!r}; expected a number in [0, 1)")
         self.config = {"in_dim": in_dim, "hidden": hidden, "layers": layers, "t_obs": t_obs,
-                       "use_context": bool(use_context)}
-        self.lstm = nn.LSTM(in_dim, hidden, num_layers=layers, batch_first=True)
+                       "use_context": bool(use_context), "dropout": float(dropout)}
+        self.lstm = nn.LSTM(in_dim, hidden, num_layers=layers, batch_first=True, dropout=dropout if layers > 1 else 0.0)
+        self.drop = nn.Dropout(dropout)
         self.head = nn.Linear(hidden, N_POLICIES)
         self.register_buffer("feat_mean", torch.zeros(in_dim))
         self.register_buffer("feat_std", torch.ones(in_dim))
@@ -49,7 +53,7 @@ class PolicyNet(nn.Module):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """(B, T, F) features -> (B, 6) log-probabilities."""
         out, _ = self.lstm((x - self.feat_mean) / self.feat_std)
-        return torch.log_softmax(self.head(out[:, -1]), dim=-1)
+        return torch.log_softmax(self.head(self.drop(out[:, -1])), dim=-1)
 
     def features(self, histories: np.ndarray, contexts: np.ndarray | None = None) -> np.ndarray:
         """(B, T, 4) world-frame histories (+ (B, C) contexts) -> (B, T', F) network inputs, T' <= t_obs."""
@@ -140,8 +144,11 @@ def policy_net_from_checkpoint(ckpt: dict, source: str = "<dict>") -> PolicyNet:
     """Rebuild a PolicyNet (eval mode) from a checkpoint dict; ValueError names the source and the field."""
     cfg = check_config(ckpt, POLICY_KIND, {"in_dim": int, "hidden": int, "layers": int, "t_obs": int,
                                            "use_context": bool}, source)
+    dropout = cfg.get("dropout", 0.0)  # absent in the first checkpoints: no dropout
+    if not isinstance(dropout, float):
+        raise ValueError(f"checkpoint {source}: config field 'dropout' = {dropout!r}; expected float")
     try:
-        net = PolicyNet(cfg["in_dim"], cfg["hidden"], cfg["layers"], cfg["t_obs"], cfg["use_context"])
+        net = PolicyNet(cfg["in_dim"], cfg["hidden"], cfg["layers"], cfg["t_obs"], cfg["use_context"], dropout)
     except ValueError as exc:
         raise ValueError(f"checkpoint {source}: config {exc}") from None
     load_state(net, ckpt["state_dict"], source)

@@ -30,10 +30,12 @@ class TrainConfig:
     seed: int = 0
     batch_size: int = 256
     lr: float = 3e-3
-    patience: int = 5  # epochs without validation improvement before stopping
+    patience: int = 5  # epochs without validation improvement (policy: accuracy, rnn: loss) before stopping
     hidden: int = 64
     layers: int = 2
     class_weighting: str = "sqrt"  # "none" or "sqrt" (weights ~ 1/sqrt(class frequency))
+    dropout: float = 0.0  # policy network: between LSTM layers and before the head
+    weight_decay: float = 0.0  # Adam L2 penalty
     progress: bool = True
     threads: int = 1  # torch intra-op threads while training (more threads thrash on a shared 2-core machine)
 
@@ -44,6 +46,9 @@ class TrainConfig:
                 raise ValueError(f"TrainConfig.{name} = {v!r}; expected a positive integer")
         if not self.lr > 0:
             raise ValueError(f"TrainConfig.lr = {self.lr!r}; expected > 0")
+        if not (0.0 <= self.dropout < 1.0 and self.weight_decay >= 0.0):
+            raise ValueError(f"TrainConfig dropout = {self.dropout!r}, weight_decay = {self.weight_decay!r}; "
+                             "expected dropout in [0, 1) and weight_decay >= 0")
         if self.class_weighting not in ("none", "sqrt"):
             raise ValueError(f"TrainConfig.class_weighting = {self.class_weighting!r}; expected 'none' or 'sqrt'")
 
@@ -189,18 +194,23 @@ def _class_weights(labels: np.ndarray, how: str) -> torch.Tensor:
     return torch.as_tensor(w, dtype=torch.float32)
 
 
-def _fit(model, loss_fn: Callable, metric_fn: Callable, x_tr, y_tr, x_va, y_va, cfg: TrainConfig, label: str):
-    """Adam with early stopping on the validation loss; returns (best model, history, best epoch, epochs run)."""
+def _fit(model, loss_fn: Callable, metric_fn: Callable, x_tr, y_tr, x_va, y_va, cfg: TrainConfig, label: str,
+         select: Callable[[float, float], float]):
+    """Adam with early stopping on `select(val_loss, val_metric)` (lower is better).
+
+    Returns:
+        (best model, history rows [epoch, train loss, val loss, val metric], best epoch, epochs run).
+    """
     threads = torch.get_num_threads()
     torch.set_num_threads(cfg.threads)
     try:
-        return _fit_loop(model, loss_fn, metric_fn, x_tr, y_tr, x_va, y_va, cfg, label)
+        return _fit_loop(model, loss_fn, metric_fn, x_tr, y_tr, x_va, y_va, cfg, label, select)
     finally:
         torch.set_num_threads(threads)
 
 
-def _fit_loop(model, loss_fn, metric_fn, x_tr, y_tr, x_va, y_va, cfg: TrainConfig, label: str):
-    opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
+def _fit_loop(model, loss_fn, metric_fn, x_tr, y_tr, x_va, y_va, cfg: TrainConfig, label: str, select):
+    opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     rng = np.random.default_rng(cfg.seed)
     best, best_loss, best_epoch, bad, history = copy.deepcopy(model.state_dict()), float("inf"), 0, 0, []
     bar = tqdm(range(1, cfg.epochs + 1), desc=f"train {label}", disable=not cfg.progress, unit="epoch")
@@ -222,8 +232,9 @@ def _fit_loop(model, loss_fn, metric_fn, x_tr, y_tr, x_va, y_va, cfg: TrainConfi
             val_loss, metric = float(loss_fn(out, y_va)), metric_fn(out, y_va)
         history.append([epoch, tot / len(x_tr), val_loss, metric])
         bar.set_postfix(train=f"{tot / len(x_tr):.4f}", val=f"{val_loss:.4f}", metric=f"{metric:.4f}")
-        if val_loss < best_loss - 1e-6:
-            best, best_loss, best_epoch, bad = copy.deepcopy(model.state_dict()), val_loss, epoch, 0
+        score = select(val_loss, metric)
+        if score < best_loss - 1e-6:
+            best, best_loss, best_epoch, bad = copy.deepcopy(model.state_dict()), score, epoch, 0
         else:
             bad += 1
             if bad >= cfg.patience:
@@ -237,7 +248,8 @@ def fit_policy(train: Samples, val: Samples, cfg: TrainConfig = TrainConfig()) -
     if len(train) == 0 or len(val) == 0:
         raise ValueError(f"{len(train)} training and {len(val)} validation windows; expected both > 0")
     torch.manual_seed(cfg.seed)
-    net = PolicyNet(train.features.shape[-1], cfg.hidden, cfg.layers, train.features.shape[1], train.has_context)
+    net = PolicyNet(train.features.shape[-1], cfg.hidden, cfg.layers, train.features.shape[1], train.has_context,
+                    cfg.dropout)
     net.set_normalisation(train.features)
     nll = torch.nn.NLLLoss(weight=_class_weights(train.labels, cfg.class_weighting))
 
@@ -246,7 +258,8 @@ def fit_policy(train: Samples, val: Samples, cfg: TrainConfig = TrainConfig()) -
 
     x_tr, y_tr = torch.from_numpy(train.features), torch.from_numpy(train.labels)
     x_va, y_va = torch.from_numpy(val.features), torch.from_numpy(val.labels)
-    net, hist, best_epoch, run = _fit(net, nll, acc, x_tr, y_tr, x_va, y_va, cfg, "policy")
+    # Select on validation accuracy (the goal): the NLL of an over-confident net rises while accuracy still improves.
+    net, hist, best_epoch, run = _fit(net, nll, acc, x_tr, y_tr, x_va, y_va, cfg, "policy", lambda loss, a: -a)
     with torch.no_grad():
         out = torch.cat([net(x_va[i : i + 4096]) for i in range(0, len(x_va), 4096)])
     pred = out.argmax(1).numpy()
@@ -276,7 +289,7 @@ def fit_rnn(train: Samples, val: Samples, cfg: TrainConfig = TrainConfig(layers=
 
     x_tr, y_tr = torch.from_numpy(train.features), torch.from_numpy(train.futures)
     x_va, y_va = torch.from_numpy(val.features), torch.from_numpy(val.futures)
-    net, hist, best_epoch, run = _fit(net, mse, ade, x_tr, y_tr, x_va, y_va, cfg, "rnn")
+    net, hist, best_epoch, run = _fit(net, mse, ade, x_tr, y_tr, x_va, y_va, cfg, "rnn", lambda loss, a: loss)
     with torch.no_grad():
         out = torch.cat([net(x_va[i : i + 4096]) for i in range(0, len(x_va), 4096)])
     err = torch.linalg.norm(out - y_va, dim=-1)
