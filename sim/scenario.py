@@ -239,8 +239,7 @@ def scenario_lanemap(scenario: Scenario) -> LaneMap:
         TrafficLight(lt.light_id, lt.position, o.green_s, o.amber_s, o.red_s, o.offset_s) if (o := over.get(lt.light_id))
         else lt for lt in lm.lights
     ]
-    return LaneMap(lanes=lm.lanes, stop_lines=lm.stop_lines, lights=lights, crosswalks=lm.crosswalks,
-                   junctions=lm.junctions, name=lm.name)
+    return lm.with_lights(lights)
 
 
 def scenario_map(meta_or_scenario: Scenario | Mapping[str, object]) -> LaneMap:
