@@ -67,6 +67,7 @@ class TrainReport:
     best_epoch: int
     val_loss: float
     val_accuracy: float = float("nan")  # top-1 (policy)
+    val_accuracy_player: float = float("nan")  # top-1 on the player car's windows only (agent id 0)
     val_ade: float = float("nan")  # [m] (rnn)
     val_fde: float = float("nan")  # [m] (rnn)
     confusion: list = field(default_factory=list)  # rows true policy, columns predicted
@@ -83,7 +84,7 @@ class TrainReport:
                  f"({self.n_train_episodes}/{self.n_val_episodes} episodes), context={self.use_context}, "
                  f"best epoch {self.best_epoch}/{self.epochs_run}, val loss {self.val_loss:.4f}"]
         if self.kind == "policy":
-            lines.append(f"val top-1 accuracy {self.val_accuracy:.4f}")
+            lines.append(f"val top-1 accuracy {self.val_accuracy:.4f} (player car {self.val_accuracy_player:.4f})")
             lines.append("confusion (rows true, cols pred): " + " ".join(p.name[:6].ljust(6) for p in Policy))
             for p, row in zip(Policy, self.confusion):
                 lines.append(f"  {p.name:<18}" + " ".join(f"{v:6d}" for v in row))
@@ -266,6 +267,7 @@ def fit_policy(train: Samples, val: Samples, cfg: TrainConfig = TrainConfig()) -
     report = TrainReport(
         "policy", len(train), len(val), len(np.unique(train.episode)), len(np.unique(val.episode)),
         train.has_context, run, best_epoch, float(nll(out, y_va)), float((pred == val.labels).mean()),
+        float((pred == val.labels)[val.agent == 0].mean()) if (val.agent == 0).any() else float("nan"),
         confusion=confusion_matrix(val.labels, pred).tolist(), anticipation=anticipation_times(val, pred),
         history=hist,
     )
