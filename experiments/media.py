@@ -93,10 +93,11 @@ def annotate(
 
 
 def caption(rgb: np.ndarray, text: str) -> np.ndarray:
-    """A copy of `rgb` with a caption in the top-left corner (frame, time, scenario)."""
+    """A copy of `rgb` with a caption (frame, time, scenario) in white on a dark box, top left."""
     img = np.ascontiguousarray(rgb.copy())
-    cv2.putText(img, text, (8, 20), cv2.FONT_HERSHEY_SIMPLEX, 0.55, (0, 0, 0), 3, cv2.LINE_AA)
-    cv2.putText(img, text, (8, 20), cv2.FONT_HERSHEY_SIMPLEX, 0.55, (255, 255, 255), 1, cv2.LINE_AA)
+    (tw, th), base = cv2.getTextSize(text, cv2.FONT_HERSHEY_SIMPLEX, 0.55, 1)
+    cv2.rectangle(img, (4, 4), (12 + tw, 12 + th + base), (0, 0, 0), -1)
+    cv2.putText(img, text, (8, 8 + th), cv2.FONT_HERSHEY_SIMPLEX, 0.55, (255, 255, 255), 1, cv2.LINE_AA)
     return img
 
 
