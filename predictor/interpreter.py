@@ -11,7 +11,8 @@ from predictor.base import N_POLICIES, validate_history
 from sim.lanemap import LaneMap, Reference, arc_length
 from sim.types import FRAME_DT, Policy
 
-TREND_WINDOW = 20  # frames of speed history fitted for the velocity trend (2 s)
+TREND_WINDOW = 10  # frames of speed history fitted for the velocity trend (1 s)
+TREND_TAU = 2.0  # [s] time constant with which the trend's acceleration fades
 ACCEL_RANGE = (-3.0, 2.0)  # [m/s^2] the trend's acceleration is clipped to a comfortable range
 YIELD_DECEL = 2.5  # [m/s^2] yield deceleration without a stop line ahead
 YIELD_DECEL_RANGE = (1.0, 6.0)  # [m/s^2] yield deceleration bounds when stopping at a line
@@ -56,7 +57,14 @@ class Interpretation:
 
 
 def velocity_trend(history: np.ndarray, n: int, h: float = FRAME_DT, dt: float = FRAME_DT) -> np.ndarray:
-    """Speed trend (n,) [m/s] at t + h .. t + n h from a line fit of the last 2 s of observed speeds."""
+    """Speed trend (n,) [m/s] at t + h .. t + n h from the recent observed speeds.
+
+    A least-squares line over the last TREND_WINDOW frames gives the current speed v0 and acceleration a
+    (clipped to ACCEL_RANGE); the acceleration then fades with time constant TREND_TAU, since drivers
+    accelerate or brake towards a target speed rather than forever:
+    v(t) = max(0, v0 + a TREND_TAU (1 - exp(-t / TREND_TAU))). A decelerating vehicle still reaches 0 when
+    v0 < |a| TREND_TAU (a jam, a stop), a vehicle that has just braked is not extrapolated to a stop.
+    """
     v = history[-TREND_WINDOW:, 3]
     if len(v) >= 3:  # least-squares line v(t) = v0 + a t, t = 0 now (closed form)
         t = (np.arange(len(v)) - (len(v) - 1)) * dt
@@ -66,7 +74,8 @@ def velocity_trend(history: np.ndarray, n: int, h: float = FRAME_DT, dt: float =
     else:
         a, v0 = 0.0, float(v[-1])
     a = float(np.clip(a, *ACCEL_RANGE))
-    return np.maximum(0.0, max(float(v0), 0.0) + a * h * np.arange(1, n + 1))
+    t_ahead = h * np.arange(1, n + 1)
+    return np.maximum(0.0, max(float(v0), 0.0) + a * TREND_TAU * (1.0 - np.exp(-t_ahead / TREND_TAU)))
 
 
 def desired_speeds(speeds: np.ndarray, v0: float, v_max: float, h: float = FRAME_DT) -> np.ndarray:
@@ -215,7 +224,7 @@ def interpret(
 
     def ref_of(q: Policy) -> Reference | None:
         if q not in refs:
-            refs[q] = straight_reference(pose, length) if lanemap is None else lanemap.reference_line(*pose, q, length)
+            refs[q] = straight_reference(pose, length) if lanemap is None else lanemap.reference_line(*pose, q, length, speed=v0)
         return refs[q]
 
     chosen = next((q for q in order if ref_of(q) is not None), Policy.FORWARD)

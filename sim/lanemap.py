@@ -19,6 +19,7 @@ from matplotlib.path import Path
 from sim.types import BoundaryType, LightPhase, Policy
 
 _LANE_CHANGE_MIN_M = 20.0  # [m] shortest lane-change reference
+LANE_CHANGE_S = 3.5  # [s] typical lane-change duration
 _TURN_SEARCH_M = 80.0  # [m] how far ahead a turn/lane option is looked for
 _QUERY_BATCH = 256  # points per vectorised nearest-segment query (bounds memory, keeps candidates local)
 
@@ -627,14 +628,16 @@ class LaneMap:
         return None
 
     def reference_line(
-        self, x: float, y: float, yaw: float, policy: Policy, length: float, step: float = 0.5
+        self, x: float, y: float, yaw: float, policy: Policy, length: float, step: float = 0.5,
+        speed: float = 0.0,
     ) -> Reference | None:
         """Reference polyline of `policy` from a pose, resampled every `step` m, or None when infeasible.
 
         FORWARD and YIELD follow the current lane and its straight successors; TURN_LEFT / TURN_RIGHT
         follow the lane to the next successor with that policy whose start lies within 80 m ahead of the
         pose, then its exit lane (a turn connector in progress continues itself); lane changes blend into
-        the neighbour lane over max(20 m, length / 3).
+        the neighbour lane over max(20 m, length / 3, LANE_CHANGE_S * speed) (`speed` [m/s]: a lane change
+        takes about LANE_CHANGE_S seconds, so a fast one is long).
         """
         lid, s, d = self.project(np.array([[x, y]]), np.array([yaw]))
         lane_id, s0 = int(lid[0]), float(s[0])
@@ -671,7 +674,7 @@ class LaneMap:
             other = resample(other, step)
             n = min(len(own), len(other))
             sarc = arc_length(own[:n])
-            blend_len = max(_LANE_CHANGE_MIN_M, length / 3)
+            blend_len = min(max(_LANE_CHANGE_MIN_M, length / 3, LANE_CHANGE_S * speed), 0.9 * sarc[-1])
             w = np.clip(sarc / blend_len, 0, 1)
             w = w * w * (3 - 2 * w)  # smoothstep
             poly = (1 - w)[:, None] * own[:n] + w[:, None] * other[:n]

@@ -159,7 +159,7 @@ class SceneRenderer:
             r.enable_segmentation_rendering()
             raw = r.render()
             r.disable_segmentation_rendering()
-            ids = np.where(raw[..., 1] == self._mj.mjtObj.mjOBJ_GEOM, raw[..., 0], -1)
+            ids = np.where(raw[..., 1] == int(self._mj.mjtObj.mjOBJ_GEOM), raw[..., 0], -1)
             out_seg = self._geom_agent[ids].astype(np.int32)
         return RenderOutput(rgb=rgb, depth=out_depth, seg=out_seg)
 

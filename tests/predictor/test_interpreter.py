@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from predictor.interpreter import interpret, velocity_trend
+from predictor.interpreter import TREND_TAU, interpret, velocity_trend
 from sim.lanemap import Lane, LaneMap, StopLine, TrafficLight
 from sim.types import BoundaryType, Policy
 
@@ -122,12 +122,15 @@ def test_guess_follows_velocity_trend_and_is_anchored():
     h = history(50, -W / 2, 10.0, accel=1.0)
     it = interpret(straight_road(), h, None)
     assert it.policy == Policy.FORWARD
-    assert np.all(np.diff(it.speeds) >= 0) and it.speeds[-1] == pytest.approx(13.9)  # the trend, capped
-    assert it.speeds[20] == pytest.approx(12.1, abs=0.1)
+    t = 0.1 * np.arange(1, 41)
+    trend = 10.0 + 1.0 * TREND_TAU * (1.0 - np.exp(-t / TREND_TAU))  # the acceleration fades
+    assert np.all(np.diff(it.speeds) >= 0) and np.allclose(it.speeds, trend, atol=0.05)
     assert it.guess[0, 0] - 50 == pytest.approx(1.0, abs=0.05)  # first point one step from the pose
     assert np.allclose(np.linalg.norm(it.v_des, axis=1), it.speeds, atol=0.06)
-    free = interpret(straight_road(), h, None, speed_limit=False)
-    assert free.speeds[-1] == pytest.approx(14.0, abs=0.1)
+    fast = interpret(straight_road(), history(50, -W / 2, 13.5, accel=1.0), None)
+    assert fast.speeds.max() == pytest.approx(13.9)  # capped at the speed limit
+    free = interpret(straight_road(), history(50, -W / 2, 13.5, accel=1.0), None, speed_limit=False)
+    assert free.speeds[-1] > 14.5
 
 
 def test_speeding_vehicle_slows_to_the_limit_gradually():
@@ -155,7 +158,9 @@ def test_no_map_goes_straight_and_bad_probs_are_rejected():
 
 def test_velocity_trend_of_a_braking_history():
     v = velocity_trend(history(0, 0, 10.0, accel=-2.0), 40)
-    assert v[0] == pytest.approx(9.8, abs=0.05) and v[-1] == pytest.approx(2.0, abs=0.1)
+    assert v[0] == pytest.approx(9.8, abs=0.05) and v[-1] == pytest.approx(10.0 - 4.0 * (1 - np.exp(-2.0)), abs=0.1)
+    slow = velocity_trend(history(0, 0, 3.0, accel=-2.0), 40)
+    assert slow[-1] == 0.0 and np.all(np.diff(slow) <= 0)  # a slow, braking vehicle is expected to stop
 
 
 def test_interpretation_is_deterministic():
