@@ -182,7 +182,7 @@ class Scenario:
     obstacles: tuple[Obstacle, ...] = ()
     lights: tuple[LightTiming, ...] = ()
     red_light_run_prob: float = 0.0  # [-] the player's chance of running each red light
-    physics_dt: float = 0.005  # [s]
+    physics_dt: float = 0.01  # [s]
 
     def __post_init__(self) -> None:
         _check("Scenario", "name", isinstance(self.name, str) and self.name != "", self.name, "a non-empty name")

@@ -122,7 +122,7 @@ class WorldSpec:
     cars: tuple[CarSpec, ...]
     obstacles: tuple[ObstacleSpec, ...] = ()
     pedestrians: tuple[PedestrianSpec, ...] = ()
-    physics_dt: float = 0.005  # [s]
+    physics_dt: float = 0.01  # [s]
     frame_dt: float = FRAME_DT  # [s]
 
     def __post_init__(self) -> None:

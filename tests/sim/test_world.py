@@ -65,7 +65,7 @@ def test_every_body_geom_joint_actuator_named_and_road_is_visual_only():
         assert g >= 0 and m.geom_contype[g] == 0 and m.geom_conaffinity[g] == 0, name
     ground = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "ground")
     assert m.geom_type[ground] == mujoco.mjtGeom.mjGEOM_PLANE and m.geom_contype[ground] != 0
-    assert m.opt.timestep == 0.005
+    assert m.opt.timestep == WorldSpec.physics_dt
     # Road strips cover the lanes; markings have solid edges plus dashes, a stop line and crosswalk stripes.
     road = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_MESH, "road_mesh")
     assert m.mesh_facenum[road] >= 2 * 2 * 40
