@@ -18,10 +18,10 @@ def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--stride", type=int, default=1, help="frames between training windows")
     p.add_argument("--val-fraction", type=float, default=0.2, help="share of episodes held out")
     p.add_argument("--batch-size", type=int, default=256)
-    p.add_argument("--lr", type=float, default=3e-3)
     p.add_argument("--hidden", type=int, default=64)
     p.add_argument("--patience", type=int, default=5)
     p.add_argument("--report", type=Path, default=None, help="also write the report as JSON here")
+    p.add_argument("--threads", type=int, default=1, help="torch threads (1 is fastest on a busy 2-core machine)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
@@ -43,7 +43,7 @@ def _policy(args: argparse.Namespace) -> int:
         lanemap_fn=scenario_lanemap_fn() if use_ctx else None, val_fraction=args.val_fraction, stride=args.stride,
         batch_size=args.batch_size, lr=args.lr, hidden=args.hidden, layers=args.layers, patience=args.patience,
         class_weighting=args.class_weighting, dropout=args.dropout, weight_decay=args.weight_decay,
-        progress=not args.no_progress,
+        threads=args.threads, progress=not args.no_progress,
     )
     return _finish(report, args)
 
@@ -54,7 +54,8 @@ def _rnn(args: argparse.Namespace) -> int:
     report = train_rnn(
         args.data, args.out, epochs=args.epochs, seed=args.seed, obs_frames=args.obs_frames,
         val_fraction=args.val_fraction, stride=args.stride, batch_size=args.batch_size, lr=args.lr,
-        hidden=args.hidden, layers=args.layers, patience=args.patience, progress=not args.no_progress,
+        hidden=args.hidden, layers=args.layers, patience=args.patience, threads=args.threads,
+        progress=not args.no_progress,
     )
     return _finish(report, args)
 
@@ -69,10 +70,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     pol.add_argument("--context", choices=["off", "on"], default="off",
                      help="append the map context (rebuilt from each episode's meta via sim.scenario)")
     pol.add_argument("--class-weighting", choices=["none", "sqrt"], default="sqrt")
-    pol.add_argument("--dropout", type=float, default=0.0)
+    pol.add_argument("--lr", type=float, default=1e-3)
+    pol.add_argument("--dropout", type=float, default=0.2)
     pol.add_argument("--weight-decay", type=float, default=0.0)
     pol.set_defaults(func=_policy)
     rnn = kinds.add_parser("rnn", help="RNN encoder-decoder trajectory regressor (MSE)")
     _common(rnn)
     rnn.add_argument("--layers", type=int, default=1)
+    rnn.add_argument("--lr", type=float, default=3e-3)
     rnn.set_defaults(func=_rnn)

@@ -19,6 +19,7 @@ from predictor.network import PolicyNet
 from predictor.rnn import RNNEncoderDecoder
 from sim.types import FRAME_DT, Policy
 
+POLICY_DEFAULTS = {"lr": 1e-3, "dropout": 0.2}  # best of a small sweep on 24 collected episodes
 MANEUVERS = (Policy.TURN_LEFT, Policy.TURN_RIGHT, Policy.LANE_CHANGE_LEFT, Policy.LANE_CHANGE_RIGHT)
 
 
@@ -323,14 +324,15 @@ def train_policy(data_dir: str | Path, out_path: str | Path, epochs: int = 30, s
         use_context: add the map context (needs `lanemap_fn`, which maps an episode's meta to its LaneMap).
         val_fraction: share of episodes held out for validation (and the reported metrics).
         stride: frames between training windows (validation always uses every frame).
-        **cfg: further TrainConfig fields (batch_size, lr, patience, hidden, layers, class_weighting, progress).
+        **cfg: further TrainConfig fields (batch_size, lr, patience, hidden, layers, class_weighting, dropout,
+            weight_decay, progress, threads); lr and dropout default to POLICY_DEFAULTS.
     """
     if use_context and lanemap_fn is None:
         raise ValueError("use_context = True needs a lanemap_fn (episode meta -> LaneMap)")
     tr, va = _load_split(data_dir, obs_frames, seed, val_fraction, stride, lanemap_fn if use_context else None)
     if use_context and not tr.has_context:
         raise ValueError("use_context = True but some episode has no map (lanemap_fn returned None)")
-    net, report = fit_policy(tr, va, TrainConfig(epochs=epochs, seed=seed, **cfg))
+    net, report = fit_policy(tr, va, TrainConfig(epochs=epochs, seed=seed, **{**POLICY_DEFAULTS, **cfg}))
     atomic_torch_save(net.checkpoint({"report": report.to_dict()}), out_path)
     return report
 
