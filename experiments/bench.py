@@ -5,6 +5,9 @@ from __future__ import annotations
 import argparse
 import json
 import platform
+from pathlib import Path
+
+SHIPPED_POLICY_NET = Path(__file__).resolve().parent.parent / "assets" / "policy_net.pt"
 
 
 def run_bench(target: str) -> dict:
@@ -15,8 +18,11 @@ def run_bench(target: str) -> dict:
         result = bench_sim()
     elif target == "predictor":
         from predictor.bench import bench_predictor
+        from predictor.network import load_policy_net
 
-        result = bench_predictor()
+        net = load_policy_net(SHIPPED_POLICY_NET) if SHIPPED_POLICY_NET.exists() else None
+        result = bench_predictor(policy_net=net)
+        result["policy_net"] = str(SHIPPED_POLICY_NET) if net is not None else "untrained (no shipped checkpoint)"
     else:
         raise ValueError(f"bench target = {target!r}; expected 'sim' or 'predictor'")
     result["machine"] = f"{platform.machine()} {platform.processor() or ''} {platform.python_version()}".strip()
