@@ -185,3 +185,15 @@ def test_zoom_window_keeps_points_and_aspect():
     allp = np.concatenate(pts)
     assert (allp[:, 0] >= u0).all() and (allp[:, 0] <= u1).all() and (allp[:, 1] >= v0).all() and (allp[:, 1] <= v1).all()
     assert zoom_window((480, 640, 3), []) == (0, 0, 640, 480)
+
+
+def test_closed_loop_episode_is_deterministic(checkpoints):
+    cfg = rp.ReproduceConfig(methods=("ours", "cv", "ours_no_opt"), policy_net=checkpoints[0], rnn=checkpoints[1])
+    a = rp.run_case_episode("red_light_offence", None, cfg, None, seconds=5.5)
+    b = rp.run_case_episode("red_light_offence", None, cfg, None, seconds=5.5)
+    assert len(a.preds) > 0 and len(a.preds) == len(b.preds)
+    for (ma, fa, ia, pa), (mb, fb, ib, pb) in zip(a.preds, b.preds):
+        assert (ma, fa, ia) == (mb, fb, ib)
+        np.testing.assert_array_equal(pa, pb)
+    assert a.tracks == b.tracks and a.warnings == b.warnings
+    assert len(a.timings) > 0
