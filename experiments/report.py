@@ -156,7 +156,10 @@ def runtime_table(runtime: dict) -> list[str]:
         "| # of predictions | time [ms] | " + " | ".join(STAGE_TITLES.values()) + " |",
         "|---|---|" + "---|" * len(STAGE_TITLES),
     ]
-    for label, src in (("this run", runtime), ("paper", PAPER_RUNTIME)):
+    blocks = [("this run", runtime)]
+    if runtime.get("steady"):
+        blocks.append(("this run, steady", runtime["steady"]))
+    for label, src in (*blocks, ("paper", PAPER_RUNTIME)):
         for i, stat in enumerate(("avg", "std", "max")):
             cells = [
                 _f(src["stages"].get(k, {}).get(stat), "{:.1f}" if label == "paper" else "{:.2f}") for k in STAGE_TITLES
@@ -253,6 +256,9 @@ def render_markdown(results: dict) -> str:
             out.append(f"Only {rt['count']} predictions in this run (the full run needs >= 3000; the paper has 3886).")
         med = rt["stages"].get("total_ms", {}).get("median")
         if med is not None:
+            if rt.get("steady"):
+                out.append("\"Steady\" leaves out each episode's first prediction, whose cost map also builds the "
+                           "map's static layer once (hundreds of ms).")
             interp = rt["stages"].get("interpreter_ms", {}).get("avg")
             out.append(f"Median total {med:.2f} ms per vehicle. The total also holds the policy interpreter "
                        f"(avg {_f(interp)} ms; not a column in the paper). Timings are wall-clock on a shared machine, "
