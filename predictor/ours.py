@@ -9,7 +9,7 @@ import numpy as np
 
 from predictor.base import PredictContext, Prediction, check_horizon, validate_history
 from predictor.costmap import CostMap, build_costmap, stop_line_distance
-from predictor.features import map_context
+from predictor.features import map_contexts
 from predictor.interpreter import Interpretation, interpret, trajectory_along, yield_profile
 from predictor.optimizer import OptimizerParams, optimize
 from sim.types import LightPhase, Policy
@@ -140,8 +140,10 @@ class OursPredictor:
         t_obs = int(getattr(self.policy_net, "config", {}).get("t_obs", len(histories[0])))
         batch = np.stack([h[-t_obs:] for h in histories]) if len({min(len(h), t_obs) for h in histories}) == 1 else None
         contexts = None
-        if getattr(self.policy_net, "config", {}).get("use_context") and ctx.lanemap is not None:
-            contexts = np.stack([map_context(ctx.lanemap, *h[-1, :3]) for h in histories])
+        if getattr(self.policy_net, "config", {}).get("use_context"):
+            if ctx.lanemap is None:  # a map-context net cannot run without a map: FORWARD, as with no net
+                return [None] * len(histories)
+            contexts = map_contexts(ctx.lanemap, np.stack([h[-1, :3] for h in histories]))
         if batch is None:  # unequal lengths: one call each
             return [self.policy_net.predict_proba(h[None, -t_obs:], None if contexts is None else contexts[i:i + 1])[0]
                     for i, h in enumerate(histories)]
