@@ -2,21 +2,23 @@ PY ?= python3.11
 VENV := .venv
 BIN := $(VENV)/bin
 
-.PHONY: venv demo test lint reproduce
+.PHONY: venv demo quick test lint
 
 $(BIN)/trajpred: pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV) || python3 -m venv $(VENV)
-	$(BIN)/pip install -q --upgrade pip
 	$(BIN)/pip install -q -e '.[dev]'
 	touch $(BIN)/trajpred
 
 venv: $(BIN)/trajpred
 
 demo: venv
-	$(BIN)/trajpred reproduce --quick --out out/demo
+	$(BIN)/trajpred reproduce --out out/reproduce
 
 test: venv
 	MUJOCO_GL=$${MUJOCO_GL:-osmesa} $(BIN)/pytest -x -q tests
 
 lint: venv
 	$(BIN)/ruff check .
+
+quick: venv
+	$(BIN)/trajpred reproduce --quick --out out/quick
