@@ -476,9 +476,9 @@ def red_light_offence(seed: int = 0) -> Scenario:
     L = town.lanemap.lane(app).length
     lights = [LightTiming(i, 10.0, 3.0, 25.0, 13.0) for i in _light_ids(town, "EW")]  # red for t in [0, 25) s
     lights += [LightTiming(i, 20.0, 3.0, 15.0, 0.0) for i in _light_ids(town, "NS")]
-    player = PlayerSpec(Placement(app, L - 70.0, 11.0), personality="sporty", route=("straight",),
+    player = PlayerSpec(Placement(app, L - 120.0, 11.0), personality="sporty", route=("straight",),
                         events=(ScriptEvent(0.0, "run_red_light"),))
-    return Scenario("red_light_offence", "intersection", player, duration_s=14.0, seed=seed,
+    return Scenario("red_light_offence", "intersection", player, duration_s=18.0, seed=seed,
                     lights=tuple(lights), red_light_run_prob=1.0)
 
 

@@ -20,7 +20,7 @@ RUN_S = {
     "intersection_construction": 22.0,
     "red_light_construction": 22.0,
     "pedestrian_crossing": 12.0,
-    "red_light_offence": 8.0,
+    "red_light_offence": 11.0,
     "lane_change": 10.0,
     "random_town": 10.0,
 }
