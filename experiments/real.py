@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import dataclasses
 import io
 import json
 import math
@@ -38,6 +39,7 @@ from sim.types import FRAME_DT, Policy
 CSV_HEADER = ("case", "method", "frame", "agent_id", "step", "t_ahead", "x_pred", "y_pred", "x_true", "y_true")
 MISS_THRESHOLD_M = 2.0  # [m] a window is a miss when its final error exceeds this
 REPORT_LOOKAHEADS_S = (0.5, 1.0, 2.0, 3.0, 4.0)
+FINETUNE_TEST_FRACTION = 0.5  # share of each file's vehicles held out for testing in the fine-tuned comparison
 _EPS = 1e-6
 
 
@@ -244,6 +246,16 @@ def _markdown(results: dict) -> str:
         f"Observation window {results['obs_s']} s, horizon up to {results['horizon_s']} s, miss: final error > "
         f"{MISS_THRESHOLD_M} m. Files: {', '.join(results['files'])}.", "",
     ]
+    ft = results.get("finetune")
+    if ft is not None:
+        lines += [
+            f"Rows: `ours` = the simulation-trained policy network as is (sim-to-real); `ours_finetuned` = that "
+            f"network fine-tuned on the tracks of the other vehicles (split by vehicle, seed {ft['seed']}, "
+            f"{ft['test_fraction']:.0%} of each file's vehicles held out for testing; {ft['n_windows']} labelled "
+            f"fine-tune windows, label counts {ft['label_counts']} in Policy order, {ft['epochs']} epochs at lr "
+            f"{ft['lr']:g}; accuracy on them {ft['accuracy_before']:.2f} -> {ft['accuracy_after']:.2f}). "
+            "Every row is evaluated on the held-out test vehicles only.", "",
+        ]
     for case, block in list(results["files"].items()) + [("all", results["all"])]:
         lines += [f"## {case}", ""]
         if case != "all":
@@ -273,7 +285,7 @@ def _markdown(results: dict) -> str:
 
 def evaluate_real(files: Sequence[str | os.PathLike], out_dir: str | os.PathLike, obs_s: float = 2.0,
                   horizon_s: float = 4.0, predictors: Sequence[Predictor] | None = None, progress: bool = False,
-                  agents: Mapping[str, Collection[int]] | None = None) -> dict:
+                  agents: Mapping[str, Collection[int]] | None = None, finetune: Mapping | None = None) -> dict:
     """Evaluate predictors on CommonRoad files and write predictions.csv, results.json, results.md, figures.
 
     Args:
@@ -285,6 +297,7 @@ def evaluate_real(files: Sequence[str | os.PathLike], out_dir: str | os.PathLike
         progress: show a tqdm bar.
         agents: {benchmark_id: obstacle ids} to evaluate only those vehicles (e.g. the test side of
             `vehicle_split`); the others stay in the scene as moving obstacles. Default: every vehicle.
+        finetune: facts of a fine-tuned row (see `evaluate_real_finetuned`), stored as results["finetune"].
 
     Returns:
         The results dictionary written to results.json.
@@ -308,6 +321,8 @@ def evaluate_real(files: Sequence[str | os.PathLike], out_dir: str | os.PathLike
 
         bar = tqdm(total=0, desc="evaluate-real", unit="pred")
     results = {"obs_s": obs_s, "horizon_s": horizon_s, "methods": names, "files": {}, "all": {"methods": {}}}
+    if finetune is not None:
+        results["finetune"] = dict(finetune)
     pooled = {k: {m: [] for m in names} for k in ("errors", "steps", "probs", "chosen")}
     buf = io.StringIO()
     writer = csv.writer(buf, lineterminator="\n")
@@ -343,7 +358,92 @@ def evaluate_real(files: Sequence[str | os.PathLike], out_dir: str | os.PathLike
     return results
 
 
+class NamedPredictor:
+    """A predictor under another name (e.g. the fine-tuned network's "ours_finetuned" row)."""
+
+    def __init__(self, inner: Predictor, name: str):
+        self.inner, self.name = inner, name
+
+    def predict(self, history, horizon, ctx):
+        """The inner prediction, its method renamed."""
+        p = self.inner.predict(history, horizon, ctx)
+        return dataclasses.replace(p, method=self.name)
+
+
+def evaluate_real_finetuned(files: Sequence[str | os.PathLike], out_dir: str | os.PathLike,
+                            policy_net: str | os.PathLike, rnn_checkpoint: str | os.PathLike | None = None,
+                            test_fraction: float = FINETUNE_TEST_FRACTION, seed: int = 0, cfg=None,
+                            obs_s: float = 2.0, horizon_s: float = 4.0, progress: bool = False,
+                            methods: Collection[str] | None = None) -> dict:
+    """Sim-to-real and fine-tuned rows side by side, on held-out vehicles.
+
+    Each file's vehicles are split with `vehicle_split(sc, test_fraction, seed)`. The fine-tune vehicles' tracks
+    are labelled by `sim.labels.label_agent` (`predictor.finetune.real_policy_windows`, windows of the
+    evaluation's observation window, round(obs_s / 0.1) rows: the network runs on histories shorter than its
+    trained t_obs as given, so fine-tuning sees exactly what evaluation feeds it). A copy of the network is
+    fine-tuned on the windows of all files pooled (`predictor.finetune.finetune_policy`) and written to
+    `out_dir/policy_net_finetuned.pt`. Then cv, ctrv, poly, rnn (with a checkpoint), "ours" (the network as is)
+    and "ours_finetuned" run on the test vehicles only (the fine-tune vehicles stay in the scene as obstacles).
+
+    Args:
+        methods: keep only these rows (default all).
+        cfg: a `predictor.finetune.FinetuneConfig` (default its defaults with `seed`).
+
+    Returns:
+        The results dictionary, with results["finetune"] describing the split and the fine-tuning.
+    """
+    from predictor.finetune import FinetuneConfig, finetune_policy, network_inputs, real_policy_windows
+    from predictor.network import load_policy_net
+    from predictor.ours import OursPredictor
+    from predictor.train import atomic_torch_save
+
+    if not files:
+        raise ValueError("evaluate_real_finetuned: no files given; expected at least one CommonRoad XML file")
+    cfg = cfg if cfg is not None else FinetuneConfig(seed=seed)
+    net = load_policy_net(policy_net)
+    hists, labels, maps, test, train_ids = [], [], [], {}, {}
+    for f in files:
+        sc = load_commonroad(f)
+        tr, te = vehicle_split(sc, test_fraction, seed)
+        test[sc.benchmark_id], train_ids[sc.benchmark_id] = te, sorted(tr)
+        h, lab, _ = real_policy_windows(sc, tr, round(obs_s / FRAME_DT))
+        hists.append(h)
+        labels.append(lab)
+        maps += [sc.lanemap] * len(lab)
+    y = np.concatenate(labels)
+    if len(y) == 0:
+        raise ValueError(f"evaluate_real_finetuned: no labelled window on the fine-tune vehicles of {list(test)}; "
+                         f"expected tracks of at least {round(obs_s / FRAME_DT)} + 40 frames at 0.1 s")
+    tuned, report = finetune_policy(net, network_inputs(net, np.concatenate(hists), maps), y, cfg)
+    out = Path(out_dir)
+    atomic_torch_save(tuned.checkpoint({"finetune": {k: v for k, v in report.items() if k != "history"}}),
+                      out / "policy_net_finetuned.pt")
+    preds = default_predictors(rnn_checkpoint, policy_net)
+    preds.append(NamedPredictor(OursPredictor(policy_net=tuned), "ours_finetuned"))
+    if methods:
+        unknown = sorted(set(methods) - {p.name for p in preds})
+        if unknown:
+            raise ValueError(f"methods: unknown {unknown}; available {[p.name for p in preds]}")
+        preds = [p for p in preds if p.name in methods]
+    facts = {**report, "test_fraction": test_fraction, "split_seed": seed, "checkpoint": "policy_net_finetuned.pt",
+             "source_checkpoint": str(policy_net), "finetune_vehicles": train_ids}
+    return evaluate_real(files, out, obs_s, horizon_s, preds, progress, agents=test, finetune=facts)
+
+
 def _run(args: argparse.Namespace) -> int:
+    torch_threads(args.threads)
+    if args.finetune:
+        if args.policy_net is None:
+            raise ValueError("--finetune needs --policy-net (the network to fine-tune)")
+        from predictor.finetune import FinetuneConfig
+
+        keep = [m.strip() for m in args.methods.split(",") if m.strip()] or None
+        res = evaluate_real_finetuned(args.files, args.out, args.policy_net, args.rnn, args.finetune_test_fraction,
+                                      args.seed, FinetuneConfig(args.finetune_epochs, args.finetune_lr, args.seed,
+                                                                threads=args.threads),
+                                      args.obs_s, args.horizon_s, not args.quiet, keep)
+        _print(res, args.out)
+        return 0
     preds = default_predictors(args.rnn, args.policy_net, args.ours)
     if args.methods:
         keep = [m.strip() for m in args.methods.split(",") if m.strip()]
@@ -352,13 +452,26 @@ def _run(args: argparse.Namespace) -> int:
             raise ValueError(f"--methods: unknown {unknown}; available {[p.name for p in preds]}")
         preds = [p for p in preds if p.name in keep]
     res = evaluate_real(args.files, args.out, args.obs_s, args.horizon_s, preds, progress=not args.quiet)
+    _print(res, args.out)
+    return 0
+
+
+def torch_threads(n: int) -> None:
+    """Set torch's intra-op threads (the machine is shared: 1 by default)."""
+    if n < 1:
+        raise ValueError(f"--threads = {n!r}; expected >= 1")
+    import torch
+
+    torch.set_num_threads(n)
+
+
+def _print(res: dict, out_dir) -> None:
     for m, s in res["all"]["methods"].items():
         if s["n_windows"]:
             last = list(s["rmse_by_t"])[-1]
-            print(f"{m:>6}: {s['n_windows']} windows, ADE {s['ade']:.2f} m, FDE {s['fde']:.2f} m, "
+            print(f"{m:>14}: {s['n_windows']} windows, ADE {s['ade']:.2f} m, FDE {s['fde']:.2f} m, "
                   f"miss {s['miss_rate']:.2f}, RMSE@{last}s {s['rmse_by_t'][last]:.2f} m")
-    print(f"wrote {Path(args.out) / 'results.md'}")
-    return 0
+    print(f"wrote {Path(out_dir) / 'results.md'}")
 
 
 def register(subparsers) -> None:
@@ -373,5 +486,14 @@ def register(subparsers) -> None:
     p.add_argument("--rnn", default=None, help="RNN encoder-decoder checkpoint (adds method rnn)")
     p.add_argument("--policy-net", default=None, help="policy-network checkpoint (adds method ours)")
     p.add_argument("--ours", action="store_true", help="without --policy-net: add ours_no_policy (FORWARD only)")
+    p.add_argument("--finetune", action="store_true",
+                   help="split each file's vehicles; add ours_finetuned (the --policy-net fine-tuned on one side) and "
+                        "evaluate every row on the other side only")
+    p.add_argument("--finetune-test-fraction", type=float, default=FINETUNE_TEST_FRACTION,
+                   help=f"share of each file's vehicles held out for testing (default {FINETUNE_TEST_FRACTION})")
+    p.add_argument("--finetune-epochs", type=int, default=5, help="fine-tuning epochs (default 5)")
+    p.add_argument("--finetune-lr", type=float, default=1e-4, help="fine-tuning learning rate (default 1e-4)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the vehicle split and the fine-tuning (default 0)")
+    p.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_run)
