@@ -231,3 +231,36 @@ def test_cli_runs_the_two_level_predictor_on_a_commonroad_map(tmp_path):
     m = json.loads((out / "results.json").read_text())["all"]["methods"]
     assert m["ours_no_policy"]["n_windows"] == m["cv"]["n_windows"] == 2 * 6
     assert m["ours_no_policy"]["ade"] < 1.0  # constant speed on a straight lane
+
+
+@needs_data
+def test_cli_finetune_rows_on_test_vehicles_only(tmp_path):
+    pytest.importorskip("predictor.ours")
+    import torch
+
+    from predictor.network import load_policy_net
+    from tests.predictor.test_finetune import tiny_net
+
+    src_net = tmp_path / "net.pt"
+    torch.save(tiny_net().checkpoint(), src_net)
+    out = tmp_path / "ft"
+    assert main(["evaluate-real", str(PEACH), "--out", str(out), "--policy-net", str(src_net), "--finetune",
+                 "--finetune-epochs", "1", "--finetune-lr", "1e-3", "--methods", "cv,ours,ours_finetuned",
+                 "--quiet"]) == 0
+    tuned = load_policy_net(out / "policy_net_finetuned.pt")  # weights_only load
+    orig = load_policy_net(src_net)
+    assert any(not torch.equal(v, orig.state_dict()[k]) for k, v in tuned.state_dict().items())
+    js = json.loads((out / "results.json").read_text())
+    sc = load_commonroad(PEACH)
+    train, test = vehicle_split(sc, 0.5, 0)
+    assert js["finetune"]["finetune_vehicles"][sc.benchmark_id] == sorted(train) and js["finetune"]["n_windows"] > 0
+    block = js["files"][sc.benchmark_id]
+    assert block["agents"] == sorted(test)
+    m = js["all"]["methods"]
+    assert m["ours"]["n_windows"] == m["ours_finetuned"]["n_windows"] == m["cv"]["n_windows"] == block["n_windows"] > 0
+    rows = _read_csv(out / "predictions.csv")
+    assert {r["method"] for r in rows} == {"cv", "ours", "ours_finetuned"}
+    assert {int(r["agent_id"]) for r in rows} <= test and not {int(r["agent_id"]) for r in rows} & train
+    md = (out / "results.md").read_text()
+    assert "sim-to-real" in md and "| ours_finetuned |" in md and "| ours |" in md
+    assert main(["evaluate-real", str(PEACH), "--out", str(out), "--finetune", "--quiet"]) == 2  # needs --policy-net
