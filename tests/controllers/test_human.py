@@ -94,7 +94,7 @@ def test_stops_at_red_unless_it_decides_to_run():
     town = scenario_town("intersection")
     app = town.approach(0, "W")[0]
     for scen, runs in ((obeying, False), (sc, True)):
-        res = run_episode(scen, seconds=10.0)
+        res = run_episode(scen, seconds=14.0)
         stop = res.lanemap.stop_lines_on(app)[0]
         assert all(s.light_phases[stop.light_id] == LightPhase.RED for s in res.snapshots)
         passed = any(s.agent(0).lane_id not in (app, -1) for s in res.snapshots)
