@@ -15,7 +15,7 @@ demo: venv
 	$(BIN)/trajpred reproduce --out out/reproduce
 
 test: venv
-	MUJOCO_GL=$${MUJOCO_GL:-osmesa} $(BIN)/pytest -x -q tests
+	MUJOCO_GL=$${MUJOCO_GL:-osmesa} $(BIN)/pytest -q tests
 
 lint: venv
 	$(BIN)/ruff check .
