@@ -13,8 +13,9 @@ from experiments.drive import drive
 from experiments.io import AtomicVideoWriter, atomic_savez, atomic_write_text
 from experiments.media import FrameMedia
 from sim.recording import TRACKS_HEADER, validate_episode
+from tests.paths import COMMONROAD_DIR
 
-CR_FILE = Path("/work/shared/data/commonroad/USA_Peach-4_8_T-1.xml")
+CR_FILE = COMMONROAD_DIR / "USA_Peach-4_8_T-1.xml"
 
 
 def _no_temp_files(folder: Path) -> bool:

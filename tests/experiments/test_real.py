@@ -16,8 +16,9 @@ from predictor.base import PredictContext, Prediction
 from sim.commonroad import Track, load_commonroad, write_commonroad
 from sim.lanemap import Lane, LaneMap
 from sim.types import LightPhase, Policy
+from tests.paths import COMMONROAD_DIR
 
-DATA = Path(__file__).resolve().parents[3] / "shared" / "data" / "commonroad"
+DATA = COMMONROAD_DIR
 PEACH = DATA / "USA_Peach-4_8_T-1.xml"
 LANKER = DATA / "USA_Lanker-1_1_T-1.xml"
 needs_data = pytest.mark.skipif(not PEACH.exists(), reason=f"shared data not found at {DATA}")

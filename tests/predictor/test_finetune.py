@@ -14,8 +14,9 @@ from predictor.network import PolicyNet
 from sim.commonroad import Track, load_commonroad, write_commonroad
 from sim.lanemap import Lane, LaneMap
 from sim.types import Policy
+from tests.paths import COMMONROAD_DIR
 
-US101 = Path(__file__).resolve().parents[3] / "shared" / "data" / "commonroad" / "USA_US101-4_1_T-1.xml"
+US101 = COMMONROAD_DIR / "USA_US101-4_1_T-1.xml"
 
 
 def tiny_net(seed: int = 0) -> PolicyNet:

@@ -21,8 +21,9 @@ from sim.commonroad import (
 )
 from sim.lanemap import Lane, LaneMap, StopLine, TrafficLight
 from sim.types import BoundaryType, LightPhase, Policy
+from tests.paths import COMMONROAD_DIR
 
-DATA = Path(__file__).resolve().parents[3] / "shared" / "data" / "commonroad"
+DATA = COMMONROAD_DIR
 US101 = DATA / "USA_US101-4_1_T-1.xml"
 PEACH = DATA / "USA_Peach-4_8_T-1.xml"
 LANKER = DATA / "USA_Lanker-1_1_T-1.xml"
