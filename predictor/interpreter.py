@@ -12,6 +12,16 @@ from sim.lanemap import LaneMap, Reference, arc_length
 from sim.types import FRAME_DT, Policy
 
 TREND_WINDOW = 10  # frames of speed history fitted for the velocity trend (1 s)
+# A non-forward policy is taken only above this share of the feasible probability, else FORWARD: a wrong
+# maneuver costs far more than a late one. Chosen on training towns (seeds 0-7, `trajpred reproduce
+# --town-seed0 0 --seeds 8`), never on the evaluation seeds; YIELD (a predicted stop) needs the most.
+MIN_POLICY_PROB: dict[Policy, float] = {
+    Policy.YIELD: 0.95,
+    Policy.TURN_LEFT: 0.8,
+    Policy.TURN_RIGHT: 0.8,
+    Policy.LANE_CHANGE_LEFT: 0.8,
+    Policy.LANE_CHANGE_RIGHT: 0.8,
+}
 TREND_TAU = 2.0  # [s] time constant with which the trend's acceleration fades
 ACCEL_RANGE = (-3.0, 2.0)  # [m/s^2] the trend's acceleration is clipped to a comfortable range
 YIELD_DECEL = 2.5  # [m/s^2] yield deceleration without a stop line ahead
@@ -228,6 +238,8 @@ def interpret(
         return refs[q]
 
     chosen = next((q for q in order if ref_of(q) is not None), Policy.FORWARD)
+    if chosen != Policy.FORWARD and probs[chosen] < MIN_POLICY_PROB.get(chosen, 0.0) * float(sum(probs[q] for q in feasible)):
+        chosen = Policy.FORWARD  # a weakly anticipated maneuver: keep the lane
     reference = ref_of(chosen)
     if reference is None:  # no lane at all: drive straight
         reference = straight_reference(pose, length)

@@ -191,3 +191,12 @@ def test_turn_is_taken_at_a_comfortable_curve_speed():
     assert np.linalg.norm(acc, axis=1).max() < 5.0  # braking plus turning stays within a_max
     straight = interpret(intersection(), history(-30, -W / 2, 12.0), probs(forward=0.9))
     assert np.all(straight.speeds == pytest.approx(12.0))
+
+
+def test_a_weakly_anticipated_maneuver_keeps_the_lane():
+    m = intersection()
+    hist = history(-20, -W / 2, 8.0)
+    weak = interpret(m, hist, probs(turn_left=0.5, forward=0.45))  # most likely, but below MIN_POLICY_PROB
+    assert weak.policy == Policy.FORWARD and 10 in weak.reference.lane_ids
+    assert interpret(m, hist, probs(turn_left=0.9, forward=0.1)).policy == Policy.TURN_LEFT
+    assert interpret(m, hist, probs(**{"yield": 0.9, "forward": 0.1})).policy == Policy.FORWARD  # a stop needs >= 0.95
