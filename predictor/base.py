@@ -84,6 +84,7 @@ class PredictContext:
         obstacles: static obstacle footprints, each a (4, 2) [m] world polygon.
         others: other agents' previous-round predictions {agent_id: (H, 2) [m] world}.
         others_pos: other agents' current positions {agent_id: (2,) [m] world}.
+        pedestrians: detected pedestrians' predicted positions {id: (H + 1, 2) [m] world}, row 0 now.
         dt: the frame period [s].
     """
 
@@ -93,6 +94,7 @@ class PredictContext:
     obstacles: tuple = ()
     others: dict = field(default_factory=dict)
     others_pos: dict = field(default_factory=dict)
+    pedestrians: dict = field(default_factory=dict)
     dt: float = FRAME_DT  # [s]
 
     def __post_init__(self) -> None:

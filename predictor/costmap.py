@@ -46,6 +46,9 @@ class CostParams:
     tau_o: float = 10.0  # [m] moving obstacle threshold, along the other's heading
     moving_aspect: float = 3.5  # [-] longitudinal / lateral extent of the moving-obstacle ellipse
     follow_half_width: float = 1.8  # [m] lateral band in which a vehicle ahead is followed, not passed
+    follow_gap: float = 1.0  # [m] least bumper gap kept behind a followed vehicle (beyond the headway)
+    follow_headway_s: float = 0.5  # [s] least time headway kept behind a followed vehicle
+    car_length: float = 4.5  # [m] rear axle to rear axle of two cars bumper to bumper (rear overhang + front)
     tau_r: float = 6.0  # [m] red-light threshold before the stop line
     tau_pass: float = 2.0  # [m] the red-light force decays to 0 this far past the line (continuity)
     stop_half_width: float = 2.5  # [m] lateral reach of a stop line's force around the lane centre
@@ -62,8 +65,8 @@ class CostParams:
             if not (math.isfinite(v) and v >= 0):
                 raise ValueError(f"CostParams.{name} = {v!r}; expected a finite magnitude >= 0")
         for name in (
-            "tau_b", "tau_s", "tau_o", "moving_aspect", "follow_half_width", "tau_r", "tau_pass",
-            "stop_half_width", "kappa_max", "a_max",
+            "tau_b", "tau_s", "tau_o", "moving_aspect", "follow_half_width", "follow_gap", "follow_headway_s",
+            "car_length", "tau_r", "tau_pass", "stop_half_width", "kappa_max", "a_max",
         ):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
@@ -390,7 +393,9 @@ def moving_layer(
     """The moving-obstacle layer: the other agents' predicted positions per step, the nearest `max_agents` that matter.
 
     An agent matters when at some step it comes within tau_o + 5 m of the guess at that step (the
-    term compares same-time positions, so farther agents cannot contribute).
+    term compares same-time positions, so farther agents cannot contribute), unless it follows the ego
+    in its lane: a driver does not speed up or brake for the car behind (and the observer, our own
+    car, would otherwise push the car it follows).
 
     Args:
         pose: (3,) ego (x [m], y [m], yaw [rad]).
@@ -414,7 +419,11 @@ def moving_layer(
     if tracks:
         allt = np.stack(tracks)
         closest = np.sqrt(np.min(np.sum((allt - guess) ** 2, axis=2), axis=1))
-        keep = np.nonzero(closest < p.tau_o + 5.0)[0]
+        rel0 = allt[:, 0] - ego
+        lon0, lat0 = rel0 @ ehat, ehat[0] * rel0[:, 1] - ehat[1] * rel0[:, 0]
+        moved = allt[:, -1] - allt[:, 0]
+        behind = (lon0 < 0) & (np.abs(lat0) < p.follow_half_width) & (moved @ ehat >= 0)  # a follower: no cue
+        keep = np.nonzero((closest < p.tau_o + 5.0) & ~behind)[0]
         obs = allt[keep[np.argsort(closest[keep], kind="stable")][:max_agents]]
     step = np.diff(np.concatenate([obs[:, :1] - (obs[:, -1:] - obs[:, :1]) / max(n - 1, 1), obs], axis=1), axis=1)
     nrm = np.linalg.norm(step, axis=2, keepdims=True)
@@ -531,6 +540,7 @@ def build_costmap(
     shape: tuple[int, int] = (40, 40),
     resolution: float | None = None,
     max_agents: int = 6,
+    stop_ids: tuple[int, ...] | None = None,
 ) -> CostMap:
     """Build the four layers for one vehicle.
 
@@ -547,6 +557,8 @@ def build_costmap(
         shape: (rows, cols) of the window.
         resolution: cell size [m], or None to cover the guess.
         max_agents: the most other agents kept (the nearest).
+        stop_ids: only these repelling stop lines enter the context layer (the ones the interpreter predicts
+            a stop at; a car predicted to go through is not pushed back), or None for all of them.
     """
     p = params or CostParams()
     pose = np.asarray(pose, dtype=float)
@@ -556,6 +568,9 @@ def build_costmap(
     fields = static_layer(lanemap, grid, lanes, [np.asarray(o) for o in obstacles], p)
     obs, dirs, follow = moving_layer(pose, guess, others or {}, max_agents, p)
     sp, sd, ids = red_stop_lines(lanemap, reference, light_phases, p, pose[:2])
+    if stop_ids is not None:
+        keep = [k for k, i in enumerate(ids) if i in stop_ids]
+        sp, sd, ids = sp[keep].reshape(-1, 2), sd[keep].reshape(-1, 2), tuple(ids[k] for k in keep)
     return CostMap(grid=grid, fields=fields, obstacles=obs, obstacle_dirs=dirs, obstacle_follow=follow,
                    stop_points=sp, stop_dirs=sd, stop_ids=ids, v_des=np.asarray(v_des, dtype=float),
                    pose=pose[:3].copy(), params=p)

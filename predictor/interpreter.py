@@ -3,13 +3,22 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from predictor.base import N_POLICIES, validate_history
+from predictor.longitudinal import (
+    CAR_FRONT,
+    DriverModel,
+    find_leader,
+    idm_rollout,
+    pedestrian_stop,
+    stop_lines_ahead,
+    stops_at,
+)
 from sim.lanemap import LaneMap, Reference, arc_length
-from sim.types import FRAME_DT, Policy
+from sim.types import FRAME_DT, LightPhase, Policy
 
 TREND_WINDOW = 10  # frames of speed history fitted for the velocity trend (1 s)
 # A non-forward policy is taken only above this share of the feasible probability, else FORWARD: a wrong
@@ -22,6 +31,7 @@ MIN_POLICY_PROB: dict[Policy, float] = {
     Policy.LANE_CHANGE_LEFT: 0.8,
     Policy.LANE_CHANGE_RIGHT: 0.8,
 }
+MEASURED_ACCEL_RANGE = (-8.0, 3.0)  # [m/s^2] the measured acceleration is clipped to what cars do
 TREND_TAU = 2.0  # [s] time constant with which the trend's acceleration fades
 ACCEL_RANGE = (-3.0, 2.0)  # [m/s^2] the trend's acceleration is clipped to a comfortable range
 YIELD_DECEL = 2.5  # [m/s^2] yield deceleration without a stop line ahead
@@ -30,6 +40,23 @@ LIMIT_DECEL = 2.0  # [m/s^2] a vehicle above the speed limit is expected to slow
 A_LAT = 3.0  # [m/s^2] comfortable lateral acceleration in curves and turns
 CURVE_DECEL = 2.5  # [m/s^2] braking ahead of a curve to its comfortable speed
 MAX_DECEL = 4.0  # [m/s^2] the curve cap never asks for harder braking than this
+
+
+@dataclass(frozen=True)
+class Scene:
+    """What the interpreter knows of a vehicle's surroundings at prediction time.
+
+    Attributes:
+        light_phases: LightPhase per light id (the current phases; assumed to hold over the horizon).
+        vehicles: other vehicles' predicted positions {id: (H, 2) [m]}, row k at t + (k + 1) h.
+        pedestrians: pedestrians' predicted positions {id: (H + 1, 2) [m]}, row 0 now, row k at t + k h.
+        model: the longitudinal driver model.
+    """
+
+    light_phases: tuple = ()
+    vehicles: dict = field(default_factory=dict)
+    pedestrians: dict = field(default_factory=dict)
+    model: DriverModel = field(default_factory=DriverModel)
 
 
 @dataclass(frozen=True)
@@ -55,6 +82,8 @@ class Interpretation:
         v_des: (N, 2) [m/s] desired velocity: `speeds` along the reference direction.
         v_trend: (N,) [m/s] the velocity trend extrapolated from the history.
         candidates: every feasible policy, most likely first.
+        stop_ids: the RED/AMBER stop lines the vehicle is predicted to stop at (their cost-map term repels).
+        weight: the policy's probability renormalised over the feasible policies (a mode's weight).
     """
 
     policy: Policy
@@ -64,6 +93,8 @@ class Interpretation:
     v_des: np.ndarray
     v_trend: np.ndarray
     candidates: tuple[InterpretedPolicy, ...]
+    stop_ids: tuple[int, ...] = ()
+    weight: float = 1.0
 
 
 def velocity_trend(history: np.ndarray, n: int, h: float = FRAME_DT, dt: float = FRAME_DT) -> np.ndarray:
@@ -191,6 +222,58 @@ def _stop_distance(lanemap: LaneMap, reference: Reference, pose: np.ndarray) -> 
     return None if best is None else float(best)
 
 
+def measured_accel(history: np.ndarray, h: float = FRAME_DT) -> float:
+    """Current longitudinal acceleration [m/s^2]: least-squares slope of the last TREND_WINDOW speeds, clipped."""
+    v = history[-TREND_WINDOW:, 3]
+    if len(v) < 3:
+        return 0.0
+    t = (np.arange(len(v)) - (len(v) - 1)) * h
+    tc = t - t.mean()
+    return float(np.clip(tc @ (v - v.mean()) / (tc @ tc), *MEASURED_ACCEL_RANGE))
+
+
+def scene_speeds(lanemap: LaneMap | None, reference: Reference, policy: Policy, v0: float, a0: float, n: int,
+                 h: float, scene: Scene, speed_limit: bool = True) -> tuple[np.ndarray, tuple[int, ...]]:
+    """Speeds (n,) [m/s] along `reference` from the longitudinal model, and the stop ids of the lights it stops at.
+
+    The desired speed is the reference's limit times the model's cruise factor (without a limit, or with
+    `speed_limit` off: the current speed), capped by the curve envelope except for lane changes; stop
+    targets are the RED/AMBER lines the vehicle is expected to stop at, pedestrians in its corridor, and
+    for YIELD the next stop line (else a comfortable stop); the vehicle ahead is followed.
+    """
+    m = scene.model
+    limit = reference.speed_limit if speed_limit and math.isfinite(reference.speed_limit) else math.nan
+    cruise = limit * m.cruise_factor if math.isfinite(limit) else max(v0, 1.0)
+    if policy in (Policy.LANE_CHANGE_LEFT, Policy.LANE_CHANGE_RIGHT):  # a blend's curvature is not a road's
+        def v_free(s):
+            return cruise
+    else:
+        cs, env = curve_envelope(reference.points)
+
+        def v_free(s):
+            return min(cruise, float(np.interp(s, cs, env)))
+    targets: list[float] = []
+    stop_ids: list[int] = []
+    if lanemap is not None:
+        lines = stop_lines_ahead(lanemap, reference)
+        for s_line, sid, light in lines:
+            if 0 <= light < len(scene.light_phases):
+                phase = LightPhase(int(scene.light_phases[light]))
+                if phase in (LightPhase.RED, LightPhase.AMBER) and stops_at(s_line - CAR_FRONT, v0, a0, phase, m):
+                    targets.append(s_line)
+                    stop_ids.append(sid)
+                    break
+        if policy == Policy.YIELD:
+            reach = CAR_FRONT + m.s0 + v0 * v0 / (2.0 * m.yield_decel)
+            ahead = [s_line for s_line, _, _ in lines if s_line > CAR_FRONT + 0.5]
+            targets.append(ahead[0] if ahead and ahead[0] < 2.0 * reach + 10.0 else reach)
+    s_ped = pedestrian_stop(reference, scene.pedestrians, h)
+    if math.isfinite(s_ped):
+        targets.append(s_ped - 1.0)
+    leader = find_leader(reference, scene.vehicles, n, h)
+    return idm_rollout(v0, a0, n, h, v_free, targets, leader, m), tuple(stop_ids)
+
+
 def interpret(
     lanemap: LaneMap | None,
     history: np.ndarray,
@@ -199,6 +282,7 @@ def interpret(
     h: float = FRAME_DT,
     all_references: bool = False,
     speed_limit: bool = True,
+    scene: Scene | None = None,
 ) -> Interpretation:
     """Turn the policy distribution into the initial guess of the optimization.
 
@@ -214,9 +298,34 @@ def interpret(
         h: step between points [s].
         all_references: also build the reference line of every feasible policy (multimodal output).
         speed_limit: cap the speeds at the reference's speed limit (off: the velocity trend alone).
+        scene: lights, other vehicles and pedestrians for the longitudinal model (None: an empty road).
 
     Raises:
         ValueError: on a bad history or probability vector.
+    """
+    it = interpret_modes(lanemap, history, probs, n, h, all_references, speed_limit, scene, gate=True, max_modes=1)
+    return it[0]
+
+
+def interpret_modes(
+    lanemap: LaneMap | None,
+    history: np.ndarray,
+    probs: np.ndarray | None,
+    n: int = 40,
+    h: float = FRAME_DT,
+    all_references: bool = False,
+    speed_limit: bool = True,
+    scene: Scene | None = None,
+    gate: bool = False,
+    max_modes: int = 3,
+    min_prob: float = 0.1,
+) -> list[Interpretation]:
+    """One interpretation per likely feasible policy (the modes), most likely first.
+
+    With `gate` the single most likely policy must clear MIN_POLICY_PROB (else FORWARD), as `interpret`;
+    without it every feasible policy of at least `min_prob` (renormalised) becomes a mode, up to
+    `max_modes`, and `Interpretation.candidates[k].probability` of mode k is its weight. Arguments as
+    `interpret`.
     """
     hist = validate_history(history, min_frames=1)
     if probs is None:
@@ -227,6 +336,7 @@ def interpret(
     pose = hist[-1, :3]
     v_trend = velocity_trend(hist, n, h)
     v0 = max(float(hist[-1, 3]), 0.0)
+    a0 = measured_accel(hist, h)
     length = max(20.0, float(v_trend.max(initial=0.0)) * n * h + 15.0, v0 * n * h + 15.0)
     feasible = [Policy.FORWARD] if lanemap is None else lanemap.feasible_policies(*pose)
     order = sorted(feasible, key=lambda q: (-probs[q], int(q)))
@@ -237,12 +347,10 @@ def interpret(
             refs[q] = straight_reference(pose, length) if lanemap is None else lanemap.reference_line(*pose, q, length, speed=v0)
         return refs[q]
 
-    chosen = next((q for q in order if ref_of(q) is not None), Policy.FORWARD)
-    if chosen != Policy.FORWARD and probs[chosen] < MIN_POLICY_PROB.get(chosen, 0.0) * float(sum(probs[q] for q in feasible)):
+    usable = [q for q in order if ref_of(q) is not None] if not gate else []
+    chosen = usable[0] if usable else next((q for q in order if ref_of(q) is not None), Policy.FORWARD)
+    if gate and chosen != Policy.FORWARD and probs[chosen] < MIN_POLICY_PROB.get(chosen, 0.0) * float(sum(probs[q] for q in feasible)):
         chosen = Policy.FORWARD  # a weakly anticipated maneuver: keep the lane
-    reference = ref_of(chosen)
-    if reference is None:  # no lane at all: drive straight
-        reference = straight_reference(pose, length)
     if all_references:
         for q in order:
             ref_of(q)
@@ -251,16 +359,19 @@ def interpret(
     candidates = tuple(
         InterpretedPolicy(q, float(probs[q] / total) if total > 0 else 1.0 / len(kept), refs.get(q)) for q in kept
     )
-    if chosen == Policy.YIELD and lanemap is not None:
-        speeds = yield_profile(v0, n, h, _stop_distance(lanemap, reference, pose))
-    else:
-        speeds = v_trend
-    if speed_limit:
-        speeds = desired_speeds(speeds, v0, reference.speed_limit, h)
-    if chosen not in (Policy.LANE_CHANGE_LEFT, Policy.LANE_CHANGE_RIGHT):  # a blend's curvature is not a road's
-        speeds = curve_capped(speeds, v0, reference, h)
-    guess, tangent = trajectory_along(reference, pose, speeds, v0, h)
-    step = np.hypot(*np.diff(np.concatenate([pose[None, :2], guess]), axis=0).T) / h
-    v_des = step[:, None] * tangent  # the guess's own finite-difference speed: f_v(guess) ~ 0
-    return Interpretation(policy=chosen, reference=reference, guess=guess, speeds=speeds, v_des=v_des,
-                          v_trend=v_trend, candidates=candidates)
+    weight = {c.policy: c.probability for c in candidates}
+    modes = [chosen] + [q for q in usable[1:] if weight.get(q, 0.0) >= min_prob][: max_modes - 1]
+    scene = scene or Scene()
+    out = []
+    for q in modes:
+        reference = ref_of(q) if q in refs or lanemap is None else None
+        if reference is None:  # no lane at all: drive straight
+            reference = straight_reference(pose, length)
+        speeds, stop_ids = scene_speeds(lanemap, reference, q, v0, a0, n, h, scene, speed_limit)
+        guess, tangent = trajectory_along(reference, pose, speeds, v0, h)
+        step = np.hypot(*np.diff(np.concatenate([pose[None, :2], guess]), axis=0).T) / h
+        v_des = step[:, None] * tangent  # the guess's own finite-difference speed: f_v(guess) ~ 0
+        out.append(Interpretation(policy=q, reference=reference, guess=guess, speeds=speeds, v_des=v_des,
+                                  v_trend=v_trend, candidates=candidates, stop_ids=stop_ids,
+                                  weight=weight.get(q, 1.0)))
+    return out

@@ -113,8 +113,8 @@ class OptResult:
 
 # ----------------------------------------------------------------------------- the casadi problem
 _PATCH = 2 + 4 * len(FIELDS)  # per point: cell (col, row) and 4 corners of each field
-_SCALARS = ("tau_b", "tau_s", "tau_o", "moving_aspect", "follow_half_width", "tau_r", "tau_pass",
-            "stop_half_width", "kappa_max", "a_max")
+_SCALARS = ("tau_b", "tau_s", "tau_o", "moving_aspect", "follow_half_width", "follow_gap", "follow_headway_s",
+            "car_length", "tau_r", "tau_pass", "stop_half_width", "kappa_max", "a_max")
 _SCALES = ("solid", "broken", "s", "d", "r", "v", "k", "a")
 
 
@@ -187,9 +187,12 @@ class _Problem:
         d_ell = ca.sqrt(lon**2 + (q["moving_aspect"] * lat) ** 2 + 1e-6)
         fol = ca.repmat(follow.T, n, 1)  # (n, m) -> column-major flattened matches obs order (step fastest)
         fol = ca.reshape(fol, 1, n * m)
-        d_fol = ca.if_else(ca.fabs(lat) < q["follow_half_width"], -lon, d_ell)
-        d_o = fol * d_fol + (1 - fol) * d_ell
-        res["d"] = sc["d"] * omask * r_barrier(d_o, q["tau_o"]).T
+        # a followed vehicle: bumper gap minus the least time headway at the ego's speed, kept >= follow_gap
+        speed = ca.repmat(ca.sqrt(ca.sum1(vel**2) + 1e-6), 1, m)
+        gap = -lon - q["car_length"] - q["follow_headway_s"] * speed
+        r_fol = ca.if_else(ca.fabs(lat) < q["follow_half_width"], r_barrier(gap, q["follow_gap"]),
+                           r_barrier(d_ell, q["tau_o"]))
+        res["d"] = sc["d"] * omask * (fol * r_fol + (1 - fol) * r_barrier(d_ell, q["tau_o"])).T
         # red lights
         stop = ca.reshape(par("stop"), 4, s) if s else None
         rr = []

@@ -2,15 +2,17 @@
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from predictor.base import PredictContext, Prediction, check_horizon, validate_history
-from predictor.costmap import CostMap, build_costmap, stop_line_distance
+from predictor.costmap import build_costmap, red_stop_lines, stop_line_distance
 from predictor.features import map_contexts
-from predictor.interpreter import Interpretation, interpret, trajectory_along, yield_profile
+from predictor.interpreter import Interpretation, Scene, interpret_modes
+from predictor.longitudinal import DriverModel
 from predictor.optimizer import OptimizerParams, optimize
 from sim.types import LightPhase, Policy
 
@@ -35,14 +37,14 @@ class RedCrossing:
     distance: float  # [m] current distance before the line
 
 
-def red_crossings(costmap: CostMap, lanemap, light_phases, state: np.ndarray, points: np.ndarray,
-                  h: float) -> list[RedCrossing]:
-    """Stop lines of the cost map whose light is RED and that the predicted `points` (N, 2) cross."""
+def red_crossings(lines: tuple[np.ndarray, np.ndarray, tuple[int, ...]], lanemap, light_phases, state: np.ndarray,
+                  points: np.ndarray, h: float) -> list[RedCrossing]:
+    """Stop lines (points (S, 2), dirs (S, 2), ids) whose light is RED and that the predicted `points` (N, 2) cross."""
     phase_of = {sl.stop_id: (light_phases[sl.light_id] if 0 <= sl.light_id < len(light_phases) else None)
                 for sl in lanemap.stop_lines}
     out = []
     pts = np.concatenate([np.asarray(state[None, :2], dtype=float), points])
-    for sid, sp, sd in zip(costmap.stop_ids, costmap.stop_points, costmap.stop_dirs):
+    for sp, sd, sid in zip(*lines):
         if phase_of.get(sid) is None or LightPhase(int(phase_of[sid])) != LightPhase.RED:
             continue
         d, gate = stop_line_distance(pts, sp, sd, 4.0)
@@ -53,6 +55,31 @@ def red_crossings(costmap: CostMap, lanemap, light_phases, state: np.ndarray, po
     return out
 
 
+def forward_only(points: np.ndarray, guess: np.ndarray, state: np.ndarray) -> tuple[np.ndarray, int]:
+    """The trajectory with every backward step (against the guess's direction of travel) removed; and their count.
+
+    The guess never reverses (its speeds are >= 0); the optimization may push a point behind its
+    predecessor (e.g. a car stopped close behind another). Cars in traffic do not reverse, so such a
+    step keeps only its sideways part.
+    """
+    prev = np.concatenate([np.asarray(state[None, :2], dtype=float), guess[:-1]])
+    t = guess - prev
+    nrm = np.linalg.norm(t, axis=1)
+    heading = np.array([math.cos(state[2]), math.sin(state[2])])
+    for i in range(len(t)):  # standing parts of the guess keep the last direction of travel
+        t[i] = t[i] / nrm[i] if nrm[i] > 1e-6 else (t[i - 1] if i else heading)
+    out = np.array(points, dtype=float)
+    last, fixed = np.asarray(state[:2], dtype=float), 0
+    for i in range(len(out)):
+        step = out[i] - last
+        along = float(step @ t[i])
+        if along < 0.0:
+            out[i] = last + step - along * t[i]
+            fixed += 1
+        last = out[i]
+    return out, fixed
+
+
 class _Clock:
     """Wall-clock and thread-CPU laps [ms] of the stages of one prediction."""
 
@@ -61,11 +88,11 @@ class _Clock:
         self.cpu: dict[str, float] = {}
         self._t, self._c = time.perf_counter(), time.thread_time()
 
-    def lap(self, name: str | None) -> None:
+    def lap(self, name: str | None, add: bool = False) -> None:
         t, c = time.perf_counter(), time.thread_time()
         if name is not None:
-            self.wall[name] = (t - self._t) * 1e3
-            self.cpu[name] = (c - self._c) * 1e3
+            self.wall[name] = (t - self._t) * 1e3 + (self.wall.get(name, 0.0) if add else 0.0)
+            self.cpu[name] = (c - self._c) * 1e3 + (self.cpu.get(name, 0.0) if add else 0.0)
         self._t, self._c = t, c
 
 
@@ -86,6 +113,11 @@ class OursPredictor:
         grid_shape: cost-map cells (rows, cols).
         resolution: cell size [m], None to cover the guess.
         keep_costmap: put the CostMap into `Prediction.info["costmap"]` (for drawing).
+        driver: the longitudinal driver model of the interpreter.
+        hedge: predict one optimized trajectory per likely feasible policy (up to `max_modes`, each of at
+            least 0.1 of the feasible probability) and return their probability-weighted mean (the
+            least-squares point forecast; the modes are in `info["modes"]`); off: the most likely policy
+            above the interpreter's MIN_POLICY_PROB gate alone.
     """
 
     policy_net: object | None = None
@@ -99,6 +131,9 @@ class OursPredictor:
     grid_shape: tuple[int, int] = (40, 40)
     resolution: float | None = None
     keep_costmap: bool = False
+    driver: DriverModel = field(default_factory=DriverModel)
+    hedge: bool = True
+    max_modes: int = 3
 
     def __post_init__(self) -> None:
         w = dict(self.params.weights)
@@ -164,53 +199,49 @@ class OursPredictor:
         net = ((time.perf_counter() - t0) * 1e3 / k, (time.thread_time() - c0) * 1e3 / k)
         return [self._low_level(h, p, n, c, net) for h, p, c in zip(hists, probs, ctxs)]
 
-    def _alternative_starts(self, cm: CostMap, it: Interpretation, state: np.ndarray, n: int, h: float):
-        """Other homotopy classes worth a solve: stopping before a repelling stop line the guess runs.
-
-        The local optimization cannot move a trajectory from one side of a stop line to the other; the
-        cost of the two optima decides whether the vehicle stops (slow, far) or runs the light (fast, near).
-        """
-        if not self.use_context or self._params.weights["r"] == 0:
-            return []
-        out = []
-        for sp, sd in zip(cm.stop_points, cm.stop_dirs):
-            d_now = float(stop_line_distance(state[:2], sp, sd, np.inf)[0])
-            d_end, gate = stop_line_distance(it.guess, sp, sd, self._params.cost.stop_half_width)
-            if d_now > 0 and np.any((d_end <= 0) & gate):
-                speeds = yield_profile(max(float(state[3]), 0.0), n, h, d_now, decel_range=(0.1, 50.0))
-                out.append(("stop", trajectory_along(it.reference, state[:3], speeds, max(float(state[3]), 0.0), h)[0]))
-                break
-        return out
-
     def _low_level(self, hist: np.ndarray, probs, n: int, ctx: PredictContext, net: tuple[float, float]) -> Prediction:
         """Interpreter, cost map and optimization of one vehicle; `net` is its share of the network time (wall, CPU)."""
         clock = _Clock()
-        it: Interpretation = interpret(ctx.lanemap, hist, probs, n=n, h=ctx.dt, speed_limit=self.use_context)
+        scene = Scene(light_phases=tuple(ctx.light_phases) if self.use_context else (),
+                      vehicles=ctx.others if self.use_moving else {},
+                      pedestrians=ctx.pedestrians if self.use_moving else {}, model=self.driver)
+        modes = interpret_modes(ctx.lanemap, hist, probs, n=n, h=ctx.dt, speed_limit=self.use_context, scene=scene,
+                                gate=not self.hedge, max_modes=self.max_modes if self.hedge else 1)
+        it: Interpretation = modes[0]
         clock.lap("interpreter_ms")
         info = {"candidates": [(c.policy.name, c.probability) for c in it.candidates]}
-        points, status = it.guess, "guess (no optimization)"
+        trajs, status = [m.guess for m in modes], "guess (no optimization)"
         if ctx.lanemap is not None and self.use_optimization:
-            cm = build_costmap(ctx.lanemap, hist[-1, :3], it.guess, it.reference, it.v_des,
-                               light_phases=ctx.light_phases, obstacles=ctx.obstacles,
-                               others=ctx.others if self.use_moving else None, params=self._params.cost,
-                               shape=self.grid_shape, resolution=self.resolution,
-                               max_agents=self._params.max_agents)
-            clock.lap("cost_map_ms")
-            res, start = optimize(cm, it.guess, hist[-1], self._params, h=ctx.dt), "policy"
-            for name, guess in self._alternative_starts(cm, it, hist[-1], n, ctx.dt):
-                alt = optimize(cm, guess, hist[-1], self._params, h=ctx.dt)
-                if alt.success and alt.cost < res.cost:
-                    res, start = alt, name
-            clock.lap("optimization_ms")
-            info["start"] = start
-            points, status = res.trajectory, res.status
-            info.update(iterations=res.iterations,
-                        success=res.success, cost_per_term=res.cost_per_term, initial_cost=res.initial_cost,
-                        red_crossings=red_crossings(cm, ctx.lanemap, ctx.light_phases, hist[-1], points, ctx.dt))
-            if self.keep_costmap:
-                info["costmap"] = cm
+            results, fixed = [], 0
+            clock.wall["cost_map_ms"] = clock.cpu["cost_map_ms"] = 0.0
+            clock.wall["optimization_ms"] = clock.cpu["optimization_ms"] = 0.0
+            for k, mode in enumerate(modes):
+                cm = build_costmap(ctx.lanemap, hist[-1, :3], mode.guess, mode.reference, mode.v_des,
+                                   light_phases=ctx.light_phases, obstacles=ctx.obstacles,
+                                   others=ctx.others if self.use_moving else None, params=self._params.cost,
+                                   shape=self.grid_shape, resolution=self.resolution,
+                                   max_agents=self._params.max_agents, stop_ids=mode.stop_ids)
+                clock.lap("cost_map_ms", add=True)
+                res = optimize(cm, mode.guess, hist[-1], self._params, h=ctx.dt)
+                clock.lap("optimization_ms", add=True)
+                pts, nfix = forward_only(res.trajectory, mode.guess, hist[-1])
+                trajs[k], fixed = pts, fixed + nfix
+                results.append(res)
+                if k == 0 and self.keep_costmap:
+                    info["costmap"] = cm
+            res = results[0]
+            status = res.status
+            info.update(iterations=res.iterations, success=res.success, cost_per_term=res.cost_per_term,
+                        initial_cost=res.initial_cost, reverse_steps_removed=fixed)
         elif ctx.lanemap is None:
             status = "guess (no map)"
+        w = np.array([m.weight for m in modes], dtype=float)
+        w = w / w.sum() if w.sum() > 0 else np.full(len(modes), 1.0 / len(modes))
+        points = np.tensordot(w, np.stack(trajs), axes=1)  # the mean of the modes: the least-squares point forecast
+        info["modes"] = [(m.policy.name, float(wk), t) for m, wk, t in zip(modes, w, trajs)]
+        if ctx.lanemap is not None and self.use_optimization:
+            lines = red_stop_lines(ctx.lanemap, it.reference, ctx.light_phases, self._params.cost, hist[-1, :2])
+            info["red_crossings"] = red_crossings(lines, ctx.lanemap, ctx.light_phases, hist[-1], points, ctx.dt)
         info["status"] = status
         clock.wall["network_ms"], clock.cpu["network_ms"] = net
         clock.lap(None)

@@ -1,0 +1,198 @@
+"""Longitudinal context reasoning: the speed profile along a reference from the scene (leader, lights, pedestrians).
+
+A vehicle's speed over the horizon is predicted with the Intelligent Driver Model (Treiber, Hennecke &
+Helbing 2000) rolled out along its reference line, with every hazard of the scene entered as a leader:
+
+    a = a_max [1 - (v / v_free(s))^4 - (s*(v, dv) / gap)^2],   s* = s0 + v T + v dv / (2 sqrt(a_max b)),
+
+where v_free(s) is the desired speed at arc length s (the lane's speed limit times `cruise_factor`,
+capped by the comfortable curve speed), and the gap is measured bumper to bumper to
+
+- the vehicle ahead on the reference (its predicted positions, projected onto the reference),
+- a stop line whose light is RED or AMBER, when the vehicle is expected to stop there (see `stops_at`:
+  velocity dependent, as the paper's red-light term: a fast car close to the line goes through),
+- a pedestrian who is, or within the look-ahead will be, in the corridor of the reference,
+- the stop target of a YIELD policy.
+
+The measured acceleration carries over at the start and fades with `accel_tau_s`, so a braking car
+keeps braking and a car pulling away keeps pulling away. The parameters are a `DriverModel`; the
+defaults are the values fitted on training towns (`trajpred fit-weights`, see the README).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from sim.lanemap import LaneMap, Reference, arc_length
+from sim.types import LightPhase
+
+CAR_FRONT = 3.5  # [m] rear axle to front bumper of a car (length 4.5 m, rear overhang 1.0 m)
+CAR_REAR = 1.0  # [m] rear axle to rear bumper
+PED_CORRIDOR = 2.6  # [m] half-width of the corridor in which a walking pedestrian blocks the path
+PED_LOOK_S = 3.0  # [s] how far ahead a pedestrian's walk is checked against the path
+LEADER_HALF_WIDTH = 1.7  # [m] a vehicle this close to the reference, heading along it, is followed
+
+
+@dataclass(frozen=True)
+class DriverModel:
+    """Parameters of the longitudinal model (units in the comments); fitted on training towns."""
+
+    cruise_factor: float = 1.0  # [-] desired speed / speed limit
+    a_max: float = 1.5  # [m/s^2] IDM acceleration
+    b_comf: float = 2.5  # [m/s^2] IDM comfortable deceleration
+    headway_s: float = 1.5  # [s] desired time headway
+    s0: float = 2.0  # [m] standstill bumper gap
+    accel_tau_s: float = 1.0  # [s] the measured acceleration fades with this time constant
+    run_decel: float = 2.5  # [m/s^2] a car not yet braking that would need more than this to stop runs the light
+    stop_decel_max: float = 6.0  # [m/s^2] a red light needing more than this to stop is always run
+    yield_decel: float = 2.5  # [m/s^2] YIELD without a stop target: decelerate at this rate
+    max_decel: float = 8.0  # [m/s^2] the hardest braking predicted
+
+    def __post_init__(self) -> None:
+        for name, v in self.__dict__.items():
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise ValueError(f"DriverModel.{name} = {v!r}; expected a finite value > 0")
+
+
+@dataclass(frozen=True)
+class Leader:
+    """A vehicle ahead on the reference: arc length of its rear axle (N,) [m] and speed (N,) [m/s] per step."""
+
+    s: np.ndarray
+    v: np.ndarray
+
+
+def project_track(ref_points: np.ndarray, cs: np.ndarray, track: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Arc length (K,) [m] and unsigned lateral distance (K,) [m] of points (K, 2) on a reference polyline."""
+    a, b = ref_points[:-1], ref_points[1:]
+    e = b - a
+    ee = np.maximum(np.sum(e * e, axis=1), 1e-12)
+    rel = track[:, None, :] - a[None]
+    t = np.clip(np.sum(rel * e[None], axis=2) / ee[None], 0.0, 1.0)
+    d2 = np.sum((rel - t[..., None] * e[None]) ** 2, axis=2)
+    k = np.argmin(d2, axis=1)
+    kk = np.arange(len(track))
+    return cs[k] + t[kk, k] * np.sqrt(ee[k]), np.sqrt(d2[kk, k])
+
+
+def find_leader(reference: Reference, tracks: dict[int, np.ndarray], n: int, h: float) -> Leader | None:
+    """The nearest vehicle ahead whose predicted track (row k at t + (k+1) h) runs along the reference."""
+    pts = reference.points
+    if len(pts) < 2:
+        return None
+    cs = arc_length(pts)
+    best = None
+    for aid in sorted(tracks):
+        tr = np.asarray(tracks[aid], dtype=float)
+        if tr.ndim != 2 or tr.shape[1] != 2 or len(tr) < 2 or not np.isfinite(tr).all():
+            continue
+        tr = tr[:n] if len(tr) >= n else np.concatenate([tr, np.repeat(tr[-1:], n - len(tr), 0)])
+        s, lat = project_track(pts, cs, tr[:1])
+        if not (lat[0] < LEADER_HALF_WIDTH and 0.0 < s[0] < cs[-1] - 1.0):
+            continue
+        s_all, lat_all = project_track(pts, cs, tr)
+        if s_all[-1] < s_all[0] - 1.0:  # moving against the reference: oncoming, not a leader
+            continue
+        if best is None or s[0] < best[0]:
+            on = lat_all < LEADER_HALF_WIDTH + 1.0  # leaving the reference: it no longer leads
+            s_led = np.where(on, np.maximum.accumulate(s_all), np.inf)
+            v = np.diff(np.concatenate([[s_all[0]], s_all])) / h
+            v[0] = v[1] if len(v) > 1 else v[0]
+            best = (float(s[0]), Leader(s=s_led, v=np.maximum(v, 0.0)))
+    return None if best is None else best[1]
+
+
+def stop_lines_ahead(lanemap: LaneMap, reference: Reference) -> list[tuple[float, int, int]]:
+    """(arc length [m] along the reference, stop_id, light_id) of every stop line on the reference's lanes."""
+    cs = arc_length(reference.points)
+    out = []
+    for lid in reference.lane_ids:
+        for sl in lanemap.stop_lines_on(lid):
+            p = lanemap.frenet_to_xy(lid, np.array([sl.s]), np.array([0.0]))[0]
+            k = int(np.argmin(np.linalg.norm(reference.points - p, axis=1)))
+            if np.linalg.norm(reference.points[k] - p) < 2.0 and cs[k] > 0.5:
+                out.append((float(cs[k]), int(sl.stop_id), int(sl.light_id)))
+    return sorted(set(out))
+
+
+def stops_at(gap: float, v: float, accel: float, phase: LightPhase, m: DriverModel) -> bool:
+    """Whether a car `gap` [m] (front bumper) before a RED/AMBER line at speed `v`, accelerating at `accel`, stops.
+
+    Velocity dependent: the deceleration needed, v^2 / (2 gap), decides. On AMBER a car stops only when it
+    can do so comfortably (b_comf); on RED unless stopping would need more than `stop_decel_max`, or the
+    car is not braking although it would already need more than `run_decel` (it is running the light).
+    """
+    if v < 0.5:
+        return True
+    need = v * v / (2.0 * max(gap - 0.5, 0.1))
+    if phase == LightPhase.AMBER:
+        return need <= m.b_comf
+    if need > m.stop_decel_max:
+        return False
+    return not (need > m.run_decel and accel > -0.5 * need)
+
+
+def pedestrian_stop(reference: Reference, pedestrians: dict[int, np.ndarray], h: float) -> float:
+    """Arc length [m] of the first point of the reference that a pedestrian occupies within PED_LOOK_S; inf if none.
+
+    `pedestrians[j]` is pedestrian j's predicted positions (K, 2), row k at t + (k + 1) h, and row -1 now.
+    """
+    pts = reference.points
+    if not pedestrians or len(pts) < 2:
+        return math.inf
+    cs = arc_length(pts)
+    k_look = max(1, int(round(PED_LOOK_S / h)))
+    best = math.inf
+    for aid in sorted(pedestrians):
+        tr = np.asarray(pedestrians[aid], dtype=float)
+        if tr.ndim != 2 or tr.shape[1] != 2 or not np.isfinite(tr).all():
+            continue
+        s, lat = project_track(pts, cs, tr[: k_look + 1])
+        on = (lat < PED_CORRIDOR) & (s > 0.0) & (s < cs[-1] - 1.0)
+        if on.any():
+            best = min(best, float(s[on].min()))
+    return best
+
+
+def idm_rollout(v0: float, a0: float, n: int, h: float, v_free, targets: list[float], leader: Leader | None,
+                m: DriverModel) -> np.ndarray:
+    """Speeds (n,) [m/s] at t + h .. t + n h of the IDM along the reference.
+
+    Args:
+        v0: current speed [m/s]; a0: measured acceleration [m/s^2] (fades with m.accel_tau_s).
+        v_free: callable arc length (array) -> desired speed [m/s].
+        targets: arc lengths [m] of the vehicle's front-bumper stop targets (standing leaders).
+        leader: the vehicle ahead, or None.
+    """
+    v, s = max(v0, 0.0), 0.0
+    sq = 2.0 * math.sqrt(m.a_max * m.b_comf)
+    stop = min(targets) if targets else math.inf
+    out = np.empty(n)
+    for k in range(n):
+        vd = max(float(v_free(s)), 0.1)
+        a = m.a_max * (1.0 - (v / vd) ** 4)
+        gaps = []
+        if math.isfinite(stop):
+            gaps.append((stop - s - CAR_FRONT, v))
+        if leader is not None and math.isfinite(leader.s[k]):
+            gaps.append((leader.s[k] - CAR_REAR - s - CAR_FRONT, v - leader.v[k]))
+        for gap, dv in gaps:
+            s_star = m.s0 + max(0.0, v * m.headway_s + v * dv / sq)
+            a = min(a, m.a_max * (1.0 - (v / vd) ** 4 - (s_star / max(gap, 0.1)) ** 2))
+        w = math.exp(-k * h / m.accel_tau_s)
+        a = a if a < a0 - 2.0 else w * a0 + (1.0 - w) * a  # urgent braking is not delayed by the blend
+        a = max(a, -m.max_decel)
+        v_next = max(0.0, v + a * h)
+        s += 0.5 * (v + v_next) * h
+        v = v_next
+        out[k] = v
+    return out
+
+
+__all__ = [
+    "CAR_FRONT", "CAR_REAR", "DriverModel", "Leader", "find_leader", "idm_rollout", "pedestrian_stop",
+    "project_track", "stop_lines_ahead", "stops_at",
+]
