@@ -6,9 +6,11 @@ import argparse
 import json
 import multiprocessing as mp
 import os
+import signal
+import sys
 import time
 from collections import Counter
-from dataclasses import replace
+from dataclasses import asdict, replace
 from pathlib import Path
 
 import numpy as np
@@ -69,8 +71,18 @@ def episode_scenario(index: int, seed: int = 0, seconds: float = DEFAULT_SECONDS
     )
 
 
+def episode_config(index: int, seed: int, seconds: float, scenario=None) -> dict:
+    """The full configuration of collection episode `index` as JSON data (stored in its meta as "collect")."""
+    sc = scenario if scenario is not None else episode_scenario(index, seed, seconds)
+    return json.loads(json.dumps({"index": index, "seed": seed, "seconds": float(seconds), "scenario": asdict(sc)}))
+
+
 def run_one(index: int, seed: int, seconds: float, out_dir: str) -> dict:
-    """Run, label and save collection episode `index` (atomically); returns its statistics."""
+    """Run, label and save collection episode `index` (atomically); returns its statistics.
+
+    The episode's meta holds, besides the schema's keys, its whole collection configuration under
+    "collect" (index, collection seed, seconds and the scenario's every field), so a resume can check it.
+    """
     from sim.episode import run_episode
     from sim.recording import EpisodeMeta, episode_arrays
 
@@ -79,6 +91,8 @@ def run_one(index: int, seed: int, seconds: float, out_dir: str) -> dict:
     res = run_episode(sc)
     meta = EpisodeMeta(scenario=sc.name, seed=sc.seed, town_seed=sc.town_seed, map=res.lanemap.name or sc.map)
     arrays = episode_arrays(res.snapshots, meta, res.lanemap)
+    full = {**json.loads(meta.to_json()), "collect": episode_config(index, seed, seconds, sc)}
+    arrays["meta"] = np.array(json.dumps(full, sort_keys=True))
     wall, cpu = time.perf_counter() - start, time.process_time() - cpu
     atomic_savez(episode_path(out_dir, index), **arrays)
     return {
@@ -94,6 +108,60 @@ def run_one(index: int, seed: int, seconds: float, out_dir: str) -> dict:
 
 def _run_task(task: tuple[int, int, float, str]) -> dict:
     return run_one(*task)
+
+
+def _ignore_sigint() -> None:
+    """Pool worker initializer: Ctrl-C reaches the parent only, which stops the pool (no worker tracebacks)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+_FLAGS = {"seed": "--seed", "seconds": "--seconds", "index": "episode index"}
+
+
+def _refuse(out: Path, what: str, field: str, recorded: object, requested: object) -> ValueError:
+    name = _FLAGS.get(field, field)
+    return ValueError(f"collect: {what} was collected with {name} = {recorded!r}, but this run asks for "
+                      f"{requested!r}; use a new --out or delete {out}")
+
+
+def episodes_to_run(out: Path, n_episodes: int, seed: int, seconds: float) -> list[int]:
+    """Indices of `out` to (re)compute: missing or unreadable files; ValueError for a folder of another collection.
+
+    A file whose recorded configuration differs from this request (or that records none, from an older
+    trajpred) refuses the whole folder; a truncated or corrupt file is recomputed with a warning.
+    """
+    from experiments.episodes import CONFIG_FILE, first_difference, read_config, read_episode_file
+
+    if not out.exists():
+        return list(range(n_episodes))
+    config = read_config(out)
+    for key, want in (("seed", seed), ("seconds", float(seconds))):
+        if config is not None and key in config and first_difference(config[key], want):
+            raise _refuse(out, f"{out} ({CONFIG_FILE if (out / CONFIG_FILE).exists() else 'summary.json'})",
+                          key, config[key], want)
+    todo = []
+    for i in range(n_episodes):
+        path = episode_path(out, i)
+        if not path.exists():
+            todo.append(i)
+            continue
+        try:
+            _, meta = read_episode_file(path)
+        except ValueError as exc:
+            print(f"trajpred collect: warning: {exc}; recomputing it", file=sys.stderr)
+            todo.append(i)
+            continue
+        rec = meta.get("collect")
+        if not isinstance(rec, dict):
+            raise ValueError(f"collect: {path} records no collection configuration (written by an older trajpred); "
+                             f"use a new --out or delete {out}")
+        for key, want in (("seed", seed), ("seconds", float(seconds)), ("index", i)):
+            if first_difference(rec.get(key), want):
+                raise _refuse(out, str(path), key, rec.get(key), want)
+        diff = first_difference(rec.get("scenario"), episode_config(i, seed, seconds)["scenario"], "scenario")
+        if diff:
+            raise _refuse(out, f"{path} (the episode plan changed since)", *diff)
+    return todo
 
 
 def label_counts(out_dir: str | Path, indices) -> dict:
@@ -127,8 +195,11 @@ def collect(
     """Collect `n_episodes` episodes into `out_dir` with `workers` processes, skipping finished ones.
 
     Each finished episode is one atomically written `episode_<index>.npz`, so an interrupted run keeps
-    its finished episodes and a rerun runs only the missing indices (no duplicates). Ends by writing
-    `summary.json` with the label counts and the simulation rate.
+    its finished episodes and a rerun runs only the missing indices (no duplicates). A rerun resumes only
+    a folder of the same request: `collect.json` (written first) and every kept episode's recorded
+    configuration must match `seed`, `seconds` and the episode plan, else ValueError (nothing is written);
+    a truncated or corrupt episode file is recomputed with a warning. Ends by writing `summary.json` with
+    the label counts and the simulation rate.
 
     Returns:
         The summary dict (also printed by the CLI).
@@ -139,11 +210,16 @@ def collect(
         raise ValueError(f"collect: workers = {workers!r}; expected an int >= 1")
     if not (isinstance(seconds, (int, float)) and 1.0 <= seconds <= 3600):
         raise ValueError(f"collect: seconds = {seconds!r}; expected a duration in [1, 3600] [s]")
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise ValueError(f"collect: seed = {seed!r}; expected an int >= 0")
     out = Path(out_dir)
+    todo = episodes_to_run(out, n_episodes, seed, seconds)
     out.mkdir(parents=True, exist_ok=True)
     for stale in out.glob(".episode_*.tmp"):  # temporary files of a killed run
         stale.unlink(missing_ok=True)
-    todo = [i for i in range(n_episodes) if not episode_path(out, i).exists()]
+    from experiments.episodes import CONFIG_FILE
+
+    atomic_write_text(out / CONFIG_FILE, json.dumps({"seed": seed, "seconds": float(seconds)}, indent=2) + "\n")
     tasks = [(i, seed, float(seconds), str(out)) for i in todo]
     results: list[dict] = []
     start = time.perf_counter()
@@ -156,7 +232,7 @@ def collect(
                 results.append(_run_task(t))
                 bar.update(1)
         else:
-            with mp.get_context("spawn").Pool(min(workers, len(tasks))) as pool:
+            with mp.get_context("spawn").Pool(min(workers, len(tasks)), initializer=_ignore_sigint) as pool:
                 for r in pool.imap_unordered(_run_task, tasks):
                     results.append(r)
                     bar.update(1)

@@ -102,3 +102,66 @@ class AtomicVideoWriter:
             self.close()
         else:
             self.abort()
+
+
+def nearest_existing(path: Path) -> Path:
+    """`path` itself or its nearest ancestor that exists."""
+    probe = path.absolute()
+    while not probe.exists() and probe != probe.parent:
+        probe = probe.parent
+    return probe
+
+
+def _probe_writable(folder: Path, flag: str, target: Path) -> None:
+    """Create and delete a temporary file in `folder` (os.access is not enough for root or read-only mounts)."""
+    try:
+        fd, name = tempfile.mkstemp(prefix=".trajpred-probe.", dir=folder)
+    except OSError as exc:
+        raise ValueError(f"{flag} {target}: cannot write in {folder} ({exc.strerror or exc}); expected a writable folder") from None
+    os.close(fd)
+    os.unlink(name)
+
+
+def check_output_dir(path: str | os.PathLike, flag: str = "--out") -> None:
+    """Refuse, before any work, an output folder that cannot be created or written; creates nothing.
+
+    Raises:
+        ValueError: naming `flag` and the path (an existing file, a file on the way, no write permission).
+    """
+    p = Path(path)
+    if p.exists() and not p.is_dir():
+        raise ValueError(f"{flag} {p}: is an existing file; expected a folder (give a new or folder name)")
+    probe = nearest_existing(p)
+    if not probe.is_dir():
+        raise ValueError(f"{flag} {p}: {probe} is a file, not a folder; expected a folder path")
+    _probe_writable(probe, flag, p)
+
+
+def check_output_file(path: str | os.PathLike, flag: str = "--out") -> None:
+    """Refuse, before any work, an output file that is a folder or lies where it cannot be written."""
+    p = Path(path)
+    if p.is_dir():
+        raise ValueError(f"{flag} {p}: is a folder; expected a file name")
+    probe = nearest_existing(p.parent)
+    if not probe.is_dir():
+        raise ValueError(f"{flag} {p}: {probe} is a file, not a folder; expected a file path in a folder")
+    _probe_writable(probe, flag, p)
+
+
+def check_input_file(path: str | os.PathLike, flag: str) -> None:
+    """Refuse a missing, unreadable or folder input path before any work."""
+    p = Path(path)
+    if not p.exists():
+        raise ValueError(f"{flag} {p}: no such file")
+    if p.is_dir():
+        raise ValueError(f"{flag} {p}: is a folder; expected a file")
+    if not os.access(p, os.R_OK):
+        raise ValueError(f"{flag} {p}: not readable (permission denied)")
+
+
+def remove_empty_dirs(path: Path, stop: Path) -> None:
+    """Remove `path` and its empty parents up to (not including) `stop`, when they are empty."""
+    path, stop = path.absolute(), stop.absolute()
+    while path != stop and path.is_dir() and not any(path.iterdir()):
+        path.rmdir()
+        path = path.parent

@@ -76,7 +76,7 @@ def test_a_killed_collection_keeps_its_episodes_and_completes_on_rerun(tmp_path)
             validate_episode(d)
     s = collect(3, 1, tmp_path, seconds=2, progress=False)
     assert s["skipped_existing"] == len(kept) and s["ran_now"] == 3 - len(kept)
-    assert sorted(p.name for p in tmp_path.iterdir()) == [f"episode_{i:05d}.npz" for i in range(3)] + ["summary.json"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["collect.json"] + [f"episode_{i:05d}.npz" for i in range(3)] + ["summary.json"]
 
 
 def test_cli_collect_prints_label_counts(tmp_path, capsys):
