@@ -27,6 +27,7 @@ import tomllib
 from dataclasses import dataclass
 
 from controllers.base import Observation
+from sim.car import CarParams
 from sim.lanemap import LaneMap
 from sim.types import Command
 
@@ -43,6 +44,12 @@ COMMANDS: dict[str, bool] = {
 }
 INTENTIONS = ("left", "straight", "right")
 PERSONALITIES = ("calm", "sporty", "distracted")
+# Physical ranges of script values: an episode lasts at most an hour, a set speed is a road speed, a
+# brake hold is seconds, a recorded steering angle is within the car's wheel lock.
+MAX_T_S = 3600.0  # [s]
+MAX_VALUE = {"set_speed": (50.0, "a speed in [0, 50] [m/s]"), "brake_hard": (60.0, "a hold time in [0, 60] [s]")}
+MAX_STEER = CarParams().max_steer  # [rad]
+MAX_RATE_HZ = 1000.0  # [Hz]
 
 
 def _num(source: str, field: str, v: object) -> float:
@@ -60,14 +67,17 @@ class ScriptEvent:
     value: float | None = None
 
     def __post_init__(self) -> None:
-        if isinstance(self.t, bool) or not isinstance(self.t, (int, float)) or not (self.t >= 0 and math.isfinite(self.t)):
-            raise ValueError(f"ScriptEvent.t = {self.t!r}; expected a finite time >= 0 [s]")
+        if isinstance(self.t, bool) or not isinstance(self.t, (int, float)) or not (0 <= self.t <= MAX_T_S):
+            raise ValueError(f"ScriptEvent.t = {self.t!r}; expected a time in [0, {MAX_T_S:g}] [s]")
         if self.do not in COMMANDS:
             raise ValueError(f"ScriptEvent.do = {self.do!r}; expected one of {sorted(COMMANDS)}")
         if COMMANDS[self.do] and self.value is None:
             raise ValueError(f"ScriptEvent.value = None for {self.do!r}; expected a number")
         if self.value is not None and not (math.isfinite(self.value) and self.value >= 0):
             raise ValueError(f"ScriptEvent.value = {self.value!r} for {self.do!r}; expected a finite number >= 0")
+        hi, expected = MAX_VALUE.get(self.do, (math.inf, ""))
+        if self.value is not None and self.value > hi:
+            raise ValueError(f"ScriptEvent.value = {self.value!r} for {self.do!r}; expected {expected}")
 
 
 @dataclass(frozen=True)
@@ -82,8 +92,12 @@ class Recording:
         if len(self.steer) != len(self.pedal) or not self.steer:
             raise ValueError(f"Recording: steer ({len(self.steer)}) and pedal ({len(self.pedal)}) samples; "
                              "expected the same non-zero count")
-        if not (self.rate_hz > 0 and math.isfinite(self.rate_hz)):
-            raise ValueError(f"Recording.rate_hz = {self.rate_hz!r}; expected > 0 [Hz]")
+        if not (0 < self.rate_hz <= MAX_RATE_HZ):
+            raise ValueError(f"Recording.rate_hz = {self.rate_hz!r}; expected a rate in (0, {MAX_RATE_HZ:g}] [Hz]")
+        for i, u in enumerate(self.steer):
+            if not -MAX_STEER <= u <= MAX_STEER:
+                raise ValueError(f"Recording.steer[{i}] = {u!r}; expected an angle within the wheel lock "
+                                 f"[-{MAX_STEER}, {MAX_STEER}] [rad]")
         for i, u in enumerate(self.pedal):
             if not -1.0 <= u <= 1.0:
                 raise ValueError(f"Recording.pedal[{i}] = {u!r}; expected a number in [-1, 1]")
@@ -121,8 +135,8 @@ def parse_events(source: str, raw: object, field: str = "events") -> tuple[Scrip
             if key not in item:
                 raise ValueError(f"{source}: {where}.{key} is missing")
         t = _num(source, f"{where}.t", item["t"])
-        if t < 0:
-            raise ValueError(f"{source}: {where}.t = {item['t']!r}; expected a time >= 0 [s]")
+        if not 0 <= t <= MAX_T_S:
+            raise ValueError(f"{source}: {where}.t = {item['t']!r}; expected a time in [0, {MAX_T_S:g}] [s]")
         do = item["do"]
         if not isinstance(do, str) or do not in COMMANDS:
             raise ValueError(f"{source}: {where}.do = {do!r}; expected one of {sorted(COMMANDS)}")
@@ -133,6 +147,8 @@ def parse_events(source: str, raw: object, field: str = "events") -> tuple[Scrip
             raise ValueError(f"{source}: {where}.value is missing; {do!r} needs a number")
         if value is not None and value < 0:
             raise ValueError(f"{source}: {where}.value = {value!r}; expected >= 0")
+        if value is not None and value > MAX_VALUE.get(do, (math.inf,))[0]:
+            raise ValueError(f"{source}: {where}.value = {value!r}; expected {MAX_VALUE[do][1]} for {do!r}")
         out.append(ScriptEvent(t=t, do=do, value=value))
     return tuple(sorted(out, key=lambda e: e.t))
 

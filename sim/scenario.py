@@ -51,6 +51,9 @@ def _check(owner: str, name: str, ok: bool, value: object, expected: str) -> Non
         raise ValueError(f"{owner}.{name} = {value!r}; expected {expected}")
 
 
+MAX_COORD = 1e5  # [m] no position or arc length beyond 100 km (any map here is a few km)
+
+
 def _finite(v: object) -> bool:
     return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
 
@@ -65,8 +68,8 @@ class Placement:
     d: float = 0.0  # [m]
 
     def __post_init__(self) -> None:
-        _check("Placement", "s", _finite(self.s) and self.s >= 0, self.s, "a finite arc length >= 0 [m]")
-        _check("Placement", "speed", _finite(self.speed) and self.speed >= 0, self.speed, "a speed >= 0 [m/s]")
+        _check("Placement", "s", _finite(self.s) and 0 <= self.s <= MAX_COORD, self.s, f"an arc length in [0, {MAX_COORD:g}] [m]")
+        _check("Placement", "speed", _finite(self.speed) and 0 <= self.speed <= 50, self.speed, "a speed in [0, 50] [m/s]")
         _check("Placement", "d", _finite(self.d) and abs(self.d) < 5, self.d, "a lateral offset in (-5, 5) [m]")
 
 
@@ -130,6 +133,8 @@ class Walker:
         _check("Walker", "start_time_s", _finite(self.start_time_s) and self.start_time_s >= 0, self.start_time_s,
                "a time >= 0 [s]")
         _check("Walker", "speed", _finite(self.speed) and 0 < self.speed < 5, self.speed, "a speed in (0, 5) [m/s]")
+        _check("Walker", "path", all(_finite(c) and abs(c) <= MAX_COORD for pt in self.path for c in pt), self.path,
+               f"points (x, y) with |x|, |y| <= {MAX_COORD:g} [m]")
         _check("Walker", "path", self.crosswalk >= 0 or len(self.path) >= 2, self.path,
                ">= 2 points [m] when no crosswalk is given")
 
@@ -146,7 +151,8 @@ class Obstacle:
     def __post_init__(self) -> None:
         _check("Obstacle", "kind", self.kind in OBSTACLE_SIZE, self.kind, f"one of {sorted(OBSTACLE_SIZE)}")
         for n in ("x", "y", "yaw"):
-            _check("Obstacle", n, _finite(getattr(self, n)), getattr(self, n), "a finite number")
+            _check("Obstacle", n, _finite(getattr(self, n)) and abs(getattr(self, n)) <= MAX_COORD, getattr(self, n),
+                   f"a finite number within +-{MAX_COORD:g}")
 
 
 @dataclass(frozen=True)
@@ -162,7 +168,9 @@ class LightTiming:
     def __post_init__(self) -> None:
         for n in ("green_s", "amber_s", "red_s", "offset_s"):
             v = getattr(self, n)
-            _check("LightTiming", n, _finite(v) and v >= 0, v, "a finite duration >= 0 [s]")
+            _check("LightTiming", n, _finite(v) and 0 <= v <= 3600, v, "a duration in [0, 3600] [s]")
+        cycle = self.green_s + self.amber_s + self.red_s
+        _check("LightTiming", "green_s + amber_s + red_s", cycle > 0, cycle, "a cycle > 0 [s]")
 
 
 @dataclass(frozen=True)
@@ -187,6 +195,8 @@ class Scenario:
     def __post_init__(self) -> None:
         _check("Scenario", "name", isinstance(self.name, str) and self.name != "", self.name, "a non-empty name")
         _check("Scenario", "map", self.map in MAPS or self.map == "town", self.map, f"one of {sorted(MAPS) + ['town']}")
+        _check("Scenario", "town_seed", self.town_seed is None or isinstance(self.town_seed, int) and self.town_seed >= 0,
+               self.town_seed, "an int >= 0")
         _check("Scenario", "town_seed", (self.map == "town") == isinstance(self.town_seed, int), self.town_seed,
                "an int exactly when map = 'town'")
         _check("Scenario", "duration_s", _finite(self.duration_s) and 0 < self.duration_s <= 3600, self.duration_s,
@@ -197,8 +207,9 @@ class Scenario:
         _check("Scenario", "cars", len(self.cars) + self.traffic <= 60, len(self.cars), "cars + traffic <= 60")
         _check("Scenario", "red_light_run_prob", _finite(self.red_light_run_prob) and 0 <= self.red_light_run_prob <= 1,
                self.red_light_run_prob, "a probability in [0, 1]")
-        _check("Scenario", "physics_dt", _finite(self.physics_dt) and 0 < self.physics_dt <= 0.02, self.physics_dt,
-               "a step in (0, 0.02] [s]")
+        substeps = FRAME_DT / self.physics_dt if _finite(self.physics_dt) and self.physics_dt > 0 else 0.5
+        _check("Scenario", "physics_dt", 1e-4 <= self.physics_dt <= 0.02 and abs(substeps - round(substeps)) < 1e-6,
+               self.physics_dt, f"a step in [0.0001, 0.02] [s] dividing the {FRAME_DT} s frame")
 
     @property
     def player_params(self) -> HumanParams:
@@ -331,7 +342,7 @@ def parse_scenario(text: str, source: str = "<string>", base_dir: Path | None = 
         path = (base_dir or Path.cwd()) / script_path
         if not path.is_file():
             raise ValueError(f"{source}: player.script = {script_path!r}; no such file {path}")
-        script = parse_drive_script(path.read_text(), str(path))
+        script = parse_drive_script(_read_text(path), str(path))
         if script.recording is not None:
             player["recording"] = {"steer": list(script.recording.steer), "pedal": list(script.recording.pedal),
                                    "rate_hz": script.recording.rate_hz}
@@ -356,7 +367,30 @@ def load_scenario(path: str | Path) -> Scenario:
     p = Path(path)
     if not p.is_file():
         raise ValueError(f"load_scenario: {p} is not a file")
-    return parse_scenario(p.read_text(), str(p), p.parent)
+    sc = parse_scenario(_read_text(p), str(p), p.parent)
+    lm = scenario_lanemap(sc)  # cached; the lanes and positions the file names must be on this map
+    starts = [("player.start.lane", sc.player.start.lane)] + [(f"cars[{i}].start.lane", c.start.lane) for i, c in enumerate(sc.cars)]
+    for field, lane in starts:
+        if lane not in {ln.lane_id for ln in lm.lanes}:
+            raise ValueError(f"{p}: {field} = {lane}; expected a lane id of map {sc.map!r} (e.g. {sorted(ln.lane_id for ln in lm.lanes)[:6]})")
+    lo, hi = lm.bounds_min - 200.0, lm.bounds_max + 200.0
+    points = [(f"obstacles[{i}]", (o.x, o.y)) for i, o in enumerate(sc.obstacles)]
+    points += [(f"pedestrians[{i}].path[{j}]", q) for i, w in enumerate(sc.pedestrians) for j, q in enumerate(w.path)]
+    for field, q in points:
+        if not (lo[0] <= q[0] <= hi[0] and lo[1] <= q[1] <= hi[1]):
+            raise ValueError(f"{p}: {field} = {tuple(q)}; expected a point within 200 m of map {sc.map!r} "
+                             f"(x {lo[0] + 200:.0f}..{hi[0] - 200:.0f}, y {lo[1] + 200:.0f}..{hi[1] - 200:.0f} [m])")
+    return sc
+
+
+def _read_text(path: Path) -> str:
+    """A file's UTF-8 text; ValueError naming the file when it is not UTF-8 (e.g. binary) or unreadable."""
+    try:
+        return path.read_bytes().decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ValueError(f"{path}: not a UTF-8 text file (byte {exc.start}: {exc.reason}); expected TOML text") from None
+    except OSError as exc:
+        raise ValueError(f"{path}: cannot be read ({exc.strerror or exc})") from None
 
 
 # -------------------------------------------------------------------------------------------- registry

@@ -46,8 +46,9 @@ class CarSpec:
             raise ValueError(f"CarSpec.kind = {self.kind!r}; expected AgentKind PLAYER, OBSERVER or AGENT")
         for name in ("x", "y", "yaw", "speed"):
             _finite(f"CarSpec.{name}", getattr(self, name))
-        if self.speed < 0:
-            raise ValueError(f"CarSpec.speed = {self.speed!r}; expected >= 0 [m/s]")
+        if not 0 <= self.speed <= 100 or max(abs(self.x), abs(self.y)) > 1e6:
+            raise ValueError(f"CarSpec (x, y, speed) = ({self.x!r}, {self.y!r}, {self.speed!r}); "
+                             "expected |x|, |y| <= 1e6 [m] and a speed in [0, 100] [m/s]")
         if self.rgba is not None and (len(self.rgba) != 4 or not all(0 <= c <= 1 for c in self.rgba)):
             raise ValueError(f"CarSpec.rgba = {self.rgba!r}; expected 4 numbers in [0, 1]")
 
@@ -88,8 +89,8 @@ class PedestrianSpec:
         if not isinstance(self.agent_id, int) or self.agent_id < 0:
             raise ValueError(f"PedestrianSpec.agent_id = {self.agent_id!r}; expected an int >= 0")
         pts = tuple((float(p[0]), float(p[1])) for p in self.path)
-        if len(pts) < 2 or not np.all(np.isfinite(pts)):
-            raise ValueError(f"PedestrianSpec.path = {self.path!r}; expected >= 2 finite (x, y) points [m]")
+        if len(pts) < 2 or not np.all(np.isfinite(pts)) or np.max(np.abs(pts)) > 1e6:
+            raise ValueError(f"PedestrianSpec.path = {self.path!r}; expected >= 2 finite (x, y) points within +-1e6 [m]")
         if np.sum(np.linalg.norm(np.diff(np.array(pts), axis=0), axis=1)) <= 0:
             raise ValueError(f"PedestrianSpec.path = {self.path!r}; expected a path of positive length")
         object.__setattr__(self, "path", pts)
@@ -133,8 +134,8 @@ class WorldSpec:
         dup = sorted({i for i in ids if ids.count(i) > 1})
         if dup:
             raise ValueError(f"WorldSpec: duplicate agent ids {dup}; expected unique ids over cars and pedestrians")
-        if not (self.physics_dt > 0 and math.isfinite(self.physics_dt)):
-            raise ValueError(f"WorldSpec.physics_dt = {self.physics_dt!r}; expected > 0 [s]")
+        if not (1e-4 <= self.physics_dt <= 0.05):
+            raise ValueError(f"WorldSpec.physics_dt = {self.physics_dt!r}; expected a stable step in [1e-4, 0.05] [s]")
         if not (self.frame_dt >= self.physics_dt and math.isfinite(self.frame_dt)):
             raise ValueError(f"WorldSpec.frame_dt = {self.frame_dt!r}; expected >= physics_dt {self.physics_dt} [s]")
         ratio = self.frame_dt / self.physics_dt
