@@ -30,6 +30,7 @@ ABLATION_COLORS: dict[str, str] = {
     "ours_no_moving": "tab:cyan",
     "ours_no_context": "gold",
     "ours_no_nonholonomic": "black",
+    "ours_finetuned": "darkgreen",
 }
 OBSTACLE_COLOR = "darkorange"
 
@@ -169,6 +170,50 @@ def birdseye_figure(
     return fig
 
 
+def scene_figure(scenario, predictions: Mapping[str, Sequence[np.ndarray]] | None = None,
+                 title: str | None = None) -> Figure:
+    """A top view of a whole recorded scene: lanes (solid / broken bounds), stop lines, lights, every recorded
+    track, and predictions.
+
+    Args:
+        scenario: a `sim.commonroad.CommonRoadScenario`.
+        predictions: {method: [(H, 2) [m] world points, ...]}, in the method colours.
+        title: figure title (default: the benchmark id).
+    """
+    from sim.types import BoundaryType
+
+    lm = scenario.lanemap
+    span = np.maximum(lm.bounds_max - lm.bounds_min, 1.0)
+    w = 10.0
+    fig = Figure(figsize=(w, float(np.clip(w * span[1] / span[0], 3.0, 14.0))), dpi=120)
+    ax = fig.add_subplot(1, 1, 1)
+    for poly in lm.lane_polygons:
+        ax.fill(poly[:, 0], poly[:, 1], color="0.9", lw=0, zorder=0)
+    styles = {BoundaryType.SOLID: dict(color="0.2", lw=1.0, ls="-"), BoundaryType.BROKEN: dict(color="0.45", lw=0.8, ls=(0, (4, 4)))}
+    for bt, st in styles.items():
+        for poly in lm.boundary_polylines(bt):
+            ax.plot(poly[:, 0], poly[:, 1], zorder=1, **st)
+    for sl in lm.stop_lines:
+        ax.plot([sl.p0[0], sl.p1[0]], [sl.p0[1], sl.p1[1]], color="tab:red", lw=2.0, zorder=2)
+    for lt in lm.lights:
+        ax.plot(*lt.position, marker="s", color="k", ms=4, zorder=2)
+    for tr in scenario.tracks:
+        ax.plot(tr.xy[:, 0], tr.xy[:, 1], color=PAST_COLOR, lw=1.0, alpha=0.8, zorder=3)
+        ax.plot(*tr.xy[0], marker="o", color=PAST_COLOR, ms=2.5, zorder=3)
+    for method, paths in (predictions or {}).items():
+        for i, pts in enumerate(paths):
+            pts = np.asarray(pts, dtype=float).reshape(-1, 2)
+            ax.plot(pts[:, 0], pts[:, 1], color=method_color(method), lw=1.2, zorder=4, label=method if i == 0 else None)
+    ax.plot([], [], color=PAST_COLOR, label="recorded tracks")
+    ax.legend(loc="best", fontsize=7)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.set_title(title if title is not None else scenario.benchmark_id)
+    fig.tight_layout()
+    return fig
+
+
 def draw_lookahead(ax, stats: Mapping[str, LookaheadStats], title: str = "", legend: bool = True) -> None:
     """Draw RMSE against look-ahead time per method, with the mean +- 1 std band, into `ax`."""
     for method, s in stats.items():
@@ -271,6 +316,18 @@ def fig5_grid(columns: Sequence[Mapping]) -> Figure:
 def close(fig: Figure) -> None:
     """Release a figure's memory."""
     plt.close(fig)
+
+
+def save_png(fig: Figure, path) -> None:
+    """Write `fig` as a PNG at `path` atomically and release it."""
+    import io
+
+    from experiments.io import atomic_write_bytes
+
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png")
+    close(fig)
+    atomic_write_bytes(path, buf.getvalue())
 
 
 def rgb255(color: str) -> tuple[int, int, int]:

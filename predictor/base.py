@@ -105,13 +105,29 @@ class PredictContext:
 
 @runtime_checkable
 class Predictor(Protocol):
-    """A trajectory predictor: observed history in, world-frame future points out."""
+    """A trajectory predictor: observed history in, world-frame future points out.
+
+    `predict_many` predicts the vehicles of one frame together (`ctxs[i]` belongs to `histories[i]`);
+    a method without a batched path inherits `SequentialPredictMany`'s one-by-one loop.
+    """
 
     name: str
 
     def predict(self, history: np.ndarray, horizon: int, ctx: PredictContext) -> Prediction:
         """Predict `horizon` future points (t+dt .. t+horizon*dt) from a (T_obs, 4) world-frame history."""
         ...
+
+    def predict_many(self, histories: list[np.ndarray], horizon: int, ctxs: list[PredictContext]) -> list[Prediction]:
+        """`predict` of every (history, context) pair of one frame, in order."""
+        ...
+
+
+class SequentialPredictMany:
+    """Mixin: the `Predictor.predict_many` of a method that predicts one vehicle at a time."""
+
+    def predict_many(self, histories: list[np.ndarray], horizon: int, ctxs: list[PredictContext]) -> list[Prediction]:
+        """`self.predict` of each (history, context) pair, in order."""
+        return [self.predict(h, horizon, c) for h, c in zip(histories, ctxs)]
 
 
 def check_horizon(horizon: int) -> int:

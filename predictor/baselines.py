@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from predictor.base import PredictContext, Prediction, check_horizon, validate_history
+from predictor.base import PredictContext, Prediction, SequentialPredictMany, check_horizon, validate_history
 from predictor.features import wrap_angle
 
 
@@ -27,7 +27,7 @@ def _times(horizon: int, dt: float) -> np.ndarray:
 
 
 @dataclass(frozen=True)
-class ConstantVelocity:
+class ConstantVelocity(SequentialPredictMany):
     """Predictor "cv": the latest speed along the latest heading."""
 
     name: str = "cv"
@@ -41,7 +41,7 @@ class ConstantVelocity:
 
 
 @dataclass(frozen=True)
-class CTRV:
+class CTRV(SequentialPredictMany):
     """Predictor "ctrv": constant turn rate (mean over the last `rate_frames` steps) and the latest speed."""
 
     name: str = "ctrv"
@@ -68,7 +68,7 @@ class CTRV:
 
 
 @dataclass(frozen=True)
-class PolyFit:
+class PolyFit(SequentialPredictMany):
     """Predictor "poly": anchored quadratic least-squares fit with a ridge term and an acceleration regulator."""
 
     name: str = "poly"

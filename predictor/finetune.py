@@ -55,7 +55,7 @@ def real_policy_windows(sc: CommonRoadScenario, agents: Collection[int], obs_fra
 
     Args:
         sc: the scenario.
-        agents: obstacle ids to use (e.g. the fine-tune side of `experiments.real.vehicle_split`).
+        agents: obstacle ids to use (e.g. the fine-tune side of `predictor.evaluation.vehicle_split`).
         obs_frames: history rows per window (the evaluation's observation window).
 
     Returns:

@@ -101,7 +101,7 @@ class OnlinePredictor:
 
     Args:
         lanemap: the road map (or None).
-        predictors: the methods to run; `predict_many` is used where a method has it (batched network).
+        predictors: the methods to run (each through its `predict_many`: batched for the network).
         sensing_range_m: detection range [m].
         fov_deg: horizontal field of view of the observer's camera [deg], centred on its heading.
         noise_std: Gaussian detection noise (position [m], yaw [rad], speed [m/s]).
@@ -185,10 +185,7 @@ class OnlinePredictor:
                 for aid in ready]
         out: dict[int, dict[str, Prediction]] = {aid: {} for aid in ready}
         for pred in self.predictors:
-            if hasattr(pred, "predict_many"):
-                preds = pred.predict_many(hists, self.horizon, ctxs) if ready else []
-            else:
-                preds = [pred.predict(h, self.horizon, c) for h, c in zip(hists, ctxs)]
+            preds = pred.predict_many(hists, self.horizon, ctxs) if ready else []
             for aid, p in zip(ready, preds):
                 out[aid][pred.name] = p
         first = self.predictors[0].name

@@ -8,7 +8,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from predictor.base import PredictContext, Prediction, check_horizon, validate_history
+from predictor.base import PredictContext, Prediction, SequentialPredictMany, check_horizon, validate_history
 from predictor.features import KINEMATIC_FEATURES, N_KIN, to_world, window_features
 from predictor.network import check_config, load_state, make_checkpoint, read_checkpoint
 
@@ -72,7 +72,7 @@ def load_rnn(path: str | Path) -> RNNEncoderDecoder:
     return rnn_from_checkpoint(read_checkpoint(path), str(path))
 
 
-class RNNPredictor:
+class RNNPredictor(SequentialPredictMany):
     """Predictor "rnn": the encoder-decoder's local displacements mapped to the world frame.
 
     Horizons beyond the trained `t_pred` continue the last predicted step at constant velocity.

@@ -11,8 +11,8 @@ from dm_env import specs
 
 from sim.car import CarParams
 from sim.episode import Episode
-from sim.scenario import PLAYER_ID, Scenario
-from sim.types import Command, Snapshot
+from sim.scenario import Scenario
+from sim.types import PLAYER_ID, Command, Snapshot
 from sim.world import Divergence
 
 N_NEIGHBOURS = 8  # nearest other agents in the observation

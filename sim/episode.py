@@ -19,16 +19,8 @@ from controllers.observer import Observer
 from controllers.script import ReplayDriver
 from sim.car import CarParams
 from sim.lanemap import LaneMap
-from sim.scenario import (
-    FIRST_PEDESTRIAN_ID,
-    FIRST_TRAFFIC_ID,
-    OBSERVER_ID,
-    PLAYER_ID,
-    Placement,
-    Scenario,
-    scenario_lanemap,
-)
-from sim.types import AgentKind, Command, Snapshot
+from sim.scenario import Placement, Scenario, scenario_lanemap
+from sim.types import FIRST_PEDESTRIAN_ID, FIRST_TRAFFIC_ID, OBSERVER_ID, PLAYER_ID, AgentKind, Command, Snapshot
 from sim.world import (
     OBSTACLE_SIZE,
     CarSpec,

@@ -34,8 +34,6 @@ from sim.town import Town, crossing_town, curved_road_town, generate_town, inter
 from sim.types import FRAME_DT
 from sim.world import OBSTACLE_SIZE
 
-PLAYER_ID, OBSERVER_ID, FIRST_TRAFFIC_ID, FIRST_PEDESTRIAN_ID = 0, 1, 2, 100
-
 # Map name -> builder of the preset Town; "town" is generate_town(town_seed).
 MAPS: dict[str, Callable[[], Town]] = {
     "curved_road": curved_road_town,

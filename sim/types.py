@@ -97,3 +97,7 @@ class Command:
 
 
 FRAME_DT = 0.1  # [s] observation/prediction period (10 Hz)
+
+# Agent ids of every episode: the player (the car predicted in the paper cases) and the observer (whose
+# sensors see the scene), then traffic cars from FIRST_TRAFFIC_ID and pedestrians from FIRST_PEDESTRIAN_ID.
+PLAYER_ID, OBSERVER_ID, FIRST_TRAFFIC_ID, FIRST_PEDESTRIAN_ID = 0, 1, 2, 100

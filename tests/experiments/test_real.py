@@ -11,8 +11,9 @@ import numpy as np
 import pytest
 
 from experiments.cli import main
-from experiments.real import CSV_HEADER, evaluate_real, evaluate_scenario, summarize, track_windows, vehicle_split
+from experiments.real import evaluate_real
 from predictor.base import PredictContext, Prediction
+from predictor.evaluation import CSV_HEADER, run_windows, summarize_windows, track_windows, vehicle_split
 from sim.commonroad import Track, load_commonroad, write_commonroad
 from sim.lanemap import Lane, LaneMap
 from sim.types import LightPhase, Policy
@@ -131,7 +132,7 @@ def test_recording_at_0_2_s_is_resampled_and_compared_at_recorded_times(tmp_path
 def test_other_vehicles_are_previous_round_predictions_realigned(tmp_path):
     sc = load_commonroad(_file(tmp_path, 0.1, 50))
     spy = Spy()
-    evaluate_scenario(sc, [spy])
+    run_windows(sc, [spy])
     by = {}
     for hist, _, ctx in spy.calls:
         by.setdefault(ctx.frame, []).append((hist, ctx))
@@ -182,7 +183,7 @@ def test_baselines_on_real_file_and_determinism(tmp_path):
 def test_summarize_counts_variable_horizons():
     e = [np.array([1.0, 2.0]), np.array([3.0])]
     s = [np.array([1, 2]), np.array([1])]
-    out = summarize(e, s, horizon=2)
+    out = summarize_windows(e, s, horizon=2)
     assert out["rmse_by_t"] == {"0.1": pytest.approx(math.sqrt(5.0)), "0.2": pytest.approx(2.0)}
     assert out["ade"] == pytest.approx(2.25) and out["fde"] == pytest.approx(2.5)
     assert out["miss_rate"] == pytest.approx(0.5) and out["n_full_horizon"] == 1 and out["fde_full_horizon"] == 2.0

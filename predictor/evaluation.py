@@ -1,0 +1,443 @@
+"""The one evaluation module: predictions paired with their ground-truth futures, scored and summarized.
+
+Two sources feed it, scored the same way: closed-loop simulation episodes (`EpisodeLog`, from
+`trajpred reproduce`: fixed 40-step horizons, `pair_predictions`, `summarize`, `event_frame`,
+`red_light_events`) and recorded CommonRoad tracks (`trajpred evaluate-real`: `track_windows`,
+`run_windows`, `summarize_windows`, variable horizons near a track's end). Both write the same
+predictions.csv schema (`CSV_HEADER`, `csv_rows`/`window_csv_rows`, `csv_text`). The metric math is
+`predictor.metrics`. Pure computation: nothing here reads or writes files. The module is longer than
+300 lines because both sources share its schema and pairing rules; splitting them would split the schema.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import math
+from collections.abc import Collection, Iterable, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from predictor import metrics
+from predictor.base import PredictContext, Predictor
+from sim.types import FIRST_PEDESTRIAN_ID, FRAME_DT, OBSERVER_ID, LightPhase, Policy
+
+HORIZON = 40  # [frames] T_pred of the simulation episodes
+LOOKAHEADS_S: tuple[float, ...] = (1.0, 2.0, 3.0, 4.0)  # the rmse_<t>s columns of a summary
+MISS_THRESHOLD_M = 2.0  # [m] a window is a miss when its final error exceeds this
+CSV_HEADER = ("case", "method", "frame", "agent_id", "step", "t_ahead", "x_pred", "y_pred", "x_true", "y_true")
+_EPS = 1e-6
+
+
+# ------------------------------------------------------------------------------------- the CSV schema
+def csv_text(rows: Iterable[Sequence], header: bool = False) -> str:
+    """predictions.csv text of `rows` (fields in CSV_HEADER order), with the header line first if asked."""
+    buf = io.StringIO()
+    writer = csv.writer(buf, lineterminator="\n")
+    if header:
+        writer.writerow(CSV_HEADER)
+    writer.writerows(rows)
+    return buf.getvalue()
+
+
+# ------------------------------------------------------------------------------- simulation episodes
+@dataclass
+class EpisodeLog:
+    """Everything one closed-loop episode produced that the scoring needs.
+
+    Attributes:
+        case: case name of the CSV (a paper case, or random_town_<seed>).
+        preds: (method, frame, agent_id, (H, 2) [m] points) for every scored prediction.
+        tracks: agent_id -> {frame: (x, y, yaw, speed, yaw_rate, accel)} ground truth of every agent.
+        timings: per ours-prediction stage timings [ms] (network, cost map, optimization, interpreter, total).
+        warnings: (frame, agent_id, distance [m] to the stop line) red-light offence warnings of "ours".
+        observed: agent_id -> frames at which the online predictor predicted it.
+        lights: frame -> light phases.
+        media: file names relative to the output folder, and the figure frame's data.
+        elapsed_s: wall time of the episode [s].
+    """
+
+    case: str
+    preds: list = field(default_factory=list)
+    tracks: dict = field(default_factory=dict)
+    timings: list = field(default_factory=list)
+    warnings: list = field(default_factory=list)
+    observed: dict = field(default_factory=dict)
+    lights: dict = field(default_factory=dict)
+    media: dict = field(default_factory=dict)
+    elapsed_s: float = 0.0  # [s]
+
+
+def pair_predictions(log: EpisodeLog, method: str, horizon: int = HORIZON):
+    """The scored predictions of `method` whose whole ground-truth future is known.
+
+    Returns:
+        (frames (N,), agent_ids (N,), pred (N, H, 2) [m], true (N, H, 2) [m]).
+    """
+    frames, ids, ps, ts = [], [], [], []
+    for m, f, aid, pts in log.preds:
+        if m != method:
+            continue
+        tr = log.tracks.get(aid, {})
+        fut = [tr.get(f + k) for k in range(1, horizon + 1)]
+        if any(p is None for p in fut):
+            continue
+        frames.append(f)
+        ids.append(aid)
+        ps.append(np.asarray(pts)[:horizon])
+        ts.append(np.array([(p[0], p[1]) for p in fut]))
+    if not ps:
+        return np.zeros(0, int), np.zeros(0, int), np.zeros((0, horizon, 2)), np.zeros((0, horizon, 2))
+    return np.array(frames), np.array(ids), np.stack(ps), np.stack(ts)
+
+
+def csv_rows(log: EpisodeLog, methods: tuple[str, ...], dt: float = FRAME_DT) -> str:
+    """The predictions.csv rows (no header) of one episode's complete predictions (positions to 1 mm)."""
+    buf = io.StringIO()
+    for m in methods:
+        frames, ids, p, t = pair_predictions(log, m)
+        for i in range(len(frames)):
+            for k in range(p.shape[1]):
+                buf.write(
+                    f"{log.case},{m},{frames[i]},{ids[i]},{k + 1},{(k + 1) * dt:.1f},"
+                    f"{p[i, k, 0]:.3f},{p[i, k, 1]:.3f},{t[i, k, 0]:.3f},{t[i, k, 1]:.3f}\n"
+                )
+    return buf.getvalue()
+
+
+def event_frame(track: dict, frames: np.ndarray | None = None, kind: str = "turn", dt: float = FRAME_DT) -> int | None:
+    """The frame of the player's manoeuvre: max lateral acceleration |v * yaw_rate| ("turn") or max
+    deceleration ("brake"), over a 1 s moving mean. Ground truth only, so the same for every method.
+
+    Args:
+        track: {frame: (x, y, yaw, speed, yaw_rate, accel)} of the player.
+        frames: only these frames are candidates (e.g. those with a prediction), or None for all.
+        kind: "turn" or "brake".
+        dt: frame period [s].
+    """
+    if kind not in ("turn", "brake"):
+        raise ValueError(f"event_frame kind = {kind!r}; expected 'turn' or 'brake'")
+    if not track:
+        return None
+    fr = np.array(sorted(track))
+    rows = np.array([track[f] for f in fr])
+    intensity = np.abs(rows[:, 3] * rows[:, 4]) if kind == "turn" else -rows[:, 5]
+    k = max(1, int(round(1.0 / dt)))
+    smooth = np.convolve(intensity, np.ones(k) / k, mode="same")
+    if frames is not None and len(frames):
+        smooth = np.where(np.isin(fr, frames), smooth, -np.inf)
+    return int(fr[int(np.argmax(smooth))])
+
+
+def summarize(logs: list[EpisodeLog], methods: tuple[str, ...], event: int | None = None) -> dict:
+    """Per-method metrics of a case (one or many episodes), the curves, and the end-frame improvement."""
+    out: dict = {"methods": {}, "curves": {}, "max_inst_error_roi": {}, "inst_series": {}}
+    for m in methods:
+        parts = [pair_predictions(lg, m) for lg in logs]
+        frames = np.concatenate([p[0] for p in parts])
+        if len(frames) == 0:
+            continue
+        err = metrics.displacement_errors(np.concatenate([p[2] for p in parts]), np.concatenate([p[3] for p in parts]))
+        st = metrics.lookahead_stats(err)
+        inst = metrics.instantaneous_error(err)
+        r = {"n": st.count, **{f"rmse_{int(t)}s": st.at(t) for t in LOOKAHEADS_S}}
+        r.update(
+            ade=metrics.ade(err),
+            fde=metrics.fde(err),
+            miss_rate=metrics.miss_rate(err, MISS_THRESHOLD_M),
+            max_inst_error=float(inst.max()),
+        )
+        out["methods"][m] = r
+        out["curves"][m] = {"t_ahead": st.t_ahead, "rmse": st.rmse, "mean": st.mean, "std": st.std, "count": st.count}
+        if event is not None and len(logs) == 1:
+            roi = metrics.event_window(frames, event)
+            if roi.any():
+                out["max_inst_error_roi"][m] = float(inst[roi].max())
+            order = np.argsort(frames)
+            out["inst_series"][m] = {"t": frames[order] * FRAME_DT, "err": inst[order]}
+    end = {m: r["rmse_4s"] for m, r in out["methods"].items()}
+    try:
+        out["end_frame_improvement_pct"], out["best_baseline"] = metrics.end_frame_improvement(end)
+    except ValueError:
+        out["end_frame_improvement_pct"], out["best_baseline"] = None, None
+    return out
+
+
+def _crossings(track: dict, p0: np.ndarray, p1: np.ndarray) -> list[int]:
+    """Frames f at which the segment (pos(f-1), pos(f)) crosses the stop-line segment p0-p1."""
+    out = []
+    frames = sorted(track)
+    for a, b in zip(frames[:-1], frames[1:]):
+        if b != a + 1:
+            continue
+        q0, q1 = np.array(track[a][:2]), np.array(track[b][:2])
+        d, e = q1 - q0, p1 - p0
+        den = d[0] * e[1] - d[1] * e[0]
+        if abs(den) < 1e-12:
+            continue
+        w = p0 - q0
+        t = (w[0] * e[1] - w[1] * e[0]) / den
+        u = (w[0] * d[1] - w[1] * d[0]) / den
+        if 0 < t <= 1 and 0 <= u <= 1:
+            out.append(b)
+    return out
+
+
+def red_light_events(log: EpisodeLog, lanemap, lookback_s: float = 6.0, stop_speed: float = 0.5) -> dict:
+    """Red-light offences (crossing a stop line on red) and normal red stops, with the warnings around them.
+
+    Only stops of vehicles the observer predicted for at least half of the look-back window count (a
+    vehicle never seen cannot be warned about).
+
+    Args:
+        log: one episode.
+        lanemap: its map (stop lines, lights).
+        lookback_s: a warning counts for an event when it fired this long before it [s].
+        stop_speed: a vehicle below this speed [m/s] within 15 m before a red stop line has stopped.
+
+    Returns:
+        {"offences": [{agent_id, frame, warning_lead_s}], "stops": [{agent_id, frame, warned}]}.
+    """
+    warn: dict[int, list[int]] = {}
+    dist: dict[tuple[int, int], float] = {}
+    for f, aid, *d in log.warnings:
+        warn.setdefault(aid, []).append(f)
+        dist.setdefault((aid, f), d[0] if d else float("nan"))
+    look = int(round(lookback_s / FRAME_DT))
+    offences, stops = [], []
+    for sl in lanemap.stop_lines:
+        if sl.light_id < 0:
+            continue
+        p0, p1 = np.array(sl.p0, float), np.array(sl.p1, float)
+        mid, along = (p0 + p1) / 2, p1 - p0
+        normal = np.array([along[1], -along[0]]) / max(np.linalg.norm(along), 1e-9)
+        heading = lanemap.lane_heading(sl.lane_id, np.array([sl.s]))
+        hd = np.array([np.cos(float(np.ravel(heading)[0])), np.sin(float(np.ravel(heading)[0]))])
+        normal = normal if normal @ hd > 0 else -normal
+        half = np.linalg.norm(along) / 2
+        for aid, tr in log.tracks.items():
+            if aid >= FIRST_PEDESTRIAN_ID or aid == OBSERVER_ID:
+                continue
+            ws = warn.get(aid, [])
+            for f in _crossings(tr, p0, p1):
+                if log.lights.get(f, ())[sl.light_id : sl.light_id + 1] == (LightPhase.RED,):
+                    prior = [w for w in ws if f - look <= w <= f]
+                    offences.append(
+                        {
+                            "agent_id": aid,
+                            "frame": f,
+                            "stop_id": sl.stop_id,
+                            "warning_lead_s": (f - min(prior)) * FRAME_DT if prior else None,
+                            "warning_distance_m": dist[(aid, min(prior))] if prior else None,
+                        }
+                    )
+            stopped_at = None
+            for f in sorted(tr):
+                x, y, _, v = tr[f][:4]
+                rel = np.array([x, y]) - mid
+                ahead, lat = rel @ normal, abs(rel @ (along / max(2 * half, 1e-9)))
+                red = log.lights.get(f, ())[sl.light_id : sl.light_id + 1] == (LightPhase.RED,)
+                if v < stop_speed and -15.0 <= ahead <= 0.5 and lat <= half + 1.0 and red:
+                    seen = sum(k in log.observed.get(aid, ()) for k in range(f - look, f + 1))
+                    if (stopped_at is None or f > stopped_at + look) and seen >= look // 2:
+                        stops.append(
+                            {
+                                "agent_id": aid,
+                                "frame": f,
+                                "stop_id": sl.stop_id,
+                                "warned": any(f - look <= w <= f for w in ws),
+                            }
+                        )
+                    stopped_at = f
+    return {"offences": offences, "stops": stops}
+
+
+# ---------------------------------------------------------------------------------- recorded tracks
+def track_windows(sc, obs_s: float = 2.0, horizon_s: float = 4.0, agents: Collection[int] | None = None) -> list[dict]:
+    """Every evaluation window of every vehicle track of a `sim.commonroad.CommonRoadScenario`, sorted by
+    (time step, obstacle id).
+
+    The history is the last round(obs_s / 0.1) states at 0.1 s (linearly interpolated where the file's dt
+    is not 0.1 s; yaw unwrapped first), oldest first; the truth is the recording at the recorded times up
+    to `horizon_s` ahead that fall on the 0.1 s grid, so windows near a track's end have shorter horizons.
+
+    Args:
+        sc: the scenario.
+        obs_s, horizon_s: [s] observation window and longest look-ahead.
+        agents: only these obstacle ids (default every vehicle).
+
+    Returns:
+        Dicts with "agent_id", "time_step" (the file's step), "history" (round(obs_s/0.1), 4) rows (x, y, yaw,
+        v) at 0.1 s, "steps" (K,) 0.1 s look-ahead steps with a recorded position, "truth" (K, 2) [m] those
+        positions. Also the training samples for fine-tuning on real tracks.
+    """
+    from sim.commonroad import VEHICLE_TYPES
+
+    n_obs, horizon = round(obs_s / FRAME_DT), round(horizon_s / FRAME_DT)
+    if n_obs < 2 or horizon < 1:
+        raise ValueError(f"obs_s = {obs_s!r}, horizon_s = {horizon_s!r}; expected obs_s >= 0.2 s, horizon_s >= 0.1 s")
+    out = []
+    for tr in sc.tracks:
+        if tr.kind not in VEHICLE_TYPES or (agents is not None and tr.obstacle_id not in agents):
+            continue
+        t = tr.time_steps * sc.dt
+        yaw = np.unwrap(tr.yaw)
+        for k in range(len(t) - 1):
+            hist_t = t[k] - FRAME_DT * np.arange(n_obs - 1, -1, -1)
+            if hist_t[0] < t[0] - _EPS:
+                continue
+            ahead = (t[k + 1 :] - t[k]) / FRAME_DT
+            steps = np.rint(ahead).astype(int)
+            keep = (np.abs(ahead - steps) < _EPS) & (steps <= horizon)
+            if not keep.any():
+                continue
+            hist = np.stack([np.interp(hist_t, t, tr.xy[:, 0]), np.interp(hist_t, t, tr.xy[:, 1]),
+                             np.interp(hist_t, t, yaw), np.interp(hist_t, t, tr.v)], axis=1)
+            out.append({
+                "agent_id": tr.obstacle_id,
+                "time_step": int(tr.time_steps[k]),
+                "history": hist,
+                "steps": steps[keep],
+                "truth": tr.xy[k + 1 :][keep],
+            })
+    out.sort(key=lambda w: (w["time_step"], w["agent_id"]))
+    return out
+
+
+def vehicle_split(sc, test_fraction: float = 0.5, seed: int = 0) -> tuple[set[int], set[int]]:
+    """Split a recorded scenario's vehicles into (train ids, test ids), seeded, for fine-tuning on real tracks."""
+    from sim.commonroad import VEHICLE_TYPES
+
+    if not 0 < test_fraction < 1:
+        raise ValueError(f"test_fraction = {test_fraction!r}; expected a fraction in (0, 1)")
+    ids = sorted(tr.obstacle_id for tr in sc.tracks if tr.kind in VEHICLE_TYPES)
+    rng = np.random.default_rng([seed, sum(map(ord, sc.benchmark_id))])
+    test = set(rng.permutation(ids)[: max(1, round(test_fraction * len(ids)))].tolist())
+    return set(ids) - test, test
+
+
+def _cv(xy: np.ndarray, yaw: float, v: float, horizon: int) -> np.ndarray:
+    t = FRAME_DT * np.arange(1, horizon + 1)
+    return xy + v * t[:, None] * np.array([math.cos(yaw), math.sin(yaw)])
+
+
+def _realign(points: np.ndarray, shift: int, horizon: int) -> np.ndarray:
+    """Rows at t_prev + (k+1) 0.1 s -> rows at t + (k+1) 0.1 s, t = t_prev + shift * 0.1 s; pad at constant velocity."""
+    p = points[shift:]
+    if len(p) < horizon:
+        last = points[-1]
+        step = points[-1] - points[-2] if len(points) > 1 else np.zeros(2)
+        p = np.concatenate([p, last + step * np.arange(1, horizon - len(p) + 1)[:, None]])
+    return p[:horizon]
+
+
+def run_windows(sc, predictors: Sequence[Predictor], obs_s: float = 2.0, horizon_s: float = 4.0, progress=None,
+                agents: Collection[int] | None = None) -> dict:
+    """Run every predictor on every window of one recorded scenario (of the vehicles `agents`, default all).
+
+    Frames run in time order, as online: the other vehicles are moving obstacles, given as this method's
+    prediction for them from the previous round (re-aligned to t + k * 0.1 s), or, for a vehicle not
+    predicted then, a constant-velocity extrapolation of its recorded state; their current positions are
+    `others_pos`. Light phases come from the file's cycles. `frame` is t in 0.1 s frames.
+
+    Returns:
+        {"rows": CSV rows, "errors": {method: [per-window (K,) errors]}, "steps": {method: [(K,) steps]},
+         "probs": {method: [(6,) arrays]}, "chosen": {method: [Policy]}, "first": {method: [(H, 2)]}
+         (each track's first window, for the figure), "n_windows": int}.
+    """
+    horizon = round(horizon_s / FRAME_DT)
+    windows = track_windows(sc, obs_s, horizon_s, agents)
+    lm, ratio = sc.lanemap, sc.dt / FRAME_DT
+    obstacles = tuple(p if p.shape == (4, 2) else np.array([p.min(0), [p[:, 0].max(), p[:, 1].min()], p.max(0),
+                      [p[:, 0].min(), p[:, 1].max()]]) for p in sc.static_obstacles)
+    names = [p.name for p in predictors]
+    res = {k: {m: [] for m in names} for k in ("errors", "steps", "probs", "chosen", "first")}
+    res["rows"], res["n_windows"] = [], len(windows)
+    prev: dict[str, dict[int, tuple[np.ndarray, int]]] = {m: {} for m in names}
+    seen: dict[str, set] = {m: set() for m in names}
+    by_step: dict[int, list[dict]] = {}
+    for w in windows:
+        by_step.setdefault(w["time_step"], []).append(w)
+    for ts in sorted(by_step):
+        frame = round(ts * ratio)
+        present = {}
+        for tr in sc.tracks:
+            k = tr.index_of(ts)
+            if k is not None:
+                present[tr.obstacle_id] = (tr.xy[k], float(tr.yaw[k]), float(tr.v[k]))
+        phases = tuple(lt.phase(frame, FRAME_DT) for lt in lm.lights)
+        for pred in predictors:
+            m, new = pred.name, {}
+            for w in by_step[ts]:
+                aid = w["agent_id"]
+                others = {}
+                for oid, (xy, yaw, v) in present.items():
+                    if oid == aid:
+                        continue
+                    if oid in prev[m]:
+                        pts, f_prev = prev[m][oid]
+                        others[oid] = _realign(pts, frame - f_prev, horizon)
+                    else:
+                        others[oid] = _cv(xy, yaw, v, horizon)
+                ctx = PredictContext(lanemap=lm, frame=frame, light_phases=phases, obstacles=obstacles, others=others,
+                                     others_pos={o: s[0].copy() for o, s in present.items() if o != aid}, dt=FRAME_DT)
+                p = pred.predict(w["history"], horizon, ctx)
+                pts = np.asarray(p.points, dtype=float)
+                if pts.shape != (horizon, 2):
+                    raise ValueError(f"predictor {m!r} returned points of shape {pts.shape}; expected ({horizon}, 2)")
+                new[aid] = (pts, frame)
+                est = pts[w["steps"] - 1]
+                res["errors"][m].append(np.linalg.norm(est - w["truth"], axis=1))
+                res["steps"][m].append(w["steps"])
+                if p.policy_probs is not None:
+                    res["probs"][m].append(np.asarray(p.policy_probs, dtype=float))
+                if p.policy is not None:
+                    res["chosen"][m].append(Policy(p.policy))
+                if aid not in seen[m]:
+                    seen[m].add(aid)
+                    res["first"][m].append(pts)
+                for s, (xp, yp), (xt, yt) in zip(w["steps"], est, w["truth"]):
+                    res["rows"].append((sc.benchmark_id, m, frame, aid, int(s), round(s * FRAME_DT, 6),
+                                        float(xp), float(yp), float(xt), float(yt)))
+                if progress is not None:
+                    progress.update(1)
+            prev[m] = new
+    return res
+
+
+def summarize_windows(errors: list[np.ndarray], steps: list[np.ndarray], horizon: int, probs=(), chosen=()) -> dict:
+    """One method's metrics over windows of variable horizon.
+
+    RMSE against look-ahead (sqrt of the mean squared error over the windows reaching that step), ADE (mean
+    over windows of the mean error over the window's compared steps), FDE (mean over windows of the error at
+    its last compared step), miss rate (that error > MISS_THRESHOLD_M), the same FDE and miss rate over the
+    windows reaching the full horizon, and for methods that output policy probabilities their mean
+    distribution and the counts of the chosen policy.
+    """
+    if not errors:
+        return {"n_windows": 0}
+    sq = np.zeros(horizon + 1)
+    cnt = np.zeros(horizon + 1, dtype=int)
+    for e, s in zip(errors, steps):
+        np.add.at(sq, s, e**2)
+        np.add.at(cnt, s, 1)
+    fde = np.array([e[-1] for e in errors])
+    full = np.array([s[-1] == horizon for s in steps])
+    out = {
+        "n_windows": len(errors),
+        "n_full_horizon": int(full.sum()),
+        "ade": float(np.mean([e.mean() for e in errors])),
+        "fde": float(fde.mean()),
+        "miss_rate": float(np.mean(fde > MISS_THRESHOLD_M)),
+        "fde_full_horizon": float(fde[full].mean()) if full.any() else None,
+        "miss_rate_full_horizon": float(np.mean(fde[full] > MISS_THRESHOLD_M)) if full.any() else None,
+        "rmse_by_t": {f"{k * FRAME_DT:.1f}": float(math.sqrt(sq[k] / cnt[k])) for k in range(1, horizon + 1) if cnt[k]},
+        "count_by_t": {f"{k * FRAME_DT:.1f}": int(cnt[k]) for k in range(1, horizon + 1) if cnt[k]},
+    }
+    if len(probs):
+        mean = np.mean(np.stack(probs), axis=0)
+        out["policy_mean_probs"] = {p.name: float(mean[p]) for p in Policy}
+    if len(chosen):
+        out["policy_counts"] = {p.name: int(sum(c == p for c in chosen)) for p in Policy}
+    return out

@@ -1,0 +1,118 @@
+"""The one registry of prediction methods by name: ours and its ablations, the RNN and the model-free baselines.
+
+`build_predictors(methods, policy_net, rnn)` turns names into `Predictor` objects, loading each checkpoint
+once. Both `trajpred reproduce` and `trajpred evaluate-real` build their rows here, so a name means the
+same predictor everywhere.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+from collections.abc import Sequence
+from pathlib import Path
+
+from predictor.base import PredictContext, Prediction, Predictor, SequentialPredictMany
+from predictor.ours import ABLATIONS
+
+MAIN_METHODS = ("ours", "poly", "rnn", "cv", "ctrv")  # the paper's three and the two extra baselines
+ABLATION_METHODS = tuple(m for m in ABLATIONS if m != "ours")  # ours with one part switched off
+BASELINE_METHODS = ("cv", "ctrv", "poly")  # model-free: no checkpoint
+METHODS = MAIN_METHODS + ABLATION_METHODS
+_NEEDS_NET = tuple(m for m in ABLATIONS if m != "ours_no_policy")
+
+TRAIN_POLICY_CMD = "trajpred train policy --data DIR --out FILE"
+TRAIN_RNN_CMD = "trajpred train rnn --data DIR --out FILE"
+
+
+def _need(path: str | os.PathLike | None, what: str, cmd: str) -> str:
+    if path is None or not Path(path).exists():
+        raise FileNotFoundError(f"{what} checkpoint {None if path is None else str(path)!r} not found; "
+                                f"make it with `{cmd}`")
+    return str(path)
+
+
+def build_predictors(methods: Sequence[str], policy_net: str | os.PathLike | None = None,
+                     rnn: str | os.PathLike | None = None) -> list[Predictor]:
+    """The predictor objects called `methods`, in that order, from the given checkpoints.
+
+    Args:
+        methods: names from `METHODS`.
+        policy_net: policy-network checkpoint (needed by "ours" and every ablation but "ours_no_policy").
+        rnn: RNN encoder-decoder checkpoint (needed by "rnn").
+
+    Raises:
+        FileNotFoundError: when a needed checkpoint is missing (naming it and the command that makes it).
+        ValueError: for an unknown method name.
+    """
+    unknown = [m for m in methods if m not in METHODS]
+    if unknown:
+        raise ValueError(f"unknown method {unknown[0]!r}; expected one of {METHODS}")
+    from predictor.ours import OursPredictor
+
+    net = None
+    if any(m in _NEEDS_NET for m in methods):
+        from predictor.network import load_policy_net
+
+        net = load_policy_net(_need(policy_net, "policy network", TRAIN_POLICY_CMD))
+    out: list[Predictor] = []
+    for m in methods:
+        if m in ABLATIONS:
+            out.append(OursPredictor.variant(m, policy_net=net))
+        elif m == "rnn":
+            from predictor.rnn import RNNPredictor
+
+            out.append(RNNPredictor(_need(rnn, "RNN baseline", TRAIN_RNN_CMD)))
+        else:
+            from predictor.baselines import BASELINES
+
+            out.append(BASELINES[m]())
+    return out
+
+
+def available_methods(rnn: str | os.PathLike | None = None, policy_net: str | os.PathLike | None = None,
+                      ours: bool = False) -> list[str]:
+    """The rows of a real-traffic evaluation: cv, ctrv, poly; "rnn" with its checkpoint; "ours" with a
+    policy network, else "ours_no_policy" (the FORWARD policy only) when `ours` is set."""
+    names = list(BASELINE_METHODS)
+    if rnn is not None:
+        names.append("rnn")
+    if policy_net is not None:
+        names.append("ours")
+    elif ours:
+        names.append("ours_no_policy")
+    return names
+
+
+class Renamed(SequentialPredictMany):
+    """A predictor under another name (e.g. the fine-tuned network's "ours_finetuned" row)."""
+
+    def __init__(self, inner: Predictor, name: str):
+        self.inner, self.name = inner, name
+
+    def predict(self, history, horizon: int, ctx: PredictContext) -> Prediction:
+        """The inner prediction, its method renamed."""
+        return dataclasses.replace(self.inner.predict(history, horizon, ctx), method=self.name)
+
+
+class EveryNth:
+    """A predictor that runs only on frames divisible by `stride` and returns no predictions otherwise.
+
+    The online predictor pairs the returned list with the vehicles (zip), so an empty list means no
+    prediction of this method at that frame. Used for the methods that are only scored (baselines and
+    ablations in the random towns); "ours" runs every frame since its previous round feeds the
+    moving-obstacle term of the next.
+    """
+
+    def __init__(self, inner: Predictor, stride: int) -> None:
+        self.inner, self.stride, self.name = inner, int(stride), inner.name
+
+    def predict_many(self, histories: list, horizon: int, ctxs: list) -> list[Prediction]:
+        """The inner predictions on a scored frame, else []."""
+        if not ctxs or ctxs[0].frame % self.stride:
+            return []
+        return self.inner.predict_many(histories, horizon, ctxs)
+
+    def predict(self, history, horizon: int, ctx: PredictContext) -> Prediction:
+        """The Predictor protocol (always predicts)."""
+        return self.inner.predict(history, horizon, ctx)
