@@ -1,4 +1,4 @@
-"""CommonRoad reader/writer: the three shared NGSIM files, bad input, map queries, round trip, figure."""
+"""CommonRoad reader/writer (commonroad-io): the shipped NGSIM files, bad input, map queries, round trip, figure."""
 
 from __future__ import annotations
 
@@ -11,24 +11,24 @@ import numpy as np
 import pytest
 
 from sim.commonroad import (
+    DEFAULT_SPEED_LIMIT,
     HIGHWAY_SPEED_LIMIT,
     Track,
     birdseye_figure,
     load_commonroad,
     parse_commonroad,
     tracks_from_arrays,
+    warning_lines,
     write_commonroad,
 )
 from sim.lanemap import Lane, LaneMap, StopLine, TrafficLight
 from sim.types import BoundaryType, LightPhase, Policy
-from tests.paths import COMMONROAD_DIR
+from tests.paths import COMMONROAD_DIR, TEST_DATA
 
 DATA = COMMONROAD_DIR
 US101 = DATA / "USA_US101-4_1_T-1.xml"
 PEACH = DATA / "USA_Peach-4_8_T-1.xml"
 LANKER = DATA / "USA_Lanker-1_1_T-1.xml"
-
-needs_data = pytest.mark.skipif(not US101.exists(), reason=f"shared data not found at {DATA}")
 
 
 @pytest.fixture(scope="module")
@@ -36,7 +36,6 @@ def scenarios():
     return {p.name: load_commonroad(p) for p in (US101, PEACH, LANKER)}
 
 
-@needs_data
 @pytest.mark.parametrize(
     "name, lanelets, cars, lights",
     [
@@ -57,7 +56,6 @@ def test_shared_files_load_with_readme_counts(scenarios, name, lanelets, cars, l
         assert np.array_equal(tr.time_steps, np.arange(tr.time_steps[0], tr.time_steps[0] + len(tr.time_steps)))
 
 
-@needs_data
 def test_known_first_states_read_back_exactly(scenarios):
     # From the XML text: US101 <dynamicObstacle id="373"> initialState, Lanker <obstacle id="1213"> (2018b).
     tr = scenarios[US101.name].track(373)
@@ -72,7 +70,6 @@ def test_known_first_states_read_back_exactly(scenarios):
     assert len(tr.time_steps) == 3 and tuple(tr.xy[0]) == (-8.1864, 14.4662) and tr.v[0] == 6.9799
 
 
-@needs_data
 def test_peachtree_lights_stop_lines_and_turns(scenarios):
     sc = scenarios[PEACH.name]
     lm = sc.lanemap
@@ -99,7 +96,6 @@ def test_peachtree_lights_stop_lines_and_turns(scenarios):
     assert ln.left_type == BoundaryType.SOLID
 
 
-@needs_data
 def test_us101_lane_changes_and_speed_default(scenarios):
     lm = scenarios[US101.name].lanemap
     ln = lm.lane(42)  # dashed both sides, neighbours 2 (left) and 6 (right)
@@ -114,7 +110,6 @@ def test_us101_lane_changes_and_speed_default(scenarios):
     assert Policy.LANE_CHANGE_LEFT in pol and Policy.LANE_CHANGE_RIGHT in pol
 
 
-@needs_data
 def test_lanker_2018b_speed_limits_and_default_markings(scenarios):
     lm = scenarios[LANKER.name].lanemap
     ln = lm.lane(3419)  # <speedLimit>13.4112, adjacentLeft opposite, adjacentRight same (3422)
@@ -124,7 +119,6 @@ def test_lanker_2018b_speed_limits_and_default_markings(scenarios):
     assert ln.successors == (3432,)
 
 
-@needs_data
 def test_lanemap_queries_on_loaded_maps(scenarios):
     for sc in scenarios.values():
         lm = sc.lanemap
@@ -203,22 +197,28 @@ def test_unknown_version_is_a_clear_error(tmp_path):
         load_commonroad(_write(tmp_path, _xml(_lanelet(7), version="2031x")))
 
 
-def test_lanelet_bound_with_one_point_names_the_lanelet(tmp_path):
-    with pytest.raises(ValueError, match=r'case\.xml: <lanelet id="8"> <rightBound> has 1 point'):
-        load_commonroad(_write(tmp_path, _xml(_lanelet(7) + _lanelet(8, right="0 -1"))))
+def test_lanelet_bound_with_one_point_is_skipped_with_a_warning(tmp_path):
+    sc = load_commonroad(_write(tmp_path, _xml(_lanelet(7) + _lanelet(8, right="0 -1"))))
+    assert [ln.lane_id for ln in sc.lanemap.lanes] == [7]
+    (w,) = [w for w in sc.warnings if w.kind == "degenerate lanelet"]
+    assert w.element == '<lanelet id="8">' and "<rightBound> has 1 point" in w.message
+    assert any('case.xml: <lanelet id="8"> <rightBound> has 1 point' in line for line in warning_lines(sc))
 
 
-def test_track_with_time_gap_names_the_obstacle(tmp_path):
-    with pytest.raises(ValueError, match=r'case\.xml: <dynamicObstacle id="5"> trajectory jumps from time step 2 to 4'):
-        load_commonroad(_write(tmp_path, _xml(_lanelet(7) + _obstacle(5, [0, 1, 2, 4, 5]))))
+def test_track_with_time_gap_keeps_the_longest_run(tmp_path):
+    sc = load_commonroad(_write(tmp_path, _xml(_lanelet(7) + _obstacle(5, [0, 1, 2, 4, 5, 6, 7]))))
+    assert sc.track(5).time_steps.tolist() == [4, 5, 6, 7]
+    assert sc.warning_counts == {"track gap": 1, "missing speed limit": 1}
+    assert [w.element for w in sc.warnings if w.kind == "track gap"] == ['<dynamicObstacle id="5">']
 
 
 def test_2018b_obstacle_gap_and_dangling_refs(tmp_path):
-    ob = _obstacle(9, [0, 2]).replace("dynamicObstacle", "obstacle").replace("<type>", "<role>dynamic</role><type>")
-    with pytest.raises(ValueError, match=r'<obstacle id="9"> trajectory jumps from time step 0 to 2'):
-        load_commonroad(_write(tmp_path, _xml(_lanelet(7) + ob, version="2018b")))
-    with pytest.raises(ValueError, match=r'<lanelet id="7"> <successor ref="99"> names no lanelet'):
-        load_commonroad(_write(tmp_path, _xml(_lanelet(7, extra='<successor ref="99"/>'))))
+    ob = _obstacle(9, [0, 2, 3]).replace("dynamicObstacle", "obstacle").replace("<type>", "<role>dynamic</role><type>")
+    sc = load_commonroad(_write(tmp_path, _xml(_lanelet(7) + ob, version="2018b")))
+    assert sc.track(9).time_steps.tolist() == [2, 3] and "track gap" in sc.warning_counts
+    sc = load_commonroad(_write(tmp_path, _xml(_lanelet(7, extra='<successor ref="99"/>'))))
+    assert sc.lanemap.lane(7).successors == ()
+    assert any(w.kind == "dangling reference" and '<successor ref="99">' in w.message for w in sc.warnings)
 
 
 def test_turn_classification_and_stop_line_points(tmp_path):
@@ -297,7 +297,6 @@ def test_write_read_round_trip(tmp_path):
         assert sc.lanemap.lights[0].phase(step, 0.1) == lm.lights[0].phase(step, 0.1)
 
 
-@needs_data
 def test_shared_file_round_trip_is_identical(scenarios):
     sc = scenarios[PEACH.name]
     buf = io.BytesIO()
@@ -308,7 +307,15 @@ def test_shared_file_round_trip_is_identical(scenarios):
     back = parse_commonroad(ET.fromstring(buf.getvalue()))
     assert [ln.lane_id for ln in back.lanemap.lanes] == [ln.lane_id for ln in sc.lanemap.lanes]
     assert [ln.successor_policies for ln in back.lanemap.lanes] == [ln.successor_policies for ln in sc.lanemap.lanes]
-    assert back.lanemap.lights == sc.lanemap.lights and back.lanemap.stop_lines == sc.lanemap.stop_lines
+    # Light timings and stop-line arc positions are computed (dt products, projections): compared with a tolerance.
+    for a, b in zip(back.lanemap.lights, sc.lanemap.lights):
+        assert a.light_id == b.light_id and a.position == b.position
+        assert (a.green_s, a.amber_s, a.red_s, a.offset_s) == pytest.approx((b.green_s, b.amber_s, b.red_s, b.offset_s), abs=1e-9)
+    assert len(back.lanemap.stop_lines) == len(sc.lanemap.stop_lines)
+    for a, b in zip(back.lanemap.stop_lines, sc.lanemap.stop_lines):
+        assert (a.stop_id, a.lane_id, a.light_id, a.p0, a.p1) == (b.stop_id, b.lane_id, b.light_id, b.p0, b.p1)
+        assert a.s == pytest.approx(b.s, abs=1e-9)
+    # Positions are read verbatim from the file and written back digit for digit: exact.
     assert all(np.array_equal(a.xy, b.xy) for a, b in zip(sc.tracks, back.tracks))
 
 
@@ -319,7 +326,6 @@ def test_track_validation():
         Track(4, np.arange(3), np.zeros((3, 2)), np.zeros(3), np.zeros(3), length=0.0)
 
 
-@needs_data
 def test_birdseye_figure_draws_map_tracks_and_predictions(scenarios):
     sc = scenarios[US101.name]
     preds = {"cv": [tr.xy[:5] + 1.0 for tr in sc.tracks[:3]], "ours": [sc.tracks[0].xy[:5]]}
@@ -350,8 +356,114 @@ def test_static_obstacles_both_layouts(tmp_path):
 
 
 def test_record_errors_name_the_file(tmp_path):
-    # A lanelet whose bounds coincide has a zero-length centre line: the Lane error gets the file name.
-    with pytest.raises(ValueError, match=r"case\.xml: lane 7 centerline"):
+    # A lanelet whose bounds coincide has a zero-length centre line: skipped; with no other lanelet the file fails.
+    with pytest.raises(ValueError, match=r"case\.xml: has no usable <lanelet>"):
         load_commonroad(_write(tmp_path, _xml(_lanelet(7, "0 0;0 0", "0 0;0 0"))))
-    with pytest.raises(ValueError, match=r"case\.xml: "):
-        load_commonroad(_write(tmp_path, _xml(_lanelet(7).replace(' id="7"', ""))))
+    sc = load_commonroad(_write(tmp_path, _xml(_lanelet(8) + _lanelet(7).replace(' id="7"', ""))))
+    assert [ln.lane_id for ln in sc.lanemap.lanes] == [8] and sc.warning_counts["bad id"] == 1
+
+
+# ------------------------------------------------------------------------------------------------ messy files
+def test_shipped_files_are_in_the_repo():
+    for p in (US101, PEACH, LANKER, DATA / "LICENSE-commonroad-io.txt", DATA / "README.md"):
+        assert p.is_file(), p
+    assert "BSD 3-Clause" in (DATA / "LICENSE-commonroad-io.txt").read_text()
+
+
+@pytest.mark.parametrize("name", ["entity_bomb.xml", "external_entity.xml"])
+def test_entities_are_refused_before_expansion(name):
+    with pytest.raises(ValueError) as err:
+        load_commonroad(TEST_DATA / name)
+    msg = str(err.value)
+    assert "\n" not in msg and name in msg and "<!DOCTYPE>" in msg and "refused" in msg
+    assert "root:" not in msg  # nothing of /etc/passwd was read into the message
+
+
+def test_light_without_green_is_skipped_and_its_stop_line_kept_uncontrolled():
+    sc = load_commonroad(TEST_DATA / "messy_light_without_green.xml")
+    assert sc.light_ids == (802,) and len(sc.lanemap.lights) == 1 and sc.lanemap.lights[0].light_id == 0
+    assert sc.warning_counts == {"unusable traffic light": 1}
+    assert sc.warnings[0].element == '<trafficLight id="801">'
+    (sl1,) = sc.lanemap.stop_lines_on(1)
+    (sl2,) = sc.lanemap.stop_lines_on(2)
+    assert sl1.light_id == -1 and sl2.light_id == 0 and sl1.s == pytest.approx(100.0)
+
+
+def test_degenerate_lanelets_are_skipped_and_references_to_them_dropped():
+    sc = load_commonroad(TEST_DATA / "messy_degenerate_lanelet.xml")
+    assert sorted(ln.lane_id for ln in sc.lanemap.lanes) == [1, 4]
+    assert sc.warning_counts == {"degenerate lanelet": 2, "resampled lanelet": 1, "dangling reference": 2}
+    assert sc.lanemap.lane(1).successors == ()
+    lane4 = sc.lanemap.lane(4)
+    assert len(lane4.left) == len(lane4.right) == 3
+    np.testing.assert_allclose(lane4.right[1], [50.0, 1.75], atol=1e-12)  # resampled at equal arc fractions
+
+
+def test_missing_or_bad_speed_limits_are_defaulted():
+    sc = load_commonroad(TEST_DATA / "messy_missing_speed_limit.xml")
+    assert all(ln.speed_limit == DEFAULT_SPEED_LIMIT for ln in sc.lanemap.lanes)
+    assert sc.warning_counts == {"bad speed limit": 1, "missing speed limit": 2}
+
+
+def test_duplicate_ids_keep_the_first_and_name_the_file_and_obstacle_id():
+    path = TEST_DATA / "messy_duplicate_ids.xml"
+    sc = load_commonroad(path)
+    assert [t.obstacle_id for t in sc.tracks] == [373, 374]
+    assert sc.track(373).xy[0, 0] == 0.0  # the first <dynamicObstacle id="373">, not the later one at x0 = 5
+    assert sc.warning_counts == {"duplicate id": 3} and len(sc.lanemap.lanes) == 1
+    lines = warning_lines(sc)
+    assert any(str(path) in line and '<dynamicObstacle id="373"> id 373 repeats' in line for line in lines)
+    assert any('<dynamicObstacle id="1"> id 1 repeats the id of an earlier <lanelet>' in line for line in lines)
+
+
+def test_messy_tracks_keep_what_is_usable():
+    sc = load_commonroad(TEST_DATA / "messy_tracks.xml")
+    assert sc.warning_counts == {"unknown obstacle type": 1, "bad state": 1, "track gap": 2}
+    assert sc.track(21).time_steps.tolist() == list(range(11, 60))  # NaN at step 10: the longer run after it
+    assert sc.track(22).time_steps.tolist() == list(range(25, 60))
+    assert sc.track(23).kind == "unknown"
+    np.testing.assert_allclose(sc.track(24).v, 10.0, atol=1e-9)  # no velocity recorded: from the positions
+    assert all(np.all(np.isfinite(t.xy)) for t in sc.tracks)
+
+
+def test_clean_2018b_file_at_quarter_second_steps_has_no_warning():
+    sc = load_commonroad(TEST_DATA / "clean_2018b_dt025.xml")
+    assert sc.dt == 0.25 and sc.warnings == () and sc.lanemap.lane(1).speed_limit == pytest.approx(13.9)
+    assert len(sc.track(11).time_steps) == 40
+
+
+@pytest.mark.parametrize("name, pattern", [
+    ("truncated.xml", r"truncated\.xml: not a well-formed CommonRoad XML file"),
+    ("unknown_version.xml", r"unknown_version\.xml: .*commonRoadVersion = '2031x'; expected one of"),
+])
+def test_unreadable_files_are_one_line_errors(name, pattern):
+    with pytest.raises(ValueError, match=pattern) as err:
+        load_commonroad(TEST_DATA / name)
+    assert "\n" not in str(err.value)
+
+
+def test_paths_that_are_not_files(tmp_path):
+    with pytest.raises(ValueError, match=rf"{tmp_path}: is a directory; expected a CommonRoad XML file"):
+        load_commonroad(tmp_path)
+    with pytest.raises(FileNotFoundError, match=r"nope\.xml: no such file"):
+        load_commonroad(tmp_path / "nope.xml")
+
+
+def test_size_guards(tmp_path):
+    path = _write(tmp_path, _xml(_lanelet(7) + "".join(_obstacle(i, [0, 1]) for i in range(10, 16))))
+    with pytest.raises(ValueError, match=r"case\.xml: 6 obstacles exceed the limit of 5; expected a smaller scenario"):
+        load_commonroad(path, max_obstacles=5)
+    with pytest.raises(ValueError, match=r"case\.xml: file size \d+ B exceeds the limit of 1000 B"):
+        load_commonroad(path, max_bytes=1000)
+    assert len(load_commonroad(path).tracks) == 6
+
+
+def test_nan_in_a_track_names_the_row():
+    with pytest.raises(ValueError, match=r"track 4 xy: row 2 \(time step 2\) is \[nan, 0.0\]; expected finite values"):
+        Track(4, np.arange(3), np.array([[0, 0], [1, 0], [np.nan, 0]]), np.zeros(3), np.zeros(3))
+
+
+def test_the_minimal_file_is_read_by_commonroad_io(tmp_path):
+    # Header parts commonroad-io needs (location, scenarioTags, author) are defaulted; they carry nothing we use.
+    sc = load_commonroad(_write(tmp_path, _xml(_lanelet(7) + _obstacle(3, [0, 1]))))
+    assert set(sc.warning_counts) == {"missing speed limit"}
