@@ -23,7 +23,7 @@ RANGES: dict[str, tuple[float, float, bool, str]] = {
     "seeds": (1, 10_000, True, "an int in [1, 10000]"),
     "seconds": (0.1, 3600.0, False, "a duration in [0.1, 3600] [s]"),
     "minutes": (0.01, 60.0, False, "a duration in [0.01, 60] [min]"),
-    "cars": (2, 60, True, "an int in [2, 60]"),
+    "cars": (2, 42, True, "an int in [2, 42]"),
     "width": (16, 4096, True, "an int in [16, 4096] [px]"),
     "height": (16, 4096, True, "an int in [16, 4096] [px]"),
     "epochs": (1, 100_000, True, "an int in [1, 100000]"),

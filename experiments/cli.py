@@ -17,6 +17,7 @@ COMMAND_MODULES: list[str] = [
     "experiments.drive",
     "experiments.collect",
     "experiments.bench",
+    "experiments.soak",  # adds `bench soak`
     "experiments.real",
     "experiments.train",
     "experiments.reproduce",

@@ -263,7 +263,8 @@ def collect(
 
 
 def _cmd(args: argparse.Namespace) -> int:
-    s = collect(args.episodes, args.workers, args.out, seed=args.seed, seconds=args.seconds)
+    s = collect(args.episodes, args.workers, args.out, seed=args.seed, seconds=args.seconds,
+                progress=sys.stderr.isatty())  # no progress bar in logs and pipes
     lab = s["labels"]
     print(
         f"trajpred collect: {s['episodes']} episodes in {args.out} ({s['ran_now']} run now, "

@@ -36,8 +36,11 @@ def read_episode_file(path: str | Path) -> tuple[dict[str, np.ndarray], dict]:
         first = str(exc).splitlines()[0] if str(exc) else ""
         raise ValueError(f"{p}: not a readable episode file ({type(exc).__name__}: {first})") from None
     try:
+        meta = json.loads(str(arrays.get("meta", "{}")))
+    except ValueError as exc:
+        raise ValueError(f"{p}: not a valid episode file: its meta is not JSON ({exc})") from None
+    try:
         validate_episode(arrays)
-        meta = json.loads(str(arrays["meta"]))
         if np.asarray(arrays["light_phases"]).ndim != 2:
             raise ValueError(f"array 'light_phases' has shape {arrays['light_phases'].shape}; expected (T, L)")
     except ValueError as exc:
