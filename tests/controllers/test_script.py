@@ -49,6 +49,13 @@ def test_timeline_is_sorted_and_typed():
         ("[recording]\nsteer = [0.0, true]\npedal = [0.1, 0.1]\n", "recording.steer[1]", "True"),
         ("[recording]\npedal = [0.1]\n", "recording.steer", "missing"),
         ("speed = 3\n", "speed", "unknown"),
+        ('[[events]]\nt = 1.0\ndo = "set_speed"\nvalue = 1e308\n', "events[0].value", "1e+308"),  # not a road speed
+        ('[[events]]\nt = 1.0\ndo = "brake_hard"\nvalue = 1e308\n', "events[0].value", "1e+308"),  # hold time
+        ('[[events]]\nt = 1e9\ndo = "brake_hard"\n', "events[0].t", "1000000000.0"),  # past any episode
+        ("[recording]\nsteer = [0.0, 1e308]\npedal = [0.1, 0.1]\n", "steer[1]", "1e+308"),  # beyond the wheel lock
+        ("[recording]\nsteer = [50.0]\npedal = [0.1]\n", "steer[0]", "50.0"),
+        ("[recording]\nsteer = [-50.0]\npedal = [0.1]\n", "steer[0]", "-50.0"),
+        ("[recording]\nrate_hz = 1e308\nsteer = [0.0]\npedal = [0.1]\n", "rate_hz", "1e+308"),
         ("[[events]\n", "not valid TOML", ""),
     ],
 )
@@ -123,3 +130,18 @@ def test_replay_brakes_after_the_recording_ends():
     res = run_episode(replace(sc, player=replace(sc.player, recording=rec)), seconds=4.0)
     assert all(c.pedal == 0.5 for c in res.player_commands[:10])
     assert all(c.pedal == -1.0 for c in res.player_commands[10:])
+
+
+def test_script_ranges_are_physical():
+    from controllers.script import MAX_STEER
+    from sim.car import CarParams
+
+    assert MAX_STEER == CarParams().max_steer
+    assert Recording((MAX_STEER, -MAX_STEER), (0.0, 0.0)).steer == (MAX_STEER, -MAX_STEER)  # the lock itself is fine
+    with pytest.raises(ValueError, match="wheel lock"):
+        Recording((MAX_STEER + 1e-3,), (0.0,))
+    assert ScriptEvent(3600.0, "set_speed", 50.0).value == 50.0
+    with pytest.raises(ValueError, match="set_speed"):
+        ScriptEvent(1.0, "set_speed", 50.5)
+    with pytest.raises(ValueError, match="brake_hard"):
+        ScriptEvent(1.0, "brake_hard", 61.0)

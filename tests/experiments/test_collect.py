@@ -90,3 +90,53 @@ def test_bad_arguments_raise():
         collect(0, 1, "/nonexistent-never-created")
     with pytest.raises(ValueError, match="workers"):
         collect(1, 0, "/nonexistent-never-created")
+
+
+def test_each_episode_records_its_configuration(tmp_path):
+    collect(2, 1, tmp_path, seed=3, seconds=1.5, progress=False)
+    assert json.loads((tmp_path / "collect.json").read_text()) == {"seed": 3, "seconds": 1.5}
+    for i in range(2):
+        with np.load(episode_path(tmp_path, i)) as d:
+            rec = json.loads(str(d["meta"]))["collect"]
+        assert (rec["index"], rec["seed"], rec["seconds"]) == (i, 3, 1.5)
+        sc = episode_scenario(i, 3, 1.5)
+        assert rec["scenario"]["name"] == sc.name and rec["scenario"]["seed"] == sc.seed
+        assert rec["scenario"]["town_seed"] == sc.town_seed
+
+
+@pytest.mark.parametrize("change, field", [({"seed": 5}, "--seed"), ({"seconds": 2.0}, "--seconds")])
+def test_a_folder_of_another_request_is_refused_and_left_untouched(tmp_path, change, field):
+    collect(2, 1, tmp_path, seed=0, seconds=1, progress=False)
+    before = {p.name: p.read_bytes() for p in tmp_path.iterdir()}
+    kw = {"seed": 0, "seconds": 1.0, **change}
+    with pytest.raises(ValueError) as err:
+        collect(3, 1, tmp_path, progress=False, **kw)
+    msg = str(err.value)
+    assert field in msg and str(tmp_path) in msg and "use a new --out or delete" in msg, msg
+    assert {p.name: p.read_bytes() for p in tmp_path.iterdir()} == before
+
+
+def test_an_episode_of_another_request_is_refused_even_without_collect_json(tmp_path):
+    collect(1, 1, tmp_path / "a", seed=0, seconds=1, progress=False)
+    collect(2, 1, tmp_path / "b", seed=4, seconds=1, progress=False)
+    (tmp_path / "b" / "collect.json").unlink()
+    (tmp_path / "b" / "summary.json").unlink()
+    episode_path(tmp_path / "b", 0).write_bytes(episode_path(tmp_path / "a", 0).read_bytes())
+    with pytest.raises(ValueError, match=r"episode_00000.npz was collected with --seed = 0, but this run asks for 4"):
+        collect(2, 1, tmp_path / "b", seed=4, seconds=1, progress=False)
+
+
+def test_a_truncated_episode_is_recomputed_bit_identically_with_a_warning(tmp_path, capsys):
+    collect(2, 1, tmp_path, seconds=1, progress=False)
+    good = episode_path(tmp_path, 1).read_bytes()
+    episode_path(tmp_path, 1).write_bytes(good[: len(good) // 2])
+    s = collect(2, 1, tmp_path, seconds=1, progress=False)
+    assert s["ran_now"] == 1 and s["skipped_existing"] == 1
+    assert episode_path(tmp_path, 1).read_bytes() == good
+    err = capsys.readouterr().err
+    assert "warning" in err and "episode_00001.npz" in err and "recomputing" in err
+
+
+def test_a_negative_seed_is_refused():
+    with pytest.raises(ValueError, match="seed = -1"):
+        collect(1, 1, "/nonexistent-never-created", seed=-1)
