@@ -128,6 +128,8 @@ def check_output_dir(path: str | os.PathLike, flag: str = "--out") -> None:
     Raises:
         ValueError: naming `flag` and the path (an existing file, a file on the way, no write permission).
     """
+    if str(path).strip() == "":
+        raise ValueError(f"{flag} is empty; expected a folder name")
     p = Path(path)
     if p.exists() and not p.is_dir():
         raise ValueError(f"{flag} {p}: is an existing file; expected a folder (give a new or folder name)")
@@ -139,6 +141,8 @@ def check_output_dir(path: str | os.PathLike, flag: str = "--out") -> None:
 
 def check_output_file(path: str | os.PathLike, flag: str = "--out") -> None:
     """Refuse, before any work, an output file that is a folder or lies where it cannot be written."""
+    if str(path).strip() == "":
+        raise ValueError(f"{flag} is empty; expected a file name")
     p = Path(path)
     if p.is_dir():
         raise ValueError(f"{flag} {p}: is a folder; expected a file name")

@@ -367,10 +367,13 @@ def load_scenario(path: str | Path) -> Scenario:
         raise ValueError(f"load_scenario: {p} is not a file")
     sc = parse_scenario(_read_text(p), str(p), p.parent)
     lm = scenario_lanemap(sc)  # cached; the lanes and positions the file names must be on this map
-    starts = [("player.start.lane", sc.player.start.lane)] + [(f"cars[{i}].start.lane", c.start.lane) for i, c in enumerate(sc.cars)]
-    for field, lane in starts:
-        if lane not in {ln.lane_id for ln in lm.lanes}:
-            raise ValueError(f"{p}: {field} = {lane}; expected a lane id of map {sc.map!r} (e.g. {sorted(ln.lane_id for ln in lm.lanes)[:6]})")
+    starts = [("player.start", sc.player.start)] + [(f"cars[{i}].start", c.start) for i, c in enumerate(sc.cars)]
+    lengths = {ln.lane_id: ln.length for ln in lm.lanes}
+    for field, start in starts:
+        if start.lane not in lengths:
+            raise ValueError(f"{p}: {field}.lane = {start.lane}; expected a lane id of map {sc.map!r} (e.g. {sorted(lengths)[:6]})")
+        if start.s > lengths[start.lane]:
+            raise ValueError(f"{p}: {field}.s = {start.s}; expected at most lane {start.lane}'s length {lengths[start.lane]:.1f} [m]")
     lo, hi = lm.bounds_min - 200.0, lm.bounds_max + 200.0
     points = [(f"obstacles[{i}]", (o.x, o.y)) for i, o in enumerate(sc.obstacles)]
     points += [(f"pedestrians[{i}].path[{j}]", q) for i, w in enumerate(sc.pedestrians) for j, q in enumerate(w.path)]
