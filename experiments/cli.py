@@ -85,6 +85,9 @@ def main(argv: list[str] | None = None) -> int:
         _drop_if_empty(out, stop)
         print(f"trajpred {command}: error: {_one_line(command, exc)}", file=sys.stderr)
         return 2
+    except BaseException:  # a bug (or the environment, e.g. no GL library): its traceback, but no empty --out
+        _drop_if_empty(out, stop)
+        raise
     if rc != 0:
         _drop_if_empty(out, stop)
     return rc

@@ -78,6 +78,19 @@ def test_a_real_bug_keeps_its_traceback(monkeypatch):
         main(["bench", "sim"])
 
 
+def test_a_bug_leaves_no_empty_out_folder(tmp_path, monkeypatch):
+    import experiments.collect as collect_mod
+
+    def broken(*args, **kwargs):
+        Path(kwargs.get("out_dir", args[2])).mkdir(parents=True)
+        raise TypeError("a bug")
+
+    monkeypatch.setattr(collect_mod, "collect", broken)
+    with pytest.raises(TypeError):
+        main(["collect", "--out", str(tmp_path / "new" / "sub")])
+    assert not (tmp_path / "new").exists()
+
+
 def test_ctrl_c_during_collect_is_one_line_and_keeps_finished_episodes(tmp_path):
     out = tmp_path / "c"
     env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "osmesa")}
