@@ -164,8 +164,13 @@ def check_input_file(path: str | os.PathLike, flag: str) -> None:
 
 
 def remove_empty_dirs(path: Path, stop: Path) -> None:
-    """Remove `path` and its empty parents up to (not including) `stop`, when they are empty."""
+    """Remove `path` and its empty parents up to (not including) `stop`, when they are empty.
+
+    A `path` that is not a folder (an output file never written) starts the walk at its parent.
+    """
     path, stop = path.absolute(), stop.absolute()
+    if not path.is_dir():
+        path = path.parent
     while path != stop and path.is_dir() and not any(path.iterdir()):
         path.rmdir()
         path = path.parent
