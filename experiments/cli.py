@@ -18,6 +18,7 @@ COMMAND_MODULES: list[str] = [
     "experiments.collect",
     "experiments.bench",
     "experiments.soak",  # adds `bench soak`
+    "experiments.fit_weights",
     "experiments.real",
     "experiments.train",
     "experiments.reproduce",

@@ -20,16 +20,6 @@ from sim.types import Policy
 
 DEFAULT_EPISODES = 52  # about 26,600 player frames, 24,500 labelled: more than the paper's 21,260
 DEFAULT_SECONDS = 60.0  # [s] random-town episode length
-PRESET_EVERY = 4  # episodes 0, 4, 8, ... are paper presets with fresh seeds
-# Preset order: the richest in labels first, so that a small collection already holds every label.
-PRESET_ORDER = (
-    "lane_change",
-    "intersection_construction",
-    "pedestrian_crossing",
-    "curved_road",
-    "red_light_construction",
-    "red_light_offence",
-)
 TOWN_SEEDS = 1000  # town seeds are drawn from range(TOWN_SEEDS)
 
 
@@ -41,22 +31,18 @@ def episode_path(out_dir: str | Path, index: int) -> Path:
 def episode_scenario(index: int, seed: int = 0, seconds: float = DEFAULT_SECONDS):
     """The scenario of collection episode `index`: a pure function of (seed, index).
 
-    Episodes 0, `PRESET_EVERY`, 2 `PRESET_EVERY`, ... are the paper's presets (in `PRESET_ORDER`, then
-    any other registered ones) with their own seeds. The others
-    are `random_town` on a random town seed (which draws the player's start, personality, route of
-    intentions and lane-change times, pedestrians and a construction site) with a fresh episode seed for
-    the drivers and the traffic, a random traffic density and red-light-running chance; the first
-    intention alternates between right (odd indices) and left (even ones). They are named
-    ``collect_town``, so that the episode meta rebuilds the map from `town_seed`.
+    Every episode is `random_town` on a random training town seed (below TOWN_SEEDS, far below the
+    evaluation seeds from 100000; it draws the player's start, personality, route of intentions and
+    lane-change times, pedestrians and a construction site) with a fresh episode seed for the drivers and
+    the traffic, a random traffic density and red-light-running chance; the first intention alternates
+    between right (odd indices) and left (even ones). The paper's cases and `lane_change` are evaluation
+    scenes and never collected: their maps are not towns. Episodes are named ``collect_town``, so that the
+    episode meta rebuilds the map from `town_seed`.
     """
-    from sim.scenario import PRESETS, get_scenario
+    from sim.scenario import get_scenario
 
     rng = np.random.default_rng([seed, index, 2019])
     ep_seed = int(rng.integers(0, 2**31 - 1))
-    presets = [n for n in PRESET_ORDER if n in PRESETS]
-    presets += sorted(n for n in PRESETS if n not in presets and n != "random_town")
-    if presets and index % PRESET_EVERY == 0:
-        return get_scenario(presets[(index // PRESET_EVERY) % len(presets)], seed=ep_seed)
     sc = get_scenario("random_town", seed=int(rng.integers(0, TOWN_SEEDS)))
     first_turn = "right" if index % 2 else "left"  # both turns early in every small collection
     player = replace(sc.player, route=(first_turn,) + sc.player.route[1:])

@@ -69,7 +69,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     pol.add_argument("--layers", type=int, default=2)
     pol.add_argument("--context", choices=["off", "on"], default="off",
                      help="append the map context (rebuilt from each episode's meta via sim.scenario)")
-    pol.add_argument("--class-weighting", choices=["none", "sqrt"], default="sqrt")
+    pol.add_argument("--class-weighting", choices=["none", "sqrt"], default="none",
+                     help="none: calibrated probabilities (the hedged modes weight by them); sqrt: rare classes up")
     pol.add_argument("--lr", type=float, default=1e-3)
     pol.add_argument("--dropout", type=float, default=0.2)
     pol.add_argument("--weight-decay", type=float, default=0.0)

@@ -14,12 +14,14 @@ prediction holds the stop point p(t_stop) from then on, so the car never reverse
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from predictor.base import PredictContext, Prediction, SequentialPredictMany, check_horizon, validate_history
 from predictor.features import wrap_angle
+from predictor.interpreter import trajectory_along
+from sim.types import Policy
 
 
 def _times(horizon: int, dt: float) -> np.ndarray:
@@ -109,4 +111,29 @@ class PolyFit(SequentialPredictMany):
                                                 "t_stop": float(t_stop)})
 
 
-BASELINES = {"cv": ConstantVelocity, "ctrv": CTRV, "poly": PolyFit}
+@dataclass(frozen=True)
+class LaneCV(SequentialPredictMany):
+    """Predictor "lane_cv": the latest speed along the current lane's centre line and its straight successors.
+
+    The map-aware constant-velocity baseline: the FORWARD reference of the lane map (the lateral offset
+    from the centre line blended out as in the interpreter), at constant speed; without a map, "cv".
+    """
+
+    name: str = "lane_cv"
+
+    def predict(self, history: np.ndarray, horizon: int, ctx: PredictContext) -> Prediction:
+        """Constant speed along the lane."""
+        h = validate_history(history, min_frames=1)
+        n = check_horizon(horizon)
+        x, y, yaw, v = h[-1]
+        v = max(float(v), 0.0)
+        ref = None
+        if ctx.lanemap is not None:
+            ref = ctx.lanemap.reference_line(x, y, yaw, Policy.FORWARD, max(20.0, v * n * ctx.dt + 15.0), speed=v)
+        if ref is None or len(ref.points) < 2:
+            return replace(ConstantVelocity().predict(h, n, ctx), method=self.name)
+        pts, _ = trajectory_along(ref, h[-1, :3], np.full(n, v), v, ctx.dt)
+        return Prediction(self.name, pts)
+
+
+BASELINES = {"cv": ConstantVelocity, "ctrv": CTRV, "poly": PolyFit, "lane_cv": LaneCV}

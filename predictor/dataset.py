@@ -11,6 +11,8 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from predictor.features import N_KIN, map_contexts, to_local, window_features
+from predictor.track_filter import filter_track
+from predictor.tracking import SensorNoise, noisy_detections
 from sim.types import FRAME_DT, Policy
 
 if TYPE_CHECKING:
@@ -134,6 +136,8 @@ def build_samples(
     t_pred: int = T_PRED,
     stride: int = 1,
     lanemap_fn: LanemapFn | None = None,
+    sensor: SensorNoise | None = None,
+    noise_seed: int = 0,
 ) -> Samples:
     """Sliding windows of every vehicle track whose last frame is labelled and whose future is recorded.
 
@@ -143,6 +147,9 @@ def build_samples(
         t_pred: frames of future positions per sample.
         stride: step between window ends, in frames.
         lanemap_fn: meta dict -> LaneMap (or None); with a map, features carry the map context.
+        sensor: when given, the histories are what the online predictor sees: detections with this noise
+            (seeded by `noise_seed`, the episode and the track) through the tracking filter
+            (`predictor.track_filter`); the futures stay the true positions.
 
     Returns:
         The samples, in episode/track/frame order.
@@ -156,6 +163,11 @@ def build_samples(
         c = ep.columns
         for rows in _tracks(ep):
             hist = np.stack([c["x"][rows], c["y"][rows], c["yaw"][rows], c["speed"][rows]], axis=1).astype(float)
+            true_xy = hist[:, :2]
+            if sensor is not None:
+                rng = np.random.default_rng([noise_seed, e, int(c["agent_id"][rows[0]]), int(c["frame"][rows[0]])])
+                z, hd = noisy_detections(hist[:, :2], hist[:, 2], rng, sensor)
+                hist = filter_track(z, hd, FRAME_DT)
             lab = c["label"][rows]
             ends = np.arange(t_obs - 1, len(rows) - t_pred, stride)
             ends = ends[lab[ends] >= 0]
@@ -164,7 +176,7 @@ def build_samples(
             wins = np.stack([hist[i - t_obs + 1 : i + 1] for i in ends])
             ctx = map_contexts(maps[e], wins[:, -1, :3]) if use_ctx else None
             feats.append(window_features(wins, ctx))
-            fut = np.stack([hist[i + 1 : i + 1 + t_pred, :2] for i in ends])
+            fut = np.stack([true_xy[i + 1 : i + 1 + t_pred] for i in ends])
             futs.append(np.stack([to_local(f, w[-1, :3]) for f, w in zip(fut, wins)]).astype(np.float32))
             labels.append(lab[ends])
             epi.append(np.full(len(ends), e))

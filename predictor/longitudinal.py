@@ -177,6 +177,8 @@ def idm_rollout(v0: float, a0: float, n: int, h: float, v_free, targets: list[fl
         gaps = []
         if math.isfinite(stop):
             gaps.append((stop - s - CAR_FRONT, v))
+            if stop - s - CAR_FRONT < m.s0 + 1.5 and v < 2.0:  # a firm stop instead of IDM's slow creep
+                a = min(a, -2.0)
         if leader is not None and math.isfinite(leader.s[k]):
             gaps.append((leader.s[k] - CAR_REAR - s - CAR_FRONT, v - leader.v[k]))
         for gap, dv in gaps:

@@ -9,6 +9,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from predictor.base import PredictContext, Prediction
+from predictor.track_filter import KalmanTrack
+from predictor.tracking import SENSOR_NOISE, SensorNoise
 from sim.types import FRAME_DT, AgentKind, AgentState, Snapshot
 
 REAR_OVERHANG = 1.0  # [m] rear axle to the rear bumper, to place a body rectangle around the reported pose
@@ -60,25 +62,33 @@ def _segments_cross(p0: np.ndarray, p1: np.ndarray, q0: np.ndarray, q1: np.ndarr
     return (orient(P0, P1, Q0) * orient(P0, P1, Q1) < 0) & (orient(Q0, Q1, P0) * orient(Q0, Q1, P1) < 0)
 
 
-def visible_agents(snapshot: Snapshot, observer_id: int, sensing_range_m: float, fov_deg: float) -> list[int]:
-    """Ids of the vehicles the observer sees: within range, inside the camera's field of view, not occluded.
+def visible_agents(snapshot: Snapshot, observer_id: int, sensing_range_m: float, fov_deg: float,
+                   pedestrians: bool = False) -> list[int]:
+    """Ids of the vehicles (and with `pedestrians` the pedestrians) the observer sees: within range, inside
+    the camera's field of view, not occluded.
 
-    A vehicle is occluded when every sight line from the observer to its footprint's corners and
-    centre passes through another vehicle's footprint (a 2-D test).
+    A target is occluded when every sight line from the observer to its footprint's corners and
+    centre passes through a vehicle's footprint (a 2-D test; a pedestrian's footprint is a 0.6 m square,
+    and pedestrians hide nothing).
     """
     obs = snapshot.agent(observer_id)
     eye = np.array([obs.x, obs.y]) + (obs.length - REAR_OVERHANG) * 0.5 * np.array([math.cos(obs.yaw), math.sin(obs.yaw)])
     cars = [a for a in snapshot.agents if a.kind != AgentKind.PEDESTRIAN and a.agent_id != observer_id]
     boxes = {a.agent_id: body_corners(a) for a in cars}
+    targets_of = dict(boxes)
+    if pedestrians:
+        for a in snapshot.agents:
+            if a.kind == AgentKind.PEDESTRIAN:
+                targets_of[a.agent_id] = np.array([a.x, a.y]) + 0.3 * np.array([[-1, -1], [1, -1], [1, 1], [-1, 1]])
     out = []
-    for a in cars:
+    for a in [a for a in snapshot.agents if a.agent_id in targets_of]:
         rel = np.array([a.x, a.y]) - eye
         dist = float(np.hypot(*rel))
         bearing = math.atan2(rel[1], rel[0]) - obs.yaw
         bearing = (bearing + math.pi) % (2 * math.pi) - math.pi
         if dist > sensing_range_m or abs(bearing) > math.radians(fov_deg) / 2:
             continue
-        targets = np.concatenate([boxes[a.agent_id], boxes[a.agent_id].mean(axis=0, keepdims=True)])
+        targets = np.concatenate([targets_of[a.agent_id], targets_of[a.agent_id].mean(axis=0, keepdims=True)])
         blockers = [b for k, b in boxes.items() if k != a.agent_id]
         if not blockers:
             out.append(a.agent_id)
@@ -91,20 +101,61 @@ def visible_agents(snapshot: Snapshot, observer_id: int, sensing_range_m: float,
     return sorted(out)
 
 
+MAX_MISSED = 5  # [frames] a track survives this many frames without a detection (the tracker bridges them)
+PED_STANDING = 0.3  # [m/s] a pedestrian slower than this is predicted to stand
+
+
+def pedestrian_path(x: float, y: float, vx: float, vy: float, horizon: int, dt: float, lanemap=None) -> np.ndarray:
+    """Predicted positions (horizon + 1, 2) [m] of a pedestrian, row 0 now: walking on at its velocity.
+
+    Crosswalk-aware: on a crosswalk (within its width of the centre segment) the walk follows the
+    crosswalk's direction (the side of the velocity) and ends at its far end; a slow pedestrian stands.
+    """
+    p, v = np.array([x, y], dtype=float), np.array([vx, vy], dtype=float)
+    speed = float(np.hypot(*v))
+    t = np.arange(horizon + 1)[:, None] * dt
+    if speed < PED_STANDING:
+        return np.repeat(p[None], horizon + 1, axis=0)
+    for cw in getattr(lanemap, "crosswalks", ()) if lanemap is not None else ():
+        a, b = np.asarray(cw.p0, dtype=float), np.asarray(cw.p1, dtype=float)
+        e = b - a
+        length = float(np.hypot(*e))
+        if length < 1e-6:
+            continue
+        u = e / length
+        along, across = float((p - a) @ u), float(u[0] * (p - a)[1] - u[1] * (p - a)[0])
+        if -0.5 <= along <= length + 0.5 and abs(across) <= cw.width:
+            sign = 1.0 if v @ u >= 0 else -1.0
+            end = length if sign > 0 else 0.0
+            s = np.clip(along + sign * speed * t[:, 0], min(along, end), max(along, end))
+            return a + s[:, None] * u + across * np.array([-u[1], u[0]])
+    return p + t * v
+
+
 class OnlinePredictor:
-    """Each frame: detect, extend the per-agent histories, predict every visible vehicle with every method.
+    """Each frame: detect, track, predict every tracked vehicle with every method.
+
+    Sensor model (`sensor`, on by default, the same for every method): each visible vehicle and
+    pedestrian (range, field of view, 2-D line of sight) is detected with Gaussian position and heading
+    noise and a chance of being missed; no speed is measured. The tracking front end
+    (`predictor.track_filter.KalmanTrack`, the Kalman filter of `predictor.tracking` run frame by frame)
+    turns the detections into the (x, y, yaw, v) history every method gets: its last `t_obs` filtered
+    states; a track survives MAX_MISSED frames without a detection. With `sensor=None` detections are
+    exact (the simulator's pose and speed).
 
     The moving-obstacle term of a round uses the previous round's predictions of the other vehicles
-    (of the first predictor), shifted one frame so row k is at t + (k + 1) dt; vehicles without one
-    (and the observer itself) enter as constant-velocity extrapolations. Histories restart after a
-    frame without a detection. Deterministic for a given seed and snapshot sequence.
+    (of the first predictor), shifted one frame so row k is at t + (k + 1) dt; vehicles without one enter
+    as constant-velocity extrapolations of their tracked state, the observer as its own plan
+    (`update(..., ego_plan=...)`, else constant velocity). Pedestrians are predicted by `pedestrian_path`
+    and handed to the predictors in `PredictContext.pedestrians`. Deterministic for a given seed and
+    snapshot sequence.
 
     Args:
         lanemap: the road map (or None).
         predictors: the methods to run (each through its `predict_many`: batched for the network).
         sensing_range_m: detection range [m].
         fov_deg: horizontal field of view of the observer's camera [deg], centred on its heading.
-        noise_std: Gaussian detection noise (position [m], yaw [rad], speed [m/s]).
+        sensor: the detection noise (`predictor.tracking.SensorNoise`), or None for exact detections.
         seed: seed of the noise.
         t_obs: history length [frames] before a vehicle is predicted.
         horizon: predicted points per vehicle.
@@ -113,7 +164,7 @@ class OnlinePredictor:
     """
 
     def __init__(self, lanemap, predictors: list, sensing_range_m: float = 60.0, fov_deg: float = 90.0,
-                 noise_std: tuple[float, float, float] = (0.0, 0.0, 0.0), seed: int = 0, t_obs: int = 40,
+                 sensor: SensorNoise | None = SENSOR_NOISE, seed: int = 0, t_obs: int = 40,
                  horizon: int = 40, obstacles: tuple = (), warn_speed: float = 3.0):
         if not predictors:
             raise ValueError("OnlinePredictor.predictors is empty; expected at least one predictor")
@@ -121,88 +172,139 @@ class OnlinePredictor:
             raise ValueError(f"OnlinePredictor.sensing_range_m = {sensing_range_m!r}; expected > 0 [m]")
         if not (0 < fov_deg <= 360):
             raise ValueError(f"OnlinePredictor.fov_deg = {fov_deg!r}; expected in (0, 360] [deg]")
-        if len(noise_std) != 3 or any(not (s >= 0) for s in noise_std):
-            raise ValueError(f"OnlinePredictor.noise_std = {noise_std!r}; expected (pos m, yaw rad, speed m/s) >= 0")
+        if sensor is not None and not isinstance(sensor, SensorNoise):
+            raise ValueError(f"OnlinePredictor.sensor = {sensor!r}; expected a SensorNoise or None")
         if int(t_obs) != t_obs or t_obs < 2:
             raise ValueError(f"OnlinePredictor.t_obs = {t_obs!r}; expected an integer >= 2")
         self.lanemap, self.predictors = lanemap, list(predictors)
         self.sensing_range_m, self.fov_deg = float(sensing_range_m), float(fov_deg)
-        self.noise_std = tuple(float(s) for s in noise_std)
+        self.sensor = sensor
         self.t_obs, self.horizon, self.obstacles = int(t_obs), int(horizon), tuple(obstacles)
         self.warn_speed = float(warn_speed)
         self._rng = np.random.default_rng(seed)
-        self._hist: dict[int, deque] = {}
-        self._last_frame: dict[int, int] = {}
+        self._tracks: dict[int, deque] = {}  # id -> (frame, x, y, yaw, speed) states (filtered), newest last
+        self._filters: dict[int, KalmanTrack] = {}
+        self._seen: dict[int, int] = {}  # id -> frame of its last detection
         self._prev: dict[int, tuple[int, np.ndarray]] = {}
         self.warnings: list[RedLightWarning] = []
         self.last_warnings: list[RedLightWarning] = []
         self.detections: list[Detection] = []
 
     def detect(self, snapshot: Snapshot, observer_id: int) -> list[Detection]:
-        """Noisy detections of the visible vehicles (sorted by id, so the noise draws are deterministic)."""
-        sp, sy, sv = self.noise_std
+        """Detections of the visible vehicles and pedestrians (sorted by id, so the noise draws are deterministic).
+
+        With a sensor model the speed is NaN (not measured) and a missed detection is left out.
+        """
         out = []
-        for aid in visible_agents(snapshot, observer_id, self.sensing_range_m, self.fov_deg):
+        for aid in visible_agents(snapshot, observer_id, self.sensing_range_m, self.fov_deg, pedestrians=True):
             a = snapshot.agent(aid)
-            n = self._rng.standard_normal(4)
-            out.append(Detection(aid, snapshot.frame, a.x + sp * n[0], a.y + sp * n[1], a.yaw + sy * n[2],
-                                 max(0.0, a.speed + sv * n[3])))
+            if self.sensor is None:
+                out.append(Detection(aid, snapshot.frame, a.x, a.y, a.yaw, max(0.0, a.speed)))
+                continue
+            z = self._rng.standard_normal(3)
+            if self._rng.random() < self.sensor.drop_prob:
+                continue
+            sp, sy = self.sensor.pos_sigma, self.sensor.heading_sigma
+            out.append(Detection(aid, snapshot.frame, a.x + sp * z[0], a.y + sp * z[1], a.yaw + sy * z[2], math.nan))
         return out
 
-    def _others(self, frame: int, dets: dict[int, Detection], observer: AgentState, dt: float) -> dict[int, np.ndarray]:
-        """Aligned previous-round predictions (or constant-velocity tracks) of every detected vehicle and the observer."""
-        steps = np.arange(1, self.horizon + 1)[:, None] * dt
-        out = {}
+    def _history(self, aid: int) -> np.ndarray:
+        """(t_obs, 4) history (x, y, yaw, v) of a track: its last t_obs states, yaw continuous."""
+        hist = np.array(self._tracks[aid], dtype=float)[-self.t_obs:, 1:5]
+        hist[:, 2] = np.unwrap(hist[:, 2])
+        return hist
+
+    def _track(self, f: int, dets: dict[int, Detection], dt: float) -> None:
+        """Extend every track by frame f: the detection (exact) or the filter's state (sensor model)."""
         for aid, d in dets.items():
-            prev = self._prev.get(aid)
-            if prev is not None and prev[0] == frame - 1 and len(prev[1]) >= 2:
-                p = prev[1]
-                out[aid] = np.concatenate([p[1:], p[-1:] + (p[-1] - p[-2])])[: self.horizon]
-            else:
-                out[aid] = np.array([d.x, d.y]) + d.speed * steps * np.array([math.cos(d.yaw), math.sin(d.yaw)])
-        o = observer
-        out[o.agent_id] = np.array([o.x, o.y]) + o.speed * steps * np.array([math.cos(o.yaw), math.sin(o.yaw)])
-        return out
+            tr = self._tracks.get(aid)
+            if tr is None or (self.sensor is None and tr[-1][0] != f - 1):
+                tr = self._tracks[aid] = deque(maxlen=self.t_obs)
+                if self.sensor is not None:
+                    self._filters[aid] = KalmanTrack(np.array([d.x, d.y]), d.yaw)
+            self._seen[aid] = f
+        for aid, tr in list(self._tracks.items()):
+            if f - self._seen[aid] > (0 if self.sensor is None else MAX_MISSED):
+                del self._tracks[aid]
+                self._filters.pop(aid, None)
+                continue
+            if self.sensor is None:
+                d = dets[aid]
+                tr.append((f, d.x, d.y, d.yaw, d.speed))
+                continue
+            kf = self._filters[aid]
+            if tr:
+                d = dets.get(aid)
+                kf.step(dt, np.array([d.x, d.y]) if d else np.full(2, np.nan), d.yaw if d else math.nan)
+            tr.append((f, *kf.state()[:4]))
 
-    def update(self, snapshot: Snapshot, observer_id: int) -> dict[int, dict[str, Prediction]]:
-        """Run one round; returns {agent_id: {method: Prediction}} for the vehicles with a full history."""
+    def _ready(self, aid: int, frame: int) -> bool:
+        return len(self._tracks[aid]) >= self.t_obs
+
+    def update(self, snapshot: Snapshot, observer_id: int, ego_plan: np.ndarray | None = None
+               ) -> dict[int, dict[str, Prediction]]:
+        """Run one round; returns {agent_id: {method: Prediction}} for the vehicles with a full history.
+
+        Args:
+            snapshot: the current frame.
+            observer_id: the observing car's id.
+            ego_plan: the observer's own planned positions (H, 2) [m], row k at t + (k + 1) dt, if known.
+        """
+        f, dt = snapshot.frame, FRAME_DT
         dets = {d.agent_id: d for d in self.detect(snapshot, observer_id)}
         self.detections = list(dets.values())
-        for aid, d in dets.items():
-            if self._last_frame.get(aid) != snapshot.frame - 1:
-                self._hist[aid] = deque(maxlen=self.t_obs)
-            self._hist[aid].append((d.x, d.y, d.yaw, d.speed))
-            self._last_frame[aid] = snapshot.frame
-        for aid in [k for k in self._hist if k not in dets]:
-            del self._hist[aid]
-        ready = sorted(aid for aid in dets if len(self._hist[aid]) >= self.t_obs)
-        dt = FRAME_DT
-        others_all = self._others(snapshot.frame, dets, snapshot.agent(observer_id), dt)
-        hists = [self._unwrap(np.array(self._hist[aid])) for aid in ready]
-        ctxs = [PredictContext(lanemap=self.lanemap, frame=snapshot.frame, light_phases=snapshot.light_phases,
+        self._track(f, dets, dt)
+        kinds = {a.agent_id: a.kind for a in snapshot.agents}
+        live = sorted(aid for aid in self._tracks if len(self._tracks[aid]) >= 3)
+        cars = [aid for aid in live if kinds.get(aid) != AgentKind.PEDESTRIAN]
+        peds = [aid for aid in live if kinds.get(aid) == AgentKind.PEDESTRIAN]
+        hists = {aid: self._history(aid) for aid in cars}
+        ready = sorted(aid for aid in hists if self._ready(aid, f))
+        pedestrians = {}
+        for aid in peds:
+            x, y, yaw, v = self._tracks[aid][-1][1:5]
+            pedestrians[aid] = pedestrian_path(x, y, v * math.cos(yaw), v * math.sin(yaw), self.horizon, dt,
+                                               self.lanemap)
+        others_all = self._others(f, hists, snapshot.agent(observer_id), ego_plan, dt)
+        ctxs = [PredictContext(lanemap=self.lanemap, frame=f, light_phases=snapshot.light_phases,
                                obstacles=self.obstacles, others={k: v for k, v in others_all.items() if k != aid},
-                               others_pos={k: np.array([d.x, d.y]) for k, d in dets.items() if k != aid}, dt=dt)
+                               others_pos={k: h[-1, :2] for k, h in hists.items() if k != aid},
+                               pedestrians=pedestrians, dt=dt)
                 for aid in ready]
+        hist_list = [hists[aid] for aid in ready]
         out: dict[int, dict[str, Prediction]] = {aid: {} for aid in ready}
         for pred in self.predictors:
-            preds = pred.predict_many(hists, self.horizon, ctxs) if ready else []
+            preds = pred.predict_many(hist_list, self.horizon, ctxs) if ready else []
             for aid, p in zip(ready, preds):
                 out[aid][pred.name] = p
         first = self.predictors[0].name
-        self._prev = {aid: (snapshot.frame, out[aid][first].points) for aid in ready if first in out[aid]}
+        self._prev = {aid: (f, out[aid][first].points) for aid in ready if first in out[aid]}
         self.last_warnings = []
         for aid in ready:
             for name, p in out[aid].items():
                 for rc in p.info.get("red_crossings", ()):
                     if rc.speed > self.warn_speed:
-                        self.last_warnings.append(RedLightWarning(aid, snapshot.frame, rc.stop_id, rc.distance,
-                                                                  dets[aid].speed, rc.speed, name))
+                        self.last_warnings.append(RedLightWarning(aid, f, rc.stop_id, rc.distance,
+                                                                  float(hists[aid][-1, 3]), rc.speed, name))
         self.warnings += self.last_warnings
         return out
 
-    @staticmethod
-    def _unwrap(hist: np.ndarray) -> np.ndarray:
-        """Make the yaw column continuous (detections may wrap at +-pi)."""
-        hist = hist.copy()
-        hist[:, 2] = np.unwrap(hist[:, 2])
-        return hist
+    def _others(self, frame: int, hists: dict[int, np.ndarray], observer: AgentState, ego_plan, dt: float
+                ) -> dict[int, np.ndarray]:
+        """Aligned previous-round predictions (or constant-velocity tracks) of every tracked vehicle and the observer."""
+        steps = np.arange(1, self.horizon + 1)[:, None] * dt
+        out = {}
+        for aid, h in hists.items():
+            prev = self._prev.get(aid)
+            if prev is not None and prev[0] == frame - 1 and len(prev[1]) >= 2:
+                p = prev[1]
+                out[aid] = np.concatenate([p[1:], p[-1:] + (p[-1] - p[-2])])[: self.horizon]
+            else:
+                x, y, yaw, v = h[-1]
+                out[aid] = np.array([x, y]) + v * steps * np.array([math.cos(yaw), math.sin(yaw)])
+        o = observer
+        if ego_plan is not None:
+            out[o.agent_id] = np.asarray(ego_plan, dtype=float)[: self.horizon]
+        else:
+            out[o.agent_id] = np.array([o.x, o.y]) + o.speed * steps * np.array([math.cos(o.yaw), math.sin(o.yaw)])
+        return out

@@ -24,6 +24,7 @@ ABLATIONS = {
     "ours_no_moving": {"use_moving": False},
     "ours_no_context": {"use_context": False},
     "ours_no_nonholonomic": {"use_nonholonomic": False},
+    "ours_handset": {"label": "ours_handset"},  # ours with the hand-set weights and driver model (not fitted)
 }
 
 
@@ -114,6 +115,7 @@ class OursPredictor:
         resolution: cell size [m], None to cover the guess.
         keep_costmap: put the CostMap into `Prediction.info["costmap"]` (for drawing).
         driver: the longitudinal driver model of the interpreter.
+        label: the name, when not derived from the flags (e.g. "ours_handset").
         hedge: predict one optimized trajectory per likely feasible policy (up to `max_modes`, each of at
             least 0.1 of the feasible probability) and return their probability-weighted mean (the
             least-squares point forecast; the modes are in `info["modes"]`); off: the most likely policy
@@ -134,6 +136,7 @@ class OursPredictor:
     driver: DriverModel = field(default_factory=DriverModel)
     hedge: bool = True
     max_modes: int = 3
+    label: str = ""
 
     def __post_init__(self) -> None:
         w = dict(self.params.weights)
@@ -156,7 +159,9 @@ class OursPredictor:
 
     @property
     def name(self) -> str:
-        """"ours" or the ablation's name."""
+        """"ours" or the ablation's name (`label` when set)."""
+        if self.label:
+            return self.label
         flags = {k: getattr(self, k) for k in ("use_policy", "use_optimization", "use_static", "use_moving",
                                                "use_context", "use_nonholonomic")}
         off = [k for k, v in flags.items() if not v]

@@ -15,9 +15,9 @@ from pathlib import Path
 from predictor.base import PredictContext, Prediction, Predictor, SequentialPredictMany
 from predictor.ours import ABLATIONS
 
-MAIN_METHODS = ("ours", "poly", "rnn", "cv", "ctrv")  # the paper's three and the two extra baselines
+MAIN_METHODS = ("ours", "poly", "rnn", "cv", "ctrv", "lane_cv")  # the paper's three and three extra baselines
 ABLATION_METHODS = tuple(m for m in ABLATIONS if m != "ours")  # ours with one part switched off
-BASELINE_METHODS = ("cv", "ctrv", "poly")  # model-free: no checkpoint
+BASELINE_METHODS = ("cv", "ctrv", "poly", "lane_cv")  # model-free: no checkpoint
 METHODS = MAIN_METHODS + ABLATION_METHODS
 _NEEDS_NET = tuple(m for m in ABLATIONS if m != "ours_no_policy")
 
@@ -32,14 +32,41 @@ def _need(path: str | os.PathLike | None, what: str, cmd: str) -> str:
     return str(path)
 
 
+FITTED_PARAMS = Path(__file__).resolve().parents[1] / "assets" / "ours_params.json"
+
+
+def load_fitted(path: str | os.PathLike | None = FITTED_PARAMS) -> dict:
+    """The fitted weights and driver model of `trajpred fit-weights` as constructor keywords ({} without a file).
+
+    Raises:
+        ValueError: a file that is not the fit's JSON (naming the file, the field and what was expected).
+    """
+    import json
+
+    from predictor.longitudinal import DriverModel
+    from predictor.optimizer import OptimizerParams
+
+    if path is None or not Path(path).is_file():
+        return {}
+    try:
+        data = json.loads(Path(path).read_text(encoding="utf-8"))
+        return {"params": OptimizerParams(weights=dict(data["weights"])), "driver": DriverModel(**data["driver"])}
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError, KeyError, TypeError, ValueError) as exc:
+        raise ValueError(f"{path}: fitted parameters unreadable ({exc}); expected the JSON of `trajpred fit-weights`"
+                         ) from None
+
+
 def build_predictors(methods: Sequence[str], policy_net: str | os.PathLike | None = None,
-                     rnn: str | os.PathLike | None = None) -> list[Predictor]:
+                     rnn: str | os.PathLike | None = None, fitted: str | os.PathLike | None = FITTED_PARAMS
+                     ) -> list[Predictor]:
     """The predictor objects called `methods`, in that order, from the given checkpoints.
 
     Args:
         methods: names from `METHODS`.
         policy_net: policy-network checkpoint (needed by "ours" and every ablation but "ours_no_policy").
         rnn: RNN encoder-decoder checkpoint (needed by "rnn").
+        fitted: the fitted weights / driver model (JSON) for ours and its ablations ("ours_handset" never
+            uses them), or None for the hand-set values.
 
     Raises:
         FileNotFoundError: when a needed checkpoint is missing (naming it and the command that makes it).
@@ -56,9 +83,10 @@ def build_predictors(methods: Sequence[str], policy_net: str | os.PathLike | Non
 
         net = load_policy_net(_need(policy_net, "policy network", TRAIN_POLICY_CMD))
     out: list[Predictor] = []
+    fit = load_fitted(fitted) if any(m in ABLATIONS and m != "ours_handset" for m in methods) else {}
     for m in methods:
         if m in ABLATIONS:
-            out.append(OursPredictor.variant(m, policy_net=net))
+            out.append(OursPredictor.variant(m, policy_net=net, **({} if m == "ours_handset" else fit)))
         elif m == "rnn":
             from predictor.rnn import RNNPredictor
 

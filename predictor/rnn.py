@@ -72,10 +72,17 @@ def load_rnn(path: str | Path) -> RNNEncoderDecoder:
     return rnn_from_checkpoint(read_checkpoint(path), str(path))
 
 
+SPEED_REF = 16.0  # [m/s] about the fastest speeds of the simulated training towns
+
+
 class RNNPredictor(SequentialPredictMany):
     """Predictor "rnn": the encoder-decoder's local displacements mapped to the world frame.
 
-    Horizons beyond the trained `t_pred` continue the last predicted step at constant velocity.
+    Horizons beyond the trained `t_pred` continue the last predicted step at constant velocity. A history
+    faster than the training speeds (above SPEED_REF) is shrunk about its last pose by k = SPEED_REF / v_max
+    before the network and the prediction grown back by 1 / k: at the same time stamps this scales speeds
+    and accelerations by k and curvature by 1 / k (kinematic similarity), so a 35 m/s highway car is
+    predicted as a 16 m/s town car on a wider road, not extrapolated outside the trained range.
     """
 
     name = "rnn"
@@ -92,9 +99,13 @@ class RNNPredictor(SequentialPredictMany):
         """Predict `horizon` world points from a (T_obs, 4) history."""
         horizon = check_horizon(horizon)
         h = validate_history(history)[-self.net.config["t_obs"] :]
-        x = torch.from_numpy(window_features(h)[None])
+        k = min(1.0, SPEED_REF / max(float(np.max(h[:, 3])), 1e-6))
+        hs = h.copy()
+        hs[:, :2] = h[-1, :2] + k * (h[:, :2] - h[-1, :2])
+        hs[:, 3] *= k
+        x = torch.from_numpy(window_features(hs)[None])
         with torch.inference_mode():
-            local = self.net(x)[0].double().numpy()
+            local = self.net(x)[0].double().numpy() / k
         if horizon > len(local):
             step = local[-1] - local[-2]
             local = np.concatenate([local, local[-1] + step * np.arange(1, horizon - len(local) + 1)[:, None]])

@@ -17,6 +17,7 @@ from predictor.base import N_POLICIES
 from predictor.dataset import LanemapFn, Samples, build_samples, episode_paths, load_episode, split_episodes
 from predictor.network import PolicyNet
 from predictor.rnn import RNNEncoderDecoder
+from predictor.tracking import SENSOR_NOISE
 from sim.types import FRAME_DT, Policy
 
 POLICY_DEFAULTS = {"lr": 1e-3, "dropout": 0.2}  # best of a small sweep on 24 collected episodes
@@ -34,7 +35,7 @@ class TrainConfig:
     patience: int = 5  # epochs without validation improvement (policy: accuracy, rnn: loss) before stopping
     hidden: int = 64
     layers: int = 2
-    class_weighting: str = "sqrt"  # "none" or "sqrt" (weights ~ 1/sqrt(class frequency))
+    class_weighting: str = "none"  # "none" (calibrated probabilities, which the hedged modes need) or "sqrt"
     dropout: float = 0.0  # policy network: between LSTM layers and before the head
     weight_decay: float = 0.0  # Adam L2 penalty
     progress: bool = True
@@ -303,11 +304,12 @@ def fit_rnn(train: Samples, val: Samples, cfg: TrainConfig = TrainConfig(layers=
 
 
 def _load_split(data_dir, obs_frames: int, seed: int, val_fraction: float, stride: int,
-                lanemap_fn: LanemapFn | None) -> tuple[Samples, Samples]:
+                lanemap_fn: LanemapFn | None, sensor_noise: bool = True) -> tuple[Samples, Samples]:
     eps = [load_episode(p) for p in episode_paths(data_dir)]
     tr, va = split_episodes(eps, val_fraction, seed)
-    return build_samples(tr, obs_frames, stride=stride, lanemap_fn=lanemap_fn), build_samples(
-        va, obs_frames, stride=1, lanemap_fn=lanemap_fn)
+    noise = SENSOR_NOISE if sensor_noise else None
+    return (build_samples(tr, obs_frames, stride=stride, lanemap_fn=lanemap_fn, sensor=noise, noise_seed=seed),
+            build_samples(va, obs_frames, stride=1, lanemap_fn=lanemap_fn, sensor=noise, noise_seed=seed + 1))
 
 
 def train_policy(data_dir: str | Path, out_path: str | Path, epochs: int = 30, seed: int = 0, obs_frames: int = 40,

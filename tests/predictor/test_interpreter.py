@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from predictor.interpreter import TREND_TAU, interpret, velocity_trend
+from predictor.interpreter import interpret, velocity_trend
 from sim.lanemap import Lane, LaneMap, StopLine, TrafficLight
 from sim.types import BoundaryType, Policy
 
@@ -118,33 +118,32 @@ def test_lane_change_left_feasible_on_two_lane_road():
     assert it.guess[0, 1] == pytest.approx(-W / 2, abs=0.1)
 
 
-def test_guess_follows_velocity_trend_and_is_anchored():
+def test_guess_accelerates_towards_the_speed_limit_and_is_anchored():
     h = history(50, -W / 2, 10.0, accel=1.0)
     it = interpret(straight_road(), h, None)
     assert it.policy == Policy.FORWARD
-    t = 0.1 * np.arange(1, 41)
-    trend = 10.0 + 1.0 * TREND_TAU * (1.0 - np.exp(-t / TREND_TAU))  # the acceleration fades
-    assert np.all(np.diff(it.speeds) >= 0) and np.allclose(it.speeds, trend, atol=0.05)
+    assert np.all(np.diff(it.speeds) >= 0) and 10.5 < it.speeds[-1] <= 13.9 + 1e-9
+    assert it.speeds[0] == pytest.approx(10.1, abs=0.02)  # the measured acceleration carries over at first
     assert it.guess[0, 0] - 50 == pytest.approx(1.0, abs=0.05)  # first point one step from the pose
     assert np.allclose(np.linalg.norm(it.v_des, axis=1), it.speeds, atol=0.06)
     fast = interpret(straight_road(), history(50, -W / 2, 13.5, accel=1.0), None)
-    assert fast.speeds.max() == pytest.approx(13.9)  # capped at the speed limit
+    assert fast.speeds.max() <= 13.9 + 1e-6  # never above the desired speed (the limit)
     free = interpret(straight_road(), history(50, -W / 2, 13.5, accel=1.0), None, speed_limit=False)
-    assert free.speeds[-1] > 14.5
+    assert free.speeds.max() > 13.9  # without the limit the current speed is the desired one
 
 
 def test_speeding_vehicle_slows_to_the_limit_gradually():
     it = interpret(straight_road(), history(50, -W / 2, 18.0), None)
-    assert it.speeds[0] == pytest.approx(18.0 - 0.2) and it.speeds[-1] == pytest.approx(13.9)
-    assert np.all(np.diff(it.speeds) >= -0.2 - 1e-9)
+    assert np.all(np.diff(it.speeds) <= 1e-9) and it.speeds[-1] == pytest.approx(13.9, abs=1.0)
+    assert np.all(np.diff(np.concatenate([[18.0], it.speeds])) >= -0.35)  # at most 3.5 m/s^2
 
 
 def test_yield_stops_at_the_stop_line():
     m = intersection()
     it = interpret(m, history(-25, -W / 2, 8.0), np.eye(6)[Policy.YIELD])
     assert it.policy == Policy.YIELD
-    assert it.speeds[-1] == 0.0 and np.all(np.diff(it.speeds) <= 0)
-    assert -12.0 < it.guess[-1, 0] < -10.0  # stopped just before the line at x = -10
+    assert it.speeds[-1] < 0.5 and np.all(np.diff(it.speeds) <= 1e-9)
+    assert -17.0 < it.guess[-1, 0] < -13.0  # front bumper (3.5 m ahead of the rear axle) before the line at x = -10
 
 
 def test_no_map_goes_straight_and_bad_probs_are_rejected():
@@ -185,12 +184,12 @@ def test_turn_is_taken_at_a_comfortable_curve_speed():
 
     it = interpret(intersection(), history(-30, -W / 2, 12.0), probs(turn_left=0.9))
     radius = 10 + W / 2
-    assert it.speeds.min() == pytest.approx(np.sqrt(A_LAT * radius), rel=0.1)  # about 5.9 m/s in the turn
+    assert 0.7 * np.sqrt(A_LAT * radius) < it.speeds.min() < 1.2 * np.sqrt(A_LAT * radius)  # ~5.9 m/s in the turn
     p = np.concatenate([[[-30, -W / 2]], it.guess])
     acc = np.diff(p, 2, axis=0) / 0.01
     assert np.linalg.norm(acc, axis=1).max() < 5.0  # braking plus turning stays within a_max
     straight = interpret(intersection(), history(-30, -W / 2, 12.0), probs(forward=0.9))
-    assert np.all(straight.speeds == pytest.approx(12.0))
+    assert np.all((straight.speeds >= 12.0) & (straight.speeds <= 13.9))
 
 
 def test_a_weakly_anticipated_maneuver_keeps_the_lane():

@@ -1,0 +1,163 @@
+"""`trajpred fit-weights`: learn ours' cost-term weights and driver model from training towns (inverse optimal control).
+
+Method (prediction error through the casadi solve): training-town episodes (seeds below the evaluation
+seeds) run closed loop; at every scored frame the online predictor's inputs of each observed vehicle
+(tracked history, context, network probabilities) and its true future are kept. The objective is the mean
+squared displacement error at 1, 2, 3 and 4 s of ours' optimized prediction on those problems; a
+coordinate search over the term weights w of Eq. (7) (log steps) and the longitudinal driver model
+(`predictor.longitudinal.DriverModel`) keeps a step only when it lowers the objective. Each evaluation
+re-solves every problem, so the weights are judged by what they do to the optimized trajectories, not by
+a surrogate. The result is written as JSON (`assets/ours_params.json`), which `predictor.registry` loads
+for "ours"; "ours_handset" keeps the hand-set values for the comparison on held-out towns.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import time
+from dataclasses import asdict, replace
+from pathlib import Path
+
+import numpy as np
+
+from experiments.io import atomic_write_text
+
+ASSETS = Path(__file__).resolve().parents[1] / "assets"
+WEIGHT_STEPS = (0.25, 0.5, 2.0, 4.0)  # multiplicative trial steps of a term weight
+DRIVER_STEPS = {  # trial values relative to the current one (multiplicative), per driver-model field
+    "cruise_factor": (0.9, 0.95, 1.05, 1.1),
+    "a_max": (0.6, 0.8, 1.25, 1.6),
+    "b_comf": (0.7, 1.4),
+    "headway_s": (0.6, 0.8, 1.25, 1.6),
+    "s0": (0.5, 2.0),
+    "accel_tau_s": (0.5, 2.0),
+    "run_decel": (0.8, 1.25),
+}
+
+
+def collect_problems(seeds: list[int], seconds: float, predictor, stride: int = 10) -> list[tuple]:
+    """(history, probs, ctx, true future (40, 2)) of every vehicle the observer predicts at scored frames."""
+    from predictor.online import OnlinePredictor
+    from sim.episode import run_episode
+    from sim.scenario import get_scenario
+    from sim.types import OBSERVER_ID
+
+    out = []
+    for seed in seeds:
+        box: dict = {}
+
+        def grab(snapshot, world, box=box):
+            if "obstacles" not in box:
+                box["obstacles"] = tuple(o.footprint() for o in world.spec.obstacles)
+
+        res = run_episode(get_scenario("random_town", seed), seconds=seconds, callbacks=(grab,))
+        truth: dict = {}
+        for s in res.snapshots:
+            for a in s.agents:
+                truth.setdefault(a.agent_id, {})[s.frame] = (a.x, a.y)
+        online = OnlinePredictor(res.lanemap, [predictor], obstacles=box.get("obstacles", ()), seed=seed)
+        seen: list = []
+        orig = predictor._low_level
+
+        def spy(hist, probs, n, ctx, net, seen=seen, orig=orig):
+            seen.append((hist, probs, ctx))
+            return orig(hist, probs, n, ctx, net)
+
+        predictor._low_level = spy
+        try:
+            for s in res.snapshots:
+                seen.clear()
+                preds = online.update(s, OBSERVER_ID)
+                if s.frame % stride:
+                    continue
+                for (hist, probs, ctx), aid in zip(seen, sorted(preds)):
+                    fut = [truth[aid].get(s.frame + k) for k in range(1, 41)]
+                    if all(f is not None for f in fut):
+                        out.append((hist, probs, ctx, np.array(fut)))
+        finally:
+            del predictor._low_level
+    return out
+
+
+def objective(predictor, problems: list[tuple]) -> float:
+    """Mean squared displacement error [m^2] at 1, 2, 3 and 4 s of `predictor` on the problems."""
+    err = []
+    for hist, probs, ctx, fut in problems:
+        p = predictor._low_level(hist, probs, 40, ctx, (0.0, 0.0)).points
+        err.append(np.sum((p[[9, 19, 29, 39]] - fut[[9, 19, 29, 39]]) ** 2, axis=1))
+    return float(np.mean(err))
+
+
+def fit(problems: list[tuple], base, passes: int = 2, log=print) -> tuple[dict, dict, float, float]:
+    """Coordinate search from `base` (an OursPredictor); returns (weights, driver fields, start J, final J)."""
+    from predictor.longitudinal import DriverModel
+    from predictor.optimizer import OptimizerParams
+
+    weights, driver = dict(base.params.weights), asdict(base.driver)
+
+    def make(w, d):
+        return replace(base, params=replace(base.params, weights=w), driver=DriverModel(**d))
+
+    best = j0 = objective(make(weights, driver), problems)
+    log(f"start: J = {j0:.3f} m^2")
+    for _ in range(passes):
+        improved = False
+        for term in [t for t in weights if t != "v"]:  # w_v = 1 sets the scale
+            for step in WEIGHT_STEPS:
+                w = dict(weights, **{term: weights[term] * step})
+                j = objective(make(w, driver), problems)
+                if j < best - 1e-4:
+                    best, weights, improved = j, w, True
+                    log(f"w_{term} = {w[term]:.3g}: J = {j:.3f}")
+        for name, steps in DRIVER_STEPS.items():
+            for step in steps:
+                d = dict(driver, **{name: driver[name] * step})
+                j = objective(make(weights, d), problems)
+                if j < best - 1e-4:
+                    best, driver, improved = j, d, True
+                    log(f"{name} = {d[name]:.3g}: J = {j:.3f}")
+        if not improved:
+            break
+    OptimizerParams(weights=weights)  # validates
+    return weights, driver, j0, best
+
+
+def _run(args: argparse.Namespace) -> int:
+    import torch
+
+    from predictor.ours import OursPredictor
+    from predictor.registry import build_predictors
+
+    torch.set_num_threads(1)
+    t0 = time.perf_counter()
+    seeds = list(range(args.seed0, args.seed0 + args.towns))
+    if seeds[-1] >= 100_000:
+        raise ValueError(f"--seed0 {args.seed0} with --towns {args.towns}: town seeds must stay below 100000 "
+                         "(the evaluation towns)")
+    net = build_predictors(["ours"], args.policy_net, None)[0].policy_net
+    base = OursPredictor.variant("ours_handset", policy_net=net)
+    problems = collect_problems(seeds, args.seconds, base)
+    print(f"fit-weights: {len(problems)} prediction problems from training towns {seeds[0]}..{seeds[-1]}")
+    weights, driver, j0, j1 = fit(problems, base, passes=args.passes)
+    out = {"schema_version": 1, "method": "coordinate search on the mean squared error at 1-4 s through the solve",
+           "towns": [seeds[0], seeds[-1]], "seconds": args.seconds, "problems": len(problems),
+           "objective_handset_m2": j0, "objective_fitted_m2": j1, "weights": weights, "driver": driver,
+           "elapsed_s": time.perf_counter() - t0}
+    atomic_write_text(Path(args.out), json.dumps(out, indent=2) + "\n")
+    print(f"fit-weights: J {j0:.3f} -> {j1:.3f} m^2 (RMSE-equivalent {math.sqrt(j0):.2f} -> {math.sqrt(j1):.2f} m); "
+          f"wrote {args.out}")
+    return 0
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    """Add the `fit-weights` subcommand."""
+    p = sub.add_parser("fit-weights", help="learn ours' cost weights and driver model on training towns")
+    p.add_argument("--out", default=str(ASSETS / "ours_params.json"), help="JSON file to write")
+    p.add_argument("--towns", type=int, default=12, help="number of training towns")
+    p.add_argument("--seed0", type=int, default=2000, help="first training town seed (< 100000)")
+    p.add_argument("--seconds", type=float, default=30.0, help="episode length [s]")
+    p.add_argument("--passes", type=int, default=2, help="coordinate-search passes")
+    p.add_argument("--policy-net", default=str(ASSETS / "policy_net.pt"), help="policy network checkpoint")
+    p.set_defaults(func=_run)

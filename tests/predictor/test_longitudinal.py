@@ -1,0 +1,105 @@
+"""Longitudinal context reasoning: IDM rollout, stop decisions at lights, leaders, pedestrians, no reversing."""
+
+import math
+
+import numpy as np
+import pytest
+
+from predictor.interpreter import Scene, interpret
+from predictor.longitudinal import DriverModel, find_leader, idm_rollout, pedestrian_stop, stops_at
+from predictor.ours import forward_only
+from sim.lanemap import Reference
+from sim.types import LightPhase, Policy
+from tests.predictor.test_interpreter import straight_road
+
+H, N = 0.1, 40
+
+
+def history(v: float, accel: float = 0.0, x_end: float = 50.0, frames: int = 40) -> np.ndarray:
+    """An eastbound history in lane 0 (y = -1.75) ending at x_end with speed v and constant acceleration."""
+    t = (np.arange(frames) - (frames - 1)) * H
+    speed = np.maximum(v + accel * t, 0.0)
+    x = x_end + v * t + 0.5 * accel * t * t
+    return np.stack([x, np.full(frames, -1.75), np.zeros(frames), speed], axis=1)
+
+
+def straight_ref(length: float = 200.0) -> Reference:
+    s = np.arange(0.0, length, 0.5)
+    return Reference(Policy.FORWARD, np.stack([s, np.zeros_like(s)], axis=1), (0,), 13.9)
+
+
+def test_free_road_accelerates_to_the_desired_speed_and_never_exceeds_it():
+    v = idm_rollout(5.0, 0.0, N, H, lambda s: 12.0, [], None, DriverModel())
+    assert np.all(np.diff(v) >= -1e-9) and v[-1] > 8.0 and v.max() <= 12.0 + 1e-6
+
+
+def test_stop_target_brings_the_car_to_rest_before_it():
+    m = DriverModel()
+    v = idm_rollout(10.0, 0.0, 80, H, lambda s: 12.0, [40.0], None, m)
+    s = np.cumsum(0.5 * (np.concatenate([[10.0], v[:-1]]) + v) * H)
+    assert v[-1] < 0.3 and s[-1] + 3.5 <= 40.0 + 0.5 and np.all(v >= 0)
+
+
+def test_leader_is_followed_with_a_bumper_gap():
+    ref = straight_ref()
+    leader_track = np.stack([30.0 + 8.0 * H * np.arange(1, N + 1), np.zeros(N)], axis=1)
+    lead = find_leader(ref, {7: leader_track}, N, H)
+    assert lead is not None and lead.s[0] == pytest.approx(30.8, abs=0.1)
+    v = idm_rollout(12.0, 0.0, N, H, lambda s: 14.0, [], lead, DriverModel())
+    s = np.cumsum(0.5 * (np.concatenate([[12.0], v[:-1]]) + v) * H)
+    gap = lead.s - 1.0 - s - 3.5
+    assert gap.min() > 0.5 and v[-1] < 10.0  # slows towards the leader's 8 m/s, never into it
+
+
+def test_oncoming_car_is_not_a_leader():
+    ref = straight_ref()
+    oncoming = np.stack([60.0 - 10.0 * H * np.arange(1, N + 1), np.zeros(N)], axis=1)
+    assert find_leader(ref, {3: oncoming}, N, H) is None
+
+
+@pytest.mark.parametrize("phase", [LightPhase.RED, LightPhase.AMBER])
+def test_stop_decision_is_velocity_dependent(phase):
+    m = DriverModel()
+    assert stops_at(60.0, 10.0, -1.0, phase, m)  # far and braking: stops
+    assert not stops_at(5.0, 14.0, 0.0, phase, m)  # 20 m/s^2 to stop: goes through
+
+
+def test_a_car_that_does_not_brake_close_to_a_red_line_is_predicted_to_run_it():
+    m = DriverModel()
+    gap, v = 35.0, 14.0  # needs 2.8 m/s^2 > run_decel
+    assert not stops_at(gap, v, 0.0, LightPhase.RED, m)
+    assert stops_at(gap, v, -2.5, LightPhase.RED, m)
+
+
+def test_interpreter_stops_at_a_red_line_and_drives_through_green():
+    lm = straight_road(red_at=90.0)
+    hist = history(10.0, accel=-1.0)
+    red = interpret(lm, hist, None, scene=Scene(light_phases=(LightPhase.RED,)))
+    green = interpret(lm, hist, None, scene=Scene(light_phases=(LightPhase.GREEN,)))
+    assert red.stop_ids == (0,) and green.stop_ids == ()
+    assert red.guess[-1, 0] + 3.5 <= 90.5 and green.guess[-1, 0] > 90.0
+
+
+def test_pedestrian_on_the_path_makes_the_car_stop():
+    ref = straight_ref()
+    ped = np.stack([np.full(N + 1, 40.0), 5.0 - 1.4 * H * np.arange(N + 1)], axis=1)  # walking into the road
+    s = pedestrian_stop(ref, {100: ped}, H)
+    assert s == pytest.approx(40.0, abs=1.0)
+    assert math.isinf(pedestrian_stop(ref, {100: ped + np.array([0.0, 30.0])}, H))
+    lm = straight_road()
+    ahead = ped + np.array([40.0, -1.75])  # crossing 30 m ahead of the car at x = 50
+    it = interpret(lm, history(10.0), None, scene=Scene(pedestrians={100: ahead}))
+    assert it.speeds[-1] < 3.0 and np.all(np.diff(it.speeds) <= 1e-9) and it.guess[-1, 0] + 3.5 < 79.0
+
+
+def test_forward_only_removes_backward_steps():
+    guess = np.stack([np.linspace(1.0, 10.0, 10), np.zeros(10)], axis=1)
+    pts = guess.copy()
+    pts[5, 0] = pts[3, 0] - 1.0  # a step back
+    out, fixed = forward_only(pts, guess, np.array([0.0, 0.0, 0.0, 10.0]))
+    assert fixed == 1 and np.all(np.diff(np.concatenate([[0.0], out[:, 0]])) >= -1e-12)
+
+
+def test_driver_model_rejects_bad_values():
+    with pytest.raises(ValueError, match="DriverModel.a_max"):
+        DriverModel(a_max=-1.0)
