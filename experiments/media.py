@@ -12,10 +12,9 @@ import numpy as np
 from experiments.io import AtomicVideoWriter
 from sim.car import CarParams
 from sim.lanemap import LaneMap
-from sim.types import FRAME_DT, AgentKind, AgentState, BoundaryType, Snapshot
+from sim.types import FRAME_DT, OBSERVER_ID, PLAYER_ID, AgentKind, AgentState, BoundaryType, Snapshot
 
 _WHEELBASE = CarParams().wheelbase  # [m] reported poses are rear-axle centres
-_PLAYER_ID, _OBSERVER_ID = 0, 1
 BOX_COLOUR = (255, 40, 40)  # RGB
 PLAYER_COLOUR = (40, 220, 40)  # RGB
 
@@ -77,7 +76,7 @@ def image_boxes(
 
 
 def annotate(
-    rgb: np.ndarray, boxes: list[tuple[AgentState, tuple[int, int, int, int]]], player_id: int = 0
+    rgb: np.ndarray, boxes: list[tuple[AgentState, tuple[int, int, int, int]]], player_id: int = PLAYER_ID
 ) -> np.ndarray:
     """A copy of `rgb` with each box, the agent ID and its speed drawn (as in the paper's Fig. 5, top row)."""
     img = np.ascontiguousarray(rgb.copy())
@@ -174,9 +173,14 @@ class RerunRecorder:
 
 
 class FrameMedia:
-    """Episode callback rendering each frame headless: annotated observer and bird's-eye images to
-    `observer.mp4` / `birdseye.mp4` and/or `episode.rrd` in `out_dir` (renderer and files opened on the first
-    frame; `close()` moves the files into place, `abort()` drops them)."""
+    """Episode callback rendering frames headless into videos and/or a rerun recording in `out_dir`.
+
+    By default each frame gives an annotated observer image and a bird's-eye image, written to
+    `observer.mp4` / `birdseye.mp4` and/or `episode.rrd`. Subclasses change what a frame shows by overriding
+    `images` (and `log_extra` for more rerun entities); `files` names the outputs (view -> mp4 name, and
+    "rrd"). Every `stride`-th frame is rendered. The renderer and files open on the first frame; `close()`
+    moves the files into place, `abort()` drops them.
+    """
 
     def __init__(
         self,
@@ -188,10 +192,14 @@ class FrameMedia:
         width: int = 640,
         height: int = 480,
         birdseye_extent_m: float = 80.0,
+        stride: int = 1,
+        files: dict[str, str] | None = None,
     ) -> None:
-        self.out_dir, self.lanemap, self.title = out_dir, lanemap, title
+        self.out_dir, self.lanemap, self.title = Path(out_dir), lanemap, title
         self.video, self.rerun = video, rerun
-        self.width, self.height, self.extent = width, height, birdseye_extent_m
+        self.width, self.height, self.extent, self.stride = width, height, birdseye_extent_m, int(stride)
+        self.files = files or {"observer": "observer.mp4", "birdseye": "birdseye.mp4", "rrd": "episode.rrd"}
+        self.app = "trajpred"  # the rerun application id
         self.renderer = None
         self.writers: dict[str, AtomicVideoWriter] = {}
         self.recorder: RerunRecorder | None = None
@@ -203,22 +211,22 @@ class FrameMedia:
         self.renderer = SceneRenderer(world, RenderSettings(width=self.width, height=self.height))
         self.lanemap = self.lanemap or world.lanemap
         if self.video:
-            for name in ("observer", "birdseye"):
-                self.writers[name] = AtomicVideoWriter(
-                    self.out_dir / f"{name}.mp4", 1.0 / FRAME_DT, (self.width, self.height)
-                )
+            for name, file in self.files.items():
+                if name != "rrd":
+                    self.writers[name] = AtomicVideoWriter(
+                        self.out_dir / file, 1.0 / (FRAME_DT * self.stride), (self.width, self.height)
+                    )
         if self.rerun:
-            self.recorder = RerunRecorder(self.out_dir / "episode.rrd", self.lanemap)
+            self.recorder = RerunRecorder(self.out_dir / self.files["rrd"], self.lanemap, app=self.app)
 
-    def __call__(self, snap: Snapshot, world) -> None:
-        """Render and write one frame."""
-        if self.renderer is None:
-            self._open(world)
+    def images(self, snap: Snapshot, world, predictions: dict | None = None) -> dict[str, np.ndarray]:
+        """The RGB images of one frame by view name: the observer camera with occlusion-aware boxes, and a
+        bird's-eye view around the player, both captioned."""
         r = self.renderer
         size = (self.width, self.height)
         obs = r.observer(world, seg=True)
         boxes = image_boxes(
-            snap, lambda p: r.project(world, p, "observer"), size, exclude=(_OBSERVER_ID,), seg_agents=obs.seg
+            snap, lambda p: r.project(world, p, "observer"), size, exclude=(OBSERVER_ID,), seg_agents=obs.seg
         )
         text = f"{self.title}  frame {snap.frame}  t = {snap.time_s:.1f} s"
         observer = caption(annotate(obs.rgb, boxes), text)
@@ -227,12 +235,23 @@ class FrameMedia:
         bird_boxes = image_boxes(
             snap, lambda p: r.project(world, p, "birdseye"), size, eye=centre, max_range=self.extent
         )
-        bird = caption(annotate(bird_rgb, bird_boxes), text)
-        if self.video:
-            self.writers["observer"].write(observer)
-            self.writers["birdseye"].write(bird)
+        return {"observer": observer, "birdseye": caption(annotate(bird_rgb, bird_boxes), text)}
+
+    def log_extra(self, snap: Snapshot, predictions: dict | None) -> None:
+        """More rerun entities of one frame (none here)."""
+
+    def __call__(self, snap: Snapshot, world, predictions: dict | None = None) -> None:
+        """Render and write one frame (`predictions`: agent_id -> method -> Prediction, for subclasses)."""
+        if snap.frame % self.stride:
+            return
+        if self.renderer is None:
+            self._open(world)
+        imgs = self.images(snap, world, predictions)
+        for name, w in self.writers.items():
+            w.write(imgs[name])
         if self.recorder is not None:
-            self.recorder.log_frame(snap, {"observer": observer, "birdseye": bird})
+            self.recorder.log_frame(snap, imgs)
+            self.log_extra(snap, predictions)
         self.frames += 1
 
     def close(self) -> list[Path]:
@@ -256,6 +275,6 @@ class FrameMedia:
 
 def _focus(snap: Snapshot) -> tuple[float, float]:
     for a in snap.agents:
-        if a.agent_id == _PLAYER_ID:
+        if a.agent_id == PLAYER_ID:
             return (a.x, a.y)
     return (snap.agents[0].x, snap.agents[0].y) if snap.agents else (0.0, 0.0)

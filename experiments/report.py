@@ -5,12 +5,13 @@ from __future__ import annotations
 import json
 import math
 import os
+import platform
 from pathlib import Path
 
 from experiments.io import atomic_write_text
 
 BASELINES: tuple[str, ...] = ("poly", "rnn", "cv", "ctrv")
-LOOKAHEADS_S: tuple[float, ...] = (1.0, 2.0, 3.0, 4.0)
+
 
 # Figures the paper reports (Sec. VII, Table I); numbers not given there are absent.
 PAPER_CASES: dict[str, dict[str, float]] = {
@@ -283,3 +284,16 @@ def write_results(out_dir: str | os.PathLike, results: dict) -> tuple[Path, Path
     atomic_write_text(js, json.dumps(clean, indent=1, sort_keys=False) + "\n")
     atomic_write_text(md, render_markdown(clean) + "\n")
     return md, js
+
+
+def machine_description(workers: int) -> str:
+    """CPU model, cores, Python, worker processes and the load average now (for results.json)."""
+    cpu = platform.processor() or platform.machine()
+    try:
+        with open("/proc/cpuinfo") as f:
+            cpu = next((ln.split(":", 1)[1].strip() for ln in f if ln.startswith("model name")), cpu)
+    except OSError:
+        pass
+    load = ", ".join(f"{x:.1f}" for x in os.getloadavg())
+    return (f"{cpu}, {os.cpu_count()} cores, Python {platform.python_version()}, {workers} worker process(es), "
+            f"no GPU; load average {load} at the end")

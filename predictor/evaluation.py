@@ -21,7 +21,7 @@ import numpy as np
 
 from predictor import metrics
 from predictor.base import PredictContext, Predictor
-from sim.types import FIRST_PEDESTRIAN_ID, FRAME_DT, OBSERVER_ID, LightPhase, Policy
+from sim.types import FIRST_PEDESTRIAN_ID, FRAME_DT, OBSERVER_ID, PLAYER_ID, LightPhase, Policy
 
 HORIZON = 40  # [frames] T_pred of the simulation episodes
 LOOKAHEADS_S: tuple[float, ...] = (1.0, 2.0, 3.0, 4.0)  # the rmse_<t>s columns of a summary
@@ -251,6 +251,31 @@ def red_light_events(log: EpisodeLog, lanemap, lookback_s: float = 6.0, stop_spe
                         )
                     stopped_at = f
     return {"offences": offences, "stops": stops}
+
+
+def red_light_summary(logs: list[EpisodeLog], offence_case: str = "red_light_offence") -> dict:
+    """The red-light numbers of a run: the player's offence in `offence_case` (detected, when, the warning's
+    lead time and distance), and over every log the normal red stops, false warnings and warned offences."""
+    offence = next((g for g in logs if g.case == offence_case), None)
+    out: dict = {}
+    if offence is not None:
+        ev = [o for o in offence.media.get("red_light", {}).get("offences", []) if o["agent_id"] == PLAYER_ID]
+        out["player_offence_detected"] = bool(ev)
+        if ev:
+            out["player_crosses_red_stop_line_at_s"] = ev[0]["frame"] * FRAME_DT
+            out["warning_lead_s"] = ev[0]["warning_lead_s"]
+            out["warning_distance_m"] = ev[0]["warning_distance_m"]
+            out["predictions_start_s"] = min((f for m, f, aid, _ in offence.preds if aid == PLAYER_ID), default=0) * FRAME_DT
+            out["warning_fired"] = ev[0]["warning_lead_s"] is not None
+    stops = [s for g in logs for s in g.media.get("red_light", {}).get("stops", [])]
+    offences = [o for g in logs for o in g.media.get("red_light", {}).get("offences", [])]
+    out["normal_red_stops"] = len(stops)
+    out["false_warnings"] = sum(s["warned"] for s in stops)
+    out["false_warning_rate"] = out["false_warnings"] / len(stops) if stops else None
+    out["red_offences_all_cases"] = len(offences)
+    out["red_offences_warned"] = sum(o["warning_lead_s"] is not None for o in offences)
+    out["warnings_total"] = sum(len(g.warnings) for g in logs)
+    return out
 
 
 # ---------------------------------------------------------------------------------- recorded tracks
