@@ -11,6 +11,14 @@ or, for a vehicle not predicted then (too short a history), a constant-velocity 
 state; their current positions are `others_pos`. Light phases come from the file's cycles. `frame` in the
 outputs is t in 0.1 s frames.
 
+With the tracker ("kalman", the default) every method's history is instead the smoothed track of the
+vehicle's recorded positions and headings in the same window (`experiments.real_tracking`); "none" gives
+the interpolated recording as is. Files are read through commonroad-io (`sim.commonroad`): what a file holds
+that cannot be used is skipped or defaulted, counted per file in results.json/md; a file that cannot be read
+at all is listed as skipped with its reason and the others are evaluated; only when no file can be evaluated
+is it an error. Without FILES the three NGSIM files shipped in assets/data/commonroad are used; ours and rnn
+run from the shipped checkpoints assets/policy_net.pt and assets/rnn.pt.
+
 Metrics per method and file, and pooled ("all"): `predictor.evaluation.summarize_windows`.
 """
 
@@ -18,7 +26,9 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
+import sys
 from collections.abc import Collection, Mapping, Sequence
 from pathlib import Path
 
@@ -27,28 +37,79 @@ import numpy as np
 from experiments.figures import save_png, scene_figure
 from experiments.io import atomic_write_text
 from experiments.real_report import real_markdown
+from experiments.real_tracking import TRACKERS, tracked
 from predictor.base import Predictor
 from predictor.evaluation import csv_text, run_windows, summarize_windows, track_windows, vehicle_split
 from predictor.registry import Renamed, available_methods, build_predictors
-from sim.commonroad import load_commonroad
+from sim.commonroad import CommonRoadScenario, load_commonroad, warning_lines
 from sim.types import FRAME_DT
 
 FINETUNE_TEST_FRACTION = 0.5  # share of each file's vehicles held out for testing in the fine-tuned comparison
+ROOT = Path(__file__).resolve().parents[1]
+SHIPPED_DATA = ROOT / "assets" / "data" / "commonroad"  # the three NGSIM files (BSD-3, see its README.md)
+SHIPPED_POLICY_NET = ROOT / "assets" / "policy_net.pt"
+SHIPPED_RNN = ROOT / "assets" / "rnn.pt"
+MAX_WINDOW_S = 60.0  # [s] longest --obs-s / --horizon-s
+
+
+def shipped_files() -> list[Path]:
+    """The CommonRoad files shipped with the project (the default FILES)."""
+    return sorted(SHIPPED_DATA.glob("*.xml"))
+
+
+def check_window(obs_s: float, horizon_s: float) -> None:
+    """ValueError naming the flag unless both lengths are finite multiples of 0.1 s in range."""
+    for flag, v, lo in (("--obs-s", obs_s, 0.2), ("--horizon-s", horizon_s, 0.1)):
+        steps = v / FRAME_DT if isinstance(v, (int, float)) and math.isfinite(v) else math.nan
+        if not (lo <= v <= MAX_WINDOW_S and abs(steps - round(steps)) < 1e-6):
+            raise ValueError(f"{flag} = {v!r}; expected a finite multiple of {FRAME_DT} s in [{lo}, {MAX_WINDOW_S}] s")
+
+
+def load_files(files: Sequence[str | os.PathLike]) -> tuple[list[CommonRoadScenario], dict[str, str]]:
+    """Every file that can be read, and {file: one-line reason} for those that cannot (or repeat a scenario)."""
+    scenarios, skipped, seen = [], {}, {}
+    for f in files:
+        p = Path(f)
+        try:
+            if p.is_dir():
+                raise ValueError(f"FILES {p}: is a folder; expected a CommonRoad XML file")
+            if not p.exists():
+                raise ValueError(f"FILES {p}: no such file; expected a CommonRoad XML file")
+            sc = load_commonroad(p)
+        except (ValueError, OSError) as exc:
+            skipped[str(p)] = (str(exc).splitlines() or [type(exc).__name__])[0]
+            continue
+        if sc.benchmark_id in seen:
+            skipped[str(p)] = f"FILES {p}: benchmark id {sc.benchmark_id!r} repeats that of {seen[sc.benchmark_id]}; read once"
+            continue
+        seen[sc.benchmark_id] = str(p)
+        scenarios.append(sc)
+    return scenarios, skipped
 
 
 def default_predictors(rnn_checkpoint: str | os.PathLike | None = None, policy_net: str | os.PathLike | None = None,
-                       ours: bool = False) -> list[Predictor]:
-    """The predictors of `predictor.registry.available_methods(rnn_checkpoint, policy_net, ours)`."""
-    return build_predictors(available_methods(rnn_checkpoint, policy_net, ours), policy_net, rnn_checkpoint)
+                       ours: bool = False, methods: Collection[str] | None = None) -> list[Predictor]:
+    """The predictors of `predictor.registry.available_methods(rnn_checkpoint, policy_net)`, plus
+    "ours_no_policy" with `ours`; only `methods` (ValueError naming unknown ones) when given."""
+    names = available_methods(rnn_checkpoint, policy_net, ours)
+    if ours and "ours_no_policy" not in names:
+        names.append("ours_no_policy")
+    if methods:
+        unknown = sorted(set(methods) - set(names))
+        if unknown:
+            raise ValueError(f"--methods: unknown {unknown}; available {names}")
+        names = [m for m in names if m in methods]
+    return build_predictors(names, policy_net, rnn_checkpoint)
 
 
 def evaluate_real(files: Sequence[str | os.PathLike], out_dir: str | os.PathLike, obs_s: float = 2.0,
                   horizon_s: float = 4.0, predictors: Sequence[Predictor] | None = None, progress: bool = False,
-                  agents: Mapping[str, Collection[int]] | None = None, finetune: Mapping | None = None) -> dict:
+                  agents: Mapping[str, Collection[int]] | None = None, finetune: Mapping | None = None,
+                  tracker: str = "kalman") -> dict:
     """Evaluate predictors on CommonRoad files and write predictions.csv, results.json, results.md, figures.
 
     Args:
-        files: CommonRoad XML files.
+        files: CommonRoad XML files; those that cannot be read are listed in results["skipped"].
         out_dir: output folder (created).
         obs_s: [s] observation window (history length).
         horizon_s: [s] longest look-ahead.
@@ -57,29 +118,36 @@ def evaluate_real(files: Sequence[str | os.PathLike], out_dir: str | os.PathLike
         agents: {benchmark_id: obstacle ids} to evaluate only those vehicles (e.g. the test side of
             `vehicle_split`); the others stay in the scene as moving obstacles. Default: every vehicle.
         finetune: facts of a fine-tuned row (see `evaluate_real_finetuned`), stored as results["finetune"].
+        tracker: "kalman" (every method's history from `experiments.real_tracking`) or "none".
 
     Returns:
         The results dictionary written to results.json.
+
+    Raises:
+        ValueError: no file could be evaluated (naming each file's reason), bad window lengths or predictors.
     """
     if not files:
         raise ValueError("evaluate_real: no files given; expected at least one CommonRoad XML file")
+    check_window(obs_s, horizon_s)
+    if tracker not in TRACKERS:
+        raise ValueError(f"--tracker = {tracker!r}; expected one of {TRACKERS}")
     predictors = list(predictors) if predictors is not None else default_predictors()
     names = [p.name for p in predictors]
     if len(set(names)) != len(names) or not names:
         raise ValueError(f"evaluate_real: predictor names {names} must be unique and non-empty")
+    horizon = round(horizon_s / FRAME_DT)
+    scenarios, skipped = load_files(files)
+    if not scenarios:
+        raise ValueError(f"FILES: no file could be evaluated; {'; '.join(skipped.values())}")
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    horizon = round(horizon_s / FRAME_DT)
-    scenarios = [load_commonroad(f) for f in files]
-    ids = [sc.benchmark_id for sc in scenarios]
-    if len(set(ids)) != len(ids):
-        raise ValueError(f"evaluate_real: benchmark ids {ids} repeat; expected each scenario once")
     bar = None
     if progress:
         from tqdm import tqdm
 
         bar = tqdm(total=0, desc="evaluate-real", unit="pred")
-    results = {"obs_s": obs_s, "horizon_s": horizon_s, "methods": names, "files": {}, "all": {"methods": {}}}
+    results = {"obs_s": obs_s, "horizon_s": horizon_s, "methods": names, "tracker": tracker, "files": {},
+               "skipped": skipped, "all": {"methods": {}}}
     if finetune is not None:
         results["finetune"] = dict(finetune)
     pooled = {k: {m: [] for m in names} for k in ("errors", "steps", "probs", "chosen")}
@@ -89,13 +157,16 @@ def evaluate_real(files: Sequence[str | os.PathLike], out_dir: str | os.PathLike
         if bar is not None:
             bar.total += len(track_windows(sc, obs_s, horizon_s, sel)) * len(predictors)
             bar.refresh()
-        res = run_windows(sc, predictors, obs_s, horizon_s, progress=bar, agents=sel)
+        preds, scene = tracked(predictors, sc, obs_s, tracker)
+        res = run_windows(sc, preds, obs_s, horizon_s, progress=bar, agents=sel)
         parts.append(csv_text(res["rows"]))
         fig_name = f"birdseye_{sc.benchmark_id}.png"
         save_png(scene_figure(sc, res["first"], title=f"{sc.benchmark_id}: each track's first prediction"), out / fig_name)
         results["files"][sc.benchmark_id] = {
             "source": sc.source, "dt": sc.dt, "n_tracks": len(sc.tracks), "n_windows": res["n_windows"],
             "figure": fig_name, "agents": "all" if sel is None else sorted(int(i) for i in sel),
+            "warning_counts": sc.warning_counts, "warnings": warning_lines(sc),
+            "untracked_windows": 0 if scene is None else scene.unmatched,
             "methods": {m: summarize_windows(res["errors"][m], res["steps"][m], horizon, res["probs"][m], res["chosen"][m])
                         for m in names},
         }
@@ -108,15 +179,34 @@ def evaluate_real(files: Sequence[str | os.PathLike], out_dir: str | os.PathLike
                                                       pooled["probs"][m], pooled["chosen"][m]) for m in names}
     atomic_write_text(out / "predictions.csv", "".join(parts))
     atomic_write_text(out / "results.json", json.dumps(results, indent=2) + "\n")
-    atomic_write_text(out / "results.md", real_markdown(results))
+    atomic_write_text(out / "results.md", real_markdown(results) + files_markdown(results))
     return results
+
+
+def files_markdown(results: dict) -> str:
+    """The results.md section on the front end and on what was read, defaulted or skipped in each file."""
+    lines = ["", "## Inputs", "",
+             ("Histories: the Kalman filter + RTS smoother of `predictor.tracking` over each vehicle's recorded "
+              "positions and headings in the observation window, the same for every method."
+              if results["tracker"] == "kalman" else "Histories: the recorded states, interpolated to 0.1 s."), ""]
+    for bid, block in results["files"].items():
+        counts = block.get("warning_counts", {})
+        lines.append(f"- {block['source']} ({bid}): read" + (
+            "; " + ", ".join(f"{n} x {k}" for k, n in counts.items()) + " (skipped or defaulted, see results.json)"
+            if counts else ", nothing skipped"))
+        lines += [f"  - {w}" for w in block.get("warnings", [])[:10]]
+        if len(block.get("warnings", [])) > 10:
+            lines.append(f"  - ... {len(block['warnings']) - 10} more in results.json")
+    for f, reason in results.get("skipped", {}).items():
+        lines.append(f"- SKIPPED: {reason if f in reason else f + ': ' + reason}")
+    return "\n".join(lines) + "\n"
 
 
 def evaluate_real_finetuned(files: Sequence[str | os.PathLike], out_dir: str | os.PathLike,
                             policy_net: str | os.PathLike, rnn_checkpoint: str | os.PathLike | None = None,
                             test_fraction: float = FINETUNE_TEST_FRACTION, seed: int = 0, cfg=None,
                             obs_s: float = 2.0, horizon_s: float = 4.0, progress: bool = False,
-                            methods: Collection[str] | None = None) -> dict:
+                            methods: Collection[str] | None = None, tracker: str = "kalman") -> dict:
     """Sim-to-real and fine-tuned rows side by side, on held-out vehicles.
 
     Each file's vehicles are split with `vehicle_split(sc, test_fraction, seed)`. The fine-tune vehicles' tracks
@@ -169,10 +259,12 @@ def evaluate_real_finetuned(files: Sequence[str | os.PathLike], out_dir: str | o
         preds = [p for p in preds if p.name in methods]
     facts = {**report, "test_fraction": test_fraction, "split_seed": seed, "checkpoint": "policy_net_finetuned.pt",
              "source_checkpoint": str(policy_net), "finetune_vehicles": train_ids}
-    return evaluate_real(files, out, obs_s, horizon_s, preds, progress, agents=test, finetune=facts)
+    return evaluate_real(files, out, obs_s, horizon_s, preds, progress, agents=test, finetune=facts, tracker=tracker)
 
 
 def _run(args: argparse.Namespace) -> int:
+    check_window(args.obs_s, args.horizon_s)
+    files = args.scenario_files or shipped_files()
     torch_threads(args.threads)
     if args.finetune:
         if args.policy_net is None:
@@ -180,20 +272,16 @@ def _run(args: argparse.Namespace) -> int:
         from predictor.finetune import FinetuneConfig
 
         keep = [m.strip() for m in args.methods.split(",") if m.strip()] or None
-        res = evaluate_real_finetuned(args.files, args.out, args.policy_net, args.rnn, args.finetune_test_fraction,
+        res = evaluate_real_finetuned(files, args.out, args.policy_net, args.rnn, args.finetune_test_fraction,
                                       args.seed, FinetuneConfig(args.finetune_epochs, args.finetune_lr, args.seed,
                                                                 threads=args.threads),
-                                      args.obs_s, args.horizon_s, not args.quiet, keep)
+                                      args.obs_s, args.horizon_s, not args.quiet, keep, args.tracker)
         _print(res, args.out)
         return 0
-    preds = default_predictors(args.rnn, args.policy_net, args.ours)
-    if args.methods:
-        keep = [m.strip() for m in args.methods.split(",") if m.strip()]
-        unknown = sorted(set(keep) - {p.name for p in preds})
-        if unknown:
-            raise ValueError(f"--methods: unknown {unknown}; available {[p.name for p in preds]}")
-        preds = [p for p in preds if p.name in keep]
-    res = evaluate_real(args.files, args.out, args.obs_s, args.horizon_s, preds, progress=not args.quiet)
+    keep = [m.strip() for m in args.methods.split(",") if m.strip()]
+    preds = default_predictors(args.rnn, args.policy_net, args.ours, keep)
+    res = evaluate_real(files, args.out, args.obs_s, args.horizon_s, preds, progress=not args.quiet,
+                        tracker=args.tracker)
     _print(res, args.out)
     return 0
 
@@ -208,6 +296,13 @@ def torch_threads(n: int) -> None:
 
 
 def _print(res: dict, out_dir) -> None:
+    for f, reason in res.get("skipped", {}).items():
+        print(f"trajpred evaluate-real: skipped {reason if f in reason else f + ': ' + reason}", file=sys.stderr)
+    for block in res["files"].values():
+        if block.get("warning_counts"):
+            counts = ", ".join(f"{n} x {k}" for k, n in block["warning_counts"].items())
+            print(f"trajpred evaluate-real: warning: {block['source']}: {counts} (skipped or defaulted; "
+                  "see results.md)", file=sys.stderr)
     for m, s in res["all"]["methods"].items():
         if s["n_windows"]:
             last = list(s["rmse_by_t"])[-1]
@@ -220,14 +315,21 @@ def register(subparsers) -> None:
     """Add the `evaluate-real` subcommand."""
     p = subparsers.add_parser("evaluate-real", help="evaluate predictors on recorded CommonRoad (NGSIM) tracks",
                               description=__doc__.split("\n")[0])
-    p.add_argument("files", nargs="+", help="CommonRoad XML files")
+    # dest "scenario_files", not "files": a file that cannot be read is skipped with its reason, not fatal
+    p.add_argument("scenario_files", nargs="*", metavar="FILES",
+                   help="CommonRoad XML files (default: the NGSIM files shipped in assets/data/commonroad)")
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--obs-s", type=float, default=2.0, help="observation window [s] (default 2)")
     p.add_argument("--horizon-s", type=float, default=4.0, help="longest look-ahead [s] (default 4)")
     p.add_argument("--methods", default="", help="comma-separated subset of the methods (default all)")
-    p.add_argument("--rnn", default=None, help="RNN encoder-decoder checkpoint (adds method rnn)")
-    p.add_argument("--policy-net", default=None, help="policy-network checkpoint (adds method ours)")
-    p.add_argument("--ours", action="store_true", help="without --policy-net: add ours_no_policy (FORWARD only)")
+    p.add_argument("--rnn", default=str(SHIPPED_RNN), help="RNN encoder-decoder checkpoint of method rnn "
+                   "(default the shipped assets/rnn.pt)")
+    p.add_argument("--policy-net", default=str(SHIPPED_POLICY_NET), help="policy-network checkpoint of method ours "
+                   "(default the shipped assets/policy_net.pt)")
+    p.add_argument("--ours", action="store_true", help="also add ours_no_policy (the FORWARD policy only)")
+    p.add_argument("--tracker", default="kalman", choices=TRACKERS,
+                   help="histories of every method: kalman (filter + smoother of the recorded positions, default) "
+                        "or none (the recorded states)")
     p.add_argument("--finetune", action="store_true",
                    help="split each file's vehicles; add ours_finetuned (the --policy-net fine-tuned on one side) and "
                         "evaluate every row on the other side only")

@@ -32,10 +32,11 @@ import numpy as np
 # Fitted by `python -m experiments.tracking_fit /tmp/trk/sim` (maximum innovation likelihood, grids
 # logspace(-3, 2, 21) and logspace(-4, 1, 21)) on 40 segments of 20 s of the cars of 12 simulated episodes
 # (`trajpred collect --episodes 12 --workers 1 --seconds 60 --seed 11 --out /tmp/trk/sim`), both maxima inside
-# their grids. On fresh noise, at the last row of 2 s histories, RMSE vs finite differences: speed 0.38 vs
-# 2.97 m/s, acceleration 0.74 vs 24.1 m/s^2, yaw rate 4.2 vs 42 deg/s, yaw 2.0 vs 2.9 deg.
+# their grids. On fresh noise, at the last row of 2 s histories, RMSE vs finite differences: speed 0.37 vs
+# 2.97 m/s, acceleration 0.72 vs 24.1 m/s^2, yaw rate 4.1 vs 42 deg/s, yaw 2.0 vs 2.9 deg.
 FITTED_JERK_PSD = 0.1  # [m^2/s^5]
 FITTED_YAW_ACC_PSD = 10**-2.5  # [rad^2/s^3]
+INIT_POS_SIGMA = 100.0  # [m] prior about the first observed position (diffuse: the first output may precede it)
 
 
 @dataclass(frozen=True)
@@ -221,7 +222,7 @@ def smooth_track(t: Sequence[float], xy: np.ndarray, heading: np.ndarray | None 
         meas[at_obs[i]].append((0, xy[i], r))
     x0 = np.zeros((3, 2))
     x0[0] = xy[np.argmax(seen)]
-    p0 = np.diag([r, params.init_speed_sigma**2, params.init_acc_sigma**2])
+    p0 = np.diag([INIT_POS_SIGMA**2, params.init_speed_sigma**2, params.init_acc_sigma**2])  # at grid[0], maybe unobserved
     xs, ps, ll = _kf_rts(grid, _ca, params.jerk_psd, x0, p0, meas, wrap=False)
     vel, acc = xs[:, 1, :], xs[:, 2, :]
     speed = np.linalg.norm(vel, axis=1)
@@ -234,7 +235,7 @@ def smooth_track(t: Sequence[float], xy: np.ndarray, heading: np.ndarray | None 
         hmeas[k].append((0, course[k:k + 1], float(ps[k, 1, 1]) / speed[k] ** 2))
     first = next((m[0][1][0] for m in hmeas if m), 0.0)
     h0 = np.array([[first], [0.0]])
-    hp0 = np.diag([(math.pi if not any(hmeas) else params.heading_sigma) ** 2, params.init_yaw_rate_sigma**2])
+    hp0 = np.diag([math.pi**2, params.init_yaw_rate_sigma**2])
     hs, _, hll = _kf_rts(grid, _cv, params.yaw_acc_psd, h0, hp0, hmeas, wrap=True)
     yaw = np.unwrap(hs[:, 0, 0])
     unit = np.column_stack([np.cos(yaw), np.sin(yaw)])

@@ -1,4 +1,5 @@
-"""evaluate-real: windows, 0.2 s recordings, moving-obstacle context, metrics, outputs, CLI, determinism."""
+"""evaluate-real: windows, 0.1-0.5 s recordings, tracking front end, messy and unreadable files, moving-obstacle
+context, metrics, outputs, CLI defaults and errors, determinism."""
 
 from __future__ import annotations
 
@@ -11,18 +12,17 @@ import numpy as np
 import pytest
 
 from experiments.cli import main
-from experiments.real import evaluate_real
+from experiments.real import SHIPPED_POLICY_NET, SHIPPED_RNN, evaluate_real, shipped_files
 from predictor.base import PredictContext, Prediction
 from predictor.evaluation import CSV_HEADER, run_windows, summarize_windows, track_windows, vehicle_split
 from sim.commonroad import Track, load_commonroad, write_commonroad
 from sim.lanemap import Lane, LaneMap
 from sim.types import LightPhase, Policy
-from tests.paths import COMMONROAD_DIR
+from tests.paths import COMMONROAD_DIR, ROOT, TEST_DATA
 
 DATA = COMMONROAD_DIR
 PEACH = DATA / "USA_Peach-4_8_T-1.xml"
 LANKER = DATA / "USA_Lanker-1_1_T-1.xml"
-needs_data = pytest.mark.skipif(not PEACH.exists(), reason=f"shared data not found at {DATA}")
 
 try:  # the baselines of the predictor package; a local constant-velocity predictor stands in if absent
     from predictor.baselines import CTRV, ConstantVelocity, PolyFit
@@ -85,7 +85,7 @@ def _read_csv(path: Path) -> list[dict]:
 def test_outputs_and_exact_cv_on_constant_speed(tmp_path):
     src = _file(tmp_path, 0.1, 60)
     out = tmp_path / "out"
-    res = evaluate_real([src], out, predictors=[LocalCV()])
+    res = evaluate_real([src], out, predictors=[LocalCV()], tracker="none")
     for name in ("predictions.csv", "results.json", "results.md", "birdseye_ZAM_Straight-1_1_T-1.png"):
         assert (out / name).stat().st_size > 0, name
     assert not list(out.glob(".*tmp"))
@@ -113,7 +113,7 @@ def test_outputs_and_exact_cv_on_constant_speed(tmp_path):
 def test_recording_at_0_2_s_is_resampled_and_compared_at_recorded_times(tmp_path):
     src = _file(tmp_path, 0.2, 31, name="ZAM_Coarse-1_1_T-1")
     spy = Spy()
-    res = evaluate_real([src], tmp_path / "out", predictors=[spy])
+    res = evaluate_real([src], tmp_path / "out", predictors=[spy], tracker="none")
     rows = _read_csv(tmp_path / "out" / "predictions.csv")
     assert rows and {int(r["step"]) % 2 for r in rows} == {0}  # recorded times only: every 0.2 s
     assert max(int(r["step"]) for r in rows) == 40
@@ -125,7 +125,7 @@ def test_recording_at_0_2_s_is_resampled_and_compared_at_recorded_times(tmp_path
     assert ctx.frame == 20 and int(rows[0]["frame"]) == 20
     assert res["files"]["ZAM_Coarse-1_1_T-1"]["methods"]["spy"]["ade"] < 1e-9
     # Same motion recorded at 0.1 s gives the same errors (zero) at the shared look-aheads.
-    fine = evaluate_real([_file(tmp_path, 0.1, 60)], tmp_path / "fine", predictors=[LocalCV()])
+    fine = evaluate_real([_file(tmp_path, 0.1, 60)], tmp_path / "fine", predictors=[LocalCV()], tracker="none")
     assert fine["all"]["methods"]["cv_local"]["rmse_by_t"]["4.0"] < 1e-9
 
 
@@ -148,7 +148,6 @@ def test_other_vehicles_are_previous_round_predictions_realigned(tmp_path):
     assert set(only[1].others) == {11} and only[1].others[11].shape == (40, 2)
 
 
-@needs_data
 def test_peachtree_context_has_light_phases_and_policy_summary(tmp_path):
     spy = Spy()
     res = evaluate_real([PEACH], tmp_path / "out", predictors=[spy])
@@ -163,7 +162,6 @@ def test_peachtree_context_has_light_phases_and_policy_summary(tmp_path):
     assert "Predicted policy distribution" in (tmp_path / "out" / "results.md").read_text()
 
 
-@needs_data
 @pytest.mark.skipif(ConstantVelocity is None, reason="predictor.baselines not available")
 def test_baselines_on_real_file_and_determinism(tmp_path):
     preds = [ConstantVelocity(), CTRV(), PolyFit()]
@@ -203,11 +201,12 @@ def test_bad_arguments(tmp_path):
     src = _file(tmp_path, 0.1, 30)
     with pytest.raises(ValueError, match="unique"):
         evaluate_real([src], tmp_path, predictors=[LocalCV(), LocalCV()])
-    with pytest.raises(ValueError, match="repeat"):
-        evaluate_real([src, src], tmp_path, predictors=[LocalCV()])
+    res = evaluate_real([src, src], tmp_path / "twice", predictors=[LocalCV()])
+    assert list(res["files"]) == ["ZAM_Straight-1_1_T-1"] and "repeats" in res["skipped"][str(src)]
+    with pytest.raises(ValueError, match=r"--obs-s = nan; expected a finite multiple of 0.1 s"):
+        evaluate_real([src], tmp_path, obs_s=float("nan"), predictors=[LocalCV()])
 
 
-@needs_data
 def test_vehicle_split_and_agent_selection(tmp_path):
     sc = load_commonroad(LANKER)
     train, test = vehicle_split(sc, 0.5, seed=3)
@@ -235,7 +234,6 @@ def test_cli_runs_the_two_level_predictor_on_a_commonroad_map(tmp_path):
     assert m["ours_no_policy"]["ade"] < 1.0  # constant speed on a straight lane
 
 
-@needs_data
 def test_cli_finetune_rows_on_test_vehicles_only(tmp_path):
     pytest.importorskip("predictor.ours")
     import torch
@@ -265,4 +263,78 @@ def test_cli_finetune_rows_on_test_vehicles_only(tmp_path):
     assert {int(r["agent_id"]) for r in rows} <= test and not {int(r["agent_id"]) for r in rows} & train
     md = (out / "results.md").read_text()
     assert "sim-to-real" in md and "| ours_finetuned |" in md and "| ours |" in md
-    assert main(["evaluate-real", str(PEACH), "--out", str(out), "--finetune", "--quiet"]) == 2  # needs --policy-net
+    assert main(["evaluate-real", str(PEACH), "--out", str(out), "--finetune", "--obs-s", "nan", "--quiet"]) == 2
+
+
+# ------------------------------------------------------------------------------------------ tracking front end
+def test_every_method_gets_the_same_tracked_history(tmp_path):
+    a, b = Spy(), Spy()
+    b.name = "spy2"
+    evaluate_real([_file(tmp_path, 0.1, 40)], tmp_path / "out", predictors=[a, b])
+    raw = Spy()
+    evaluate_real([_file(tmp_path, 0.1, 40)], tmp_path / "raw", predictors=[raw], tracker="none")
+    assert len(a.calls) == len(b.calls) == len(raw.calls) > 0
+    for (ha, _, ca), (hb, _, cb), (hr, _, _) in zip(a.calls, b.calls, raw.calls):
+        assert ca.frame == cb.frame and np.array_equal(ha, hb)  # the same input for every method
+        assert ha.shape == hr.shape and not np.array_equal(ha, hr)  # smoothed, not the recording
+        np.testing.assert_allclose(ha[:, :2], hr[:, :2], atol=0.05)  # noise-free constant speed: kept
+        np.testing.assert_allclose(ha[:, 3], hr[:, 3], atol=0.1)  # speed from the positions
+
+
+@pytest.mark.parametrize("dt", [0.1, 0.2, 0.25, 0.5])
+def test_any_time_step_that_divides_the_horizon(tmp_path, dt):
+    n = round(8.0 / dt) + 1  # 8 s of constant-speed driving
+    res = evaluate_real([_file(tmp_path, dt, n, name="ZAM_Step-1_1_T-1")], tmp_path / "out", predictors=[LocalCV()])
+    s = res["all"]["methods"]["cv_local"]
+    recorded = {f"{t:.1f}" for t in (0.5, 1.0, 2.0, 3.0, 4.0) if abs(t / dt - round(t / dt)) < 1e-9}
+    assert recorded <= set(s["rmse_by_t"]) and "4.0" in recorded
+    assert s["n_windows"] > 0 and s["rmse_by_t"]["4.0"] < 0.2  # the tracked history keeps the constant speed
+    assert res["files"]["ZAM_Step-1_1_T-1"]["untracked_windows"] == 0
+
+
+# ------------------------------------------------------------------------------------------ messy and bad files
+def test_messy_files_are_read_with_warnings_and_unreadable_ones_skipped(tmp_path):
+    files = [TEST_DATA / "messy_duplicate_ids.xml", TEST_DATA / "truncated.xml", tmp_path, TEST_DATA / "messy_tracks.xml",
+             TEST_DATA / "entity_bomb.xml"]
+    res = evaluate_real(files, tmp_path / "out", predictors=[LocalCV()])
+    assert sorted(res["files"]) == ["ZAM_MessyIds-1_1_T-1", "ZAM_MessyTracks-1_1_T-1"]
+    assert set(res["skipped"]) == {str(TEST_DATA / "truncated.xml"), str(tmp_path), str(TEST_DATA / "entity_bomb.xml")}
+    assert "is a folder" in res["skipped"][str(tmp_path)] and "DOCTYPE" in res["skipped"][str(TEST_DATA / "entity_bomb.xml")]
+    ids = res["files"]["ZAM_MessyIds-1_1_T-1"]
+    assert ids["warning_counts"] == {"duplicate id": 3}
+    assert any('messy_duplicate_ids.xml: <dynamicObstacle id="373"> id 373 repeats' in w for w in ids["warnings"])
+    js = json.loads((tmp_path / "out" / "results.json").read_text())
+    assert js["files"]["ZAM_MessyTracks-1_1_T-1"]["warning_counts"]["track gap"] == 2 and len(js["skipped"]) == 3
+    md = (tmp_path / "out" / "results.md").read_text()
+    assert "3 x duplicate id" in md and "SKIPPED" in md and "truncated.xml" in md
+
+
+def test_cli_exit_code_is_nonzero_only_when_nothing_could_be_evaluated(tmp_path, capsys):
+    ok, bad = TEST_DATA / "messy_tracks.xml", TEST_DATA / "truncated.xml"
+    assert main(["evaluate-real", str(ok), str(bad), "--out", str(tmp_path / "a"), "--methods", "cv", "--quiet"]) == 0
+    err = capsys.readouterr().err
+    assert "skipped" in err and "truncated.xml" in err and "warning" in err
+    assert main(["evaluate-real", str(bad), str(tmp_path), "--out", str(tmp_path / "b"), "--methods", "cv", "--quiet"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "FILES: no file could be evaluated" in err[0] and "is a folder" in err[0]
+    assert not (tmp_path / "b").exists()
+
+
+@pytest.mark.parametrize("flag, value", [("--obs-s", "nan"), ("--horizon-s", "1e308"), ("--obs-s", "0.15"),
+                                         ("--horizon-s", "-1")])
+def test_cli_window_flags_are_one_line_errors(tmp_path, capsys, flag, value):
+    src = _file(tmp_path, 0.1, 30)
+    assert main(["evaluate-real", str(src), "--out", str(tmp_path / "o"), flag, value, "--methods", "cv", "--quiet"]) == 2
+    (line,) = capsys.readouterr().err.strip().splitlines()
+    assert f"{flag} = {float(value)!r}" in line and "expected a finite multiple of 0.1 s" in line
+
+
+def test_defaults_run_every_method_from_the_shipped_checkpoints(tmp_path):
+    assert [p.name for p in shipped_files()] == ["USA_Lanker-1_1_T-1.xml", "USA_Peach-4_8_T-1.xml", "USA_US101-4_1_T-1.xml"]
+    assert all(ROOT in p.parents for p in shipped_files() + [SHIPPED_POLICY_NET, SHIPPED_RNN])
+    src = _file(tmp_path, 0.1, 26)
+    out = tmp_path / "all"
+    assert main(["evaluate-real", str(src), "--out", str(out), "--quiet"]) == 0
+    js = json.loads((out / "results.json").read_text())
+    assert js["methods"] == ["cv", "ctrv", "poly", "rnn", "ours"] and js["tracker"] == "kalman"
+    assert all(s["n_windows"] == 12 for s in js["all"]["methods"].values())
