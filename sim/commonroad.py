@@ -73,7 +73,7 @@ _QUIET = ("deprecated format", "After 2020a format")  # commonroad-io's notes on
 
 
 # ---------------------------------------------------------------------------------------------------- reader
-def _read_cr(root: ET.Element, warn) -> object:
+def _cr_open(root: ET.Element, warn) -> object:
     """commonroad-io's Scenario of a repaired tree; its log records and warnings become LoadWarnings."""
     from commonroad.common.reader.file_reader_xml import XMLFileReader
 
@@ -104,6 +104,36 @@ def _read_cr(root: ET.Element, warn) -> object:
     return sc
 
 
+def _why(exc: BaseException) -> str:
+    return f"{type(exc).__name__}: {(str(exc).splitlines() or [''])[0][:200]}"
+
+
+def _read_cr(root: ET.Element, warn) -> object:
+    """commonroad-io's Scenario of the whole tree; when commonroad-io fails on it, the map alone and then each
+    obstacle on its own (those it still cannot build are skipped with a warning)."""
+    try:
+        return _cr_open(root, warn)
+    except Exception:  # commonroad-io raises AssertionError, IndexError, ... on what the repair missed
+        pass
+    obstacles = [e for e in root if e.tag in ("dynamicObstacle", "staticObstacle", "obstacle")]
+    for e in obstacles:
+        root.remove(e)
+    try:
+        sc = _cr_open(root, warn)
+    except Exception as exc:
+        raise ValueError(f"commonroad-io cannot read it ({_why(exc)})") from None
+    header = [e for e in root if e.tag in ("location", "scenarioTags")]
+    for e in obstacles:
+        mini = ET.Element(root.tag, dict(root.attrib))
+        mini.extend(header + [e])
+        try:
+            sc.add_objects(list(_cr_open(mini, warn).obstacles))
+        except Exception as exc:
+            warn("unreadable obstacle", f'<{e.tag} id="{e.get("id")}">', f"commonroad-io cannot build it ({_why(exc)}); "
+                 "obstacle skipped")
+    return sc
+
+
 def parse_commonroad(root: ET.Element, source: str = "", max_obstacles: int = MAX_OBSTACLES) -> CommonRoadScenario:
     """Build a `CommonRoadScenario` from a parsed `<commonRoad>` element (see the module docstring).
 
@@ -118,9 +148,8 @@ def parse_commonroad(root: ET.Element, source: str = "", max_obstacles: int = MA
     no_speed = repair(root, src, warn, max_obstacles)
     try:
         sc = _read_cr(root, warn)
-    except Exception as exc:  # commonroad-io raises AssertionError, KeyError, ... on what the repair missed
-        text = (str(exc).splitlines() or [""])[0][:200]
-        raise ValueError(f"{src}: commonroad-io cannot read it ({type(exc).__name__}: {text})") from None
+    except ValueError as exc:
+        raise ValueError(f"{src}: {exc}") from None
     bid = root.get("benchmarkID", "")
     try:
         lm, light_ids = _lanemap(sc, float(sc.dt), bid, warn)

@@ -467,3 +467,13 @@ def test_the_minimal_file_is_read_by_commonroad_io(tmp_path):
     # Header parts commonroad-io needs (location, scenarioTags, author) are defaulted; they carry nothing we use.
     sc = load_commonroad(_write(tmp_path, _xml(_lanelet(7) + _obstacle(3, [0, 1]))))
     assert set(sc.warning_counts) == {"missing speed limit"}
+
+
+def test_obstacles_commonroad_io_cannot_build_are_skipped_one_by_one():
+    # An empty trajectory, a negative length, a non-number in a state: commonroad-io fails on the whole file;
+    # the map and each obstacle are then read on their own, and only the bad obstacles are lost.
+    sc = load_commonroad(TEST_DATA / "messy_obstacles_commonroad_io_rejects.xml")
+    assert [t.obstacle_id for t in sc.tracks] == [31] and len(sc.track(31).time_steps) == 60
+    assert sc.warning_counts == {"unreadable obstacle": 3}
+    assert [w.element for w in sc.warnings] == [f'<dynamicObstacle id="{i}">' for i in (32, 33, 34)]
+    assert all("commonroad-io cannot build it" in w.message for w in sc.warnings)
