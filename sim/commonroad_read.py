@@ -16,6 +16,8 @@ does the little that commonroad-io cannot:
 * counts the obstacles against a stated limit.
 
 Everything else (2018b and 2020a layouts, states, shapes, signs, lights, intersections) is commonroad-io's.
+Should commonroad-io still fail on the repaired file, `sim.commonroad` reads the map alone and then each
+obstacle on its own, skipping (with a warning) only the obstacles it cannot build.
 """
 
 from __future__ import annotations
