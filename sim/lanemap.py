@@ -10,18 +10,21 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Hashable, Sequence
 from dataclasses import dataclass, field
+from typing import TypeVar
 
 import numpy as np
-from matplotlib.path import Path
 
+from sim.geometry import PolygonSet, SegmentIndex, arc_length, drop_duplicates, resample
 from sim.types import BoundaryType, LightPhase, Policy
 
 _LANE_CHANGE_MIN_M = 20.0  # [m] shortest lane-change reference
 LANE_CHANGE_S = 3.5  # [s] typical lane-change duration
 _TURN_SEARCH_M = 80.0  # [m] how far ahead a turn/lane option is looked for
+_LOCATE_CELL_M = 6.0  # [m] grid cell of `locate_many` (>= its max_offset)
 _QUERY_BATCH = 256  # points per vectorised nearest-segment query (bounds memory, keeps candidates local)
+T = TypeVar("T")
 
 
 def _as_polyline(name: str, pts: np.ndarray) -> np.ndarray:
@@ -33,121 +36,6 @@ def _as_polyline(name: str, pts: np.ndarray) -> np.ndarray:
     if not np.all(np.isfinite(arr)):
         raise ValueError(f"{name}: polyline has non-finite coordinates")
     return arr
-
-
-def arc_length(poly: np.ndarray) -> np.ndarray:
-    """Cumulative arc length (K,) [m] of a polyline (K, 2)."""
-    seg = np.linalg.norm(np.diff(poly, axis=0), axis=1)
-    return np.concatenate([[0.0], np.cumsum(seg)])
-
-
-def resample(poly: np.ndarray, step: float) -> np.ndarray:
-    """Resample a polyline at a constant spacing `step` [m], keeping both ends."""
-    s = arc_length(poly)
-    n = max(2, int(math.ceil(s[-1] / step)) + 1)
-    t = np.linspace(0.0, s[-1], n)
-    return np.stack([np.interp(t, s, poly[:, 0]), np.interp(t, s, poly[:, 1])], axis=1)
-
-
-def _drop_duplicates(poly: np.ndarray) -> np.ndarray:
-    keep = np.concatenate([[True], np.linalg.norm(np.diff(poly, axis=0), axis=1) > 1e-9])
-    return poly[keep]
-
-
-class _SegmentIndex:
-    """Polyline segments with per-chunk bounding boxes, for exact nearest-segment queries on a subset.
-
-    Segments are grouped in runs of `chunk` consecutive pieces of one polyline. A query first keeps
-    the chunks whose box lies within a radius of some query point, scores those segments exactly, and
-    widens the radius for the points whose best score exceeds it, so the answer equals a full scan.
-    """
-
-    def __init__(self, polylines: list[np.ndarray], chunk: int = 16) -> None:
-        a, b, cid, n_chunks = [], [], [], 0
-        for poly in polylines:
-            m = len(poly) - 1
-            a.append(poly[:-1])
-            b.append(poly[1:])
-            cid.append(n_chunks + np.arange(m) // chunk)
-            n_chunks += -(-m // chunk)
-        self.a = np.concatenate(a) if a else np.zeros((0, 2))
-        b = np.concatenate(b) if b else np.zeros((0, 2))
-        self.chunk_of = np.concatenate(cid) if cid else np.zeros(0, int)
-        d = b - self.a
-        self.length = np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1])
-        self.ux = d[:, 0] / np.maximum(self.length, 1e-12)
-        self.uy = d[:, 1] / np.maximum(self.length, 1e-12)
-        self.yaw = np.arctan2(d[:, 1], d[:, 0])
-        lo, hi = np.minimum(self.a, b), np.maximum(self.a, b)
-        self.lo = np.full((n_chunks, 2), np.inf)
-        self.hi = np.full((n_chunks, 2), -np.inf)
-        np.minimum.at(self.lo, self.chunk_of, lo)
-        np.maximum.at(self.hi, self.chunk_of, hi)
-
-    def __len__(self) -> int:
-        return len(self.a)
-
-    def kernel(self, pts: np.ndarray, idx: np.ndarray, headings: np.ndarray | None):
-        """Exact (t, signed lateral, distance, score) of points (N, 2) against segments `idx` (all (N, len(idx)))."""
-        rx = pts[:, 0, None] - self.a[None, idx, 0]
-        ry = pts[:, 1, None] - self.a[None, idx, 1]
-        ux, uy = self.ux[idx], self.uy[idx]
-        t = np.clip(rx * ux + ry * uy, 0.0, self.length[idx])
-        fx, fy = rx - t * ux, ry - t * uy
-        dist = np.sqrt(fx * fx + fy * fy)
-        score = dist
-        if headings is not None:
-            dyaw = np.abs(np.remainder(headings[:, None] - self.yaw[None, idx] + math.pi, 2 * math.pi) - math.pi)
-            score = dist + 4.0 * dyaw + np.where(dyaw > math.pi / 2, 1e3, 0.0)
-        return t, ux * fy - uy * fx, dist, score
-
-    def nearest(
-        self, pts: np.ndarray, headings: np.ndarray | None = None, allowed: np.ndarray | None = None, radius: float = 4.0
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """Best segment per point (lowest score, ties to the lowest index) and its t, lateral, distance.
-
-        Args:
-            pts: (N, 2) [m].
-            headings: (N,) [rad] or None; scores add a heading penalty when given.
-            allowed: (M,) bool mask of the segments to search (default all).
-            radius: [m] first prefilter radius.
-        """
-        n = len(pts)
-        out = [np.zeros(n, int), np.zeros(n), np.zeros(n), np.full(n, np.inf)]
-        todo = np.arange(n)
-        r = radius
-        while len(todo):
-            p = pts[todo]
-            full = not np.isfinite(r)
-            if full:
-                keep = np.ones(len(self.a), bool) if allowed is None else allowed
-            else:
-                qlo, qhi = p.min(axis=0) - r, p.max(axis=0) + r  # chunks off this box are > r from every point
-                keep = np.all((self.hi >= qlo) & (self.lo <= qhi), axis=1)[self.chunk_of]
-                if allowed is not None:
-                    keep &= allowed
-            idx = np.flatnonzero(keep)
-            if len(idx):
-                t, lat, dist, score = self.kernel(p, idx, None if headings is None else headings[todo])
-                j = np.argmin(score, axis=1)
-                k = np.arange(len(todo))
-                best = score[k, j]
-                done = np.ones(len(todo), bool) if full else best <= r
-                sel = todo[done]
-                out[0][sel], out[1][sel] = idx[j[done]], t[k[done], j[done]]
-                out[2][sel] = np.sign(lat[k[done], j[done]] + 0.0) * dist[k[done], j[done]]
-                out[3][sel] = best[done]
-                todo = todo[~done]
-            elif full:
-                break
-            r = np.inf if r > 200.0 else r * 4.0
-        return out[0], out[1], out[2], out[3]
-
-    def min_distance(self, pts: np.ndarray, radius: float = 4.0) -> np.ndarray:
-        """(N,) distance [m] from each point to the nearest segment (inf with no segments)."""
-        if len(self.a) == 0:
-            return np.full(len(pts), np.inf)
-        return self.nearest(pts, None, None, radius)[3]  # without headings the score is the distance
 
 
 @dataclass(frozen=True)
@@ -183,7 +71,7 @@ class Lane:
     intersection_id: int = -1
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "centerline", _drop_duplicates(_as_polyline(f"lane {self.lane_id} centerline", self.centerline)))
+        object.__setattr__(self, "centerline", drop_duplicates(_as_polyline(f"lane {self.lane_id} centerline", self.centerline)))
         object.__setattr__(self, "left", _as_polyline(f"lane {self.lane_id} left bound", self.left))
         object.__setattr__(self, "right", _as_polyline(f"lane {self.lane_id} right bound", self.right))
         if len(self.centerline) < 2:
@@ -282,7 +170,13 @@ class Reference:
 
 @dataclass
 class LaneMap:
-    """The road network plus vectorised queries. Construct with lanes; geometry caches are built once."""
+    """The road network plus vectorised queries. Construct with lanes; geometry indexes are built once.
+
+    Data derived from the map's geometry (rasters, indexes, polygon tables) is owned by the map object:
+    `derived(key, build)` computes `build(lanemap)` once per map and key and keeps it as long as the map
+    lives (a copy such as `with_lights` starts empty). Modules that derive per-map data use it instead of
+    module-level caches keyed by `id()`. Treat the map as immutable after construction.
+    """
 
     lanes: Sequence[Lane]
     stop_lines: Sequence[StopLine] = ()
@@ -292,6 +186,7 @@ class LaneMap:
     name: str = ""
     curbs: Sequence[np.ndarray] = ()  # extra SOLID edges (K, 2) [m] bounding no lane, e.g. intersection corners
     _by_id: dict[int, Lane] = field(init=False, repr=False)
+    _derived: dict = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         self.lanes = tuple(self.lanes)
@@ -321,22 +216,20 @@ class LaneMap:
             if sl.light_id != -1 and sl.light_id not in light_ids:
                 raise ValueError(f"stop line {sl.stop_id} light_id = {sl.light_id}; no light has that id")
         # Centre-line and boundary segments of all lanes, indexed for nearest queries.
-        self._centre = _SegmentIndex([ln.centerline for ln in self.lanes])
+        self._centre = SegmentIndex([ln.centerline for ln in self.lanes])
         self._seg_lane = np.concatenate([np.full(len(ln.centerline) - 1, ln.lane_id) for ln in self.lanes])
         self._seg_s0 = np.concatenate([arc_length(ln.centerline)[:-1] for ln in self.lanes])
         self._arc = {ln.lane_id: arc_length(ln.centerline) for ln in self.lanes}
-        self._bounds = {bt: _SegmentIndex(self.boundary_polylines(bt)) for bt in (BoundaryType.SOLID, BoundaryType.BROKEN)}
+        self._bounds = {bt: SegmentIndex(self.boundary_polylines(bt)) for bt in (BoundaryType.SOLID, BoundaryType.BROKEN)}
         # Policy a lane realises when entered from its predecessor (turn connectors), for turns in progress.
         self._entry_policy: dict[int, Policy] = {}
         for ln in self.lanes:
             for sid, pol in zip(ln.successors, ln.successor_policies):
                 if pol in (Policy.TURN_LEFT, Policy.TURN_RIGHT):
                     self._entry_policy[sid] = pol
-        self._raster_cache: dict[tuple[float, float], tuple] = {}
+        self._derived = {}
         self._polygons = [np.concatenate([ln.left, ln.right[::-1]]) for ln in self.lanes] + list(self.junctions)
-        self._paths = [Path(poly) for poly in self._polygons]
-        self._poly_lo = np.array([poly.min(axis=0) for poly in self._polygons])
-        self._poly_hi = np.array([poly.max(axis=0) for poly in self._polygons])
+        self._polygon_set = PolygonSet(self._polygons)
         allpts = np.concatenate([np.concatenate([ln.left, ln.right]) for ln in self.lanes])
         self.bounds_min = allpts.min(axis=0)
         self.bounds_max = allpts.max(axis=0)
@@ -424,6 +317,17 @@ class LaneMap:
         seg = c[k + 1] - c[k]
         return np.arctan2(seg[:, 1], seg[:, 0])
 
+    def derived(self, key: Hashable, build: Callable[[LaneMap], T]) -> T:
+        """`build(self)`, computed on the first call with `key` and kept for the life of this map object.
+
+        Keys are namespaced by the caller, e.g. ``("costmap.raster", resolution)``.
+        """
+        try:
+            return self._derived[key]
+        except KeyError:
+            value = self._derived[key] = build(self)
+            return value
+
     def locate(self, x: float, y: float, yaw: float, max_offset: float = 4.0) -> int:
         """Lane id of a vehicle pose, preferring lanes along its heading; -1 when farther than `max_offset` [m]."""
         lid, s, d = self.project(np.array([[x, y]]), np.array([yaw]))
@@ -431,23 +335,28 @@ class LaneMap:
             return -1
         return int(lid[0])
 
+    def locate_many(self, x: np.ndarray, y: np.ndarray, yaw: np.ndarray, max_offset: float = 4.0) -> list[int]:
+        """`locate` of many poses (N,) at once, with the same answers; fast for poses scattered over the map.
+
+        Each pose is scored against the centre-line segments of its 3 x 3 cells of a 6 m grid; a best score
+        within 6 m is the global best, any other pose (or `max_offset` > 6 m) falls back to `locate`.
+        """
+        x, y, yaw = (np.asarray(v, dtype=float).reshape(-1) for v in (x, y, yaw))
+        if max_offset > _LOCATE_CELL_M:
+            return [self.locate(float(a), float(b), float(h), max_offset) for a, b, h in zip(x, y, yaw)]
+        seg, dist, best, closest = self._centre.local_nearest(x, y, yaw, _LOCATE_CELL_M)
+        lane = np.where(dist <= max_offset, self._seg_lane[seg], -1)
+        res = np.where(best <= _LOCATE_CELL_M, lane, np.where(closest > max_offset, -1, -2))
+        res = np.where(seg < 0, -2, res)  # no candidate at all: ask the full search
+        return [
+            v if v != -2 else self.locate(float(x[i]), float(y[i]), float(yaw[i]), max_offset)
+            for i, v in enumerate(res.tolist())
+        ]
+
     # ------------------------------------------------------------- boundaries
     def inside_drivable(self, points: np.ndarray) -> np.ndarray:
-        """(N,) bool: the point lies inside some lane polygon."""
-        pts = np.atleast_2d(np.asarray(points, dtype=float))
-        inside = np.zeros(len(pts), dtype=bool)
-        for i in range(0, len(pts), 4096):
-            p = pts[i : i + 4096]
-            box = (
-                (p[:, None, 0] >= self._poly_lo[None, :, 0]) & (p[:, None, 0] <= self._poly_hi[None, :, 0])
-                & (p[:, None, 1] >= self._poly_lo[None, :, 1]) & (p[:, None, 1] <= self._poly_hi[None, :, 1])
-            )
-            hit = inside[i : i + 4096]
-            for k in np.flatnonzero(box.any(axis=0)):
-                cand = box[:, k] & ~hit
-                if cand.any():
-                    hit[cand] = self._paths[k].contains_points(p[cand])
-        return inside
+        """(N,) bool: the point lies inside (or on the edge of) some lane or junction polygon."""
+        return self._polygon_set.contains_any(points)
 
     def _dist_to(self, pts: np.ndarray, bt: BoundaryType) -> np.ndarray:
         index = self._bounds[bt]
@@ -508,8 +417,7 @@ class LaneMap:
         lo = np.asarray(origin, float)
         hi = lo + resolution * np.array([cols - 1, rows - 1])
         img = np.zeros((rows, cols), np.uint8)
-        hit = np.all((self._poly_hi >= lo - resolution) & (self._poly_lo <= hi + resolution), axis=1)
-        for k in np.flatnonzero(hit):  # one call each: cv2 fills overlapping polygons of one call even-odd
+        for k in self._polygon_set.overlapping(lo, hi, resolution):  # one call each: cv2 fills overlapping polygons of one call even-odd
             px = np.round((self._polygons[k] - lo) / resolution * 16).astype(np.int32)
             cv2.fillPoly(img, [px], 1, cv2.LINE_8, 4)
         return img.astype(bool)
@@ -535,15 +443,16 @@ class LaneMap:
             (origin (x, y) [m], resolution [m], d_solid (rows, cols) float32 [m], d_broken (rows, cols) float32
             [m]); d_broken is +-inf where the map has no broken boundary. The arrays are read-only.
         """
-        import cv2
-
         if not (resolution > 0 and math.isfinite(resolution)):
             raise ValueError(f"static_sdf_raster: resolution = {resolution!r}; expected a finite cell size > 0 [m]")
         if not (margin >= 0 and math.isfinite(margin)):
             raise ValueError(f"static_sdf_raster: margin = {margin!r}; expected a finite border >= 0 [m]")
-        key = (float(resolution), float(margin))
-        if key in self._raster_cache:
-            return self._raster_cache[key]
+        return self.derived(("lanemap.static_sdf", float(resolution), float(margin)),
+                            lambda lm: lm._build_sdf_raster(float(resolution), float(margin)))
+
+    def _build_sdf_raster(self, resolution: float, margin: float) -> tuple:
+        import cv2
+
         lo = np.asarray(self.bounds_min, float) - margin
         cols, rows = (np.ceil((np.asarray(self.bounds_max, float) + margin - lo) / resolution).astype(int) + 1).tolist()
         if rows * cols > 64_000_000:
@@ -569,9 +478,7 @@ class LaneMap:
             grids.append(sign * dist * np.float32(resolution))
         for g in grids:
             g.setflags(write=False)
-        out = ((float(lo[0]), float(lo[1])), float(resolution), grids[0], grids[1])
-        self._raster_cache[key] = out
-        return out
+        return (float(lo[0]), float(lo[1])), float(resolution), grids[0], grids[1]
 
     # ------------------------------------------------------------- references
     def _follow(self, lane_id: int, s0: float, length: float, choose) -> tuple[np.ndarray, list[int]]:
@@ -592,7 +499,7 @@ class LaneMap:
             ids.append(nxt)
             pts.append(ln.centerline[1:])
             remaining -= ln.length
-        poly = _drop_duplicates(np.concatenate(pts))
+        poly = drop_duplicates(np.concatenate(pts))
         if len(poly) < 2:
             poly = np.stack([start, start + 0.1 * (c[-1] - c[-2]) / np.linalg.norm(c[-1] - c[-2])])
         s = arc_length(poly)
@@ -600,7 +507,7 @@ class LaneMap:
             keep = s <= length
             end = np.array([np.interp(length, s, poly[:, 0]), np.interp(length, s, poly[:, 1])])
             poly = np.concatenate([poly[keep], end[None]])
-        return _drop_duplicates(poly), ids
+        return drop_duplicates(poly), ids
 
     def _turn_path(self, lane_id: int, policy: Policy, search_m: float, s0: float = 0.0) -> list[int] | None:
         """Lane ids from `lane_id` to the first successor realising `policy` that starts within `search_m` m of s0.

@@ -7,7 +7,8 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from matplotlib.path import Path
+
+from sim.geometry import arc_length, convex_hull, points_in_polygon, wrap_angle
 
 SAMPLE_STEP = 1.0  # [m] spacing of sampled road polylines
 ARMS = ("E", "N", "W", "S")
@@ -15,13 +16,6 @@ CONNECTOR_BASE = 1_000_000
 CROSSWALK_WIDTH = 3.0  # [m]
 CROSSWALK_GAP = 1.0  # [m] from the stop line to the crosswalk's near edge
 BOX_MARGIN = CROSSWALK_GAP + CROSSWALK_WIDTH + 0.5  # [m] mouth distance beyond the widest crossing road edge
-
-
-
-
-def wrap_angle(a: float) -> float:
-    """Angle wrapped to (-pi, pi]."""
-    return float(math.atan2(math.sin(a), math.cos(a)))
 
 
 @dataclass(frozen=True)
@@ -227,35 +221,6 @@ def fillet(
     if l1 - tangent > 1e-6:
         segs.append(Segment.straight(l1 - tangent))
     return tuple(segs)
-
-
-def convex_hull(points: np.ndarray) -> np.ndarray:
-    """Counter-clockwise convex hull (H, 2) of points (N, 2) (Andrew's monotone chain)."""
-    pts = sorted({(float(x), float(y)) for x, y in np.asarray(points)})
-    if len(pts) < 3:
-        return np.array(pts)
-
-    def cross(o, a, b):
-        return (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
-
-    lower, upper = [], []
-    for p in pts:
-        while len(lower) >= 2 and cross(lower[-2], lower[-1], p) <= 0:
-            lower.pop()
-        lower.append(p)
-    for p in reversed(pts):
-        while len(upper) >= 2 and cross(upper[-2], upper[-1], p) <= 0:
-            upper.pop()
-        upper.append(p)
-    return np.array(lower[:-1] + upper[:-1])
-
-
-def polyline_headings(poly: np.ndarray) -> np.ndarray:
-    """Heading [rad] at each vertex of a polyline (K, 2): the mean direction of its adjacent pieces."""
-    d = np.diff(poly, axis=0)
-    u = d / np.linalg.norm(d, axis=1, keepdims=True)
-    v = np.concatenate([u[:1], u[:-1] + u[1:], u[-1:]])
-    return np.arctan2(v[:, 1], v[:, 0])
 
 
 def _check_int(owner: str, name: str, v, lo: int, hi: int) -> None:
@@ -470,7 +435,7 @@ def find_overlap(town: TownSpec) -> str | None:
     that runs over itself), else None."""
     for r in town.roads:
         pts, _ = r.sample()
-        s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(pts, axis=0), axis=1))])
+        s = arc_length(pts)
         width = sum(r.half_widths)
         far = np.abs(s[:, None] - s[None, :]) > math.pi * width + 1.0  # farther apart along the road than a U-turn
         near = np.linalg.norm(pts[:, None] - pts[None, :], axis=2) < width - 0.1
@@ -483,7 +448,6 @@ def find_overlap(town: TownSpec) -> str | None:
         shapes.append((f"intersection {n.node_id}", box, c + 0.98 * (box - c), {n.node_id}))
     boxes = [(s[1].min(axis=0), s[1].max(axis=0)) for s in shapes]
     for i, (name_a, poly_a, _, nodes_a) in enumerate(shapes):
-        path_a = Path(poly_a)
         for j, (name_b, _, inner_b, nodes_b) in enumerate(shapes):
             if i == j or (name_a.startswith("inter") and name_b.startswith("inter")):
                 continue
@@ -493,7 +457,7 @@ def find_overlap(town: TownSpec) -> str | None:
             lo, hi = np.maximum(boxes[i][0], boxes[j][0]), np.minimum(boxes[i][1], boxes[j][1])
             if np.any(lo > hi):
                 continue
-            if path_a.contains_points(inner_b).any():
+            if points_in_polygon(poly_a, inner_b).any():
                 return f"{name_a} and {name_b} overlap; expected disjoint road surfaces"
     return None
 

@@ -24,6 +24,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from sim.geometry import arc_length, polyline_headings, wrap_angle
 from sim.lanemap import Crosswalk, Lane, LaneMap, StopLine, TrafficLight
 from sim.roads import (
     ARMS,
@@ -41,9 +42,7 @@ from sim.roads import (
     junction_curbs,
     junction_polygon,
     offset,
-    polyline_headings,
     road_widths_at,
-    wrap_angle,
 )
 from sim.types import BoundaryType, Policy
 
@@ -265,7 +264,7 @@ def build_town(spec: TownSpec) -> Town:
         if not road.crosswalks:
             continue
         pts, yaws = road.sample()
-        s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(pts, axis=0), axis=1))])
+        s = arc_length(pts)
         ids = []
         for c in road.crosswalks:
             i = int(np.clip(np.searchsorted(s, c), 1, len(s) - 1))

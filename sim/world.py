@@ -11,7 +11,8 @@ import mujoco
 import numpy as np
 
 from sim.car import BIT_GROUND, BIT_OBSTACLE, WHEELS, CarParams, add_car, yaw_quat
-from sim.lanemap import LaneMap, arc_length
+from sim.geometry import arc_length, box_corners, resample_count, segment_of, wrap_angle
+from sim.lanemap import LaneMap
 from sim.types import FRAME_DT, AgentKind, AgentState, BoundaryType, Command, LightPhase, Snapshot
 
 _LANE_OFFSET_MAX = 4.0  # [m] a car farther than this from every lane centre has lane_id -1
@@ -71,9 +72,7 @@ class ObstacleSpec:
     def footprint(self) -> np.ndarray:
         """(4, 2) [m] corners of the footprint, counter-clockwise, world frame."""
         hx, hy, _ = OBSTACLE_SIZE[self.kind]
-        c, s = math.cos(self.yaw), math.sin(self.yaw)
-        local = np.array([[hx, hy], [-hx, hy], [-hx, -hy], [hx, -hy]])
-        return local @ np.array([[c, s], [-s, c]]) + np.array([self.x, self.y])
+        return box_corners(self.x, self.y, self.yaw, hx, hy)
 
 
 @dataclass(frozen=True)
@@ -104,11 +103,11 @@ class PedestrianSpec:
         pts = np.array(self.path)
         seg = np.diff(pts, axis=0)
         seg_len = np.linalg.norm(seg, axis=1)
-        cum = np.concatenate([[0.0], np.cumsum(seg_len)])
+        cum = arc_length(pts)
         t = frame * frame_dt - self.start_time_s
         dist = min(max(t, 0.0) * self.speed, cum[-1])
         moving = 0.0 < t and dist < cum[-1]
-        k = int(np.clip(np.searchsorted(cum, dist, side="right") - 1, 0, len(seg) - 1))
+        k = int(segment_of(cum, dist))
         while seg_len[k] == 0 and k > 0:
             k -= 1
         u = (dist - cum[k]) / seg_len[k] if seg_len[k] > 0 else 0.0
@@ -189,7 +188,6 @@ class World:
     prev_speed: np.ndarray = field(default_factory=lambda: np.zeros(0))  # (C,) [m/s] at the previous frame
     prev_yaw: np.ndarray = field(default_factory=lambda: np.zeros(0))  # (C,) [rad] at the previous frame
     bad_warnings: int = 0
-    lane_index: LaneIndex | None = None
     dyn_index: np.ndarray = field(default_factory=lambda: np.zeros(0, int))  # indices of the dynamic cars
     car_consts: np.ndarray = field(
         default_factory=lambda: np.zeros((0, 4))
@@ -204,90 +202,6 @@ class World:
             return self.car_ids.index(agent_id)
         except ValueError:
             raise KeyError(f"agent_id {agent_id} is not a car (cars: {list(self.car_ids)})") from None
-
-
-class LaneIndex:
-    """Grid-hashed lane centre-line segments: `lane_ids` gives exactly `LaneMap.locate` for many cars, fast.
-
-    Segments are numbered as the lane map numbers them (lanes in order, then along each centre line) and
-    scored the same way (distance + 4 * heading difference, +1e3 against the heading), so ties resolve alike.
-    A candidate whose score is within the search radius is the global optimum; otherwise it falls back to
-    `LaneMap.locate`.
-    """
-
-    def __init__(self, lanemap: LaneMap, cell: float = 6.0) -> None:
-        self.lanemap, self.cell = lanemap, cell  # a query searches its 3 x 3 cells: radius >= `cell`
-        a = np.concatenate([ln.centerline[:-1] for ln in lanemap.lanes])
-        b = np.concatenate([ln.centerline[1:] for ln in lanemap.lanes])
-        self.lane = np.concatenate([np.full(len(ln.centerline) - 1, ln.lane_id) for ln in lanemap.lanes])
-        d = b - a
-        self.a, self.len = a, np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1])
-        self.ux, self.uy = d[:, 0] / np.maximum(self.len, 1e-12), d[:, 1] / np.maximum(self.len, 1e-12)
-        self.yaw = np.arctan2(d[:, 1], d[:, 0])
-        lo = np.floor(np.minimum(a, b) / cell).astype(int)
-        hi = np.floor(np.maximum(a, b) / cell).astype(int)
-        self.grid: dict[tuple[int, int], list[int]] = {}
-        single = np.all(lo == hi, axis=1)
-        keys, inverse = np.unique(lo[single], axis=0, return_inverse=True)
-        ks = np.flatnonzero(single)
-        order = np.argsort(inverse.ravel(), kind="stable")
-        bounds = np.searchsorted(inverse.ravel()[order], np.arange(len(keys) + 1))
-        for c, key in enumerate(keys):
-            self.grid[(int(key[0]), int(key[1]))] = ks[order[bounds[c] : bounds[c + 1]]].tolist()
-        for k in np.flatnonzero(~single):  # segments over several cells (long straights)
-            for ix in range(lo[k, 0], hi[k, 0] + 1):
-                for iy in range(lo[k, 1], hi[k, 1] + 1):
-                    self.grid.setdefault((ix, iy), []).append(int(k))
-        self._near: dict[tuple[int, int], np.ndarray] = {}  # 3 x 3 neighbourhoods, built on demand
-
-    def _candidates(self, ix: int, iy: int) -> np.ndarray:
-        got = self._near.get((ix, iy))
-        if got is None:
-            parts = [self.grid.get((ix + dx, iy + dy), []) for dx in (-1, 0, 1) for dy in (-1, 0, 1)]
-            got = self._near[(ix, iy)] = np.unique(np.array([k for p in parts for k in p], int))
-        return got
-
-    def lane_ids(
-        self, x: np.ndarray, y: np.ndarray, yaw: np.ndarray, max_offset: float = _LANE_OFFSET_MAX
-    ) -> list[int]:
-        """Lane id of each pose (N,), -1 where the nearest lane centre is farther than `max_offset` [m]."""
-        if max_offset > self.cell:
-            return [self.lanemap.locate(float(a), float(b), float(h), max_offset) for a, b, h in zip(x, y, yaw)]
-        yaw = np.remainder(yaw + math.pi, 2 * math.pi) - math.pi  # headings in [-pi, pi) like the segments'
-        cx, cy = np.floor(x / self.cell).astype(int).tolist(), np.floor(y / self.cell).astype(int).tolist()
-        cands = [self._candidates(a, b) for a, b in zip(cx, cy)]
-        sizes = np.array([len(c) for c in cands])
-        out = [-2] * len(x)
-        if sizes.sum():
-            idx = np.concatenate(cands)
-            car = np.repeat(np.arange(len(x)), sizes)
-            rx, ry = x[car] - self.a[idx, 0], y[car] - self.a[idx, 1]
-            ux, uy = self.ux[idx], self.uy[idx]
-            t = np.clip(rx * ux + ry * uy, 0.0, self.len[idx])
-            fx, fy = rx - t * ux, ry - t * uy
-            dist = np.sqrt(fx * fx + fy * fy)
-            dyaw = np.abs(yaw[car] - self.yaw[idx])  # in [0, 2 pi): fold to [0, pi] (np.remainder is 10x slower)
-            dyaw = np.where(dyaw > math.pi, 2 * math.pi - dyaw, dyaw)
-            score = dist + 4.0 * dyaw + np.where(dyaw > math.pi / 2, 1e3, 0.0)
-            starts = np.cumsum(sizes) - sizes
-            some = sizes > 0
-            st = starts[some]
-            best = np.minimum.reduceat(score, st)
-            closest = np.minimum.reduceat(dist, st)
-            ties = np.flatnonzero(score == np.repeat(best, sizes[some]))
-            j = ties[np.searchsorted(ties, st)]  # first minimum of each car: the lowest segment index among ties
-            lane = np.where(dist[j] <= max_offset, self.lane[idx[j]], -1)
-            res = np.where(best <= self.cell, lane, np.where(closest > max_offset, -1, -2))
-            for i, v in zip(np.flatnonzero(some).tolist(), res.tolist()):
-                out[i] = v
-        return [
-            v if v != -2 else self.lanemap.locate(float(x[i]), float(y[i]), float(yaw[i]), max_offset)
-            for i, v in enumerate(out)
-        ]
-
-    def lane_id(self, x: float, y: float, yaw: float, max_offset: float = _LANE_OFFSET_MAX) -> int:
-        """Lane id of one pose (see `lane_ids`)."""
-        return self.lane_ids(np.array([x]), np.array([y]), np.array([yaw]), max_offset)[0]
 
 
 # ---------------------------------------------------------------- static scenery
@@ -340,12 +254,6 @@ class _MeshBuilder:
         ms.worldbody.add_geom(
             name=name, type=mujoco.mjtGeom.mjGEOM_MESH, meshname=f"{name}_mesh", material=f"{name}_mat", **_VISUAL
         )
-
-
-def _resample_n(poly: np.ndarray, n: int) -> np.ndarray:
-    s = arc_length(poly)
-    t = np.linspace(0.0, s[-1], n)
-    return np.stack([np.interp(t, s, poly[:, 0]), np.interp(t, s, poly[:, 1])], 1)
 
 
 def _dashes(poly: np.ndarray) -> list[np.ndarray]:
@@ -414,7 +322,7 @@ def _add_environment(ms: mujoco.MjSpec, lm: LaneMap) -> None:
     road, marks = _MeshBuilder(), _MeshBuilder()
     for ln in lm.lanes:
         n = max(2, int(math.ceil(max(arc_length(ln.left)[-1], arc_length(ln.right)[-1]) / 1.0)) + 1)
-        road.strip(_resample_n(ln.left, n), _resample_n(ln.right, n))
+        road.strip(resample_count(ln.left, n), resample_count(ln.right, n))
     for poly in lm.junctions:
         c = poly.mean(axis=0)
         k = len(poly)
@@ -614,7 +522,6 @@ def build_world(lanemap: LaneMap, spec: WorldSpec) -> World:
         lanemap=lanemap,
         spec=spec,
         car_ids=tuple(c.agent_id for c in spec.cars),
-        lane_index=LaneIndex(lanemap),
     )
     world.body = np.array([oid(B, s) for s in n], int)
     world.dynamic = dyn
@@ -784,13 +691,13 @@ def snapshot(world: World) -> Snapshot:
     if world.frame > 0:
         accel = (speed - world.prev_speed) / fdt
         kin = ~world.dynamic
-        yaw_rate[kin] = np.angle(np.exp(1j * (yaw[kin] - world.prev_yaw[kin]))) / fdt
+        yaw_rate[kin] = wrap_angle(yaw[kin] - world.prev_yaw[kin]) / fdt
     else:
         accel = np.zeros_like(speed)
     world.last_motion = (world.frame, yaw.copy(), speed.copy())
     agents: list[AgentState] = []
     if len(x):
-        lid = world.lane_index.lane_ids(x, y, yaw)
+        lid = lm.locate_many(x, y, yaw, _LANE_OFFSET_MAX)
         cols = zip(
             x.tolist(), y.tolist(), yaw.tolist(), speed.tolist(), yaw_rate.tolist(), accel.tolist(), steer.tolist(), lid
         )

@@ -84,6 +84,39 @@ def test_project_respects_heading_and_locate():
     assert lm.locate(50.0, -40.0, 0.0) == -1
 
 
+def test_locate_many_agrees_with_locate():
+    lm = TOWN.lanemap
+    rng = np.random.default_rng(0)
+    lo, hi = lm.bounds_min - 10.0, lm.bounds_max + 10.0
+    poses = []
+    for k in rng.choice(len(lm.lanes), 300):  # near lanes (on-road cars) plus uniform points (mostly off-road)
+        c = lm.lanes[k].centerline
+        j = rng.integers(len(c) - 1)
+        yaw = math.atan2(*(c[j + 1] - c[j])[::-1]) + rng.normal(0, 0.3)
+        poses.append((*(c[j] + rng.normal(0, 1.5, 2)), yaw))
+    poses += [(*rng.uniform(lo, hi), rng.uniform(-math.pi, math.pi)) for _ in range(200)]
+    xs, ys, yaws = (np.array(v) for v in zip(*poses))
+    want = [lm.locate(x, y, yaw) for x, y, yaw in poses]
+    assert lm.locate_many(xs, ys, yaws) == want
+    assert lm.locate_many(xs[:1], ys[:1], yaws[:1] + 2 * math.pi) == want[:1]  # any heading range
+    assert lm.locate_many(xs, ys, yaws, max_offset=8.0) == [lm.locate(x, y, yaw, 8.0) for x, y, yaw in poses]
+    assert sum(w >= 0 for w in want) > 250
+
+
+def test_derived_data_is_built_once_per_map():
+    lm = STRAIGHT.lanemap
+    calls = []
+
+    def build(m):
+        calls.append(m)
+        return len(m.lanes)
+
+    assert lm.derived(("test", 1), build) == lm.derived(("test", 1), build) == len(lm.lanes)
+    assert calls == [lm]
+    copy = lm.with_lights(lm.lights)
+    assert copy.derived(("test", 1), build) == len(lm.lanes) and calls == [lm, copy]  # a copy starts empty
+
+
 # ---------------------------------------------------------------------------------------------- bi-SDF
 def test_boundary_sdf_straight_known_values():
     lm = STRAIGHT.lanemap  # edges y = +-7 (solid), centre y = 0 (solid), broken y = +-3.5

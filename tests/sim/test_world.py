@@ -188,30 +188,6 @@ def test_obstacle_footprint():
     assert fp.mean(axis=0) == pytest.approx([5.0, 1.0])
 
 
-def test_lane_index_agrees_with_lanemap_locate():
-    from sim.town import generate_town
-    from sim.world import LaneIndex
-
-    lm = generate_town(3).lanemap
-    index = LaneIndex(lm)
-    rng = np.random.default_rng(0)
-    lo, hi = lm.bounds_min - 10.0, lm.bounds_max + 10.0
-    lanes = rng.choice(len(lm.lanes), 300)
-    poses = []
-    for k in lanes:  # near lanes (on-road cars) plus uniform points (mostly off-road)
-        c = lm.lanes[k].centerline
-        j = rng.integers(len(c) - 1)
-        yaw = math.atan2(*(c[j + 1] - c[j])[::-1]) + rng.normal(0, 0.3)
-        poses.append((*(c[j] + rng.normal(0, 1.5, 2)), yaw))
-    poses += [(*rng.uniform(lo, hi), rng.uniform(-math.pi, math.pi)) for _ in range(200)]
-    got = [index.lane_id(x, y, yaw) for x, y, yaw in poses]
-    want = [lm.locate(x, y, yaw) for x, y, yaw in poses]
-    assert got == want
-    xs, ys, yaws = (np.array(v) for v in zip(*poses))
-    assert index.lane_ids(xs, ys, yaws) == want
-    assert sum(g >= 0 for g in got) > 250
-
-
 def test_model_compiles_and_is_named_for_20_town_seeds():
     from sim.bench import spawn_cars
     from sim.town import generate_town
