@@ -6,6 +6,7 @@ import argparse
 import json
 from pathlib import Path
 
+from experiments.checkpoints import save_checkpoint
 from experiments.io import atomic_write_text
 
 
@@ -38,25 +39,27 @@ def _policy(args: argparse.Namespace) -> int:
     from predictor.train import train_policy
 
     use_ctx = args.context == "on"
-    report = train_policy(
-        args.data, args.out, epochs=args.epochs, seed=args.seed, obs_frames=args.obs_frames, use_context=use_ctx,
+    ckpt, report = train_policy(
+        args.data, epochs=args.epochs, seed=args.seed, obs_frames=args.obs_frames, use_context=use_ctx,
         lanemap_fn=scenario_lanemap_fn() if use_ctx else None, val_fraction=args.val_fraction, stride=args.stride,
         batch_size=args.batch_size, lr=args.lr, hidden=args.hidden, layers=args.layers, patience=args.patience,
         class_weighting=args.class_weighting, dropout=args.dropout, weight_decay=args.weight_decay,
         threads=args.threads, progress=not args.no_progress,
     )
+    save_checkpoint(ckpt, args.out)
     return _finish(report, args)
 
 
 def _rnn(args: argparse.Namespace) -> int:
     from predictor.train import train_rnn
 
-    report = train_rnn(
-        args.data, args.out, epochs=args.epochs, seed=args.seed, obs_frames=args.obs_frames,
+    ckpt, report = train_rnn(
+        args.data, epochs=args.epochs, seed=args.seed, obs_frames=args.obs_frames,
         val_fraction=args.val_fraction, stride=args.stride, batch_size=args.batch_size, lr=args.lr,
         hidden=args.hidden, layers=args.layers, patience=args.patience, threads=args.threads,
         progress=not args.no_progress,
     )
+    save_checkpoint(ckpt, args.out)
     return _finish(report, args)
 
 

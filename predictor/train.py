@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import copy
-import os
-import tempfile
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -94,20 +92,6 @@ class TrainReport:
         else:
             lines.append(f"val ADE {self.val_ade:.3f} m, FDE {self.val_fde:.3f} m")
         return "\n".join(lines)
-
-
-def atomic_torch_save(obj: dict, path: str | Path) -> None:
-    """torch.save to a temporary file next to `path`, then os.replace (no half-written checkpoint)."""
-    p = Path(path)
-    p.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=p.name + ".", suffix=".tmp", dir=p.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            torch.save(obj, f)
-        os.replace(tmp, p)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def confusion_matrix(true: np.ndarray, pred: np.ndarray) -> np.ndarray:
@@ -310,14 +294,16 @@ def _load_split(data_dir, obs_frames: int, seed: int, val_fraction: float, strid
         va, obs_frames, stride=1, lanemap_fn=lanemap_fn)
 
 
-def train_policy(data_dir: str | Path, out_path: str | Path, epochs: int = 30, seed: int = 0, obs_frames: int = 40,
+def train_policy(data_dir: str | Path, epochs: int = 30, seed: int = 0, obs_frames: int = 40,
                  use_context: bool = False, lanemap_fn: LanemapFn | None = None, val_fraction: float = 0.2,
-                 stride: int = 1, **cfg) -> TrainReport:
-    """Load `episode_*.npz` from `data_dir`, split by episode, train the policy network, write its checkpoint.
+                 stride: int = 1, **cfg) -> tuple[dict, TrainReport]:
+    """Load `episode_*.npz` from `data_dir`, split by episode, train the policy network.
+
+    Returns:
+        (the checkpoint dict, with the report's plain values in its `extra`, for `torch.save`; the report).
 
     Args:
         data_dir: folder of episode files.
-        out_path: checkpoint file, written atomically (the report's plain values ride in `extra`).
         epochs: the most epochs (early stopping may end sooner).
         seed: seeds the split, the initial weights and the batch order.
         obs_frames: T_obs, frames per window.
@@ -333,14 +319,12 @@ def train_policy(data_dir: str | Path, out_path: str | Path, epochs: int = 30, s
     if use_context and not tr.has_context:
         raise ValueError("use_context = True but some episode has no map (lanemap_fn returned None)")
     net, report = fit_policy(tr, va, TrainConfig(epochs=epochs, seed=seed, **{**POLICY_DEFAULTS, **cfg}))
-    atomic_torch_save(net.checkpoint({"report": report.to_dict()}), out_path)
-    return report
+    return net.checkpoint({"report": report.to_dict()}), report
 
 
-def train_rnn(data_dir: str | Path, out_path: str | Path, epochs: int = 30, seed: int = 0, obs_frames: int = 40,
-              val_fraction: float = 0.2, stride: int = 1, **cfg) -> TrainReport:
+def train_rnn(data_dir: str | Path, epochs: int = 30, seed: int = 0, obs_frames: int = 40,
+              val_fraction: float = 0.2, stride: int = 1, **cfg) -> tuple[dict, TrainReport]:
     """As `train_policy`, for the RNN encoder-decoder baseline (kinematic features only, 1 GRU layer default)."""
     tr, va = _load_split(data_dir, obs_frames, seed, val_fraction, stride, None)
     net, report = fit_rnn(tr, va, TrainConfig(epochs=epochs, seed=seed, **{"layers": 1, **cfg}))
-    atomic_torch_save(net.checkpoint({"report": report.to_dict()}), out_path)
-    return report
+    return net.checkpoint({"report": report.to_dict()}), report

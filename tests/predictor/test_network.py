@@ -4,11 +4,11 @@ import numpy as np
 import pytest
 import torch
 
+from experiments.checkpoints import save_checkpoint as atomic_torch_save
 from predictor.base import PredictContext, Predictor
 from predictor.features import N_CONTEXT, N_KIN, to_local, window_features
 from predictor.network import PolicyNet, load_policy_net, policy_net_from_checkpoint
 from predictor.rnn import RNNEncoderDecoder, RNNPredictor, load_rnn
-from predictor.train import atomic_torch_save
 
 
 def _histories(b: int = 3, t: int = 40) -> np.ndarray:

@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 import torch
 
+from experiments.checkpoints import save_checkpoint
 from experiments.cli import main
 from predictor.dataset import (
     Samples,
@@ -55,7 +56,7 @@ def test_bad_episode_rejected(tmp_path):
     with pytest.raises(ValueError, match="episode_00000.npz"):
         load_episode(tmp_path / "episode_00000.npz")
     with pytest.raises(FileNotFoundError):
-        train_policy(tmp_path / "empty", tmp_path / "x.pt")
+        train_policy(tmp_path / "empty")
 
 
 def test_split_by_episode_is_disjoint_and_seeded():
@@ -66,8 +67,10 @@ def test_split_by_episode_is_disjoint_and_seeded():
 
 def test_policy_network_learns_separable_set_and_checkpoint_reproduces(data_dir, tmp_path):
     out = tmp_path / "policy.pt"
-    rep = train_policy(data_dir, out, epochs=12, seed=0, obs_frames=40, stride=3, val_fraction=0.25, hidden=32,
-                       lr=1e-2, batch_size=128, progress=False)
+    ckpt, rep = train_policy(data_dir, epochs=12, seed=0, obs_frames=40, stride=3, val_fraction=0.25, hidden=32,
+                             lr=1e-2, batch_size=128, progress=False)
+    save_checkpoint(ckpt, out)
+    assert out.stat().st_mode & 0o777 == 0o666 & ~_umask()  # 0644 by default, not mkstemp's 0600
     assert rep.val_accuracy >= ACCURACY_GOAL, rep.summary()
     assert rep.n_val_episodes == 5 and np.sum(rep.confusion) == rep.n_val
     net = load_policy_net(out)
@@ -130,11 +133,21 @@ def test_cli_trains_both_and_rnn_predicts(data_dir, tmp_path, capsys):
     assert main(["train", "rnn", *common, "--out", str(rnn)]) == 0
     assert "ADE" in capsys.readouterr().out
     assert main(["train", "policy", "--data", str(tmp_path / "nope"), "--out", str(pol)]) == 2
-    assert "no episode_" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "nope" in err and "episode_" in err and err.count("\n") == 1
 
 
 def test_rnn_baseline_learns_better_than_zero(data_dir, tmp_path):
-    rep = train_rnn(data_dir, tmp_path / "r.pt", epochs=3, obs_frames=20, stride=4, hidden=16, progress=False)
+    ckpt, rep = train_rnn(data_dir, epochs=3, obs_frames=20, stride=4, hidden=16, progress=False)
+    save_checkpoint(ckpt, tmp_path / "r.pt")
     assert rep.val_ade < 6.0  # predicting standing still would be ~ 16 m mean error at 8 m/s
     pred = RNNPredictor(tmp_path / "r.pt")
     assert pred.net.config["t_pred"] == 40
+
+
+def _umask() -> int:
+    import os
+
+    m = os.umask(0)
+    os.umask(m)
+    return m
