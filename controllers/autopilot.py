@@ -7,7 +7,6 @@ its hooks (`_choose`, `_perceive`, `_runs_red`, `_lateral_offset`, `_shape_steer
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields
 
 import numpy as np
 
@@ -25,36 +24,13 @@ from controllers.base import (
     pedestrian_stop,
     pure_pursuit,
 )
+from sim.driver_spec import AutopilotParams
 from sim.lanemap import Lane, LaneMap, StopLine
 from sim.types import AgentKind, AgentState, BoundaryType, Command, LightPhase, Policy, Snapshot
 
 _LEADER_REAR = DEFAULT_CAR.rear_overhang  # [m] leader rear axle to its rear bumper
+DEFAULT_PARAMS = AutopilotParams()
 INTENT_POLICY = {"left": Policy.TURN_LEFT, "straight": Policy.FORWARD, "right": Policy.TURN_RIGHT}
-
-
-@dataclass(frozen=True)
-class AutopilotParams:
-    """Driving parameters shared by the autopilot and the human driver."""
-
-    speed_factor: float = 0.9  # [-] cruise speed / speed limit
-    max_accel: float = 1.5  # [m/s^2] IDM maximum acceleration
-    comfort_decel: float = 2.5  # [m/s^2] IDM comfortable deceleration
-    lat_accel: float = 2.0  # [m/s^2] lateral acceleration allowed in curves
-    headway_s: float = 1.5  # [s] IDM time headway
-    min_gap: float = 2.5  # [m] IDM standstill gap to a car
-    preview_s: float = 0.8  # [s] preview time of the steering aim point
-    min_preview: float = 4.0  # [m] shortest preview distance
-    gap_accept_s: float = 5.0  # [s] oncoming-traffic time gap accepted for a left turn
-    lane_change_s: float = 4.0  # [s] duration of a lane change
-
-    def __post_init__(self) -> None:
-        for f in fields(self):
-            v = getattr(self, f.name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
-                raise ValueError(f"{type(self).__name__}.{f.name} = {v!r}; expected a finite number >= 0")
-        for name in ("speed_factor", "max_accel", "comfort_decel", "lat_accel", "preview_s", "lane_change_s"):
-            if getattr(self, name) <= 0:
-                raise ValueError(f"{type(self).__name__}.{name} = {getattr(self, name)!r}; expected > 0")
 
 
 class Autopilot:
@@ -66,7 +42,7 @@ class Autopilot:
             one does not fit) the successor is drawn at random from the seeded Generator.
     """
 
-    def __init__(self, params: AutopilotParams = AutopilotParams(), route: tuple[str, ...] = ()) -> None:
+    def __init__(self, params: AutopilotParams = DEFAULT_PARAMS, route: tuple[str, ...] = ()) -> None:
         for i, r in enumerate(route):
             if r not in INTENT_POLICY:
                 raise ValueError(f"{type(self).__name__}.route[{i}] = {r!r}; expected one of {list(INTENT_POLICY)}")

@@ -1,58 +1,25 @@
-"""The controller interface (`Observation` in, `Command` out) and the shared driving core: lane plans and IDM."""
+"""The shared driving core of the controllers: lane plans, IDM, pure pursuit, path queries.
+
+The controller interface (`Observation` in, `Command` out) is `sim.control`; its names are re-exported here.
+"""
 
 from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
-from typing import Protocol
 
 import numpy as np
 
 from sim.car import CarParams
+from sim.control import Controller, Observation
+from sim.lane_graph import dead_ends
 from sim.lanemap import Lane, LaneMap, arc_length
-from sim.types import FRAME_DT, AgentKind, AgentState, Command, Snapshot
+from sim.types import FRAME_DT, AgentKind, AgentState, Snapshot
 
 DEFAULT_CAR = CarParams()
 FRONT_OFFSET = DEFAULT_CAR.length - DEFAULT_CAR.rear_overhang  # [m] rear axle to front bumper
 STANDING_CLEARANCE = 0.5 * DEFAULT_CAR.width + 0.7  # [m] path distance at which a standing pedestrian blocks
 MAX_DECEL = 8.0  # [m/s^2] hardest braking any driver asks for (tyre limit is about 9.8)
-
-
-@dataclass(frozen=True)
-class Observation:
-    """What a controller sees each frame.
-
-    Attributes:
-        snapshot: the frozen world state after the last frame.
-        agent_id: the id of the car this controller drives.
-        lanemap: the road network.
-        frame: integer frame count of `snapshot`.
-        obstacles: static obstacle centres (cones, barriers) as ((x, y), ...) [m] world frame.
-    """
-
-    snapshot: Snapshot
-    agent_id: int
-    lanemap: LaneMap
-    frame: int
-    obstacles: tuple[tuple[float, float], ...] = ()
-
-    @property
-    def me(self) -> AgentState:
-        """The state of the controlled car."""
-        return self.snapshot.agent(self.agent_id)
-
-
-class Controller(Protocol):
-    """One small interface for every driver: reset once per episode, then one command per frame."""
-
-    def reset(self, lanemap: LaneMap, agent_id: int, seed: int) -> None:
-        """Prepare for a new episode on `lanemap` driving car `agent_id`, seeding any randomness with `seed`."""
-        ...
-
-    def act(self, observation: Observation) -> Command:
-        """The steering [rad] and pedal [-1, 1] for the next frame."""
-        ...
 
 
 def accel_pedal(accel: float, speed: float, params: CarParams = DEFAULT_CAR) -> float:
@@ -168,29 +135,6 @@ def geom_table(lanemap: LaneMap) -> _GeomTable:
 def lane_geom(lanemap: LaneMap, lane_id: int) -> _LaneGeom:
     """The cached geometry of a lane."""
     return geom_table(lanemap)[lane_id]
-
-
-_DEAD_CACHE: dict[int, tuple[LaneMap, frozenset[int]]] = {}
-
-
-def dead_ends(lanemap: LaneMap) -> frozenset[int]:
-    """Lanes from which every forward continuation ends at a dead end (map border); cached per map."""
-    entry = _DEAD_CACHE.get(id(lanemap))
-    if entry is not None and entry[0] is lanemap:
-        return entry[1]
-    dead: set[int] = {ln.lane_id for ln in lanemap.lanes if not ln.successors}
-    changed = True
-    while changed:  # fixed point: a lane is dead when all its successors are
-        changed = False
-        for ln in lanemap.lanes:
-            if ln.lane_id not in dead and ln.successors and all(s in dead for s in ln.successors):
-                dead.add(ln.lane_id)
-                changed = True
-    out = frozenset(dead)
-    _DEAD_CACHE[id(lanemap)] = (lanemap, out)
-    for k in list(_DEAD_CACHE)[:-16]:
-        del _DEAD_CACHE[k]
-    return out
 
 
 class LanePlan:
@@ -385,3 +329,6 @@ def pedestrian_stop(snapshot: Snapshot, pts: np.ndarray, q: np.ndarray, corridor
     c = np.where(st[:, 3:4] > 0.05, corridor, min(corridor, STANDING_CLEARANCE))
     on = (np.take_along_axis(d2, j[..., None], axis=2)[..., 0] < c * c) & (q[j] > 0.0) & (q[j] < q[-1] - 1.0)
     return float(np.min(q[j][on])) if on.any() else math.inf
+
+
+__all__ = ["Controller", "Observation", "dead_ends"]  # re-exported from sim (the interface lives there)

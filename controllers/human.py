@@ -3,56 +3,17 @@
 from __future__ import annotations
 
 from collections import deque
-from dataclasses import dataclass
 
 import numpy as np
 
-from controllers.autopilot import Autopilot, AutopilotParams
+from controllers.autopilot import Autopilot
 from controllers.base import Observation, ou_step
-from controllers.script import ScriptEvent
+from sim.driver_spec import PERSONALITIES, HumanParams
 from sim.lanemap import LaneMap, StopLine
+from sim.script_spec import ScriptEvent
 from sim.types import FRAME_DT, Policy, Snapshot
 
 _AT_NEXT = {"turn_left_at_next": "left", "turn_right_at_next": "right", "straight_at_next": "straight"}
-
-
-@dataclass(frozen=True)
-class HumanParams(AutopilotParams):
-    """A driver's personality: the autopilot's driving numbers plus human traits."""
-
-    speed_spread: float = 0.05  # [-] std of this driver's speed factor around `speed_factor`
-    reaction_s: float = 0.4  # [s] delay before other cars, lights and pedestrians are perceived
-    steer_lag_s: float = 0.2  # [s] first-order lag of the hands on the wheel
-    steer_noise: float = 0.004  # [rad] std of the Ornstein-Uhlenbeck steering noise
-    steer_noise_tau_s: float = 1.5  # [s] its correlation time (low frequency, not white jitter)
-    wander_m: float = 0.15  # [m] std of the lateral wander of the aim point
-    wander_tau_s: float = 4.0  # [s] its correlation time
-    speed_wander: float = 0.03  # [-] std of the slow relative variation of the chosen speed
-    speed_wander_tau_s: float = 8.0  # [s]
-
-    def __post_init__(self) -> None:
-        super().__post_init__()
-        for name in ("steer_noise_tau_s", "wander_tau_s", "speed_wander_tau_s"):
-            if getattr(self, name) <= 0:
-                raise ValueError(f"HumanParams.{name} = {getattr(self, name)!r}; expected > 0 [s]")
-
-
-PERSONALITIES: dict[str, HumanParams] = {
-    "calm": HumanParams(speed_factor=0.9, max_accel=1.2, comfort_decel=2.0, lat_accel=1.8, headway_s=2.0,
-                        reaction_s=0.5, gap_accept_s=6.0, lane_change_s=5.0),
-    "sporty": HumanParams(speed_factor=1.1, max_accel=2.5, comfort_decel=3.5, lat_accel=3.0, headway_s=1.0,
-                          min_gap=2.0, reaction_s=0.3, preview_s=0.7, gap_accept_s=4.0, lane_change_s=3.0,
-                          speed_spread=0.07),
-    "distracted": HumanParams(speed_factor=0.95, reaction_s=0.9, steer_lag_s=0.35, steer_noise=0.008,
-                              wander_m=0.35, speed_wander=0.08, headway_s=1.6, gap_accept_s=5.0),
-}
-
-
-def personality(name: str) -> HumanParams:
-    """The preset `HumanParams` of a personality; ValueError lists the known ones."""
-    if name not in PERSONALITIES:
-        raise ValueError(f"personality = {name!r}; expected one of {sorted(PERSONALITIES)}")
-    return PERSONALITIES[name]
 
 
 class HumanDriver(Autopilot):

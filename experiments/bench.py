@@ -13,7 +13,7 @@ SHIPPED_POLICY_NET = Path(__file__).resolve().parent.parent / "assets" / "policy
 def run_bench(target: str) -> dict:
     """Run benchmark `target` ("sim" or "predictor") and return its measurements plus the machine."""
     if target == "sim":
-        from sim.bench import bench_sim
+        from controllers.bench import bench_sim
 
         result = bench_sim()
     elif target == "predictor":

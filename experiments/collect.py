@@ -83,7 +83,7 @@ def run_one(index: int, seed: int, seconds: float, out_dir: str) -> dict:
     The episode's meta holds, besides the schema's keys, its whole collection configuration under
     "collect" (index, collection seed, seconds and the scenario's every field), so a resume can check it.
     """
-    from sim.episode import run_episode
+    from controllers.build import run_episode
     from sim.recording import EpisodeMeta, episode_arrays
 
     start, cpu = time.perf_counter(), time.process_time()

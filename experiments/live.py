@@ -135,8 +135,8 @@ def run_case_episode(case: str, seed: int | None, cfg, out_dir: Path | None, sec
     """
     import torch
 
+    from controllers.build import run_episode
     from predictor.online import OnlinePredictor
-    from sim.episode import run_episode
 
     torch.set_num_threads(1)  # batch-1 inference is fastest on one thread (PLATFORM.md); workers run in parallel
     t0 = time.perf_counter()

@@ -48,8 +48,8 @@ def soak(minutes: float, cars: int = 20, town_seed: int = 0, sample_s: float = 2
 
     import torch
 
+    from controllers.build import scenario_episode
     from predictor.online import OnlinePredictor
-    from sim.episode import Episode
     from sim.scenario import get_scenario
     from sim.world import Divergence
 
@@ -62,7 +62,7 @@ def soak(minutes: float, cars: int = 20, town_seed: int = 0, sample_s: float = 2
     scenario = replace(base, traffic=cars - 2, cars=(), duration_s=round(60.0 * minutes, 1))
     t0 = time.perf_counter()
     samples = [(0.0, 0.0, round(rss_mb(), 2))]
-    ep = Episode(scenario)
+    ep = scenario_episode(scenario)
     online = None
     if predictor:
         from predictor.network import load_policy_net

@@ -1,41 +1,29 @@
-"""The closed loop: build a scenario's map, world and controllers, then snapshot -> act -> step per frame.
+"""The closed loop: snapshot -> act -> step per frame, with whatever controllers it is handed.
 
-Callbacks hang off the loop: each is called as ``callback(snapshot, world)`` with the initial snapshot
-(frame 0) and then after every frame; the world is the live `sim.world.World` (read it, do not step it).
+`Episode` holds a built world, its controllers and the latest snapshot; `run` steps it for a number of
+frames. Turning a scenario spec into an episode is `controllers.build`; the CommonRoad replay
+(`experiments.replay.replay_commonroad`) runs kinematic cars through the same loop.
+
+Callbacks hang off the loop. A plain callable is called as ``callback(snapshot, world)`` with the initial
+snapshot (frame 0) and after every frame; an object may instead have any of the hooks
+``on_start(snapshot, world)`` (frame 0), ``on_step(snapshot, world)`` (every later frame) and
+``on_end(result)``. The world is the live `sim.world.World` (read it, do not step it). With
+`keep_records=False` no per-frame record is kept (a long drive streams through its callbacks).
 """
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field
 
-import numpy as np
-
-from controllers.autopilot import Autopilot, AutopilotParams
-from controllers.base import Controller, Observation, dead_ends
-from controllers.human import HumanDriver
-from controllers.observer import Observer
-from controllers.script import ReplayDriver
-from sim.car import CarParams
+from sim.control import Controller, Observation
 from sim.lanemap import LaneMap
-from sim.scenario import Placement, Scenario, scenario_lanemap
-from sim.types import FIRST_PEDESTRIAN_ID, FIRST_TRAFFIC_ID, OBSERVER_ID, PLAYER_ID, AgentKind, Command, Snapshot
-from sim.world import (
-    OBSTACLE_SIZE,
-    CarSpec,
-    Divergence,
-    ObstacleSpec,
-    PedestrianSpec,
-    World,
-    WorldSpec,
-    build_world,
-    snapshot,
-    step,
-)
+from sim.scenario import Scenario
+from sim.types import PLAYER_ID, Command, Snapshot
+from sim.world import Divergence, World, WorldSpec, build_world, snapshot, step
 
 Callback = Callable[[Snapshot, World], None]
-_MIN_SPAWN_GAP = 15.0  # [m] between randomly placed cars and any other car
+PoseFn = Callable[[int], Mapping[int, tuple[float, float, float, float]]]  # frame -> kinematic rear-axle poses
 
 
 @dataclass(frozen=True)
@@ -43,18 +31,25 @@ class EpisodeResult:
     """What a run produced.
 
     Attributes:
-        scenario: the scenario run (with the duration actually asked for).
+        scenario: the scenario run (with the duration actually asked for), or None (e.g. a CommonRoad replay).
         lanemap: its lane map (light timings applied).
-        snapshots: frame 0 and every frame after it, in order.
+        snapshots: frame 0 and every frame after it, in order (empty with keep_records=False).
         reason: "duration" when it ran to the end, else "divergence: <what happened>".
-        player_commands: the player's command at each step (len(snapshots) - 1), e.g. to save as a recording.
+        player_commands: the player's command at each step (len(snapshots) - 1), e.g. to save as a recording
+            (empty with keep_records=False).
+        n_frames: frames stepped after frame 0.
+        last: the final snapshot.
+        info: what the episode's builder adds (e.g. the replay's obstacle id -> agent id map).
     """
 
-    scenario: Scenario
+    scenario: Scenario | None
     lanemap: LaneMap
     snapshots: tuple[Snapshot, ...]
     reason: str
     player_commands: tuple[Command, ...]
+    n_frames: int = 0
+    last: Snapshot | None = None
+    info: Mapping = field(default_factory=dict)
 
     @property
     def completed(self) -> bool:
@@ -62,99 +57,38 @@ class EpisodeResult:
         return self.reason == "duration"
 
 
-def _placement_pose(lm: LaneMap, p: Placement) -> tuple[float, float, float]:
-    ln = lm.lane(p.lane)
-    s = min(p.s, ln.length)
-    x, y = lm.frenet_to_xy(p.lane, [s], [p.d])[0]
-    return float(x), float(y), float(lm.lane_heading(p.lane, [s])[0])
-
-
-def _behind(lm: LaneMap, lane: int, s: float, back: float) -> Placement:
-    """The placement `back` metres behind (lane, s), walking to predecessors (road lanes first)."""
-    s -= back
-    while s < 0:
-        preds = sorted(lm.predecessors(lane), key=lambda i: (lm.lane(i).intersection_id != -1, i))
-        if not preds:
-            return Placement(lane, 0.0)
-        lane = preds[0]
-        s += lm.lane(lane).length
-    return Placement(lane, s)
-
-
-def _seed(scenario: Scenario, agent_id: int) -> int:
-    return int(np.random.SeedSequence([scenario.seed, agent_id]).generate_state(1)[0])
-
-
-def _obstacle_points(obstacles: Sequence[ObstacleSpec]) -> tuple[tuple[float, float], ...]:
-    """Points the drivers keep clear of: cone centres, and three points along each barrier."""
-    pts = []
-    for o in obstacles:
-        hx = OBSTACLE_SIZE[o.kind][0]
-        for u in ((0.0,) if o.kind == "cone" else (-0.8 * hx, 0.0, 0.8 * hx)):
-            pts.append((o.x + u * math.cos(o.yaw), o.y + u * math.sin(o.yaw)))
-    return tuple(pts)
-
-
-def build_agents(scenario: Scenario, lm: LaneMap) -> tuple[WorldSpec, dict[int, Controller]]:
-    """The world spec (cars, obstacles, pedestrians) and a controller per car of a scenario."""
-    pl = scenario.player
-    cars = [CarSpec(PLAYER_ID, AgentKind.PLAYER, *_placement_pose(lm, pl.start), pl.start.speed)]
-    if pl.recording is not None:
-        ctrl: dict[int, Controller] = {PLAYER_ID: ReplayDriver(pl.recording)}
-    else:
-        ctrl = {PLAYER_ID: HumanDriver(scenario.player_params, pl.route, pl.events, scenario.red_light_run_prob)}
-    if scenario.observer.enabled:
-        back = _behind(lm, pl.start.lane, pl.start.s, scenario.observer.gap_m + CarParams().length)
-        cars.append(CarSpec(OBSERVER_ID, AgentKind.OBSERVER, *_placement_pose(lm, back), pl.start.speed))
-        ctrl[OBSERVER_ID] = Observer(PLAYER_ID, scenario.observer.gap_m)
-    aid = FIRST_TRAFFIC_ID
-    for car in scenario.cars:
-        cars.append(CarSpec(aid, AgentKind.AGENT, *_placement_pose(lm, car.start), car.start.speed))
-        ctrl[aid] = Autopilot(replace(AutopilotParams(), speed_factor=car.speed_factor), car.route)
-        aid += 1
-    rng = np.random.default_rng([scenario.seed, 77])
-    dead = dead_ends(lm)
-    lanes = [ln for ln in lm.lanes if ln.intersection_id == -1 and ln.length > 20.0]
-    lanes = [ln for ln in lanes if ln.lane_id not in dead] or lanes  # not on roads out of the map
-    weights = np.array([ln.length for ln in lanes]) / sum(ln.length for ln in lanes)
-    for _ in range(scenario.traffic):
-        for _try in range(50):
-            ln = lanes[int(rng.choice(len(lanes), p=weights))]
-            x, y, yaw = _placement_pose(lm, Placement(ln.lane_id, float(rng.uniform(8.0, ln.length - 8.0))))
-            if all(math.hypot(x - c.x, y - c.y) >= _MIN_SPAWN_GAP for c in cars):
-                break
-        else:
-            continue  # the map is full
-        cars.append(CarSpec(aid, AgentKind.AGENT, x, y, yaw, 0.5 * ln.speed_limit))
-        ctrl[aid] = Autopilot(replace(AutopilotParams(), speed_factor=float(rng.uniform(0.7, 1.0))))
-        aid += 1
-    walkers = []
-    for k, w in enumerate(scenario.pedestrians):
-        if w.crosswalk >= 0:
-            if w.crosswalk >= len(lm.crosswalks):
-                raise ValueError(f"Scenario {scenario.name!r}: pedestrians[{k}].crosswalk = {w.crosswalk}; "
-                                 f"the map has {len(lm.crosswalks)} crosswalks")
-            cw = lm.crosswalks[w.crosswalk]
-            path = (cw.p1, cw.p0) if w.reverse else (cw.p0, cw.p1)
-        else:
-            path = w.path
-        walkers.append(PedestrianSpec(FIRST_PEDESTRIAN_ID + k, tuple(path), w.speed, w.start_time_s))
-    obstacles = tuple(ObstacleSpec(o.kind, o.x, o.y, o.yaw) for o in scenario.obstacles)
-    return WorldSpec(tuple(cars), obstacles, tuple(walkers), physics_dt=scenario.physics_dt), ctrl
-
-
 class Episode:
-    """A scenario being run: its map, world, controllers and latest snapshot; `step()` advances one frame."""
+    """A built world being run: its map, controllers and latest snapshot; `step()` advances one frame.
 
-    def __init__(self, scenario: Scenario) -> None:
-        self.scenario = scenario
-        self.lanemap = scenario_lanemap(scenario)
-        self.world_spec, self.controllers = build_agents(scenario, self.lanemap)
+    Args:
+        lanemap: the road network.
+        world_spec: what to build (cars, obstacles, pedestrians, physics step).
+        controllers: agent id -> controller; each is reset with `seeds[agent id]`.
+        seeds: agent id -> seed of its controller (default 0).
+        obstacle_points: static points the drivers keep clear of ((x, y), ...) [m].
+        kinematic_poses: frame -> poses of the kinematic cars at that frame (replayed traffic), or None.
+        visible: frame -> agent ids present at that frame (others are left out of the snapshots), or None.
+        scenario: the spec it was built from, if any (carried into the result).
+    """
+
+    def __init__(self, lanemap: LaneMap, world_spec: WorldSpec, controllers: Mapping[int, Controller],
+                 seeds: Mapping[int, int] | None = None, obstacle_points: tuple[tuple[float, float], ...] = (),
+                 kinematic_poses: PoseFn | None = None, visible: Callable[[int], set[int]] | None = None,
+                 scenario: Scenario | None = None) -> None:
+        self.scenario, self.lanemap, self.world_spec = scenario, lanemap, world_spec
+        self.controllers = dict(controllers)
+        self.kinematic_poses, self.visible = kinematic_poses, visible
         self.world = build_world(self.lanemap, self.world_spec)
         for aid, c in self.controllers.items():
-            c.reset(self.lanemap, aid, _seed(scenario, aid))
-        self.obstacle_points = _obstacle_points(self.world_spec.obstacles)
-        self.snapshot = snapshot(self.world)
+            c.reset(self.lanemap, aid, (seeds or {}).get(aid, 0))
+        self.obstacle_points = obstacle_points
+        self.snapshot = self._keep(snapshot(self.world))
+
+    def _keep(self, snap: Snapshot) -> Snapshot:
+        if self.visible is None:
+            return snap
+        live = self.visible(snap.frame)
+        return Snapshot(snap.frame, snap.time_s, tuple(a for a in snap.agents if a.agent_id in live), snap.light_phases)
 
     def commands(self) -> dict[int, Command]:
         """Every controller's command for the current snapshot."""
@@ -170,33 +104,46 @@ class Episode:
         """
         cmds = self.commands()
         cmds.update(override or {})
-        self.snapshot = step(self.world, cmds)
+        poses = self.kinematic_poses(self.snapshot.frame + 1) if self.kinematic_poses is not None else None
+        self.snapshot = self._keep(step(self.world, cmds, kinematic_poses=poses) if poses is not None
+                                   else step(self.world, cmds))
         return self.snapshot, cmds
 
 
-def run_episode(scenario: Scenario, seconds: float | None = None, callbacks: Sequence[Callback] = ()) -> EpisodeResult:
-    """Run `scenario` closed loop for `seconds` [s] (default: its duration).
+def _hook(cb, name: str):
+    if hasattr(cb, "on_start") or hasattr(cb, "on_step") or hasattr(cb, "on_end"):
+        return getattr(cb, name, None)
+    return cb if name != "on_end" else None
 
-    Each callback is called as ``callback(snapshot, world)`` for frame 0 and after every frame. A physics
-    divergence ends the episode early with its reason; it does not raise.
+
+def run(episode: Episode, frames: int, callbacks: Sequence = (), keep_records: bool = True,
+        player_id: int = PLAYER_ID) -> EpisodeResult:
+    """Step `episode` for `frames` frames, calling the callbacks' hooks (module docstring).
+
+    A physics divergence ends the episode early with its reason; it does not raise.
     """
-    if seconds is not None:
-        if not (isinstance(seconds, (int, float)) and 0 < seconds <= 3600):
-            raise ValueError(f"run_episode: seconds = {seconds!r}; expected a duration in (0, 3600] [s]")
-        scenario = replace(scenario, duration_s=float(seconds))
-    ep = Episode(scenario)
-    snaps, player_cmds = [ep.snapshot], []
-    for cb in callbacks:
-        cb(ep.snapshot, ep.world)
-    reason = "duration"
-    for _ in range(scenario.frames):
+    start = [h for h in (_hook(cb, "on_start") for cb in callbacks) if h is not None]
+    steps = [h for h in (_hook(cb, "on_step") for cb in callbacks) if h is not None]
+    ends = [h for h in (_hook(cb, "on_end") for cb in callbacks) if h is not None]
+    snap = episode.snapshot
+    snaps, player_cmds = [snap], []
+    for h in start:
+        h(snap, episode.world)
+    reason, n = "duration", 0
+    for _ in range(frames):
         try:
-            snap, cmds = ep.step()
+            snap, cmds = episode.step()
         except Divergence as exc:
             reason = f"divergence: {exc.reason}"
             break
-        snaps.append(snap)
-        player_cmds.append(cmds.get(PLAYER_ID, Command(0.0, 0.0)))
-        for cb in callbacks:
-            cb(snap, ep.world)
-    return EpisodeResult(scenario, ep.lanemap, tuple(snaps), reason, tuple(player_cmds))
+        n += 1
+        if keep_records:
+            snaps.append(snap)
+            player_cmds.append(cmds.get(player_id, Command(0.0, 0.0)))
+        for h in steps:
+            h(snap, episode.world)
+    result = EpisodeResult(episode.scenario, episode.lanemap, tuple(snaps) if keep_records else (), reason,
+                           tuple(player_cmds), n, snap)
+    for h in ends:
+        h(result)
+    return result

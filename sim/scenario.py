@@ -19,9 +19,10 @@ from dataclasses import MISSING, asdict, dataclass, fields, is_dataclass, replac
 from functools import lru_cache
 from pathlib import Path
 
-from controllers.base import dead_ends
-from controllers.human import HumanParams, personality
-from controllers.script import (
+from sim.driver_spec import HumanParams, personality
+from sim.lane_graph import dead_ends
+from sim.lanemap import LaneMap, TrafficLight
+from sim.script_spec import (
     INTENTIONS,
     PERSONALITIES,
     Recording,
@@ -29,7 +30,6 @@ from controllers.script import (
     parse_drive_script,
     parse_events,
 )
-from sim.lanemap import LaneMap, TrafficLight
 from sim.town import Town, crossing_town, curved_road_town, generate_town, intersection_town, multilane_town
 from sim.types import FRAME_DT
 from sim.world import OBSTACLE_SIZE

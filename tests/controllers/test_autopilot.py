@@ -8,9 +8,10 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from controllers.autopilot import Autopilot, AutopilotParams
+from controllers.autopilot import Autopilot
 from controllers.base import Observation, idm_accel
-from sim.episode import run_episode
+from controllers.build import run_episode
+from sim.driver_spec import AutopilotParams
 from sim.scenario import ObserverSpec, Placement, PlayerSpec, TrafficCar, Walker, get_scenario, scenario_town
 from sim.types import AgentKind, AgentState, Snapshot
 

@@ -9,8 +9,9 @@ import numpy as np
 import pytest
 
 from controllers.base import lane_geom
-from controllers.human import PERSONALITIES, HumanDriver, HumanParams, personality, steering_noise
-from sim.episode import Episode, run_episode
+from controllers.build import run_episode, scenario_episode
+from controllers.human import HumanDriver, steering_noise
+from sim.driver_spec import PERSONALITIES, HumanParams, personality
 from sim.scenario import ObserverSpec, get_scenario, scenario_town
 from sim.types import LightPhase
 
@@ -79,7 +80,7 @@ def test_slows_for_curves_and_keeps_its_lane():
 
 
 def test_reaction_lag_delays_what_the_driver_perceives():
-    ep = Episode(get_scenario("curved_road"))
+    ep = scenario_episode(get_scenario("curved_road"))
     drv = ep.controllers[0]
     assert isinstance(drv, HumanDriver)
     lag = round(drv.params.reaction_s / 0.1)

@@ -7,9 +7,9 @@ from pathlib import Path
 
 import pytest
 
-from controllers.script import Recording, ScriptEvent, parse_drive_script, recording_toml
-from sim.episode import run_episode
+from controllers.build import run_episode
 from sim.scenario import Placement, PlayerSpec, get_scenario, load_scenario, scenario_town
+from sim.script_spec import Recording, ScriptEvent, parse_drive_script, recording_toml
 
 ROOT = Path(__file__).resolve().parents[2]
 DRIVES = sorted((ROOT / "assets" / "drives").glob("*.toml"))
@@ -133,8 +133,8 @@ def test_replay_brakes_after_the_recording_ends():
 
 
 def test_script_ranges_are_physical():
-    from controllers.script import MAX_STEER
     from sim.car import CarParams
+    from sim.script_spec import MAX_STEER
 
     assert MAX_STEER == CarParams().max_steer
     assert Recording((MAX_STEER, -MAX_STEER), (0.0, 0.0)).steer == (MAX_STEER, -MAX_STEER)  # the lock itself is fine

@@ -155,7 +155,7 @@ def _loader(path: Path) -> Callable[[], object]:
 
 def _run(tmp: Path, **kw) -> Callable[[], object]:
     """A scenario that loads, run closed loop for its 2 s (for values only the physics would meet)."""
-    from sim.episode import run_episode
+    from controllers.build import run_episode
 
     load = _scenario(tmp, **kw)
     return lambda: run_episode(load())

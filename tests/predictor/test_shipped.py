@@ -6,13 +6,13 @@ import numpy as np
 import pytest
 import torch
 
+from controllers.build import run_episode
 from predictor.base import PredictContext
 from predictor.baselines import ConstantVelocity
 from predictor.dataset import build_samples, episode_from_arrays
 from predictor.features import to_world
 from predictor.network import load_policy_net
 from predictor.rnn import RNNPredictor
-from sim.episode import run_episode
 from sim.recording import EpisodeMeta, episode_arrays
 from sim.scenario import get_scenario
 

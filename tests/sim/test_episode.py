@@ -8,8 +8,8 @@ import mujoco
 import numpy as np
 import pytest
 
+from controllers.build import run_episode, scenario_episode
 from sim import episode as episode_mod
-from sim.episode import Episode, run_episode
 from sim.scenario import PRESETS, get_scenario, scenario_town
 from sim.types import AgentKind, LightPhase
 from sim.world import Divergence
@@ -212,7 +212,7 @@ def test_divergence_ends_the_episode_with_its_reason(monkeypatch):
 def test_episode_step_accepts_an_external_player_command():
     from sim.types import Command
 
-    ep = Episode(get_scenario("curved_road"))
+    ep = scenario_episode(get_scenario("curved_road"))
     for _ in range(20):
         snap, cmds = ep.step({0: Command(0.0, -1.0)})
     assert cmds[0].pedal == -1.0
@@ -222,3 +222,25 @@ def test_episode_step_accepts_an_external_player_command():
 def test_bad_seconds_is_refused():
     with pytest.raises(ValueError, match="seconds"):
         run_episode(get_scenario("curved_road"), seconds=-1.0)
+
+
+def test_runner_hooks_and_streaming_without_records():
+    class Hooks:
+        def __init__(self):
+            self.calls = []
+
+        def on_start(self, snap, world):
+            self.calls.append(("start", snap.frame))
+
+        def on_step(self, snap, world):
+            self.calls.append(("step", snap.frame))
+
+        def on_end(self, result):
+            self.calls.append(("end", result.n_frames))
+
+    plain, hooks = [], Hooks()
+    kept = run_episode(get_scenario("curved_road"), seconds=1.0, callbacks=[lambda s, w: plain.append(s.frame), hooks])
+    assert plain == list(range(11)) and hooks.calls == [("start", 0)] + [("step", f) for f in range(1, 11)] + [("end", 10)]
+    streamed = run_episode(get_scenario("curved_road"), seconds=1.0, keep_records=False)
+    assert streamed.snapshots == () and streamed.player_commands == () and streamed.n_frames == 10
+    assert streamed.last == kept.snapshots[-1] == kept.last  # same run, nothing kept in memory

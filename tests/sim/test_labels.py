@@ -163,7 +163,7 @@ def test_bad_params_and_inputs_raise():
 
 # ------------------------------------------------------------------------------ the scripted presets
 def _player_labels(name: str):
-    from sim.episode import run_episode
+    from controllers.build import run_episode
     from sim.recording import EpisodeMeta, episode_arrays
     from sim.scenario import get_scenario
 

@@ -124,7 +124,7 @@ def test_bad_render_settings():
 
 
 def test_bench_sim_reports_its_keys():
-    from sim.bench import bench_sim
+    from controllers.bench import bench_sim
 
     out = bench_sim(n_cars=10, sim_seconds=1.0, render_frames=2, repeats=1)
     for key in ("realtime_factor_10_cars", "render_fps_640x480", "town_build_s", "closed_loop_factor"):

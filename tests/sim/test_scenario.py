@@ -7,8 +7,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from controllers.human import personality
 from sim import scenario as sc_mod
+from sim.driver_spec import personality
 from sim.scenario import (
     PRESETS,
     Placement,

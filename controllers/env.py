@@ -9,6 +9,7 @@ import dm_env
 import numpy as np
 from dm_env import specs
 
+from controllers.build import scenario_episode
 from sim.car import CarParams
 from sim.episode import Episode
 from sim.scenario import Scenario
@@ -77,7 +78,7 @@ class PlayerEnv(dm_env.Environment):
 
     def reset(self) -> dm_env.TimeStep:
         """Build the scenario's world afresh (same seed: the same start) and return the first observation."""
-        self._episode = Episode(self.scenario)
+        self._episode = scenario_episode(self.scenario)
         self._frames_left = self.scenario.frames
         return dm_env.restart(self._observe(self._episode.snapshot))
 

@@ -6,7 +6,7 @@ import dm_env
 import numpy as np
 import pytest
 
-from sim.env import PlayerEnv
+from controllers.env import PlayerEnv
 from sim.scenario import get_scenario
 
 

@@ -1,0 +1,130 @@
+"""Scenario spec -> controllers: the world spec (cars, obstacles, pedestrians) and a controller per car.
+
+`run_episode(scenario)` builds a scenario's map, world and controllers and runs it with the generic loop
+of `sim.episode`; `scenario_episode(scenario)` gives the `sim.episode.Episode` to step by hand.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import replace
+
+import numpy as np
+
+from controllers.autopilot import Autopilot, AutopilotParams
+from controllers.human import HumanDriver
+from controllers.observer import Observer
+from controllers.script import ReplayDriver
+from sim.car import CarParams
+from sim.control import Controller
+from sim.episode import Callback, Episode, EpisodeResult, run
+from sim.lane_graph import dead_ends
+from sim.lanemap import LaneMap
+from sim.scenario import Placement, Scenario, scenario_lanemap
+from sim.types import FIRST_PEDESTRIAN_ID, FIRST_TRAFFIC_ID, OBSERVER_ID, PLAYER_ID, AgentKind
+from sim.world import OBSTACLE_SIZE, CarSpec, ObstacleSpec, PedestrianSpec, WorldSpec
+
+_MIN_SPAWN_GAP = 15.0  # [m] between randomly placed cars and any other car
+
+
+def _placement_pose(lm: LaneMap, p: Placement) -> tuple[float, float, float]:
+    ln = lm.lane(p.lane)
+    s = min(p.s, ln.length)
+    x, y = lm.frenet_to_xy(p.lane, [s], [p.d])[0]
+    return float(x), float(y), float(lm.lane_heading(p.lane, [s])[0])
+
+
+def _behind(lm: LaneMap, lane: int, s: float, back: float) -> Placement:
+    """The placement `back` metres behind (lane, s), walking to predecessors (road lanes first)."""
+    s -= back
+    while s < 0:
+        preds = sorted(lm.predecessors(lane), key=lambda i: (lm.lane(i).intersection_id != -1, i))
+        if not preds:
+            return Placement(lane, 0.0)
+        lane = preds[0]
+        s += lm.lane(lane).length
+    return Placement(lane, s)
+
+
+def _seed(scenario: Scenario, agent_id: int) -> int:
+    return int(np.random.SeedSequence([scenario.seed, agent_id]).generate_state(1)[0])
+
+
+def _obstacle_points(obstacles: Sequence[ObstacleSpec]) -> tuple[tuple[float, float], ...]:
+    """Points the drivers keep clear of: cone centres, and three points along each barrier."""
+    pts = []
+    for o in obstacles:
+        hx = OBSTACLE_SIZE[o.kind][0]
+        for u in ((0.0,) if o.kind == "cone" else (-0.8 * hx, 0.0, 0.8 * hx)):
+            pts.append((o.x + u * math.cos(o.yaw), o.y + u * math.sin(o.yaw)))
+    return tuple(pts)
+
+
+def build_agents(scenario: Scenario, lm: LaneMap) -> tuple[WorldSpec, dict[int, Controller]]:
+    """The world spec (cars, obstacles, pedestrians) and a controller per car of a scenario."""
+    pl = scenario.player
+    cars = [CarSpec(PLAYER_ID, AgentKind.PLAYER, *_placement_pose(lm, pl.start), pl.start.speed)]
+    if pl.recording is not None:
+        ctrl: dict[int, Controller] = {PLAYER_ID: ReplayDriver(pl.recording)}
+    else:
+        ctrl = {PLAYER_ID: HumanDriver(scenario.player_params, pl.route, pl.events, scenario.red_light_run_prob)}
+    if scenario.observer.enabled:
+        back = _behind(lm, pl.start.lane, pl.start.s, scenario.observer.gap_m + CarParams().length)
+        cars.append(CarSpec(OBSERVER_ID, AgentKind.OBSERVER, *_placement_pose(lm, back), pl.start.speed))
+        ctrl[OBSERVER_ID] = Observer(PLAYER_ID, scenario.observer.gap_m)
+    aid = FIRST_TRAFFIC_ID
+    for car in scenario.cars:
+        cars.append(CarSpec(aid, AgentKind.AGENT, *_placement_pose(lm, car.start), car.start.speed))
+        ctrl[aid] = Autopilot(replace(AutopilotParams(), speed_factor=car.speed_factor), car.route)
+        aid += 1
+    rng = np.random.default_rng([scenario.seed, 77])
+    dead = dead_ends(lm)
+    lanes = [ln for ln in lm.lanes if ln.intersection_id == -1 and ln.length > 20.0]
+    lanes = [ln for ln in lanes if ln.lane_id not in dead] or lanes  # not on roads out of the map
+    weights = np.array([ln.length for ln in lanes]) / sum(ln.length for ln in lanes)
+    for _ in range(scenario.traffic):
+        for _try in range(50):
+            ln = lanes[int(rng.choice(len(lanes), p=weights))]
+            x, y, yaw = _placement_pose(lm, Placement(ln.lane_id, float(rng.uniform(8.0, ln.length - 8.0))))
+            if all(math.hypot(x - c.x, y - c.y) >= _MIN_SPAWN_GAP for c in cars):
+                break
+        else:
+            continue  # the map is full
+        cars.append(CarSpec(aid, AgentKind.AGENT, x, y, yaw, 0.5 * ln.speed_limit))
+        ctrl[aid] = Autopilot(replace(AutopilotParams(), speed_factor=float(rng.uniform(0.7, 1.0))))
+        aid += 1
+    walkers = []
+    for k, w in enumerate(scenario.pedestrians):
+        if w.crosswalk >= 0:
+            if w.crosswalk >= len(lm.crosswalks):
+                raise ValueError(f"Scenario {scenario.name!r}: pedestrians[{k}].crosswalk = {w.crosswalk}; "
+                                 f"the map has {len(lm.crosswalks)} crosswalks")
+            cw = lm.crosswalks[w.crosswalk]
+            path = (cw.p1, cw.p0) if w.reverse else (cw.p0, cw.p1)
+        else:
+            path = w.path
+        walkers.append(PedestrianSpec(FIRST_PEDESTRIAN_ID + k, tuple(path), w.speed, w.start_time_s))
+    obstacles = tuple(ObstacleSpec(o.kind, o.x, o.y, o.yaw) for o in scenario.obstacles)
+    return WorldSpec(tuple(cars), obstacles, tuple(walkers), physics_dt=scenario.physics_dt), ctrl
+
+
+def scenario_episode(scenario: Scenario) -> Episode:
+    """A scenario's episode at frame 0: its map (light timings applied), world and seeded controllers."""
+    lanemap = scenario_lanemap(scenario)
+    world_spec, controllers = build_agents(scenario, lanemap)
+    seeds = {aid: _seed(scenario, aid) for aid in controllers}
+    return Episode(lanemap, world_spec, controllers, seeds, _obstacle_points(world_spec.obstacles), scenario=scenario)
+
+
+def run_episode(scenario: Scenario, seconds: float | None = None, callbacks: Sequence[Callback] = (),
+                keep_records: bool = True) -> EpisodeResult:
+    """Run `scenario` closed loop for `seconds` [s] (default: its duration); see `sim.episode.run`.
+
+    A physics divergence ends the episode early with its reason; it does not raise.
+    """
+    if seconds is not None:
+        if not (isinstance(seconds, (int, float)) and 0 < seconds <= 3600):
+            raise ValueError(f"run_episode: seconds = {seconds!r}; expected a duration in (0, 3600] [s]")
+        scenario = replace(scenario, duration_s=float(seconds))
+    return run(scenario_episode(scenario), scenario.frames, callbacks, keep_records)
