@@ -12,7 +12,7 @@ state; their current positions are `others_pos`. Light phases come from the file
 outputs is t in 0.1 s frames.
 
 With the tracker ("kalman", the default) every method's history is instead the smoothed track of the
-vehicle's recorded positions and headings in the same window (`experiments.real_tracking`); "none" gives
+vehicle's recorded positions in the same window (`experiments.real_tracking`); "none" gives
 the interpolated recording as is. Files are read through commonroad-io (`sim.commonroad`): what a file holds
 that cannot be used is skipped or defaulted, counted per file in results.json/md; a file that cannot be read
 at all is listed as skipped with its reason and the others are evaluated; only when no file can be evaluated
@@ -187,7 +187,7 @@ def files_markdown(results: dict) -> str:
     """The results.md section on the front end and on what was read, defaulted or skipped in each file."""
     lines = ["", "## Inputs", "",
              ("Histories: the Kalman filter + RTS smoother of `predictor.tracking` over each vehicle's recorded "
-              "positions and headings in the observation window, the same for every method."
+              "positions in the observation window (`experiments.real_tracking`), the same for every method."
               if results["tracker"] == "kalman" else "Histories: the recorded states, interpolated to 0.1 s."), ""]
     for bid, block in results["files"].items():
         counts = block.get("warning_counts", {})
