@@ -39,16 +39,14 @@ def _switch_loaded_backend(key: str) -> None:
     gl._MUJOCO_GL = key
 
 
-def select_backend(requested: str | None = None) -> str:
-    """Choose the GL backend and export it as MUJOCO_GL; prints one line saying which and why.
+def choose_backend(requested: str | None = None) -> tuple[str, str]:
+    """The GL backend to use and why: (name, reason), without changing anything.
 
     Order: `requested` (e.g. a CLI flag), then a set MUJOCO_GL, then "egl" when an NVIDIA device exists
-    (/dev/nvidia0), else the "osmesa" software fallback. Call it before the first GL context is created
-    (`SceneRenderer` calls it); if mujoco was imported with another backend, its context class is switched.
+    (/dev/nvidia0), else the "osmesa" software fallback.
 
     Raises:
         ValueError: unknown backend name (the message lists egl, osmesa, glfw).
-        RuntimeError: the backend cannot be switched any more (PyOpenGL already loaded for another one).
     """
     if requested is not None:
         name, why = requested, "requested"
@@ -61,11 +59,25 @@ def select_backend(requested: str | None = None) -> str:
     key = str(name).lower().strip()
     if key not in BACKENDS:
         raise ValueError(f"GL backend {name!r} ({why}) is unknown; expected one of {', '.join(BACKENDS)}")
+    return key, why
+
+
+def select_backend(requested: str | None = None) -> str:
+    """Choose the GL backend (`choose_backend`), export it as MUJOCO_GL and return its name; prints nothing.
+
+    Call it before the first GL context is created (`SceneRenderer` calls it and keeps the choice in
+    `backend_note` for the CLI to print); if mujoco was imported with another backend, its context class
+    is switched.
+
+    Raises:
+        ValueError: unknown backend name (the message lists egl, osmesa, glfw).
+        RuntimeError: the backend cannot be switched any more (PyOpenGL already loaded for another one).
+    """
+    key, _ = choose_backend(requested)
     loaded = _loaded_backend()
     if loaded is not None and loaded != key:
         _switch_loaded_backend(key)
     os.environ["MUJOCO_GL"] = key
-    print(f"trajpred render: MUJOCO_GL={key} ({why})")
     return key
 
 
@@ -102,10 +114,15 @@ class RenderOutput:
 
 
 class SceneRenderer:
-    """Offscreen renderer of one world; create it once per run (start-up takes 0.15-0.4 s)."""
+    """Offscreen renderer of one world; create it once per run (start-up takes 0.15-0.4 s).
+
+    `backend_note` says which GL backend it uses and why ("MUJOCO_GL=egl (NVIDIA device found)").
+    """
 
     def __init__(self, world, settings: RenderSettings | None = None) -> None:
+        key, why = choose_backend()
         select_backend()
+        self.backend_note = f"MUJOCO_GL={key} ({why})"  # one line for the CLI to print
         import mujoco
 
         self._mj = mujoco

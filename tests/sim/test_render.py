@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from sim.render import RenderSettings, SceneRenderer, select_backend
+from sim.render import RenderSettings, SceneRenderer, choose_backend, select_backend
 from sim.types import AgentKind
 from sim.world import CarSpec, PedestrianSpec, WorldSpec, build_world, step
 from tests.sim.test_world import W, two_lane_map
@@ -90,7 +90,9 @@ def test_unknown_backend_is_a_clear_error(monkeypatch):
 
 def test_backend_honours_mujoco_gl(capsys):
     assert select_backend() == os.environ["MUJOCO_GL"]
-    assert f"MUJOCO_GL={os.environ['MUJOCO_GL']}" in capsys.readouterr().out
+    assert choose_backend() == (os.environ["MUJOCO_GL"], "from MUJOCO_GL")
+    assert choose_backend("EGL") == ("egl", "requested")
+    assert capsys.readouterr().out == ""  # sim/ prints nothing; the CLI prints the renderer's backend_note
 
 
 def test_backend_auto_choice(monkeypatch):
@@ -109,13 +111,13 @@ def test_renderer_works_when_mujoco_was_imported_without_mujoco_gl():
         "import numpy as np; import sim.world as w; from sim.render import SceneRenderer; "
         "from tests.sim.test_world import two_lane_map; from sim.types import AgentKind; "
         "world = w.build_world(two_lane_map(), w.WorldSpec(cars=(w.CarSpec(0, AgentKind.PLAYER, 10.0, 0.0, 0.0),))); "
-        "r = SceneRenderer(world); img = r.observer(world).rgb; r.close(); print('std', float(img.std()))"
+        "r = SceneRenderer(world); img = r.observer(world).rgb; r.close(); print(r.backend_note, 'std', float(img.std()))"
     )
     env = {k: v for k, v in os.environ.items() if k not in ("MUJOCO_GL", "PYOPENGL_PLATFORM")}
     root = Path(__file__).resolve().parents[2]
     out = subprocess.run([sys.executable, "-c", code], env=env, cwd=root, capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr[-2000:]
-    assert "trajpred render: MUJOCO_GL=" in out.stdout and float(out.stdout.split("std")[-1]) > 20
+    assert out.stdout.startswith("MUJOCO_GL=") and float(out.stdout.split("std")[-1]) > 20
 
 
 def test_bad_render_settings():
