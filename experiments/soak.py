@@ -1,7 +1,7 @@
 """`trajpred bench soak`: a long closed-loop drive with the predictor live, sampling the process's memory.
 
-The drive is `random_town` with 20 cars (player, observer and autopilot traffic), stepped frame by frame
-through `sim.episode.Episode` (which keeps no per-frame records), with the observer's `OnlinePredictor`
+The drive is `random_town` with 20 cars (player, observer and autopilot traffic), run by the episode runner
+without per-frame records (`keep_records=False`), with the observer's `OnlinePredictor`
 running the two-level predictor ("ours", shipped policy network when present) every frame. The resident
 set size (RSS) is sampled every few wall seconds; the result says how much it grew after the first
 simulated minute (the goal: flat within 10 %).
@@ -15,9 +15,11 @@ import os
 import resource
 import time
 from dataclasses import replace
+from pathlib import Path
 
-SHIPPED_POLICY_NET = "assets/policy_net.pt"
-OBSERVER_ID = 1  # the observer car (ARCHITECTURE.md agent ids)
+from sim.types import OBSERVER_ID
+
+SHIPPED_POLICY_NET = Path(__file__).resolve().parent.parent / "assets" / "policy_net.pt"
 WARMUP_S = 60.0  # [s] simulated: growth is measured from the first sample after this (or a fifth of the run)
 
 
@@ -30,28 +32,61 @@ def rss_mb() -> float:
         return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e3
 
 
+class _Probe:
+    """Episode callback: the observer's online predictor every frame, and an RSS sample every `sample_s` wall s."""
+
+    def __init__(self, predictor: bool, sample_s: float) -> None:
+        self.predictor, self.sample_s = predictor, sample_s
+        self.t0 = time.perf_counter()
+        self.samples = [(0.0, 0.0, round(rss_mb(), 2))]
+        self.online, self.predicted, self.cars, self.next_sample = None, 0, 0, sample_s
+
+    def on_start(self, snapshot, world) -> None:
+        """Build the online predictor on the live world (its obstacles) and run its first round."""
+        self.cars = sum(1 for a in snapshot.agents if a.kind != "pedestrian")
+        if self.predictor:
+            from predictor.network import load_policy_net
+            from predictor.online import OnlinePredictor
+            from predictor.ours import OursPredictor
+
+            net = load_policy_net(SHIPPED_POLICY_NET) if SHIPPED_POLICY_NET.exists() else None
+            obstacles = tuple(o.footprint() for o in world.spec.obstacles)
+            self.online = OnlinePredictor(world.lanemap, [OursPredictor.variant("ours", policy_net=net)],
+                                          obstacles=obstacles)
+        self.on_step(snapshot, world)
+
+    def on_step(self, snapshot, world) -> None:
+        """One predictor round; a memory sample when `sample_s` wall seconds have passed."""
+        if self.online is not None:
+            self.predicted += len(self.online.update(snapshot, OBSERVER_ID))
+        wall = time.perf_counter() - self.t0
+        if wall >= self.next_sample:
+            self.samples.append((round(snapshot.time_s, 1), round(wall, 1), round(rss_mb(), 2)))
+            self.next_sample = wall + self.sample_s
+
+
 def soak(minutes: float, cars: int = 20, town_seed: int = 0, sample_s: float = 2.0, predictor: bool = True) -> dict:
     """Drive `minutes` simulated minutes closed loop and return the memory samples and their growth.
+
+    The episode runs through `controllers.build.run_episode` with `keep_records=False` (the runner keeps
+    no per-frame record), the predictor and the sampling hanging off it as one callback.
 
     Args:
         minutes: simulated duration [min], at most 60.
         cars: cars in the world (player + observer + autopilot traffic; fewer when the town is full).
         town_seed: the random town.
         sample_s: wall seconds between RSS samples.
-        predictor: run the observer's online predictor every frame.
+        predictor: run the observer's online predictor ("ours") every frame.
 
     Returns:
-        dict: frames, sim_s, wall_s, cars, reason, vehicle_predictions (vehicle-rounds predicted), rss_mb (start, baseline, end, max after the baseline),
-        growth_mb and growth_pct (end minus baseline), and the samples [(sim_s, wall_s, rss_mb), ...].
+        dict: frames, sim_s, wall_s, cars, reason, vehicle_predictions (vehicles predicted, summed over the
+        frames), rss_mb (start, baseline, end, max after the baseline), growth_mb and growth_pct (end minus
+        baseline), and the samples [(sim_s, wall_s, rss_mb), ...].
     """
-    from pathlib import Path
-
     import torch
 
-    from controllers.build import scenario_episode
-    from predictor.online import OnlinePredictor
+    from controllers.build import run_episode
     from sim.scenario import get_scenario
-    from sim.world import Divergence
 
     if not (0 < minutes <= 60):
         raise ValueError(f"soak: minutes = {minutes!r}; expected a duration in (0, 60] [min]")
@@ -60,50 +95,24 @@ def soak(minutes: float, cars: int = 20, town_seed: int = 0, sample_s: float = 2
     torch.set_num_threads(1)
     base = get_scenario("random_town", seed=town_seed)
     scenario = replace(base, traffic=cars - 2, cars=(), duration_s=round(60.0 * minutes, 1))
-    t0 = time.perf_counter()
-    samples = [(0.0, 0.0, round(rss_mb(), 2))]
-    ep = scenario_episode(scenario)
-    online = None
-    if predictor:
-        from predictor.network import load_policy_net
-        from predictor.ours import OursPredictor
-
-        net_path = Path(__file__).resolve().parent.parent / SHIPPED_POLICY_NET
-        net = load_policy_net(net_path) if net_path.exists() else None
-        obstacles = tuple(o.footprint() for o in ep.world.spec.obstacles)
-        online = OnlinePredictor(ep.lanemap, [OursPredictor.variant("ours", policy_net=net)], obstacles=obstacles)
-        online.update(ep.snapshot, OBSERVER_ID)
-    n_cars = sum(1 for a in ep.snapshot.agents if a.kind != "pedestrian")
-    reason, frames, next_sample, predicted = "duration", 0, sample_s, 0
-    for _ in range(scenario.frames):
-        try:
-            snap, _cmds = ep.step()
-        except Divergence as exc:
-            reason = f"divergence: {exc.reason}"
-            break
-        frames += 1
-        if online is not None:
-            predicted += len(online.update(snap, OBSERVER_ID))
-        wall = time.perf_counter() - t0
-        if wall >= next_sample:
-            samples.append((round(snap.time_s, 1), round(wall, 1), round(rss_mb(), 2)))
-            next_sample = wall + sample_s
-    wall = time.perf_counter() - t0
-    sim_s = round(frames * 0.1, 1)
-    samples.append((sim_s, round(wall, 1), round(rss_mb(), 2)))
+    probe = _Probe(predictor, sample_s)
+    res = run_episode(scenario, callbacks=(probe,), keep_records=False)
+    wall = time.perf_counter() - probe.t0
+    sim_s = round(res.n_frames * 0.1, 1)
+    samples = probe.samples + [(sim_s, round(wall, 1), round(rss_mb(), 2))]
     warm = min(WARMUP_S, 0.2 * sim_s)
     after = [s for s in samples if s[0] >= warm]
     baseline, end = after[0][2], samples[-1][2]
+    net = probe.online is not None and probe.online.predictors[0].policy_net is not None
     return {
-        "frames": frames,
+        "frames": res.n_frames,
         "sim_s": sim_s,
         "wall_s": round(wall, 1),
         "sim_s_per_wall_s": round(sim_s / wall, 3) if wall > 0 else None,
-        "cars": n_cars,
-        "predictor": "ours" + (" (shipped network)" if online is not None and online.predictors[0].policy_net is not None
-                               else " (no network)") if online is not None else "off",
-        "reason": reason,
-        "vehicle_predictions": predicted,
+        "cars": probe.cars,
+        "predictor": ("ours (shipped network)" if net else "ours (no network)") if probe.online is not None else "off",
+        "reason": res.reason,
+        "vehicle_predictions": probe.predicted,
         "baseline_at_sim_s": after[0][0],
         "rss_mb": {"start": samples[0][2], "baseline": baseline, "end": end,
                    "max_after_baseline": max(s[2] for s in after)},
