@@ -155,8 +155,15 @@ def parse_commonroad(root: ET.Element, source: str = "", max_obstacles: int = MA
         lm, light_ids = _lanemap(sc, float(sc.dt), bid, warn)
     except ValueError as exc:
         raise ValueError(f"{src}: {exc}") from None
-    tracks = [t for t in (_track(o, float(sc.dt), warn, o.obstacle_id not in no_speed)
-                                           for o in sc.dynamic_obstacles) if t is not None]
+    tracks = []
+    for o in sc.dynamic_obstacles:
+        try:
+            tr = _track(o, float(sc.dt), warn, o.obstacle_id not in no_speed)
+        except (ValueError, TypeError) as exc:  # e.g. an infinite speed: the Track record refuses it
+            warn("bad state", f'<dynamicObstacle id="{o.obstacle_id}">', f"{exc}; obstacle skipped")
+            continue
+        if tr is not None:
+            tracks.append(tr)
     statics = []
     for o in sc.static_obstacles:
         try:

@@ -247,9 +247,11 @@ def track(obs, dt: float, warn: Warn, initial_speed: bool = True) -> Track | Non
         ts = best
     arr = np.array([rows[int(t)] for t in ts], dtype=float)
     xy, v = arr[:, :2], arr[:, 3]
-    if np.isnan(v).any():  # speed not recorded: finite differences of the positions
+    if not np.isfinite(v).all():  # speed not recorded (or not finite): finite differences of the positions
+        if not np.isnan(v).all():
+            warn("bad state", tag, f"{int(np.sum(~np.isfinite(v)))} speed(s) not finite; from the positions instead")
         sp = np.linalg.norm(np.gradient(xy, dt, axis=0), axis=1) if len(xy) > 1 else np.zeros(1)
-        v = np.where(np.isnan(v), sp, v)
+        v = np.where(np.isfinite(v), v, sp)
     length, width = _size(obs.obstacle_shape)
     if not (length > 0 and width > 0):
         warn("bad shape", tag, f"footprint {length} x {width} m; expected > 0; 4.5 x 1.8 m assumed")

@@ -477,3 +477,10 @@ def test_obstacles_commonroad_io_cannot_build_are_skipped_one_by_one():
     assert sc.warning_counts == {"unreadable obstacle": 3}
     assert [w.element for w in sc.warnings] == [f'<dynamicObstacle id="{i}">' for i in (32, 33, 34)]
     assert all("commonroad-io cannot build it" in w.message for w in sc.warnings)
+
+
+def test_non_finite_speed_comes_from_the_positions(tmp_path):
+    ob = _obstacle(3, [0, 1, 2]).replace("<exact>5.0</exact></velocity>", "<exact>inf</exact></velocity>", 1)
+    sc = load_commonroad(_write(tmp_path, _xml(_lanelet(7) + ob)))
+    np.testing.assert_allclose(sc.track(3).v, [5.0, 5.0, 5.0])  # x advances 0.5 m per 0.1 s step
+    assert sc.warning_counts["bad state"] == 1
