@@ -1,4 +1,4 @@
-"""The multibody car: parameters, MjSpec builder, Ackermann steering and the pedal mapping."""
+"""The multibody car: parameters, its own MjSpec (attached to a world with a prefix), bound ids, Ackermann, pedals."""
 
 from __future__ import annotations
 
@@ -17,6 +17,7 @@ BIT_CHASSIS = 2
 BIT_WHEEL = 4
 BIT_OBSTACLE = 8
 WHEELS = ("fl", "fr", "rl", "rr")
+_ROOT = "body"  # root body of a car spec, renamed car{agent_id} when attached
 
 
 @dataclass(frozen=True)
@@ -130,6 +131,56 @@ def _plate_mesh(spec: mujoco.MjSpec, name: str, half_w: float, half_h: float, ve
     mesh.inertia = mujoco.mjtMeshInertia.mjMESH_INERTIA_SHELL
 
 
+@dataclass(frozen=True, eq=False)
+class CarElements:
+    """MjSpec handles of one car attached to a world spec (valid until that spec is compiled and bound).
+
+    Kinematic cars have no joints or actuators: `free` is None and the tuples are empty.
+    """
+
+    agent_id: int
+    kinematic: bool
+    body: mujoco.MjsBody
+    free: mujoco.MjsJoint | None
+    steer_joints: tuple[mujoco.MjsJoint, ...]  # front left, front right
+    steer_actuators: tuple[mujoco.MjsActuator, ...]  # front left, front right
+    drive_actuators: tuple[mujoco.MjsActuator, ...]  # rear left, rear right
+    spin_joints: tuple[mujoco.MjsJoint, ...]  # in WHEELS order
+
+
+@dataclass(frozen=True)
+class CarIds:
+    """The MuJoCo ids of one car in a compiled model, resolved once from its `CarElements` (-1: none)."""
+
+    agent_id: int
+    body: int  # body id of the chassis (the car's root body)
+    mocap: int  # mocap id (kinematic cars), else -1
+    qvel_adr: int  # first dof of the free joint, else -1
+    steer_act: tuple[int, int]  # actuator ids, front left / right
+    steer_qpos: tuple[int, int]  # qpos addresses of the steering hinges
+    drive_act: tuple[int, int]  # actuator ids, rear left / right
+    spin_dof: tuple[int, int, int, int]  # dof addresses of the wheel spin hinges, WHEELS order
+
+
+def bind_car(model: mujoco.MjModel, car: CarElements) -> CarIds:
+    """Resolve a car's spec handles to ids in the model compiled from its spec."""
+    body = model.bind(car.body).id
+    if car.kinematic:
+        return CarIds(car.agent_id, body, int(model.body_mocapid[body]), -1, (-1, -1), (-1, -1), (-1, -1), (-1,) * 4)
+    jid = [model.bind(j).id for j in car.spin_joints]
+    steer = [model.bind(j).id for j in car.steer_joints]
+    return CarIds(
+        agent_id=car.agent_id,
+        body=body,
+        mocap=-1,
+        qvel_adr=int(model.jnt_dofadr[model.bind(car.free).id]),
+        steer_act=tuple(model.bind(a).id for a in car.steer_actuators),
+        steer_qpos=tuple(int(model.jnt_qposadr[j]) for j in steer),
+        drive_act=tuple(model.bind(a).id for a in car.drive_actuators),
+        spin_dof=tuple(int(model.jnt_dofadr[j]) for j in jid),
+    )
+
+
 def add_car(
     spec: mujoco.MjSpec,
     agent_id: int,
@@ -140,18 +191,55 @@ def add_car(
     params: CarParams,
     kinematic: bool = False,
     group: int = 0,
-) -> str:
-    """Add a car named `car{agent_id}` to `spec`; returns the body name.
+) -> CarElements:
+    """Attach one car (`car_spec`) to `spec` with the prefix ``car{agent_id}_``, its body named ``car{agent_id}``.
+
+    The car stands with its rear-axle centre at (x, y) [m] and heading `yaw` [rad], wheels on the ground.
+    """
+    child = car_spec(agent_id, rgba, params, kinematic, group)
+    n = f"car{agent_id}"
+    body = spec.worldbody.add_frame().attach_body(child.body(_ROOT), f"{n}_", "")
+    body.name = n
+    body.pos = [x, y, params.wheel_radius]
+    body.quat = yaw_quat(yaw)
+
+    def find(kind: str, names: list[str]) -> tuple:
+        return tuple(getattr(spec, kind)(f"{n}_{w}") for w in names)
+
+    if kinematic:
+        return CarElements(agent_id, True, body, None, (), (), (), ())
+    return CarElements(
+        agent_id=agent_id,
+        kinematic=False,
+        body=body,
+        free=spec.joint(f"{n}_free"),
+        steer_joints=find("joint", ["steer_fl", "steer_fr"]),
+        steer_actuators=find("actuator", ["steer_fl", "steer_fr"]),
+        drive_actuators=find("actuator", ["drive_rl", "drive_rr"]),
+        spin_joints=find("joint", [f"spin_{w}" for w in WHEELS]),
+    )
+
+
+def car_spec(
+    agent_id: int,
+    rgba: tuple[float, float, float, float],
+    params: CarParams,
+    kinematic: bool = False,
+    group: int = 0,
+) -> mujoco.MjSpec:
+    """A standalone MjSpec of one car: root body ``body`` at the origin (rear-axle centre), unprefixed names.
 
     A dynamic car has a free joint, steering hinges on the front knuckles (position servos, Ackermann targets
     set by the caller), wheel spin hinges, motors on the rear wheels; brakes are the spin joints' friction loss,
     set per frame. A kinematic car is a mocap body with the same geoms and no joints (replayed tracks).
-    Visible geoms go in geom `group` (the observer car's own body is hidden from its camera that way).
+    Visible geoms go in geom `group` (the observer car's own body is hidden from its camera that way); the
+    roof and rear plates show `agent_id`.
     """
+    spec = mujoco.MjSpec()
+    spec.compiler.degree = False
     p = params
-    n = f"car{agent_id}"
     r = p.wheel_radius
-    plate = f"{n}_plate"
+    plate = "plate"
     spec.add_texture(
         name=f"{plate}_tex",
         type=mujoco.mjtTexture.mjTEXTURE_2D,
@@ -165,16 +253,16 @@ def add_car(
     _plate_mesh(spec, f"{plate}_roof_mesh", 1.1, 0.55, vertical=False)
     _plate_mesh(spec, f"{plate}_rear_mesh", 0.3, 0.15, vertical=True)
 
-    body = spec.worldbody.add_body(name=n, pos=[x, y, r], quat=yaw_quat(yaw), mocap=kinematic)
+    body = spec.worldbody.add_body(name=_ROOT, mocap=kinematic)
     if not kinematic:
-        body.add_freejoint(name=f"{n}_free")
+        body.add_freejoint(name="free")
     chassis_bits = dict(contype=BIT_CHASSIS, conaffinity=BIT_CHASSIS | BIT_OBSTACLE, group=group)
     no_bits = dict(contype=0, conaffinity=0, group=group)
     cx = p.wheelbase / 2
     body_mass = p.mass - 4 * p.wheel_mass - (0 if kinematic else 2 * 5.0)
     lower_h = 0.5 * p.height
     body.add_geom(
-        name=f"{n}_chassis",
+        name="chassis",
         type=mujoco.mjtGeom.mjGEOM_BOX,
         size=[p.length / 2, p.width / 2, lower_h / 2],
         pos=[cx, 0, 0.2 - r + lower_h / 2],
@@ -185,7 +273,7 @@ def add_car(
     cab_h = p.height - 0.2 - lower_h
     cab_top = p.height - r
     body.add_geom(
-        name=f"{n}_cabin",
+        name="cabin",
         type=mujoco.mjtGeom.mjGEOM_BOX,
         size=[0.3 * p.length, 0.45 * p.width, cab_h / 2],
         pos=[cx - 0.1 * p.length, 0, cab_top - cab_h / 2],
@@ -194,7 +282,7 @@ def add_car(
         **no_bits,
     )  # visual: the chassis box takes the car-to-car contacts
     body.add_geom(
-        name=f"{n}_plate_roof",
+        name="plate_roof",
         type=mujoco.mjtGeom.mjGEOM_MESH,
         meshname=f"{plate}_roof_mesh",
         material=f"{plate}_mat",
@@ -203,7 +291,7 @@ def add_car(
         **no_bits,
     )
     body.add_geom(
-        name=f"{n}_plate_rear",
+        name="plate_rear",
         type=mujoco.mjtGeom.mjGEOM_MESH,
         meshname=f"{plate}_rear_mesh",
         material=f"{plate}_mat",
@@ -219,25 +307,25 @@ def add_car(
         parent = body
         if w[0] == "f" and not kinematic:
             parent = body.add_body(
-                name=f"{n}_knuckle_{w}", pos=[wx, wy, 0], mass=5.0, inertia=[0.1, 0.1, 0.1], explicitinertial=True
+                name=f"knuckle_{w}", pos=[wx, wy, 0], mass=5.0, inertia=[0.1, 0.1, 0.1], explicitinertial=True
             )
             parent.add_joint(
-                name=f"{n}_steer_{w}",
+                name=f"steer_{w}",
                 type=mujoco.mjtJoint.mjJNT_HINGE,
                 axis=[0, 0, 1],
                 range=[-1.3 * p.max_steer, 1.3 * p.max_steer],
             )
-            act = spec.add_actuator(name=f"{n}_steer_{w}", target=f"{n}_steer_{w}", trntype=mujoco.mjtTrn.mjTRN_JOINT)
+            act = spec.add_actuator(name=f"steer_{w}", target=f"steer_{w}", trntype=mujoco.mjtTrn.mjTRN_JOINT)
             act.set_to_position(kp=p.steer_kp, kv=p.steer_kv)
             act.ctrlrange = [-1.3 * p.max_steer, 1.3 * p.max_steer]
             wx, wy = 0.0, 0.0
-        wb = parent.add_body(name=f"{n}_wheel_{w}", pos=[wx, wy, 0])
+        wb = parent.add_body(name=f"wheel_{w}", pos=[wx, wy, 0])
         if not kinematic:
             wb.add_joint(
-                name=f"{n}_spin_{w}", type=mujoco.mjtJoint.mjJNT_HINGE, axis=[0, 1, 0], damping=p.rolling_damping
+                name=f"spin_{w}", type=mujoco.mjtJoint.mjJNT_HINGE, axis=[0, 1, 0], damping=p.rolling_damping
             )
         wb.add_geom(
-            name=f"{n}_tyre_{w}",
+            name=f"tyre_{w}",
             type=mujoco.mjtGeom.mjGEOM_CYLINDER,
             size=[r, p.wheel_width / 2, 0],
             quat=wheel_quat,
@@ -247,7 +335,7 @@ def add_car(
         )
         if not kinematic:  # a sphere contacts the ground at one point (a cylinder gives two): half the contacts
             wb.add_geom(
-                name=f"{n}_contact_{w}",
+                name=f"contact_{w}",
                 type=mujoco.mjtGeom.mjGEOM_SPHERE,
                 size=[r, 0, 0],
                 mass=0.0,
@@ -257,7 +345,7 @@ def add_car(
                 **wheel_bits,
             )
         wb.add_geom(
-            name=f"{n}_hub_{w}",
+            name=f"hub_{w}",
             type=mujoco.mjtGeom.mjGEOM_CYLINDER,
             size=[0.55 * r, p.wheel_width / 2 + 0.005, 0],
             quat=wheel_quat,
@@ -266,8 +354,8 @@ def add_car(
             **no_bits,
         )
         if w[0] == "r" and not kinematic:
-            act = spec.add_actuator(name=f"{n}_drive_{w}", target=f"{n}_spin_{w}", trntype=mujoco.mjtTrn.mjTRN_JOINT)
+            act = spec.add_actuator(name=f"drive_{w}", target=f"spin_{w}", trntype=mujoco.mjtTrn.mjTRN_JOINT)
             act.set_to_motor()
             act.gear = [p.max_drive_torque, 0, 0, 0, 0, 0]
             act.ctrlrange = [0.0, 1.0]
-    return n
+    return spec

@@ -94,18 +94,18 @@ def test_ackermann_inner_wheel_turns_more():
 def test_step_sets_ackermann_targets_and_brakes():
     world = one_car(5.0)
     step(world, {0: Command(0.3, -0.5)})
-    assert world.data.ctrl[world.steer_act[0]] == pytest.approx(ackermann(0.3, CarParams()))
-    assert world.model.dof_frictionloss[world.spin_dof[0]] == pytest.approx([0.5 * CarParams().max_brake_torque] * 4)
+    assert world.data.ctrl[world.layout.steer_act[0]] == pytest.approx(ackermann(0.3, CarParams()))
+    assert world.model.dof_frictionloss[world.layout.spin_dof[0]] == pytest.approx([0.5 * CarParams().max_brake_torque] * 4)
     step(world, {0: Command(-0.9, 0.7)})
-    assert world.data.ctrl[world.steer_act[0]] == pytest.approx(ackermann(-0.9, CarParams()))
-    assert world.data.ctrl[world.drive_act[0]] == pytest.approx([0.7, 0.7])
-    assert (world.model.dof_frictionloss[world.spin_dof[0]] == 0).all()
+    assert world.data.ctrl[world.layout.steer_act[0]] == pytest.approx(ackermann(-0.9, CarParams()))
+    assert world.data.ctrl[world.layout.drive_act[0]] == pytest.approx([0.7, 0.7])
+    assert (world.model.dof_frictionloss[world.layout.spin_dof[0]] == 0).all()
 
 
 def test_car_model_shape_and_names():
     world = one_car(0.0)
     m = world.model
-    total = sum(m.body_mass[b] for b in range(m.nbody) if m.body_rootid[b] == world.body[0])
+    total = sum(m.body_mass[b] for b in range(m.nbody) if m.body_rootid[b] == world.layout.body[0])
     assert total == pytest.approx(1500.0)
     for kind, count in (
         (mujoco.mjtObj.mjOBJ_BODY, m.nbody),

@@ -145,7 +145,7 @@ def test_same_inputs_give_bit_identical_trajectories():
 def test_nan_state_raises_divergence_with_a_reason():
     world = build_world(two_lane_map(), rich_spec())
     step(world, {})
-    world.data.qvel[world.qvel_adr[0]] = float("nan")
+    world.data.qvel[world.layout.qvel_adr[0]] = float("nan")
     with pytest.raises(Divergence) as err:
         step(world, {})
     assert "NaN" in err.value.reason
@@ -188,6 +188,38 @@ def test_obstacle_footprint():
     assert fp.mean(axis=0) == pytest.approx([5.0, 1.0])
 
 
+def test_layout_is_bound_once_and_immutable():
+    world = build_world(two_lane_map(), rich_spec())
+    lay, m = world.layout, world.model
+    assert lay.car_ids == world.car_ids == (0, 1, 2)
+    for car in lay.cars:  # the ids the builder's handles resolved to name the expected elements
+        name = mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, car.body)
+        assert name == f"car{car.agent_id}"
+    dyn = lay.cars[0]
+    assert mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_ACTUATOR, dyn.steer_act[0]) == "car0_steer_fl"
+    assert mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_ACTUATOR, dyn.drive_act[1]) == "car0_drive_rr"
+    assert m.jnt_dofadr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, "car0_spin_rl")] == dyn.spin_dof[2]
+    kin = lay.cars[2]
+    assert kin.mocap >= 0 and kin.qvel_adr == -1 and kin.steer_act == (-1, -1)
+    assert lay.dynamic.tolist() == [True, True, False] and lay.dyn_index.tolist() == [0, 1]
+    assert mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, int(lay.lamp_geoms[0, 2])) == "light0_lamp_red"
+    assert set(np.unique(lay.geom_agent)) == {-1, 0, 1, 2, 100}
+    with pytest.raises(ValueError, match="read-only"):
+        lay.body[0] = 0
+    with pytest.raises(AttributeError):
+        lay.body = lay.body
+
+
+def test_a_car_spec_compiles_alone():
+    from sim.car import CarParams, car_spec
+
+    m = car_spec(7, (1.0, 0.0, 0.0, 1.0), CarParams()).compile()
+    assert m.nu == 4 and m.njnt == 7  # free joint, 2 steering hinges, 4 spin hinges
+    assert m.body_subtreemass[1] == pytest.approx(CarParams().mass)
+    kin = car_spec(7, (1.0, 0.0, 0.0, 1.0), CarParams(), kinematic=True).compile()
+    assert kin.nu == 0 and kin.njnt == 0 and kin.nmocap == 1
+
+
 def test_model_compiles_and_is_named_for_20_town_seeds():
     from sim.bench import spawn_cars
     from sim.town import generate_town
@@ -202,7 +234,7 @@ def test_model_compiles_and_is_named_for_20_town_seeds():
             (mujoco.mjtObj.mjOBJ_ACTUATOR, m.nu, 0),
         ):
             assert all(mujoco.mj_id2name(m, kind, i) for i in range(first, count)), (seed, kind.name)
-        assert len(world.lamp_geoms) == len(lm.lights) and (world.lamp_geoms >= 0).all()
+        assert len(world.layout.lamp_geoms) == len(lm.lights) and (world.layout.lamp_geoms >= 0).all()
         snap = step(world, {})
         assert all(a.lane_id >= 0 for a in snap.agents), seed
 
