@@ -34,33 +34,54 @@ def _finish(report, args: argparse.Namespace) -> int:
     return 0
 
 
+class _EpochBar:
+    """A tqdm bar over training epochs, fed by `predictor.train`'s `on_epoch` hook (opened on the first epoch)."""
+
+    def __init__(self) -> None:
+        self.bar = None
+
+    def __call__(self, label: str, epoch: int, epochs: int, m: dict) -> None:
+        from tqdm import tqdm
+
+        if self.bar is None:
+            self.bar = tqdm(total=epochs, desc=f"train {label}", unit="epoch")
+        self.bar.update()
+        self.bar.set_postfix(train=f"{m['train']:.4f}", val=f"{m['val']:.4f}", metric=f"{m['metric']:.4f}")
+
+    def close(self) -> None:
+        """Finish the bar (early stopping may end before the last epoch)."""
+        if self.bar is not None:
+            self.bar.close()
+
+
+def _train(fn, args: argparse.Namespace, **kw) -> int:
+    bar = None if args.no_progress else _EpochBar()
+    try:
+        ckpt, report = fn(args.data, epochs=args.epochs, seed=args.seed, obs_frames=args.obs_frames,
+                          val_fraction=args.val_fraction, stride=args.stride, batch_size=args.batch_size,
+                          hidden=args.hidden, layers=args.layers, patience=args.patience, threads=args.threads,
+                          progress=bar is not None, on_epoch=bar, **kw)
+    finally:
+        if bar is not None:
+            bar.close()
+    save_checkpoint(ckpt, args.out)
+    return _finish(report, args)
+
+
 def _policy(args: argparse.Namespace) -> int:
     from predictor.dataset import scenario_lanemap_fn
     from predictor.train import train_policy
 
     use_ctx = args.context == "on"
-    ckpt, report = train_policy(
-        args.data, epochs=args.epochs, seed=args.seed, obs_frames=args.obs_frames, use_context=use_ctx,
-        lanemap_fn=scenario_lanemap_fn() if use_ctx else None, val_fraction=args.val_fraction, stride=args.stride,
-        batch_size=args.batch_size, lr=args.lr, hidden=args.hidden, layers=args.layers, patience=args.patience,
-        class_weighting=args.class_weighting, dropout=args.dropout, weight_decay=args.weight_decay,
-        threads=args.threads, progress=not args.no_progress,
-    )
-    save_checkpoint(ckpt, args.out)
-    return _finish(report, args)
+    return _train(train_policy, args, use_context=use_ctx, lanemap_fn=scenario_lanemap_fn() if use_ctx else None,
+                  lr=args.lr, class_weighting=args.class_weighting, dropout=args.dropout,
+                  weight_decay=args.weight_decay)
 
 
 def _rnn(args: argparse.Namespace) -> int:
     from predictor.train import train_rnn
 
-    ckpt, report = train_rnn(
-        args.data, epochs=args.epochs, seed=args.seed, obs_frames=args.obs_frames,
-        val_fraction=args.val_fraction, stride=args.stride, batch_size=args.batch_size, lr=args.lr,
-        hidden=args.hidden, layers=args.layers, patience=args.patience, threads=args.threads,
-        progress=not args.no_progress,
-    )
-    save_checkpoint(ckpt, args.out)
-    return _finish(report, args)
+    return _train(train_rnn, args, lr=args.lr)
 
 
 def register(sub: argparse._SubParsersAction) -> None:

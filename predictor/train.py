@@ -9,7 +9,6 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from tqdm import tqdm
 
 from predictor.base import N_POLICIES
 from predictor.dataset import LanemapFn, Samples, build_samples, episode_paths, load_episode, split_episodes
@@ -35,7 +34,7 @@ class TrainConfig:
     class_weighting: str = "sqrt"  # "none" or "sqrt" (weights ~ 1/sqrt(class frequency))
     dropout: float = 0.0  # policy network: between LSTM layers and before the head
     weight_decay: float = 0.0  # Adam L2 penalty
-    progress: bool = True
+    progress: bool = True  # for the caller: show progress through `on_epoch` (predictor/ itself prints nothing)
     threads: int = 1  # torch intra-op threads while training (more threads thrash on a shared 2-core machine)
 
     def __post_init__(self) -> None:
@@ -180,9 +179,12 @@ def _class_weights(labels: np.ndarray, how: str) -> torch.Tensor:
     return torch.as_tensor(w, dtype=torch.float32)
 
 
+EpochFn = Callable[[str, int, int, dict], None]  # (label, epoch, most epochs, {"train", "val", "metric"})
+
+
 def _fit(model, loss_fn: Callable, metric_fn: Callable, x_tr, y_tr, x_va, y_va, cfg: TrainConfig, label: str,
-         select: Callable[[float, float], float]):
-    """Adam with early stopping on `select(val_loss, val_metric)` (lower is better).
+         select: Callable[[float, float], float], on_epoch: EpochFn | None = None):
+    """Adam with early stopping on `select(val_loss, val_metric)` (lower is better); `on_epoch` after each epoch.
 
     Returns:
         (best model, history rows [epoch, train loss, val loss, val metric], best epoch, epochs run).
@@ -190,18 +192,17 @@ def _fit(model, loss_fn: Callable, metric_fn: Callable, x_tr, y_tr, x_va, y_va, 
     threads = torch.get_num_threads()
     torch.set_num_threads(cfg.threads)
     try:
-        return _fit_loop(model, loss_fn, metric_fn, x_tr, y_tr, x_va, y_va, cfg, label, select)
+        return _fit_loop(model, loss_fn, metric_fn, x_tr, y_tr, x_va, y_va, cfg, label, select, on_epoch)
     finally:
         torch.set_num_threads(threads)
 
 
-def _fit_loop(model, loss_fn, metric_fn, x_tr, y_tr, x_va, y_va, cfg: TrainConfig, label: str, select):
+def _fit_loop(model, loss_fn, metric_fn, x_tr, y_tr, x_va, y_va, cfg: TrainConfig, label: str, select, on_epoch):
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     rng = np.random.default_rng(cfg.seed)
     best, best_loss, best_epoch, bad, history = copy.deepcopy(model.state_dict()), float("inf"), 0, 0, []
-    bar = tqdm(range(1, cfg.epochs + 1), desc=f"train {label}", disable=not cfg.progress, unit="epoch")
     epoch = 0
-    for epoch in bar:
+    for epoch in range(1, cfg.epochs + 1):
         model.train()
         tot = 0.0
         for idx in _batches(len(x_tr), cfg.batch_size, rng):
@@ -217,7 +218,8 @@ def _fit_loop(model, loss_fn, metric_fn, x_tr, y_tr, x_va, y_va, cfg: TrainConfi
             out = torch.cat([model(x_va[i : i + 4096]) for i in range(0, len(x_va), 4096)])
             val_loss, metric = float(loss_fn(out, y_va)), metric_fn(out, y_va)
         history.append([epoch, tot / len(x_tr), val_loss, metric])
-        bar.set_postfix(train=f"{tot / len(x_tr):.4f}", val=f"{val_loss:.4f}", metric=f"{metric:.4f}")
+        if on_epoch is not None:
+            on_epoch(label, epoch, cfg.epochs, {"train": tot / len(x_tr), "val": val_loss, "metric": metric})
         score = select(val_loss, metric)
         if score < best_loss - 1e-6:
             best, best_loss, best_epoch, bad = copy.deepcopy(model.state_dict()), score, epoch, 0
@@ -229,7 +231,8 @@ def _fit_loop(model, loss_fn, metric_fn, x_tr, y_tr, x_va, y_va, cfg: TrainConfi
     return model.eval(), history, best_epoch, epoch
 
 
-def fit_policy(train: Samples, val: Samples, cfg: TrainConfig = TrainConfig()) -> tuple[PolicyNet, TrainReport]:
+def fit_policy(train: Samples, val: Samples, cfg: TrainConfig = TrainConfig(),
+               on_epoch: EpochFn | None = None) -> tuple[PolicyNet, TrainReport]:
     """Train a PolicyNet on `train`, early-stopped on `val` (pure: no file I/O)."""
     if len(train) == 0 or len(val) == 0:
         raise ValueError(f"{len(train)} training and {len(val)} validation windows; expected both > 0")
@@ -245,7 +248,7 @@ def fit_policy(train: Samples, val: Samples, cfg: TrainConfig = TrainConfig()) -
     x_tr, y_tr = torch.from_numpy(train.features), torch.from_numpy(train.labels)
     x_va, y_va = torch.from_numpy(val.features), torch.from_numpy(val.labels)
     # Select on validation accuracy (the goal): the NLL of an over-confident net rises while accuracy still improves.
-    net, hist, best_epoch, run = _fit(net, nll, acc, x_tr, y_tr, x_va, y_va, cfg, "policy", lambda loss, a: -a)
+    net, hist, best_epoch, run = _fit(net, nll, acc, x_tr, y_tr, x_va, y_va, cfg, "policy", lambda loss, a: -a, on_epoch)
     with torch.no_grad():
         out = torch.cat([net(x_va[i : i + 4096]) for i in range(0, len(x_va), 4096)])
     pred = out.argmax(1).numpy()
@@ -259,7 +262,8 @@ def fit_policy(train: Samples, val: Samples, cfg: TrainConfig = TrainConfig()) -
     return net, report
 
 
-def fit_rnn(train: Samples, val: Samples, cfg: TrainConfig = TrainConfig(layers=1)) -> tuple[RNNEncoderDecoder, TrainReport]:
+def fit_rnn(train: Samples, val: Samples, cfg: TrainConfig = TrainConfig(layers=1),
+            on_epoch: EpochFn | None = None) -> tuple[RNNEncoderDecoder, TrainReport]:
     """Train the RNN encoder-decoder on local futures (MSE), early-stopped on `val` (pure: no file I/O)."""
     if len(train) == 0 or len(val) == 0:
         raise ValueError(f"{len(train)} training and {len(val)} validation windows; expected both > 0")
@@ -276,7 +280,7 @@ def fit_rnn(train: Samples, val: Samples, cfg: TrainConfig = TrainConfig(layers=
 
     x_tr, y_tr = torch.from_numpy(train.features), torch.from_numpy(train.futures)
     x_va, y_va = torch.from_numpy(val.features), torch.from_numpy(val.futures)
-    net, hist, best_epoch, run = _fit(net, mse, ade, x_tr, y_tr, x_va, y_va, cfg, "rnn", lambda loss, a: loss)
+    net, hist, best_epoch, run = _fit(net, mse, ade, x_tr, y_tr, x_va, y_va, cfg, "rnn", lambda loss, a: loss, on_epoch)
     with torch.no_grad():
         out = torch.cat([net(x_va[i : i + 4096]) for i in range(0, len(x_va), 4096)])
     err = torch.linalg.norm(out - y_va, dim=-1)
@@ -296,7 +300,7 @@ def _load_split(data_dir, obs_frames: int, seed: int, val_fraction: float, strid
 
 def train_policy(data_dir: str | Path, epochs: int = 30, seed: int = 0, obs_frames: int = 40,
                  use_context: bool = False, lanemap_fn: LanemapFn | None = None, val_fraction: float = 0.2,
-                 stride: int = 1, **cfg) -> tuple[dict, TrainReport]:
+                 stride: int = 1, on_epoch: EpochFn | None = None, **cfg) -> tuple[dict, TrainReport]:
     """Load `episode_*.npz` from `data_dir`, split by episode, train the policy network.
 
     Returns:
@@ -318,13 +322,14 @@ def train_policy(data_dir: str | Path, epochs: int = 30, seed: int = 0, obs_fram
     tr, va = _load_split(data_dir, obs_frames, seed, val_fraction, stride, lanemap_fn if use_context else None)
     if use_context and not tr.has_context:
         raise ValueError("use_context = True but some episode has no map (lanemap_fn returned None)")
-    net, report = fit_policy(tr, va, TrainConfig(epochs=epochs, seed=seed, **{**POLICY_DEFAULTS, **cfg}))
+    net, report = fit_policy(tr, va, TrainConfig(epochs=epochs, seed=seed, **{**POLICY_DEFAULTS, **cfg}), on_epoch)
     return net.checkpoint({"report": report.to_dict()}), report
 
 
 def train_rnn(data_dir: str | Path, epochs: int = 30, seed: int = 0, obs_frames: int = 40,
-              val_fraction: float = 0.2, stride: int = 1, **cfg) -> tuple[dict, TrainReport]:
+              val_fraction: float = 0.2, stride: int = 1, on_epoch: EpochFn | None = None,
+              **cfg) -> tuple[dict, TrainReport]:
     """As `train_policy`, for the RNN encoder-decoder baseline (kinematic features only, 1 GRU layer default)."""
     tr, va = _load_split(data_dir, obs_frames, seed, val_fraction, stride, None)
-    net, report = fit_rnn(tr, va, TrainConfig(epochs=epochs, seed=seed, **{"layers": 1, **cfg}))
+    net, report = fit_rnn(tr, va, TrainConfig(epochs=epochs, seed=seed, **{"layers": 1, **cfg}), on_epoch)
     return net.checkpoint({"report": report.to_dict()}), report
