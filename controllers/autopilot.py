@@ -25,6 +25,7 @@ from controllers.base import (
     pure_pursuit,
 )
 from sim.driver_spec import AutopilotParams
+from sim.geometry import heading_gap
 from sim.lanemap import Lane, LaneMap, StopLine
 from sim.types import AgentKind, AgentState, BoundaryType, Command, LightPhase, Policy, Snapshot
 
@@ -364,7 +365,7 @@ class Autopilot:
         for a in percept.agents:
             if a.agent_id == self.agent_id or a.kind == AgentKind.PEDESTRIAN:
                 continue
-            if abs(math.remainder(a.yaw - heading, 2 * math.pi)) < 2.4:
+            if heading_gap(a.yaw, heading) < 2.4:
                 continue
             rx, ry = centre[0] - a.x, centre[1] - a.y
             dist = math.hypot(rx, ry)

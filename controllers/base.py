@@ -12,8 +12,9 @@ import numpy as np
 
 from sim.car import CarParams
 from sim.control import Controller, Observation
+from sim.geometry import arc_length
 from sim.lane_graph import dead_ends
-from sim.lanemap import Lane, LaneMap, arc_length
+from sim.lanemap import Lane, LaneMap
 from sim.types import FRAME_DT, AgentKind, AgentState, Snapshot
 
 DEFAULT_CAR = CarParams()
@@ -66,7 +67,9 @@ def ou_step(x: float, rng: np.random.Generator, sigma: float, tau: float, dt: fl
 
 
 class _LaneGeom:
-    """Cached centre-line segments of one lane for fast single-lane projection."""
+    """Centre-line segments of one lane for fast single-lane projection near a known arc length (`s_hint`
+    windows the search: what a driver following its lane needs every frame; `sim.geometry.SegmentIndex` is
+    the map-wide nearest-segment index), with the smoothed curvature the speed choice reads."""
 
     def __init__(self, lane: Lane) -> None:
         self.pts = lane.centerline
@@ -107,9 +110,6 @@ class _LaneGeom:
         return float(self.s[a + j] + t[j]), math.copysign(math.sqrt(dist[j]), cross + 0.0), math.sqrt(dist[j])
 
 
-_GEOM_CACHE: dict[int, tuple[LaneMap, dict]] = {}
-
-
 class _GeomTable(dict):
     """lane id -> _LaneGeom of one map, built on first use."""
 
@@ -123,13 +123,8 @@ class _GeomTable(dict):
 
 
 def geom_table(lanemap: LaneMap) -> _GeomTable:
-    """The lane-geometry table of a map (cached per map object; the 16 most recent maps are kept)."""
-    entry = _GEOM_CACHE.get(id(lanemap))
-    if entry is None or entry[0] is not lanemap:
-        entry = _GEOM_CACHE[id(lanemap)] = (lanemap, _GeomTable(lanemap))
-        for k in list(_GEOM_CACHE)[:-16]:
-            del _GEOM_CACHE[k]
-    return entry[1]
+    """The lane-geometry table of a map (owned by the map: `LaneMap.derived`)."""
+    return lanemap.derived("controllers.lane_geom", _GeomTable)
 
 
 def lane_geom(lanemap: LaneMap, lane_id: int) -> _LaneGeom:

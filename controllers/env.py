@@ -12,6 +12,7 @@ from dm_env import specs
 from controllers.build import scenario_episode
 from sim.car import CarParams
 from sim.episode import Episode
+from sim.geometry import wrap_angle
 from sim.scenario import Scenario
 from sim.types import PLAYER_ID, Command, Snapshot
 from sim.world import Divergence
@@ -130,7 +131,7 @@ class PlayerEnv(dm_env.Environment):
         if me.lane_id >= 0:
             _, s, d = lm.project(np.array([[me.x, me.y]]), lane_id=me.lane_id)
             head = lm.lane_heading(me.lane_id, s)[0]
-            lane[:] = [d[0], math.remainder(me.yaw - head, math.tau), lm.lane(me.lane_id).speed_limit]
+            lane[:] = [d[0], wrap_angle(me.yaw - head), lm.lane(me.lane_id).speed_limit]
             nxt = lm.next_stop_line(me.lane_id, float(s[0]))
             if nxt is not None:
                 sl, dist = nxt
@@ -145,5 +146,5 @@ class PlayerEnv(dm_env.Environment):
             order = np.argsort(np.hypot(local[:, 0], local[:, 1]), kind="stable")[:N_NEIGHBOURS]
             for k, i in enumerate(order):
                 a = others[i]
-                nb[k] = [local[i, 0], local[i, 1], math.remainder(a.yaw - me.yaw, math.tau), a.speed, 1.0]
+                nb[k] = [local[i, 0], local[i, 1], wrap_angle(a.yaw - me.yaw), a.speed, 1.0]
         return {"state": state, "lane": lane, "neighbours": nb, "stop": stop}
