@@ -3,7 +3,8 @@
 One abstraction holds both the procedural towns (`sim.town`) and CommonRoad lanelet maps
 (`sim.commonroad`): a lane is a centre polyline with a left and a right boundary polyline, each
 boundary typed SOLID / BROKEN / NONE, successors that each realise a policy (forward, turn left,
-turn right), and same-direction left/right neighbours (lane changes).
+turn right), and same-direction left/right neighbours (lane changes). The records live in `sim.lanes`,
+the reference-line queries in `sim.routes` (mixed into `LaneMap`); both are re-exported here.
 """
 
 from __future__ import annotations
@@ -16,160 +17,29 @@ from typing import TypeVar
 
 import numpy as np
 
-from sim.geometry import PolygonSet, SegmentIndex, arc_length, drop_duplicates, resample
-from sim.types import BoundaryType, LightPhase, Policy
+from sim.geometry import PolygonSet, SegmentIndex, arc_length
+from sim.lanes import Crosswalk, Lane, Reference, StopLine, TrafficLight, _as_polyline
+from sim.routes import LANE_CHANGE_S, RouteQueries
+from sim.types import BoundaryType, Policy
 
-_LANE_CHANGE_MIN_M = 20.0  # [m] shortest lane-change reference
-LANE_CHANGE_S = 3.5  # [s] typical lane-change duration
-_TURN_SEARCH_M = 80.0  # [m] how far ahead a turn/lane option is looked for
+__all__ = [
+    "LANE_CHANGE_S",
+    "Crosswalk",
+    "Lane",
+    "LaneMap",
+    "Reference",
+    "StopLine",
+    "TrafficLight",
+    "arc_length",
+]
+
 _LOCATE_CELL_M = 6.0  # [m] grid cell of `locate_many` (>= its max_offset)
 _QUERY_BATCH = 256  # points per vectorised nearest-segment query (bounds memory, keeps candidates local)
 T = TypeVar("T")
 
 
-def _as_polyline(name: str, pts: np.ndarray) -> np.ndarray:
-    arr = np.asarray(pts, dtype=float)
-    if arr.ndim != 2 or arr.shape[1] != 2:
-        raise ValueError(f"{name}: expected an (K, 2) array of points [m], got shape {arr.shape}")
-    if len(arr) < 2:
-        raise ValueError(f"{name}: a polyline needs at least 2 points, got {len(arr)}")
-    if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name}: polyline has non-finite coordinates")
-    return arr
-
-
-@dataclass(frozen=True)
-class Lane:
-    """One lane (or CommonRoad lanelet).
-
-    Attributes:
-        lane_id: unique id.
-        centerline: (K, 2) [m] world frame, in the direction of travel.
-        left: (K_l, 2) [m] left boundary polyline (same direction).
-        right: (K_r, 2) [m] right boundary polyline (same direction).
-        left_type, right_type: boundary markings.
-        speed_limit: [m/s].
-        successors: ids of lanes that continue this one.
-        successor_policies: policy each successor realises (FORWARD, TURN_LEFT or TURN_RIGHT).
-        left_neighbor, right_neighbor: same-direction adjacent lane ids or None.
-        road_id: id of the road (or -1), connectors: the intersection id in `intersection_id`.
-        intersection_id: id of the intersection this connector lane crosses, or -1.
-    """
-
-    lane_id: int
-    centerline: np.ndarray
-    left: np.ndarray
-    right: np.ndarray
-    left_type: BoundaryType = BoundaryType.SOLID
-    right_type: BoundaryType = BoundaryType.SOLID
-    speed_limit: float = 13.9  # [m/s]
-    successors: tuple[int, ...] = ()
-    successor_policies: tuple[Policy, ...] = ()
-    left_neighbor: int | None = None
-    right_neighbor: int | None = None
-    road_id: int = -1
-    intersection_id: int = -1
-
-    def __post_init__(self) -> None:
-        object.__setattr__(self, "centerline", drop_duplicates(_as_polyline(f"lane {self.lane_id} centerline", self.centerline)))
-        object.__setattr__(self, "left", _as_polyline(f"lane {self.lane_id} left bound", self.left))
-        object.__setattr__(self, "right", _as_polyline(f"lane {self.lane_id} right bound", self.right))
-        if len(self.centerline) < 2:
-            raise ValueError(f"lane {self.lane_id} centerline: has zero length")
-        if not (self.speed_limit > 0):
-            raise ValueError(f"lane {self.lane_id} speed_limit = {self.speed_limit!r}; expected > 0 [m/s]")
-        if len(self.successors) != len(self.successor_policies):
-            raise ValueError(
-                f"lane {self.lane_id}: successors {self.successors} and successor_policies "
-                f"{self.successor_policies} differ in length"
-            )
-
-    @property
-    def length(self) -> float:
-        """Centre-line length [m]."""
-        return float(arc_length(self.centerline)[-1])
-
-    @property
-    def width(self) -> float:
-        """Mean lane width [m] from the boundaries."""
-        a = resample(self.left, max(self.length / 10, 0.5))
-        b = resample(self.right, max(self.length / 10, 0.5))
-        n = min(len(a), len(b))
-        return float(np.mean(np.linalg.norm(a[:n] - b[:n], axis=1)))
-
-
-@dataclass(frozen=True)
-class TrafficLight:
-    """A signal head; its phase is a pure function of the step count.
-
-    The cycle is green -> amber -> red, `offset_s` shifts it per approach.
-    """
-
-    light_id: int
-    position: tuple[float, float]  # [m] world, where the pole stands
-    green_s: float = 12.0  # [s]
-    amber_s: float = 3.0  # [s]
-    red_s: float = 15.0  # [s]
-    offset_s: float = 0.0  # [s]
-
-    def __post_init__(self) -> None:
-        for name in ("green_s", "amber_s", "red_s"):
-            v = getattr(self, name)
-            if not (v >= 0) or not math.isfinite(v):
-                raise ValueError(f"light {self.light_id} {name} = {v!r}; expected a finite duration >= 0 [s]")
-        if self.cycle_s <= 0:
-            raise ValueError(f"light {self.light_id}: cycle length is 0; expected green_s + amber_s + red_s > 0")
-
-    @property
-    def cycle_s(self) -> float:
-        """Cycle length [s]."""
-        return self.green_s + self.amber_s + self.red_s
-
-    def phase(self, step: int, dt: float = 0.1) -> LightPhase:
-        """Phase at integer frame `step` with frame period `dt` [s]."""
-        t = (step * dt + self.offset_s) % self.cycle_s
-        t = round(t, 9)
-        if t < self.green_s:
-            return LightPhase.GREEN
-        if t < self.green_s + self.amber_s:
-            return LightPhase.AMBER
-        return LightPhase.RED
-
-
-@dataclass(frozen=True)
-class StopLine:
-    """Stop line across `lane_id` at arc length `s` [m], segment p0-p1, controlled by `light_id` (-1: none)."""
-
-    stop_id: int
-    lane_id: int
-    s: float  # [m] along the lane
-    p0: tuple[float, float]  # [m]
-    p1: tuple[float, float]  # [m]
-    light_id: int = -1
-
-
-@dataclass(frozen=True)
-class Crosswalk:
-    """A pedestrian crossing: a centre segment p0-p1 [m] and a width [m]."""
-
-    crosswalk_id: int
-    p0: tuple[float, float]
-    p1: tuple[float, float]
-    width: float = 3.0  # [m]
-
-
-@dataclass(frozen=True)
-class Reference:
-    """A reference line of a policy: (M, 2) polyline [m] starting at the projection of the pose, lanes it follows."""
-
-    policy: Policy
-    points: np.ndarray
-    lane_ids: tuple[int, ...]
-    speed_limit: float  # [m/s] lowest limit along it
-
-
 @dataclass
-class LaneMap:
+class LaneMap(RouteQueries):
     """The road network plus vectorised queries. Construct with lanes; geometry indexes are built once.
 
     Data derived from the map's geometry (rasters, indexes, polygon tables) is owned by the map object:
@@ -479,143 +349,3 @@ class LaneMap:
         for g in grids:
             g.setflags(write=False)
         return (float(lo[0]), float(lo[1])), float(resolution), grids[0], grids[1]
-
-    # ------------------------------------------------------------- references
-    def _follow(self, lane_id: int, s0: float, length: float, choose) -> tuple[np.ndarray, list[int]]:
-        """Walk the lane graph from (lane_id, s0) for `length` m; `choose(lane)` picks the next lane id or None."""
-        pts, ids = [], [lane_id]
-        ln = self.lane(lane_id)
-        c = ln.centerline
-        cs = arc_length(c)
-        start = self.frenet_to_xy(lane_id, np.array([min(s0, cs[-1])]), np.array([0.0]))[0]
-        pts.append(start[None])
-        pts.append(c[cs > s0])
-        remaining = length - (cs[-1] - s0)
-        while remaining > 0:
-            nxt = choose(ln)
-            if nxt is None:
-                break
-            ln = self.lane(nxt)
-            ids.append(nxt)
-            pts.append(ln.centerline[1:])
-            remaining -= ln.length
-        poly = drop_duplicates(np.concatenate(pts))
-        if len(poly) < 2:
-            poly = np.stack([start, start + 0.1 * (c[-1] - c[-2]) / np.linalg.norm(c[-1] - c[-2])])
-        s = arc_length(poly)
-        if s[-1] > length:
-            keep = s <= length
-            end = np.array([np.interp(length, s, poly[:, 0]), np.interp(length, s, poly[:, 1])])
-            poly = np.concatenate([poly[keep], end[None]])
-        return drop_duplicates(poly), ids
-
-    def _turn_path(self, lane_id: int, policy: Policy, search_m: float, s0: float = 0.0) -> list[int] | None:
-        """Lane ids from `lane_id` to the first successor realising `policy` that starts within `search_m` m of s0.
-
-        A lane entered by that turn (a turn connector in progress) realises it itself: returns [lane_id].
-        Turns are searched along FORWARD successors, never past a straight intersection connector.
-        """
-        if self._entry_policy.get(lane_id) == policy:
-            return [lane_id]
-        path = [lane_id]
-        ln = self.lane(lane_id)
-        to_end = ln.length - s0
-        while to_end <= search_m:
-            for sid, pol in zip(ln.successors, ln.successor_policies):
-                if pol == policy:
-                    return path + [sid]
-            fwd = [sid for sid, pol in zip(ln.successors, ln.successor_policies) if pol == Policy.FORWARD]
-            if not fwd:
-                return None
-            ln = self.lane(fwd[0])
-            path.append(ln.lane_id)
-            if ln.intersection_id != -1:  # a straight connector: turns are only offered before it
-                return None
-            to_end += ln.length
-        return None
-
-    def reference_line(
-        self, x: float, y: float, yaw: float, policy: Policy, length: float, step: float = 0.5,
-        speed: float = 0.0,
-    ) -> Reference | None:
-        """Reference polyline of `policy` from a pose, resampled every `step` m, or None when infeasible.
-
-        FORWARD and YIELD follow the current lane and its straight successors; TURN_LEFT / TURN_RIGHT
-        follow the lane to the next successor with that policy whose start lies within 80 m ahead of the
-        pose, then its exit lane (a turn connector in progress continues itself); lane changes blend into
-        the neighbour lane over max(20 m, length / 3, LANE_CHANGE_S * speed) (`speed` [m/s]: a lane change
-        takes about LANE_CHANGE_S seconds, so a fast one is long).
-        """
-        lid, s, d = self.project(np.array([[x, y]]), np.array([yaw]))
-        lane_id, s0 = int(lid[0]), float(s[0])
-        ln = self.lane(lane_id)
-
-        def forward(lane: Lane):
-            for sid, pol in zip(lane.successors, lane.successor_policies):
-                if pol == Policy.FORWARD:
-                    return sid
-            return lane.successors[0] if lane.successors else None
-
-        if policy in (Policy.FORWARD, Policy.YIELD):
-            poly, ids = self._follow(lane_id, s0, length, forward)
-        elif policy in (Policy.TURN_LEFT, Policy.TURN_RIGHT):
-            path = self._turn_path(lane_id, policy, _TURN_SEARCH_M, s0)
-            if path is None:
-                return None
-            queue = list(path[1:])
-
-            def along(lane: Lane):
-                return queue.pop(0) if queue else forward(lane)
-
-            poly, ids = self._follow(lane_id, s0, length, along)
-        else:
-            nb = ln.left_neighbor if policy == Policy.LANE_CHANGE_LEFT else ln.right_neighbor
-            btype = ln.left_type if policy == Policy.LANE_CHANGE_LEFT else ln.right_type
-            if nb is None or btype != BoundaryType.BROKEN:
-                return None
-            own, _ = self._follow(lane_id, s0, length, forward)
-            p0 = own[0]
-            _, s_nb, _ = self.project(p0[None], lane_id=nb)
-            other, ids_nb = self._follow(nb, float(s_nb[0]), length, forward)
-            own = resample(own, step)
-            other = resample(other, step)
-            n = min(len(own), len(other))
-            sarc = arc_length(own[:n])
-            blend_len = min(max(_LANE_CHANGE_MIN_M, length / 3, LANE_CHANGE_S * speed), 0.9 * sarc[-1])
-            w = np.clip(sarc / blend_len, 0, 1)
-            w = w * w * (3 - 2 * w)  # smoothstep
-            poly = (1 - w)[:, None] * own[:n] + w[:, None] * other[:n]
-            ids = [lane_id] + ids_nb
-        poly = resample(poly, step) if arc_length(poly)[-1] > step else poly
-        limit = min(self.lane(i).speed_limit for i in ids)
-        return Reference(policy=policy, points=poly, lane_ids=tuple(ids), speed_limit=limit)
-
-    def feasible_policies(self, x: float, y: float, yaw: float) -> list[Policy]:
-        """Policies with a reference line from this pose (FORWARD and YIELD always)."""
-        lid, s, _ = self.project(np.array([[x, y]]), np.array([yaw]))
-        ln = self.lane(int(lid[0]))
-        out = [Policy.FORWARD, Policy.YIELD]
-        for pol in (Policy.TURN_LEFT, Policy.TURN_RIGHT):
-            if self._turn_path(ln.lane_id, pol, _TURN_SEARCH_M, float(s[0])) is not None:
-                out.append(pol)
-        if ln.left_neighbor is not None and ln.left_type == BoundaryType.BROKEN:
-            out.append(Policy.LANE_CHANGE_LEFT)
-        if ln.right_neighbor is not None and ln.right_type == BoundaryType.BROKEN:
-            out.append(Policy.LANE_CHANGE_RIGHT)
-        return out
-
-    def next_stop_line(self, lane_id: int, s: float, search_m: float = 80.0) -> tuple[StopLine, float] | None:
-        """First stop line ahead of (lane_id, s) along forward successors, and the distance to it [m]."""
-        dist, cur, s_on = 0.0, lane_id, s
-        while dist < search_m:
-            ahead = [sl for sl in self.stop_lines_on(cur) if sl.s >= s_on - 1e-6]
-            if ahead:
-                sl = min(ahead, key=lambda q: q.s)
-                return sl, dist + sl.s - s_on
-            ln = self.lane(cur)
-            dist += ln.length - s_on
-            if not ln.successors:
-                return None
-            fwd = [sid for sid, pol in zip(ln.successors, ln.successor_policies) if pol == Policy.FORWARD]
-            cur, s_on = (fwd or list(ln.successors))[0], 0.0
-        return None

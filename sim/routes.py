@@ -1,0 +1,160 @@
+"""Reference lines of the lane map: following the lane graph for each policy, turns, lane changes, stop lines ahead.
+
+`RouteQueries` is a mixin of `sim.lanemap.LaneMap`: its methods use the map's `lane`, `project`,
+`frenet_to_xy` and `stop_lines_on` queries and its `_entry_policy` table.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from sim.geometry import arc_length, drop_duplicates, resample
+from sim.lanes import Lane, Reference, StopLine
+from sim.types import BoundaryType, Policy
+
+_LANE_CHANGE_MIN_M = 20.0  # [m] shortest lane-change reference
+LANE_CHANGE_S = 3.5  # [s] typical lane-change duration
+_TURN_SEARCH_M = 80.0  # [m] how far ahead a turn/lane option is looked for
+
+
+class RouteQueries:
+    """Reference-line queries over the lane graph (mixed into `LaneMap`)."""
+
+    def _follow(self, lane_id: int, s0: float, length: float, choose) -> tuple[np.ndarray, list[int]]:
+        """Walk the lane graph from (lane_id, s0) for `length` m; `choose(lane)` picks the next lane id or None."""
+        pts, ids = [], [lane_id]
+        ln = self.lane(lane_id)
+        c = ln.centerline
+        cs = arc_length(c)
+        start = self.frenet_to_xy(lane_id, np.array([min(s0, cs[-1])]), np.array([0.0]))[0]
+        pts.append(start[None])
+        pts.append(c[cs > s0])
+        remaining = length - (cs[-1] - s0)
+        while remaining > 0:
+            nxt = choose(ln)
+            if nxt is None:
+                break
+            ln = self.lane(nxt)
+            ids.append(nxt)
+            pts.append(ln.centerline[1:])
+            remaining -= ln.length
+        poly = drop_duplicates(np.concatenate(pts))
+        if len(poly) < 2:
+            poly = np.stack([start, start + 0.1 * (c[-1] - c[-2]) / np.linalg.norm(c[-1] - c[-2])])
+        s = arc_length(poly)
+        if s[-1] > length:
+            keep = s <= length
+            end = np.array([np.interp(length, s, poly[:, 0]), np.interp(length, s, poly[:, 1])])
+            poly = np.concatenate([poly[keep], end[None]])
+        return drop_duplicates(poly), ids
+
+    def _turn_path(self, lane_id: int, policy: Policy, search_m: float, s0: float = 0.0) -> list[int] | None:
+        """Lane ids from `lane_id` to the first successor realising `policy` that starts within `search_m` m of s0.
+
+        A lane entered by that turn (a turn connector in progress) realises it itself: returns [lane_id].
+        Turns are searched along FORWARD successors, never past a straight intersection connector.
+        """
+        if self._entry_policy.get(lane_id) == policy:
+            return [lane_id]
+        path = [lane_id]
+        ln = self.lane(lane_id)
+        to_end = ln.length - s0
+        while to_end <= search_m:
+            for sid, pol in zip(ln.successors, ln.successor_policies):
+                if pol == policy:
+                    return path + [sid]
+            fwd = [sid for sid, pol in zip(ln.successors, ln.successor_policies) if pol == Policy.FORWARD]
+            if not fwd:
+                return None
+            ln = self.lane(fwd[0])
+            path.append(ln.lane_id)
+            if ln.intersection_id != -1:  # a straight connector: turns are only offered before it
+                return None
+            to_end += ln.length
+        return None
+
+    def reference_line(
+        self, x: float, y: float, yaw: float, policy: Policy, length: float, step: float = 0.5,
+        speed: float = 0.0,
+    ) -> Reference | None:
+        """Reference polyline of `policy` from a pose, resampled every `step` m, or None when infeasible.
+
+        FORWARD and YIELD follow the current lane and its straight successors; TURN_LEFT / TURN_RIGHT
+        follow the lane to the next successor with that policy whose start lies within 80 m ahead of the
+        pose, then its exit lane (a turn connector in progress continues itself); lane changes blend into
+        the neighbour lane over max(20 m, length / 3, LANE_CHANGE_S * speed) (`speed` [m/s]: a lane change
+        takes about LANE_CHANGE_S seconds, so a fast one is long).
+        """
+        lid, s, d = self.project(np.array([[x, y]]), np.array([yaw]))
+        lane_id, s0 = int(lid[0]), float(s[0])
+        ln = self.lane(lane_id)
+
+        def forward(lane: Lane):
+            for sid, pol in zip(lane.successors, lane.successor_policies):
+                if pol == Policy.FORWARD:
+                    return sid
+            return lane.successors[0] if lane.successors else None
+
+        if policy in (Policy.FORWARD, Policy.YIELD):
+            poly, ids = self._follow(lane_id, s0, length, forward)
+        elif policy in (Policy.TURN_LEFT, Policy.TURN_RIGHT):
+            path = self._turn_path(lane_id, policy, _TURN_SEARCH_M, s0)
+            if path is None:
+                return None
+            queue = list(path[1:])
+
+            def along(lane: Lane):
+                return queue.pop(0) if queue else forward(lane)
+
+            poly, ids = self._follow(lane_id, s0, length, along)
+        else:
+            nb = ln.left_neighbor if policy == Policy.LANE_CHANGE_LEFT else ln.right_neighbor
+            btype = ln.left_type if policy == Policy.LANE_CHANGE_LEFT else ln.right_type
+            if nb is None or btype != BoundaryType.BROKEN:
+                return None
+            own, _ = self._follow(lane_id, s0, length, forward)
+            p0 = own[0]
+            _, s_nb, _ = self.project(p0[None], lane_id=nb)
+            other, ids_nb = self._follow(nb, float(s_nb[0]), length, forward)
+            own = resample(own, step)
+            other = resample(other, step)
+            n = min(len(own), len(other))
+            sarc = arc_length(own[:n])
+            blend_len = min(max(_LANE_CHANGE_MIN_M, length / 3, LANE_CHANGE_S * speed), 0.9 * sarc[-1])
+            w = np.clip(sarc / blend_len, 0, 1)
+            w = w * w * (3 - 2 * w)  # smoothstep
+            poly = (1 - w)[:, None] * own[:n] + w[:, None] * other[:n]
+            ids = [lane_id] + ids_nb
+        poly = resample(poly, step) if arc_length(poly)[-1] > step else poly
+        limit = min(self.lane(i).speed_limit for i in ids)
+        return Reference(policy=policy, points=poly, lane_ids=tuple(ids), speed_limit=limit)
+
+    def feasible_policies(self, x: float, y: float, yaw: float) -> list[Policy]:
+        """Policies with a reference line from this pose (FORWARD and YIELD always)."""
+        lid, s, _ = self.project(np.array([[x, y]]), np.array([yaw]))
+        ln = self.lane(int(lid[0]))
+        out = [Policy.FORWARD, Policy.YIELD]
+        for pol in (Policy.TURN_LEFT, Policy.TURN_RIGHT):
+            if self._turn_path(ln.lane_id, pol, _TURN_SEARCH_M, float(s[0])) is not None:
+                out.append(pol)
+        if ln.left_neighbor is not None and ln.left_type == BoundaryType.BROKEN:
+            out.append(Policy.LANE_CHANGE_LEFT)
+        if ln.right_neighbor is not None and ln.right_type == BoundaryType.BROKEN:
+            out.append(Policy.LANE_CHANGE_RIGHT)
+        return out
+
+    def next_stop_line(self, lane_id: int, s: float, search_m: float = 80.0) -> tuple[StopLine, float] | None:
+        """First stop line ahead of (lane_id, s) along forward successors, and the distance to it [m]."""
+        dist, cur, s_on = 0.0, lane_id, s
+        while dist < search_m:
+            ahead = [sl for sl in self.stop_lines_on(cur) if sl.s >= s_on - 1e-6]
+            if ahead:
+                sl = min(ahead, key=lambda q: q.s)
+                return sl, dist + sl.s - s_on
+            ln = self.lane(cur)
+            dist += ln.length - s_on
+            if not ln.successors:
+                return None
+            fwd = [sid for sid, pol in zip(ln.successors, ln.successor_policies) if pol == Policy.FORWARD]
+            cur, s_on = (fwd or list(ln.successors))[0], 0.0
+        return None
