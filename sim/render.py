@@ -141,11 +141,9 @@ class SceneRenderer:
         self._observer_option.geomgroup[3] = 0
         self._observer_option.geomgroup[OBSERVER_GROUP] = 0  # the observer does not see its own body
         self._geom_agent = np.append(world.geom_agent, -1)  # index -1 (background) maps to -1
-        cams = [f"car{c.agent_id}_cam" for c in world.spec.cars if c.kind.value == "observer"]
-        cams += [f"car{c.agent_id}_chase" for c in world.spec.cars]
-        ids = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_CAMERA, n) for n in cams]
-        self.observer_camera = next((i for i in ids if i >= 0), -1)
-        self._observer_is_mounted = bool(ids) and ids[0] >= 0 and cams[0].endswith("_cam")
+        cams = world.layout.observer_cameras + world.layout.chase_cameras
+        self.observer_camera = cams[0] if cams else -1
+        self._observer_is_mounted = bool(world.layout.observer_cameras)
         self._bird = mujoco.MjvCamera()
         self._bird.type = mujoco.mjtCamera.mjCAMERA_FREE
         self._bird.elevation, self._bird.azimuth = -90.0, 90.0  # straight down, +x right, +y up in the image

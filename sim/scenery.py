@@ -278,20 +278,26 @@ def _camera_quat(pitch: float) -> list[float]:
     return q.tolist()
 
 
-def add_cameras(cars: list[tuple[CarSpec, CarElements]]) -> None:
-    """An observer camera on every OBSERVER car, a chase camera behind every PLAYER (or the first car)."""
+def add_cameras(cars: list[tuple[CarSpec, CarElements]]) -> tuple[list[mujoco.MjsCamera], list[mujoco.MjsCamera]]:
+    """An observer camera on every OBSERVER car, a chase camera behind every PLAYER (or the first car).
+
+    Returns:
+        (observer cameras, chase cameras), each in car order.
+    """
     chase = [c for c, _ in cars if c.kind == AgentKind.PLAYER] or [c for c, _ in cars[:1]]
+    mounted, behind = [], []
     for c, elements in cars:
         body = elements.body
         r = c.params.wheel_radius
         if c.kind == AgentKind.OBSERVER:
-            body.add_camera(
+            mounted.append(body.add_camera(
                 name=f"car{c.agent_id}_cam",
                 pos=[1.6, 0.0, c.params.height - r + 0.1],
                 quat=_camera_quat(0.08),
                 fovy=60.0,
-            )
+            ))
         if c in chase:
-            body.add_camera(name=f"car{c.agent_id}_chase", pos=[-7.0, 0.0, 2.6], quat=_camera_quat(0.2), fovy=60.0)
-
-
+            behind.append(body.add_camera(
+                name=f"car{c.agent_id}_chase", pos=[-7.0, 0.0, 2.6], quat=_camera_quat(0.2), fovy=60.0
+            ))
+    return mounted, behind

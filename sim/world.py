@@ -86,6 +86,8 @@ class WorldLayout:
     ped_mocap: np.ndarray  # (P,) pedestrian mocap ids
     lamp_geoms: np.ndarray  # (L, 3) geom ids of each light's green, amber, red lamp
     geom_agent: np.ndarray  # (ngeom,) agent id owning each geom, or -1
+    observer_cameras: tuple[int, ...]  # camera ids on the OBSERVER cars, in car order
+    chase_cameras: tuple[int, ...]  # camera ids behind the PLAYER cars (or the first car), in car order
 
     @property
     def car_ids(self) -> tuple[int, ...]:
@@ -99,6 +101,7 @@ def _bind(
     cars: list[CarElements],
     peds: list[mujoco.MjsBody],
     lamps: list[tuple[mujoco.MjsGeom, ...]],
+    cameras: tuple[list[mujoco.MjsCamera], list[mujoco.MjsCamera]],
 ) -> WorldLayout:
     """Resolve the builder's spec handles to ids in the compiled model, once."""
     ids = [bind_car(model, c) for c in cars]
@@ -125,6 +128,8 @@ def _bind(
         ped_mocap=_frozen([model.body_mocapid[b] for b in ped_bodies]),
         lamp_geoms=_frozen([[model.bind(g).id for g in lamp] for lamp in lamps], int, (-1, 3)),
         geom_agent=_frozen(geom_agent),
+        observer_cameras=tuple(model.bind(c).id for c in cameras[0]),
+        chase_cameras=tuple(model.bind(c).id for c in cameras[1]),
     )
 
 
@@ -181,12 +186,12 @@ def build_world(lanemap: LaneMap, spec: WorldSpec) -> World:
     for c in spec.cars:
         group = OBSERVER_GROUP if c.kind == AgentKind.OBSERVER else 0
         cars.append(add_car(ms, c.agent_id, c.x, c.y, c.yaw, c.rgba or car_colour(c.agent_id), c.params, c.kinematic, group))
-    add_cameras(list(zip(spec.cars, cars)))
+    cameras = add_cameras(list(zip(spec.cars, cars)))
     model = ms.compile()
     model.vis.map.znear = 0.05 / model.stat.extent  # near plane 5 cm: the markings do not z-fight at range
     model.vis.map.zfar = 3000.0 / model.stat.extent
     data = mujoco.MjData(model)
-    layout = _bind(model, spec, cars, peds, lamps)
+    layout = _bind(model, spec, cars, peds, lamps, cameras)
     world = World(model=model, data=data, lanemap=lanemap, spec=spec, layout=layout,
                   kin_speed=np.array([c.speed for c in spec.cars], float))
     # Initial speeds: chassis velocity along the heading, wheels rolling.
