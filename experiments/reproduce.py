@@ -246,20 +246,7 @@ def reproduce(
             f"every observed vehicle, scored every {cfg.town_stride * FRAME_DT:.1f} s.",
             **{k: v for k, v in summ.items() if k != "inst_series"},
         }
-    names = STAGES + ("interpreter_ms", "total_ms")
-    timings = np.array([t for lg in ordered for t in lg.timings]).reshape(-1, len(names))
-    steady = np.array([t for lg in ordered for t in lg.timings[1:]]).reshape(-1, len(names))
-    runtime = None
-    if len(timings):
-        runtime = {
-            "count": int(len(timings)),
-            "stages": {k: asdict(metrics.runtime_stats(timings[:, i])) for i, k in enumerate(names)},
-        }
-        if len(steady):  # without each episode's first prediction, which builds the map's static layer
-            runtime["steady"] = {
-                "count": int(len(steady)),
-                "stages": {k: asdict(metrics.runtime_stats(steady[:, i])) for i, k in enumerate(names)},
-            }
+    runtime = metrics.runtime_summary([lg.timings for lg in ordered], STAGES + ("interpreter_ms", "total_ms"))
     n_rows = _write_csv(out / "predictions.csv", ordered, cfg.methods)
     results = {
         "schema_version": 1,

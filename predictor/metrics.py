@@ -15,7 +15,7 @@ Conventions (all pure functions on arrays, no I/O):
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 
 import numpy as np
 
@@ -182,6 +182,26 @@ def runtime_stats(samples_ms: np.ndarray) -> RuntimeStats:
     if not np.isfinite(s).all():
         raise ValueError("samples_ms holds NaN/inf; expected finite timings [ms]")
     return RuntimeStats(int(s.size), float(s.mean()), float(s.std()), float(s.max()), float(np.median(s)))
+
+
+def runtime_summary(episodes: list, names: tuple[str, ...]) -> dict | None:
+    """Per-stage `runtime_stats` over every timing row of every episode, and "steady" without each episode's
+    first row (which builds the map's static layer); None without any row.
+
+    Args:
+        episodes: per episode, rows of len(names) stage timings [ms].
+        names: the stage names, in row order.
+    """
+    timings = np.array([t for ep in episodes for t in ep]).reshape(-1, len(names))
+    steady = np.array([t for ep in episodes for t in ep[1:]]).reshape(-1, len(names))
+    if not len(timings):
+        return None
+    out = {"count": int(len(timings)),
+           "stages": {k: asdict(runtime_stats(timings[:, i])) for i, k in enumerate(names)}}
+    if len(steady):
+        out["steady"] = {"count": int(len(steady)),
+                         "stages": {k: asdict(runtime_stats(steady[:, i])) for i, k in enumerate(names)}}
+    return out
 
 
 def event_window(frames: np.ndarray, event_frame: int, half_width_s: float = 2.0, dt: float = FRAME_DT) -> np.ndarray:

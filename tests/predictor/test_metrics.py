@@ -99,3 +99,13 @@ def test_rmse_of_constant_error_is_that_error(offset, n, h):
     s = m.lookahead_stats(m.displacement_errors(pred, true))
     np.testing.assert_allclose(s.rmse, offset, atol=1e-9)
     np.testing.assert_allclose(s.std, 0.0, atol=1e-9)
+
+
+def test_runtime_summary_pools_episodes_and_drops_each_first_row_for_steady():
+    from predictor.metrics import runtime_summary
+
+    eps = [[[10.0, 1.0], [2.0, 1.0], [4.0, 1.0]], [[20.0, 3.0], [6.0, 3.0]]]
+    s = runtime_summary(eps, ("a_ms", "b_ms"))
+    assert s["count"] == 5 and s["stages"]["a_ms"]["max"] == 20.0
+    assert s["steady"]["count"] == 3 and s["steady"]["stages"]["a_ms"]["avg"] == 4.0
+    assert runtime_summary([[], []], ("a_ms",)) is None
