@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 from matplotlib.path import Path
 
-from sim.roads import dubins, end_pose, find_overlap, sample_segments
+from sim.roads import find_overlap
+from sim.segments import dubins, end_pose, sample_segments
 from sim.town import (
     CONNECTOR_BASE,
     IntersectionSpec,
