@@ -96,24 +96,11 @@ def add_environment(ms: mujoco.MjSpec, lm: LaneMap) -> list[tuple[mujoco.MjsGeom
     ms.visual.global_.offwidth, ms.visual.global_.offheight = 1280, 960
     ms.visual.headlight.ambient = [0.45, 0.45, 0.45]
     ms.visual.headlight.diffuse = [0.35, 0.35, 0.35]
-    ms.add_texture(
-        name="sky",
-        type=mujoco.mjtTexture.mjTEXTURE_SKYBOX,
-        builtin=mujoco.mjtBuiltin.mjBUILTIN_GRADIENT,
-        rgb1=[0.55, 0.7, 0.9],
-        rgb2=[0.9, 0.93, 0.97],
-        width=64,
-        height=64,
-    )
-    ms.add_texture(
-        name="grass",
-        type=mujoco.mjtTexture.mjTEXTURE_2D,
-        builtin=mujoco.mjtBuiltin.mjBUILTIN_CHECKER,
-        rgb1=[0.36, 0.5, 0.3],
-        rgb2=[0.33, 0.47, 0.28],
-        width=64,
-        height=64,
-    )
+    for name, kind, builtin, rgb1, rgb2 in (
+        ("sky", mujoco.mjtTexture.mjTEXTURE_SKYBOX, mujoco.mjtBuiltin.mjBUILTIN_GRADIENT, [0.55, 0.7, 0.9], [0.9, 0.93, 0.97]),
+        ("grass", mujoco.mjtTexture.mjTEXTURE_2D, mujoco.mjtBuiltin.mjBUILTIN_CHECKER, [0.36, 0.5, 0.3], [0.33, 0.47, 0.28]),
+    ):
+        ms.add_texture(name=name, type=kind, builtin=builtin, rgb1=rgb1, rgb2=rgb2, width=64, height=64)
     mat = ms.add_material(name="grass", texrepeat=[1.0, 1.0], texuniform=True)
     mat.textures[mujoco.mjtTextureRole.mjTEXROLE_RGB] = "grass"
     ms.worldbody.add_light(
