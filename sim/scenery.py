@@ -147,22 +147,11 @@ def add_environment(ms: mujoco.MjSpec, lm: LaneMap) -> list[tuple[mujoco.MjsGeom
     for lt in lm.lights:
         x, y = lt.position
         n = f"light{lt.light_id}"
-        ms.worldbody.add_geom(
-            name=f"{n}_pole",
-            type=mujoco.mjtGeom.mjGEOM_CYLINDER,
-            size=[0.08, 2.0, 0],
-            pos=[x, y, 2.0],
-            rgba=[0.3, 0.3, 0.32, 1],
-            **_VISUAL,
-        )
-        ms.worldbody.add_geom(
-            name=f"{n}_head",
-            type=mujoco.mjtGeom.mjGEOM_BOX,
-            size=[0.1, 0.1, 0.5],
-            pos=[x, y, 4.3],
-            rgba=[0.1, 0.1, 0.1, 1],
-            **_VISUAL,
-        )
+        for part, kind, size, z, rgba in (
+            ("pole", mujoco.mjtGeom.mjGEOM_CYLINDER, [0.08, 2.0, 0], 2.0, [0.3, 0.3, 0.32, 1]),
+            ("head", mujoco.mjtGeom.mjGEOM_BOX, [0.1, 0.1, 0.5], 4.3, [0.1, 0.1, 0.1, 1]),
+        ):
+            ms.worldbody.add_geom(name=f"{n}_{part}", type=kind, size=size, pos=[x, y, z], rgba=rgba, **_VISUAL)
         lamps.append(tuple(
             ms.worldbody.add_geom(
                 name=f"{n}_lamp_{ph.name.lower()}",
