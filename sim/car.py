@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -196,28 +197,13 @@ def add_car(
 
     The car stands with its rear-axle centre at (x, y) [m] and heading `yaw` [rad], wheels on the ground.
     """
-    child = car_spec(agent_id, rgba, params, kinematic, group)
+    child, car = car_spec(agent_id, rgba, params, kinematic, group)
     n = f"car{agent_id}"
-    body = spec.worldbody.add_frame().attach_body(child.body(_ROOT), f"{n}_", "")
+    body = spec.worldbody.add_frame().attach_body(car.body, f"{n}_", "")  # the child's handles now live in `spec`
     body.name = n
     body.pos = [x, y, params.wheel_radius]
     body.quat = yaw_quat(yaw)
-
-    def find(kind: str, names: list[str]) -> tuple:
-        return tuple(getattr(spec, kind)(f"{n}_{w}") for w in names)
-
-    if kinematic:
-        return CarElements(agent_id, True, body, None, (), (), (), ())
-    return CarElements(
-        agent_id=agent_id,
-        kinematic=False,
-        body=body,
-        free=spec.joint(f"{n}_free"),
-        steer_joints=find("joint", ["steer_fl", "steer_fr"]),
-        steer_actuators=find("actuator", ["steer_fl", "steer_fr"]),
-        drive_actuators=find("actuator", ["drive_rl", "drive_rr"]),
-        spin_joints=find("joint", [f"spin_{w}" for w in WHEELS]),
-    )
+    return dataclasses.replace(car, body=body)
 
 
 def car_spec(
@@ -226,8 +212,9 @@ def car_spec(
     params: CarParams,
     kinematic: bool = False,
     group: int = 0,
-) -> mujoco.MjSpec:
-    """A standalone MjSpec of one car: root body ``body`` at the origin (rear-axle centre), unprefixed names.
+) -> tuple[mujoco.MjSpec, CarElements]:
+    """A standalone MjSpec of one car and its element handles: root body ``body`` at the origin (rear-axle
+    centre), unprefixed names.
 
     A dynamic car has a free joint, steering hinges on the front knuckles (position servos, Ackermann targets
     set by the caller), wheel spin hinges, motors on the rear wheels; brakes are the spin joints' friction loss,
@@ -254,8 +241,10 @@ def car_spec(
     _plate_mesh(spec, f"{plate}_rear_mesh", 0.3, 0.15, vertical=True)
 
     body = spec.worldbody.add_body(name=_ROOT, mocap=kinematic)
+    free = None
     if not kinematic:
-        body.add_freejoint(name="free")
+        free = body.add_freejoint(name="free")
+    steer_joints, steer_acts, drive_acts, spin_joints = [], [], [], []
     chassis_bits = dict(contype=BIT_CHASSIS, conaffinity=BIT_CHASSIS | BIT_OBSTACLE, group=group)
     no_bits = dict(contype=0, conaffinity=0, group=group)
     cx = p.wheelbase / 2
@@ -309,21 +298,22 @@ def car_spec(
             parent = body.add_body(
                 name=f"knuckle_{w}", pos=[wx, wy, 0], mass=5.0, inertia=[0.1, 0.1, 0.1], explicitinertial=True
             )
-            parent.add_joint(
+            steer_joints.append(parent.add_joint(
                 name=f"steer_{w}",
                 type=mujoco.mjtJoint.mjJNT_HINGE,
                 axis=[0, 0, 1],
                 range=[-1.3 * p.max_steer, 1.3 * p.max_steer],
-            )
+            ))
             act = spec.add_actuator(name=f"steer_{w}", target=f"steer_{w}", trntype=mujoco.mjtTrn.mjTRN_JOINT)
+            steer_acts.append(act)
             act.set_to_position(kp=p.steer_kp, kv=p.steer_kv)
             act.ctrlrange = [-1.3 * p.max_steer, 1.3 * p.max_steer]
             wx, wy = 0.0, 0.0
         wb = parent.add_body(name=f"wheel_{w}", pos=[wx, wy, 0])
         if not kinematic:
-            wb.add_joint(
+            spin_joints.append(wb.add_joint(
                 name=f"spin_{w}", type=mujoco.mjtJoint.mjJNT_HINGE, axis=[0, 1, 0], damping=p.rolling_damping
-            )
+            ))
         wb.add_geom(
             name=f"tyre_{w}",
             type=mujoco.mjtGeom.mjGEOM_CYLINDER,
@@ -355,7 +345,11 @@ def car_spec(
         )
         if w[0] == "r" and not kinematic:
             act = spec.add_actuator(name=f"drive_{w}", target=f"spin_{w}", trntype=mujoco.mjtTrn.mjTRN_JOINT)
+            drive_acts.append(act)
             act.set_to_motor()
             act.gear = [p.max_drive_torque, 0, 0, 0, 0, 0]
             act.ctrlrange = [0.0, 1.0]
-    return spec
+    if kinematic:
+        return spec, CarElements(agent_id, True, body, None, (), (), (), ())
+    return spec, CarElements(agent_id, False, body, free, tuple(steer_joints), tuple(steer_acts), tuple(drive_acts),
+                             tuple(spin_joints))

@@ -213,10 +213,12 @@ def test_layout_is_bound_once_and_immutable():
 def test_a_car_spec_compiles_alone():
     from sim.car import CarParams, car_spec
 
-    m = car_spec(7, (1.0, 0.0, 0.0, 1.0), CarParams()).compile()
+    spec, car = car_spec(7, (1.0, 0.0, 0.0, 1.0), CarParams())
+    m = spec.compile()
     assert m.nu == 4 and m.njnt == 7  # free joint, 2 steering hinges, 4 spin hinges
     assert m.body_subtreemass[1] == pytest.approx(CarParams().mass)
-    kin = car_spec(7, (1.0, 0.0, 0.0, 1.0), CarParams(), kinematic=True).compile()
+    assert [m.bind(j).id for j in car.spin_joints] == [2, 4, 5, 6]  # free, steer_fl, spin_fl, steer_fr, ...
+    kin = car_spec(7, (1.0, 0.0, 0.0, 1.0), CarParams(), kinematic=True)[0].compile()
     assert kin.nu == 0 and kin.njnt == 0 and kin.nmocap == 1
 
 
