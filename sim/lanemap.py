@@ -44,8 +44,9 @@ class LaneMap(RouteQueries):
 
     Data derived from the map's geometry (rasters, indexes, polygon tables) is owned by the map object:
     `derived(key, build)` computes `build(lanemap)` once per map and key and keeps it as long as the map
-    lives (a copy such as `with_lights` starts empty). Modules that derive per-map data use it instead of
-    module-level caches keyed by `id()`. Treat the map as immutable after construction.
+    lives (a copy such as `with_lights`, or a pickled map in a worker process, starts empty). Modules that
+    derive per-map data use it instead of module-level caches keyed by `id()`; keys are namespaced by the
+    caller, e.g. ``("costmap.raster", resolution)``. Treat the map as immutable after construction.
     """
 
     lanes: Sequence[Lane]
@@ -186,6 +187,12 @@ class LaneMap(RouteQueries):
         k = np.clip(np.searchsorted(cs, np.atleast_1d(s), side="right") - 1, 0, len(c) - 2)
         seg = c[k + 1] - c[k]
         return np.arctan2(seg[:, 1], seg[:, 0])
+
+    def __getstate__(self) -> dict:
+        """Pickles and copies carry the map, not its derived data (rasters can be large): they rebuild it."""
+        state = self.__dict__.copy()
+        state["_derived"] = {}
+        return state
 
     def derived(self, key: Hashable, build: Callable[[LaneMap], T]) -> T:
         """`build(self)`, computed on the first call with `key` and kept for the life of this map object.

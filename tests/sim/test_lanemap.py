@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import pickle
 
 import numpy as np
 import pytest
@@ -115,6 +116,9 @@ def test_derived_data_is_built_once_per_map():
     assert calls == [lm]
     copy = lm.with_lights(lm.lights)
     assert copy.derived(("test", 1), build) == len(lm.lanes) and calls == [lm, copy]  # a copy starts empty
+    sent = pickle.loads(pickle.dumps(lm))  # a worker process gets the map without its derived data
+    assert sent._derived == {} and sent.locate(50.0, -1.75, 0.0) == lm.locate(50.0, -1.75, 0.0)
+    assert ("test", 1) in lm._derived
 
 
 # ---------------------------------------------------------------------------------------------- bi-SDF
