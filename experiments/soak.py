@@ -64,6 +64,10 @@ class _Probe:
             self.samples.append((round(snapshot.time_s, 1), round(wall, 1), round(rss_mb(), 2)))
             self.next_sample = wall + self.sample_s
 
+    def on_end(self, result) -> None:
+        """The last sample, inside the run (the episode's objects still alive)."""
+        self.samples.append((round(result.n_frames * 0.1, 1), round(time.perf_counter() - self.t0, 1), round(rss_mb(), 2)))
+
 
 def soak(minutes: float, cars: int = 20, town_seed: int = 0, sample_s: float = 2.0, predictor: bool = True) -> dict:
     """Drive `minutes` simulated minutes closed loop and return the memory samples and their growth.
@@ -81,7 +85,8 @@ def soak(minutes: float, cars: int = 20, town_seed: int = 0, sample_s: float = 2
     Returns:
         dict: frames, sim_s, wall_s, cars, reason, vehicle_predictions (vehicles predicted, summed over the
         frames), rss_mb (start, baseline, end, max after the baseline), growth_mb and growth_pct (end minus
-        baseline), and the samples [(sim_s, wall_s, rss_mb), ...].
+        baseline), max_growth_pct (the largest sample after the baseline), and the samples
+        [(sim_s, wall_s, rss_mb), ...], the last taken at the episode's end, inside the run.
     """
     import torch
 
@@ -98,11 +103,10 @@ def soak(minutes: float, cars: int = 20, town_seed: int = 0, sample_s: float = 2
     probe = _Probe(predictor, sample_s)
     res = run_episode(scenario, callbacks=(probe,), keep_records=False)
     wall = time.perf_counter() - probe.t0
-    sim_s = round(res.n_frames * 0.1, 1)
-    samples = probe.samples + [(sim_s, round(wall, 1), round(rss_mb(), 2))]
+    sim_s, samples = round(res.n_frames * 0.1, 1), probe.samples
     warm = min(WARMUP_S, 0.2 * sim_s)
     after = [s for s in samples if s[0] >= warm]
-    baseline, end = after[0][2], samples[-1][2]
+    baseline, end, top = after[0][2], samples[-1][2], max(s[2] for s in after)
     net = probe.online is not None and probe.online.predictors[0].policy_net is not None
     return {
         "frames": res.n_frames,
@@ -114,10 +118,10 @@ def soak(minutes: float, cars: int = 20, town_seed: int = 0, sample_s: float = 2
         "reason": res.reason,
         "vehicle_predictions": probe.predicted,
         "baseline_at_sim_s": after[0][0],
-        "rss_mb": {"start": samples[0][2], "baseline": baseline, "end": end,
-                   "max_after_baseline": max(s[2] for s in after)},
+        "rss_mb": {"start": samples[0][2], "baseline": baseline, "end": end, "max_after_baseline": top},
         "growth_mb": round(end - baseline, 2),
         "growth_pct": round(100.0 * (end - baseline) / baseline, 2),
+        "max_growth_pct": round(100.0 * (top - baseline) / baseline, 2),
         "samples": samples,
     }
 
