@@ -3,286 +3,51 @@
 One abstraction holds both the procedural towns (`sim.town`) and CommonRoad lanelet maps
 (`sim.commonroad`): a lane is a centre polyline with a left and a right boundary polyline, each
 boundary typed SOLID / BROKEN / NONE, successors that each realise a policy (forward, turn left,
-turn right), and same-direction left/right neighbours (lane changes).
+turn right), and same-direction left/right neighbours (lane changes). The records live in `sim.lanes`,
+the reference-line queries in `sim.routes` (mixed into `LaneMap`); both are re-exported here.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Hashable, Sequence
 from dataclasses import dataclass, field
+from typing import TypeVar
 
 import numpy as np
-from matplotlib.path import Path
 
-from sim.types import BoundaryType, LightPhase, Policy
+from sim.geometry import PolygonSet, SegmentIndex, arc_length
+from sim.lanes import Crosswalk, Lane, Reference, StopLine, TrafficLight, _as_polyline
+from sim.routes import LANE_CHANGE_S, RouteQueries
+from sim.types import BoundaryType, Policy
 
-_LANE_CHANGE_MIN_M = 20.0  # [m] shortest lane-change reference
-LANE_CHANGE_S = 3.5  # [s] typical lane-change duration
-_TURN_SEARCH_M = 80.0  # [m] how far ahead a turn/lane option is looked for
+__all__ = [
+    "LANE_CHANGE_S",
+    "Crosswalk",
+    "Lane",
+    "LaneMap",
+    "Reference",
+    "StopLine",
+    "TrafficLight",
+    "arc_length",
+]
+
+_LOCATE_CELL_M = 6.0  # [m] grid cell of `locate_many` (>= its max_offset)
 _QUERY_BATCH = 256  # points per vectorised nearest-segment query (bounds memory, keeps candidates local)
-
-
-def _as_polyline(name: str, pts: np.ndarray) -> np.ndarray:
-    arr = np.asarray(pts, dtype=float)
-    if arr.ndim != 2 or arr.shape[1] != 2:
-        raise ValueError(f"{name}: expected an (K, 2) array of points [m], got shape {arr.shape}")
-    if len(arr) < 2:
-        raise ValueError(f"{name}: a polyline needs at least 2 points, got {len(arr)}")
-    if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name}: polyline has non-finite coordinates")
-    return arr
-
-
-def arc_length(poly: np.ndarray) -> np.ndarray:
-    """Cumulative arc length (K,) [m] of a polyline (K, 2)."""
-    seg = np.linalg.norm(np.diff(poly, axis=0), axis=1)
-    return np.concatenate([[0.0], np.cumsum(seg)])
-
-
-def resample(poly: np.ndarray, step: float) -> np.ndarray:
-    """Resample a polyline at a constant spacing `step` [m], keeping both ends."""
-    s = arc_length(poly)
-    n = max(2, int(math.ceil(s[-1] / step)) + 1)
-    t = np.linspace(0.0, s[-1], n)
-    return np.stack([np.interp(t, s, poly[:, 0]), np.interp(t, s, poly[:, 1])], axis=1)
-
-
-def _drop_duplicates(poly: np.ndarray) -> np.ndarray:
-    keep = np.concatenate([[True], np.linalg.norm(np.diff(poly, axis=0), axis=1) > 1e-9])
-    return poly[keep]
-
-
-class _SegmentIndex:
-    """Polyline segments with per-chunk bounding boxes, for exact nearest-segment queries on a subset.
-
-    Segments are grouped in runs of `chunk` consecutive pieces of one polyline. A query first keeps
-    the chunks whose box lies within a radius of some query point, scores those segments exactly, and
-    widens the radius for the points whose best score exceeds it, so the answer equals a full scan.
-    """
-
-    def __init__(self, polylines: list[np.ndarray], chunk: int = 16) -> None:
-        a, b, cid, n_chunks = [], [], [], 0
-        for poly in polylines:
-            m = len(poly) - 1
-            a.append(poly[:-1])
-            b.append(poly[1:])
-            cid.append(n_chunks + np.arange(m) // chunk)
-            n_chunks += -(-m // chunk)
-        self.a = np.concatenate(a) if a else np.zeros((0, 2))
-        b = np.concatenate(b) if b else np.zeros((0, 2))
-        self.chunk_of = np.concatenate(cid) if cid else np.zeros(0, int)
-        d = b - self.a
-        self.length = np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1])
-        self.ux = d[:, 0] / np.maximum(self.length, 1e-12)
-        self.uy = d[:, 1] / np.maximum(self.length, 1e-12)
-        self.yaw = np.arctan2(d[:, 1], d[:, 0])
-        lo, hi = np.minimum(self.a, b), np.maximum(self.a, b)
-        self.lo = np.full((n_chunks, 2), np.inf)
-        self.hi = np.full((n_chunks, 2), -np.inf)
-        np.minimum.at(self.lo, self.chunk_of, lo)
-        np.maximum.at(self.hi, self.chunk_of, hi)
-
-    def __len__(self) -> int:
-        return len(self.a)
-
-    def kernel(self, pts: np.ndarray, idx: np.ndarray, headings: np.ndarray | None):
-        """Exact (t, signed lateral, distance, score) of points (N, 2) against segments `idx` (all (N, len(idx)))."""
-        rx = pts[:, 0, None] - self.a[None, idx, 0]
-        ry = pts[:, 1, None] - self.a[None, idx, 1]
-        ux, uy = self.ux[idx], self.uy[idx]
-        t = np.clip(rx * ux + ry * uy, 0.0, self.length[idx])
-        fx, fy = rx - t * ux, ry - t * uy
-        dist = np.sqrt(fx * fx + fy * fy)
-        score = dist
-        if headings is not None:
-            dyaw = np.abs(np.remainder(headings[:, None] - self.yaw[None, idx] + math.pi, 2 * math.pi) - math.pi)
-            score = dist + 4.0 * dyaw + np.where(dyaw > math.pi / 2, 1e3, 0.0)
-        return t, ux * fy - uy * fx, dist, score
-
-    def nearest(
-        self, pts: np.ndarray, headings: np.ndarray | None = None, allowed: np.ndarray | None = None, radius: float = 4.0
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """Best segment per point (lowest score, ties to the lowest index) and its t, lateral, distance.
-
-        Args:
-            pts: (N, 2) [m].
-            headings: (N,) [rad] or None; scores add a heading penalty when given.
-            allowed: (M,) bool mask of the segments to search (default all).
-            radius: [m] first prefilter radius.
-        """
-        n = len(pts)
-        out = [np.zeros(n, int), np.zeros(n), np.zeros(n), np.full(n, np.inf)]
-        todo = np.arange(n)
-        r = radius
-        while len(todo):
-            p = pts[todo]
-            full = not np.isfinite(r)
-            if full:
-                keep = np.ones(len(self.a), bool) if allowed is None else allowed
-            else:
-                qlo, qhi = p.min(axis=0) - r, p.max(axis=0) + r  # chunks off this box are > r from every point
-                keep = np.all((self.hi >= qlo) & (self.lo <= qhi), axis=1)[self.chunk_of]
-                if allowed is not None:
-                    keep &= allowed
-            idx = np.flatnonzero(keep)
-            if len(idx):
-                t, lat, dist, score = self.kernel(p, idx, None if headings is None else headings[todo])
-                j = np.argmin(score, axis=1)
-                k = np.arange(len(todo))
-                best = score[k, j]
-                done = np.ones(len(todo), bool) if full else best <= r
-                sel = todo[done]
-                out[0][sel], out[1][sel] = idx[j[done]], t[k[done], j[done]]
-                out[2][sel] = np.sign(lat[k[done], j[done]] + 0.0) * dist[k[done], j[done]]
-                out[3][sel] = best[done]
-                todo = todo[~done]
-            elif full:
-                break
-            r = np.inf if r > 200.0 else r * 4.0
-        return out[0], out[1], out[2], out[3]
-
-    def min_distance(self, pts: np.ndarray, radius: float = 4.0) -> np.ndarray:
-        """(N,) distance [m] from each point to the nearest segment (inf with no segments)."""
-        if len(self.a) == 0:
-            return np.full(len(pts), np.inf)
-        return self.nearest(pts, None, None, radius)[3]  # without headings the score is the distance
-
-
-@dataclass(frozen=True)
-class Lane:
-    """One lane (or CommonRoad lanelet).
-
-    Attributes:
-        lane_id: unique id.
-        centerline: (K, 2) [m] world frame, in the direction of travel.
-        left: (K_l, 2) [m] left boundary polyline (same direction).
-        right: (K_r, 2) [m] right boundary polyline (same direction).
-        left_type, right_type: boundary markings.
-        speed_limit: [m/s].
-        successors: ids of lanes that continue this one.
-        successor_policies: policy each successor realises (FORWARD, TURN_LEFT or TURN_RIGHT).
-        left_neighbor, right_neighbor: same-direction adjacent lane ids or None.
-        road_id: id of the road (or -1), connectors: the intersection id in `intersection_id`.
-        intersection_id: id of the intersection this connector lane crosses, or -1.
-    """
-
-    lane_id: int
-    centerline: np.ndarray
-    left: np.ndarray
-    right: np.ndarray
-    left_type: BoundaryType = BoundaryType.SOLID
-    right_type: BoundaryType = BoundaryType.SOLID
-    speed_limit: float = 13.9  # [m/s]
-    successors: tuple[int, ...] = ()
-    successor_policies: tuple[Policy, ...] = ()
-    left_neighbor: int | None = None
-    right_neighbor: int | None = None
-    road_id: int = -1
-    intersection_id: int = -1
-
-    def __post_init__(self) -> None:
-        object.__setattr__(self, "centerline", _drop_duplicates(_as_polyline(f"lane {self.lane_id} centerline", self.centerline)))
-        object.__setattr__(self, "left", _as_polyline(f"lane {self.lane_id} left bound", self.left))
-        object.__setattr__(self, "right", _as_polyline(f"lane {self.lane_id} right bound", self.right))
-        if len(self.centerline) < 2:
-            raise ValueError(f"lane {self.lane_id} centerline: has zero length")
-        if not (self.speed_limit > 0):
-            raise ValueError(f"lane {self.lane_id} speed_limit = {self.speed_limit!r}; expected > 0 [m/s]")
-        if len(self.successors) != len(self.successor_policies):
-            raise ValueError(
-                f"lane {self.lane_id}: successors {self.successors} and successor_policies "
-                f"{self.successor_policies} differ in length"
-            )
-
-    @property
-    def length(self) -> float:
-        """Centre-line length [m]."""
-        return float(arc_length(self.centerline)[-1])
-
-    @property
-    def width(self) -> float:
-        """Mean lane width [m] from the boundaries."""
-        a = resample(self.left, max(self.length / 10, 0.5))
-        b = resample(self.right, max(self.length / 10, 0.5))
-        n = min(len(a), len(b))
-        return float(np.mean(np.linalg.norm(a[:n] - b[:n], axis=1)))
-
-
-@dataclass(frozen=True)
-class TrafficLight:
-    """A signal head; its phase is a pure function of the step count.
-
-    The cycle is green -> amber -> red, `offset_s` shifts it per approach.
-    """
-
-    light_id: int
-    position: tuple[float, float]  # [m] world, where the pole stands
-    green_s: float = 12.0  # [s]
-    amber_s: float = 3.0  # [s]
-    red_s: float = 15.0  # [s]
-    offset_s: float = 0.0  # [s]
-
-    def __post_init__(self) -> None:
-        for name in ("green_s", "amber_s", "red_s"):
-            v = getattr(self, name)
-            if not (v >= 0) or not math.isfinite(v):
-                raise ValueError(f"light {self.light_id} {name} = {v!r}; expected a finite duration >= 0 [s]")
-        if self.cycle_s <= 0:
-            raise ValueError(f"light {self.light_id}: cycle length is 0; expected green_s + amber_s + red_s > 0")
-
-    @property
-    def cycle_s(self) -> float:
-        """Cycle length [s]."""
-        return self.green_s + self.amber_s + self.red_s
-
-    def phase(self, step: int, dt: float = 0.1) -> LightPhase:
-        """Phase at integer frame `step` with frame period `dt` [s]."""
-        t = (step * dt + self.offset_s) % self.cycle_s
-        t = round(t, 9)
-        if t < self.green_s:
-            return LightPhase.GREEN
-        if t < self.green_s + self.amber_s:
-            return LightPhase.AMBER
-        return LightPhase.RED
-
-
-@dataclass(frozen=True)
-class StopLine:
-    """Stop line across `lane_id` at arc length `s` [m], segment p0-p1, controlled by `light_id` (-1: none)."""
-
-    stop_id: int
-    lane_id: int
-    s: float  # [m] along the lane
-    p0: tuple[float, float]  # [m]
-    p1: tuple[float, float]  # [m]
-    light_id: int = -1
-
-
-@dataclass(frozen=True)
-class Crosswalk:
-    """A pedestrian crossing: a centre segment p0-p1 [m] and a width [m]."""
-
-    crosswalk_id: int
-    p0: tuple[float, float]
-    p1: tuple[float, float]
-    width: float = 3.0  # [m]
-
-
-@dataclass(frozen=True)
-class Reference:
-    """A reference line of a policy: (M, 2) polyline [m] starting at the projection of the pose, lanes it follows."""
-
-    policy: Policy
-    points: np.ndarray
-    lane_ids: tuple[int, ...]
-    speed_limit: float  # [m/s] lowest limit along it
+T = TypeVar("T")
 
 
 @dataclass
-class LaneMap:
-    """The road network plus vectorised queries. Construct with lanes; geometry caches are built once."""
+class LaneMap(RouteQueries):
+    """The road network plus vectorised queries. Construct with lanes; geometry indexes are built once.
+
+    Data derived from the map's geometry (rasters, indexes, polygon tables) is owned by the map object:
+    `derived(key, build)` computes `build(lanemap)` once per map and key and keeps it as long as the map
+    lives (a copy such as `with_lights`, or a pickled map in a worker process, starts empty). Modules that
+    derive per-map data use it instead of module-level caches keyed by `id()`; keys are namespaced by the
+    caller, e.g. ``("costmap.raster", resolution)``. Treat the map as immutable after construction.
+    """
 
     lanes: Sequence[Lane]
     stop_lines: Sequence[StopLine] = ()
@@ -292,6 +57,7 @@ class LaneMap:
     name: str = ""
     curbs: Sequence[np.ndarray] = ()  # extra SOLID edges (K, 2) [m] bounding no lane, e.g. intersection corners
     _by_id: dict[int, Lane] = field(init=False, repr=False)
+    _derived: dict = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         self.lanes = tuple(self.lanes)
@@ -321,22 +87,20 @@ class LaneMap:
             if sl.light_id != -1 and sl.light_id not in light_ids:
                 raise ValueError(f"stop line {sl.stop_id} light_id = {sl.light_id}; no light has that id")
         # Centre-line and boundary segments of all lanes, indexed for nearest queries.
-        self._centre = _SegmentIndex([ln.centerline for ln in self.lanes])
+        self._centre = SegmentIndex([ln.centerline for ln in self.lanes])
         self._seg_lane = np.concatenate([np.full(len(ln.centerline) - 1, ln.lane_id) for ln in self.lanes])
         self._seg_s0 = np.concatenate([arc_length(ln.centerline)[:-1] for ln in self.lanes])
         self._arc = {ln.lane_id: arc_length(ln.centerline) for ln in self.lanes}
-        self._bounds = {bt: _SegmentIndex(self.boundary_polylines(bt)) for bt in (BoundaryType.SOLID, BoundaryType.BROKEN)}
+        self._bounds = {bt: SegmentIndex(self.boundary_polylines(bt)) for bt in (BoundaryType.SOLID, BoundaryType.BROKEN)}
         # Policy a lane realises when entered from its predecessor (turn connectors), for turns in progress.
         self._entry_policy: dict[int, Policy] = {}
         for ln in self.lanes:
             for sid, pol in zip(ln.successors, ln.successor_policies):
                 if pol in (Policy.TURN_LEFT, Policy.TURN_RIGHT):
                     self._entry_policy[sid] = pol
-        self._raster_cache: dict[tuple[float, float], tuple] = {}
+        self._derived = {}
         self._polygons = [np.concatenate([ln.left, ln.right[::-1]]) for ln in self.lanes] + list(self.junctions)
-        self._paths = [Path(poly) for poly in self._polygons]
-        self._poly_lo = np.array([poly.min(axis=0) for poly in self._polygons])
-        self._poly_hi = np.array([poly.max(axis=0) for poly in self._polygons])
+        self._polygon_set = PolygonSet(self._polygons)
         allpts = np.concatenate([np.concatenate([ln.left, ln.right]) for ln in self.lanes])
         self.bounds_min = allpts.min(axis=0)
         self.bounds_max = allpts.max(axis=0)
@@ -424,6 +188,23 @@ class LaneMap:
         seg = c[k + 1] - c[k]
         return np.arctan2(seg[:, 1], seg[:, 0])
 
+    def __getstate__(self) -> dict:
+        """Pickles and copies carry the map, not its derived data (rasters can be large): they rebuild it."""
+        state = self.__dict__.copy()
+        state["_derived"] = {}
+        return state
+
+    def derived(self, key: Hashable, build: Callable[[LaneMap], T]) -> T:
+        """`build(self)`, computed on the first call with `key` and kept for the life of this map object.
+
+        Keys are namespaced by the caller, e.g. ``("costmap.raster", resolution)``.
+        """
+        try:
+            return self._derived[key]
+        except KeyError:
+            value = self._derived[key] = build(self)
+            return value
+
     def locate(self, x: float, y: float, yaw: float, max_offset: float = 4.0) -> int:
         """Lane id of a vehicle pose, preferring lanes along its heading; -1 when farther than `max_offset` [m]."""
         lid, s, d = self.project(np.array([[x, y]]), np.array([yaw]))
@@ -431,23 +212,28 @@ class LaneMap:
             return -1
         return int(lid[0])
 
+    def locate_many(self, x: np.ndarray, y: np.ndarray, yaw: np.ndarray, max_offset: float = 4.0) -> list[int]:
+        """`locate` of many poses (N,) at once, with the same answers; fast for poses scattered over the map.
+
+        Each pose is scored against the centre-line segments of its 3 x 3 cells of a 6 m grid; a best score
+        within 6 m is the global best, any other pose (or `max_offset` > 6 m) falls back to `locate`.
+        """
+        x, y, yaw = (np.asarray(v, dtype=float).reshape(-1) for v in (x, y, yaw))
+        if max_offset > _LOCATE_CELL_M:
+            return [self.locate(float(a), float(b), float(h), max_offset) for a, b, h in zip(x, y, yaw)]
+        seg, dist, best, closest = self._centre.local_nearest(x, y, yaw, _LOCATE_CELL_M)
+        lane = np.where(dist <= max_offset, self._seg_lane[seg], -1)
+        res = np.where(best <= _LOCATE_CELL_M, lane, np.where(closest > max_offset, -1, -2))
+        res = np.where(seg < 0, -2, res)  # no candidate at all: ask the full search
+        return [
+            v if v != -2 else self.locate(float(x[i]), float(y[i]), float(yaw[i]), max_offset)
+            for i, v in enumerate(res.tolist())
+        ]
+
     # ------------------------------------------------------------- boundaries
     def inside_drivable(self, points: np.ndarray) -> np.ndarray:
-        """(N,) bool: the point lies inside some lane polygon."""
-        pts = np.atleast_2d(np.asarray(points, dtype=float))
-        inside = np.zeros(len(pts), dtype=bool)
-        for i in range(0, len(pts), 4096):
-            p = pts[i : i + 4096]
-            box = (
-                (p[:, None, 0] >= self._poly_lo[None, :, 0]) & (p[:, None, 0] <= self._poly_hi[None, :, 0])
-                & (p[:, None, 1] >= self._poly_lo[None, :, 1]) & (p[:, None, 1] <= self._poly_hi[None, :, 1])
-            )
-            hit = inside[i : i + 4096]
-            for k in np.flatnonzero(box.any(axis=0)):
-                cand = box[:, k] & ~hit
-                if cand.any():
-                    hit[cand] = self._paths[k].contains_points(p[cand])
-        return inside
+        """(N,) bool: the point lies inside (or on the edge of) some lane or junction polygon."""
+        return self._polygon_set.contains_any(points)
 
     def _dist_to(self, pts: np.ndarray, bt: BoundaryType) -> np.ndarray:
         index = self._bounds[bt]
@@ -508,8 +294,7 @@ class LaneMap:
         lo = np.asarray(origin, float)
         hi = lo + resolution * np.array([cols - 1, rows - 1])
         img = np.zeros((rows, cols), np.uint8)
-        hit = np.all((self._poly_hi >= lo - resolution) & (self._poly_lo <= hi + resolution), axis=1)
-        for k in np.flatnonzero(hit):  # one call each: cv2 fills overlapping polygons of one call even-odd
+        for k in self._polygon_set.overlapping(lo, hi, resolution):  # one call each: cv2 fills overlapping polygons of one call even-odd
             px = np.round((self._polygons[k] - lo) / resolution * 16).astype(np.int32)
             cv2.fillPoly(img, [px], 1, cv2.LINE_8, 4)
         return img.astype(bool)
@@ -535,15 +320,16 @@ class LaneMap:
             (origin (x, y) [m], resolution [m], d_solid (rows, cols) float32 [m], d_broken (rows, cols) float32
             [m]); d_broken is +-inf where the map has no broken boundary. The arrays are read-only.
         """
-        import cv2
-
         if not (resolution > 0 and math.isfinite(resolution)):
             raise ValueError(f"static_sdf_raster: resolution = {resolution!r}; expected a finite cell size > 0 [m]")
         if not (margin >= 0 and math.isfinite(margin)):
             raise ValueError(f"static_sdf_raster: margin = {margin!r}; expected a finite border >= 0 [m]")
-        key = (float(resolution), float(margin))
-        if key in self._raster_cache:
-            return self._raster_cache[key]
+        return self.derived(("lanemap.static_sdf", float(resolution), float(margin)),
+                            lambda lm: lm._build_sdf_raster(float(resolution), float(margin)))
+
+    def _build_sdf_raster(self, resolution: float, margin: float) -> tuple:
+        import cv2
+
         lo = np.asarray(self.bounds_min, float) - margin
         cols, rows = (np.ceil((np.asarray(self.bounds_max, float) + margin - lo) / resolution).astype(int) + 1).tolist()
         if rows * cols > 64_000_000:
@@ -569,146 +355,4 @@ class LaneMap:
             grids.append(sign * dist * np.float32(resolution))
         for g in grids:
             g.setflags(write=False)
-        out = ((float(lo[0]), float(lo[1])), float(resolution), grids[0], grids[1])
-        self._raster_cache[key] = out
-        return out
-
-    # ------------------------------------------------------------- references
-    def _follow(self, lane_id: int, s0: float, length: float, choose) -> tuple[np.ndarray, list[int]]:
-        """Walk the lane graph from (lane_id, s0) for `length` m; `choose(lane)` picks the next lane id or None."""
-        pts, ids = [], [lane_id]
-        ln = self.lane(lane_id)
-        c = ln.centerline
-        cs = arc_length(c)
-        start = self.frenet_to_xy(lane_id, np.array([min(s0, cs[-1])]), np.array([0.0]))[0]
-        pts.append(start[None])
-        pts.append(c[cs > s0])
-        remaining = length - (cs[-1] - s0)
-        while remaining > 0:
-            nxt = choose(ln)
-            if nxt is None:
-                break
-            ln = self.lane(nxt)
-            ids.append(nxt)
-            pts.append(ln.centerline[1:])
-            remaining -= ln.length
-        poly = _drop_duplicates(np.concatenate(pts))
-        if len(poly) < 2:
-            poly = np.stack([start, start + 0.1 * (c[-1] - c[-2]) / np.linalg.norm(c[-1] - c[-2])])
-        s = arc_length(poly)
-        if s[-1] > length:
-            keep = s <= length
-            end = np.array([np.interp(length, s, poly[:, 0]), np.interp(length, s, poly[:, 1])])
-            poly = np.concatenate([poly[keep], end[None]])
-        return _drop_duplicates(poly), ids
-
-    def _turn_path(self, lane_id: int, policy: Policy, search_m: float, s0: float = 0.0) -> list[int] | None:
-        """Lane ids from `lane_id` to the first successor realising `policy` that starts within `search_m` m of s0.
-
-        A lane entered by that turn (a turn connector in progress) realises it itself: returns [lane_id].
-        Turns are searched along FORWARD successors, never past a straight intersection connector.
-        """
-        if self._entry_policy.get(lane_id) == policy:
-            return [lane_id]
-        path = [lane_id]
-        ln = self.lane(lane_id)
-        to_end = ln.length - s0
-        while to_end <= search_m:
-            for sid, pol in zip(ln.successors, ln.successor_policies):
-                if pol == policy:
-                    return path + [sid]
-            fwd = [sid for sid, pol in zip(ln.successors, ln.successor_policies) if pol == Policy.FORWARD]
-            if not fwd:
-                return None
-            ln = self.lane(fwd[0])
-            path.append(ln.lane_id)
-            if ln.intersection_id != -1:  # a straight connector: turns are only offered before it
-                return None
-            to_end += ln.length
-        return None
-
-    def reference_line(
-        self, x: float, y: float, yaw: float, policy: Policy, length: float, step: float = 0.5,
-        speed: float = 0.0,
-    ) -> Reference | None:
-        """Reference polyline of `policy` from a pose, resampled every `step` m, or None when infeasible.
-
-        FORWARD and YIELD follow the current lane and its straight successors; TURN_LEFT / TURN_RIGHT
-        follow the lane to the next successor with that policy whose start lies within 80 m ahead of the
-        pose, then its exit lane (a turn connector in progress continues itself); lane changes blend into
-        the neighbour lane over max(20 m, length / 3, LANE_CHANGE_S * speed) (`speed` [m/s]: a lane change
-        takes about LANE_CHANGE_S seconds, so a fast one is long).
-        """
-        lid, s, d = self.project(np.array([[x, y]]), np.array([yaw]))
-        lane_id, s0 = int(lid[0]), float(s[0])
-        ln = self.lane(lane_id)
-
-        def forward(lane: Lane):
-            for sid, pol in zip(lane.successors, lane.successor_policies):
-                if pol == Policy.FORWARD:
-                    return sid
-            return lane.successors[0] if lane.successors else None
-
-        if policy in (Policy.FORWARD, Policy.YIELD):
-            poly, ids = self._follow(lane_id, s0, length, forward)
-        elif policy in (Policy.TURN_LEFT, Policy.TURN_RIGHT):
-            path = self._turn_path(lane_id, policy, _TURN_SEARCH_M, s0)
-            if path is None:
-                return None
-            queue = list(path[1:])
-
-            def along(lane: Lane):
-                return queue.pop(0) if queue else forward(lane)
-
-            poly, ids = self._follow(lane_id, s0, length, along)
-        else:
-            nb = ln.left_neighbor if policy == Policy.LANE_CHANGE_LEFT else ln.right_neighbor
-            btype = ln.left_type if policy == Policy.LANE_CHANGE_LEFT else ln.right_type
-            if nb is None or btype != BoundaryType.BROKEN:
-                return None
-            own, _ = self._follow(lane_id, s0, length, forward)
-            p0 = own[0]
-            _, s_nb, _ = self.project(p0[None], lane_id=nb)
-            other, ids_nb = self._follow(nb, float(s_nb[0]), length, forward)
-            own = resample(own, step)
-            other = resample(other, step)
-            n = min(len(own), len(other))
-            sarc = arc_length(own[:n])
-            blend_len = min(max(_LANE_CHANGE_MIN_M, length / 3, LANE_CHANGE_S * speed), 0.9 * sarc[-1])
-            w = np.clip(sarc / blend_len, 0, 1)
-            w = w * w * (3 - 2 * w)  # smoothstep
-            poly = (1 - w)[:, None] * own[:n] + w[:, None] * other[:n]
-            ids = [lane_id] + ids_nb
-        poly = resample(poly, step) if arc_length(poly)[-1] > step else poly
-        limit = min(self.lane(i).speed_limit for i in ids)
-        return Reference(policy=policy, points=poly, lane_ids=tuple(ids), speed_limit=limit)
-
-    def feasible_policies(self, x: float, y: float, yaw: float) -> list[Policy]:
-        """Policies with a reference line from this pose (FORWARD and YIELD always)."""
-        lid, s, _ = self.project(np.array([[x, y]]), np.array([yaw]))
-        ln = self.lane(int(lid[0]))
-        out = [Policy.FORWARD, Policy.YIELD]
-        for pol in (Policy.TURN_LEFT, Policy.TURN_RIGHT):
-            if self._turn_path(ln.lane_id, pol, _TURN_SEARCH_M, float(s[0])) is not None:
-                out.append(pol)
-        if ln.left_neighbor is not None and ln.left_type == BoundaryType.BROKEN:
-            out.append(Policy.LANE_CHANGE_LEFT)
-        if ln.right_neighbor is not None and ln.right_type == BoundaryType.BROKEN:
-            out.append(Policy.LANE_CHANGE_RIGHT)
-        return out
-
-    def next_stop_line(self, lane_id: int, s: float, search_m: float = 80.0) -> tuple[StopLine, float] | None:
-        """First stop line ahead of (lane_id, s) along forward successors, and the distance to it [m]."""
-        dist, cur, s_on = 0.0, lane_id, s
-        while dist < search_m:
-            ahead = [sl for sl in self.stop_lines_on(cur) if sl.s >= s_on - 1e-6]
-            if ahead:
-                sl = min(ahead, key=lambda q: q.s)
-                return sl, dist + sl.s - s_on
-            ln = self.lane(cur)
-            dist += ln.length - s_on
-            if not ln.successors:
-                return None
-            fwd = [sid for sid, pol in zip(ln.successors, ln.successor_policies) if pol == Policy.FORWARD]
-            cur, s_on = (fwd or list(ln.successors))[0], 0.0
-        return None
+        return (float(lo[0]), float(lo[1])), float(resolution), grids[0], grids[1]

@@ -39,16 +39,14 @@ def _switch_loaded_backend(key: str) -> None:
     gl._MUJOCO_GL = key
 
 
-def select_backend(requested: str | None = None) -> str:
-    """Choose the GL backend and export it as MUJOCO_GL; prints one line saying which and why.
+def choose_backend(requested: str | None = None) -> tuple[str, str]:
+    """The GL backend to use and why: (name, reason), without changing anything.
 
     Order: `requested` (e.g. a CLI flag), then a set MUJOCO_GL, then "egl" when an NVIDIA device exists
-    (/dev/nvidia0), else the "osmesa" software fallback. Call it before the first GL context is created
-    (`SceneRenderer` calls it); if mujoco was imported with another backend, its context class is switched.
+    (/dev/nvidia0), else the "osmesa" software fallback.
 
     Raises:
         ValueError: unknown backend name (the message lists egl, osmesa, glfw).
-        RuntimeError: the backend cannot be switched any more (PyOpenGL already loaded for another one).
     """
     if requested is not None:
         name, why = requested, "requested"
@@ -61,11 +59,25 @@ def select_backend(requested: str | None = None) -> str:
     key = str(name).lower().strip()
     if key not in BACKENDS:
         raise ValueError(f"GL backend {name!r} ({why}) is unknown; expected one of {', '.join(BACKENDS)}")
+    return key, why
+
+
+def select_backend(requested: str | None = None) -> str:
+    """Choose the GL backend (`choose_backend`), export it as MUJOCO_GL and return its name; prints nothing.
+
+    Call it before the first GL context is created (`SceneRenderer` calls it and keeps the choice in
+    `backend_note` for the CLI to print); if mujoco was imported with another backend, its context class
+    is switched.
+
+    Raises:
+        ValueError: unknown backend name (the message lists egl, osmesa, glfw).
+        RuntimeError: the backend cannot be switched any more (PyOpenGL already loaded for another one).
+    """
+    key, _ = choose_backend(requested)
     loaded = _loaded_backend()
     if loaded is not None and loaded != key:
         _switch_loaded_backend(key)
     os.environ["MUJOCO_GL"] = key
-    print(f"trajpred render: MUJOCO_GL={key} ({why})")
     return key
 
 
@@ -102,10 +114,15 @@ class RenderOutput:
 
 
 class SceneRenderer:
-    """Offscreen renderer of one world; create it once per run (start-up takes 0.15-0.4 s)."""
+    """Offscreen renderer of one world; create it once per run (start-up takes 0.15-0.4 s).
+
+    `backend_note` says which GL backend it uses and why ("MUJOCO_GL=egl (NVIDIA device found)").
+    """
 
     def __init__(self, world, settings: RenderSettings | None = None) -> None:
+        key, why = choose_backend()
         select_backend()
+        self.backend_note = f"MUJOCO_GL={key} ({why})"  # one line for the CLI to print
         import mujoco
 
         self._mj = mujoco
@@ -124,11 +141,9 @@ class SceneRenderer:
         self._observer_option.geomgroup[3] = 0
         self._observer_option.geomgroup[OBSERVER_GROUP] = 0  # the observer does not see its own body
         self._geom_agent = np.append(world.geom_agent, -1)  # index -1 (background) maps to -1
-        cams = [f"car{c.agent_id}_cam" for c in world.spec.cars if c.kind.value == "observer"]
-        cams += [f"car{c.agent_id}_chase" for c in world.spec.cars]
-        ids = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_CAMERA, n) for n in cams]
-        self.observer_camera = next((i for i in ids if i >= 0), -1)
-        self._observer_is_mounted = bool(ids) and ids[0] >= 0 and cams[0].endswith("_cam")
+        cams = world.layout.observer_cameras + world.layout.chase_cameras
+        self.observer_camera = cams[0] if cams else -1
+        self._observer_is_mounted = bool(world.layout.observer_cameras)
         self._bird = mujoco.MjvCamera()
         self._bird.type = mujoco.mjtCamera.mjCAMERA_FREE
         self._bird.elevation, self._bird.azimuth = -90.0, 90.0  # straight down, +x right, +y up in the image
