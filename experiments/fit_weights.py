@@ -25,6 +25,7 @@ import numpy as np
 from experiments.io import atomic_write_text
 
 ASSETS = Path(__file__).resolve().parents[1] / "assets"
+TEMPERATURE_STEPS = (0.5, 0.7, 1.5, 2.0)  # multiplicative trial steps of the modes' policy temperature
 WEIGHT_STEPS = (0.25, 0.5, 2.0, 4.0)  # multiplicative trial steps of a term weight
 DRIVER_STEPS = {  # trial values relative to the current one (multiplicative), per driver-model field
     "cruise_factor": (0.9, 0.95, 1.05, 1.1),
@@ -90,20 +91,27 @@ def objective(predictor, problems: list[tuple]) -> float:
     return float(np.mean(err))
 
 
-def fit(problems: list[tuple], base, passes: int = 2, log=print) -> tuple[dict, dict, float, float]:
-    """Coordinate search from `base` (an OursPredictor); returns (weights, driver fields, start J, final J)."""
+def fit(problems: list[tuple], base, passes: int = 2, log=print) -> tuple[dict, dict, float, float, float]:
+    """Coordinate search from `base` (an OursPredictor); returns (weights, driver fields, policy temperature,
+    start J, final J)."""
     from predictor.longitudinal import DriverModel
     from predictor.optimizer import OptimizerParams
 
-    weights, driver = dict(base.params.weights), asdict(base.driver)
+    weights, driver, temp = dict(base.params.weights), asdict(base.driver), base.policy_temperature
 
-    def make(w, d):
-        return replace(base, params=replace(base.params, weights=w), driver=DriverModel(**d))
+    def make(w, d, t=None):
+        return replace(base, params=replace(base.params, weights=w), driver=DriverModel(**d),
+                       policy_temperature=temp if t is None else t)
 
     best = j0 = objective(make(weights, driver), problems)
     log(f"start: J = {j0:.3f} m^2")
     for _ in range(passes):
         improved = False
+        for step in TEMPERATURE_STEPS:
+            j = objective(make(weights, driver, temp * step), problems)
+            if j < best - 1e-4:
+                best, temp, improved = j, temp * step, True
+                log(f"policy_temperature = {temp:.3g}: J = {j:.3f}")
         for term in [t for t in weights if t != "v"]:  # w_v = 1 sets the scale
             for step in WEIGHT_STEPS:
                 w = dict(weights, **{term: weights[term] * step})
@@ -121,7 +129,7 @@ def fit(problems: list[tuple], base, passes: int = 2, log=print) -> tuple[dict, 
         if not improved:
             break
     OptimizerParams(weights=weights)  # validates
-    return weights, driver, j0, best
+    return weights, driver, temp, j0, best
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -140,10 +148,10 @@ def _run(args: argparse.Namespace) -> int:
     base = OursPredictor.variant("ours_handset", policy_net=net)
     problems = collect_problems(seeds, args.seconds, base)
     print(f"fit-weights: {len(problems)} prediction problems from training towns {seeds[0]}..{seeds[-1]}")
-    weights, driver, j0, j1 = fit(problems, base, passes=args.passes)
+    weights, driver, temp, j0, j1 = fit(problems, base, passes=args.passes)
     out = {"schema_version": 1, "method": "coordinate search on the mean squared error at 1-4 s through the solve",
            "towns": [seeds[0], seeds[-1]], "seconds": args.seconds, "problems": len(problems),
-           "objective_handset_m2": j0, "objective_fitted_m2": j1, "weights": weights, "driver": driver,
+           "objective_handset_m2": j0, "objective_fitted_m2": j1, "weights": weights, "driver": driver, "policy_temperature": temp,
            "elapsed_s": time.perf_counter() - t0}
     atomic_write_text(Path(args.out), json.dumps(out, indent=2) + "\n")
     print(f"fit-weights: J {j0:.3f} -> {j1:.3f} m^2 (RMSE-equivalent {math.sqrt(j0):.2f} -> {math.sqrt(j1):.2f} m); "

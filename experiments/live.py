@@ -17,6 +17,7 @@ from experiments import figures as figs
 from experiments.media import FrameMedia, annotate, caption, image_boxes
 from predictor.evaluation import HORIZON, EpisodeLog, red_light_events
 from predictor.registry import MAIN_METHODS, EveryNth, build_predictors
+from predictor.tracking import SENSOR_NOISE
 from sim.types import OBSERVER_ID, PLAYER_ID, LightPhase
 
 STAGES = ("network_ms", "cost_map_ms", "optimization_ms")
@@ -149,7 +150,8 @@ def run_case_episode(case: str, seed: int | None, cfg, out_dir: Path | None, sec
         if "live" not in state:
             obstacles = tuple(o.footprint() for o in world.spec.obstacles)
             online = OnlinePredictor(world.lanemap, case_predictors(cfg, cfg.town_stride if town else 1),
-                                     obstacles=obstacles)
+                                     obstacles=obstacles, sensor=None if cfg.exact_detections else SENSOR_NOISE,
+                                     seed=seed or 0)
             media = PredictionMedia(out_dir, case, cfg, log) if out_dir is not None else None
             state["live"] = LiveScoring(log, online, score_all=town, stride=cfg.town_stride if town else 1, media=media)
             state["media"], state["lanemap"], state["obstacles"] = media, world.lanemap, obstacles

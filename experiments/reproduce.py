@@ -68,6 +68,8 @@ class ReproduceConfig:
         image_size: (width, height) [px] of the observer images.
         policy_net: policy network checkpoint, or None to use the predictor's default.
         rnn: RNN baseline checkpoint, or None to use the predictor's default.
+        exact_detections: the observer sees exact poses and speeds (the paper's set-up) instead of the
+            default sensor model (predictor.tracking.SENSOR_NOISE through the Kalman filter).
     """
 
     quick: bool = False
@@ -81,6 +83,7 @@ class ReproduceConfig:
     image_size: tuple[int, int] = (640, 480)  # [px]
     policy_net: str | None = str(ASSETS / "policy_net.pt")
     rnn: str | None = str(ASSETS / "rnn.pt")
+    exact_detections: bool = False
 
     def __post_init__(self) -> None:
         if self.n_towns < 0:
@@ -127,6 +130,7 @@ class ReproduceConfig:
         h = hashlib.sha1(json.dumps(asdict(self), sort_keys=True).encode())
         root = Path(__file__).resolve().parents[1]
         files = [Path(p) for p in (self.policy_net, self.rnn) if p is not None and Path(p).exists()]
+        files += [f for f in (ASSETS / "ours_params.json",) if f.exists()]
         files += sorted(f for pkg in ("sim", "predictor", "controllers") for f in (root / pkg).rglob("*.py"))
         files += sorted((root / "sim" / "scenarios").rglob("*.toml"))
         for f in files:
@@ -251,7 +255,10 @@ def reproduce(
     results = {
         "schema_version": 1,
         "command": f"trajpred reproduce --out {out_dir}{' --quick' if cfg.quick else ''} --seeds {cfg.n_towns}"
-        + (f" --town-seed0 {cfg.town_seed0}" if not held_out else "") + f" --workers {workers}",
+        + (f" --town-seed0 {cfg.town_seed0}" if not held_out else "") + f" --workers {workers}"
+        + (" --exact-detections" if cfg.exact_detections else ""),
+        "detections": "exact (simulator poses and speeds)" if cfg.exact_detections else
+        "sensor model: position sigma 0.2 m, heading sigma 3 deg, 2 % missed, no speed measured; Kalman filter",
         "machine": machine_description(workers),
         "quick": cfg.quick,
         "config": asdict(cfg),
@@ -276,6 +283,8 @@ def _parse_args(args: argparse.Namespace) -> int:
     kw = {k: v for k, v in (("policy_net", args.policy_net), ("rnn", args.rnn)) if v is not None}
     if args.town_seed0 is not None:
         kw["town_seed0"] = args.town_seed0
+    if args.exact_detections:
+        kw["exact_detections"] = True
     cfg = ReproduceConfig.make(quick=args.quick, seeds=args.seeds, **kw)
     res = reproduce(args.out, workers=args.workers, config=cfg)
     print(f"trajpred reproduce: wrote {res['files']['results_md']}")
@@ -292,6 +301,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="parallel episode processes (default: min(2, cores)); results do not depend on it")
     p.add_argument("--policy-net", default=None, help="policy network checkpoint (default assets/policy_net.pt)")
     p.add_argument("--rnn", default=None, help="RNN baseline checkpoint (default assets/rnn.pt)")
+    p.add_argument("--exact-detections", action="store_true",
+                   help="perfect detections (the paper's set-up) instead of the default sensor model")
     p.add_argument("--town-seed0", type=int, default=None,
                    help=f"first town seed (default {EVAL_SEED0}, held out); below it: training towns, for tuning")
     p.set_defaults(func=_parse_args)

@@ -237,13 +237,13 @@ def scene_speeds(lanemap: LaneMap | None, reference: Reference, policy: Policy, 
     """Speeds (n,) [m/s] along `reference` from the longitudinal model, and the stop ids of the lights it stops at.
 
     The desired speed is the reference's limit times the model's cruise factor (without a limit, or with
-    `speed_limit` off: the current speed), capped by the curve envelope except for lane changes; stop
+    `speed_limit` off: where the measured acceleration leads, v0 + max(a0, 0) accel_tau_s), capped by the curve envelope except for lane changes; stop
     targets are the RED/AMBER lines the vehicle is expected to stop at, pedestrians in its corridor, and
     for YIELD the next stop line (else a comfortable stop); the vehicle ahead is followed.
     """
     m = scene.model
     limit = reference.speed_limit if speed_limit and math.isfinite(reference.speed_limit) else math.nan
-    cruise = limit * m.cruise_factor if math.isfinite(limit) else max(v0, 1.0)
+    cruise = limit * m.cruise_factor if math.isfinite(limit) else max(v0 + max(a0, 0.0) * m.accel_tau_s, 1.0)
     if policy in (Policy.LANE_CHANGE_LEFT, Policy.LANE_CHANGE_RIGHT):  # a blend's curvature is not a road's
         def v_free(s):
             return cruise
@@ -364,7 +364,7 @@ def interpret_modes(
     scene = scene or Scene()
     out = []
     for q in modes:
-        reference = ref_of(q) if q in refs or lanemap is None else None
+        reference = ref_of(q)
         if reference is None:  # no lane at all: drive straight
             reference = straight_reference(pose, length)
         speeds, stop_ids = scene_speeds(lanemap, reference, q, v0, a0, n, h, scene, speed_limit)

@@ -33,6 +33,8 @@ CAR_FRONT = 3.5  # [m] rear axle to front bumper of a car (length 4.5 m, rear ov
 CAR_REAR = 1.0  # [m] rear axle to rear bumper
 PED_CORRIDOR = 2.6  # [m] half-width of the corridor in which a walking pedestrian blocks the path
 PED_LOOK_S = 3.0  # [s] how far ahead a pedestrian's walk is checked against the path
+FREE_DECEL = 4.0  # [m/s^2] the hardest braking towards a lower desired speed (a curve, a lower limit)
+ENVELOPE_TAU_S = 0.5  # [s] time constant with which a car above its desired speed comes down to it
 LEADER_HALF_WIDTH = 1.7  # [m] a vehicle this close to the reference, heading along it, is followed
 
 
@@ -174,6 +176,8 @@ def idm_rollout(v0: float, a0: float, n: int, h: float, v_free, targets: list[fl
     for k in range(n):
         vd = max(float(v_free(s)), 0.1)
         a = m.a_max * (1.0 - (v / vd) ** 4)
+        if v > vd:  # above the desired speed (the curve envelope already brakes ahead): track it from above
+            a = max(min(a, (vd - v) / ENVELOPE_TAU_S), -FREE_DECEL)
         gaps = []
         if math.isfinite(stop):
             gaps.append((stop - s - CAR_FRONT, v))
@@ -185,7 +189,10 @@ def idm_rollout(v0: float, a0: float, n: int, h: float, v_free, targets: list[fl
             s_star = m.s0 + max(0.0, v * m.headway_s + v * dv / sq)
             a = min(a, m.a_max * (1.0 - (v / vd) ** 4 - (s_star / max(gap, 0.1)) ** 2))
         w = math.exp(-k * h / m.accel_tau_s)
+        a_model = a
         a = a if a < a0 - 2.0 else w * a0 + (1.0 - w) * a  # urgent braking is not delayed by the blend
+        if a > a_model and v + a * h > vd:  # the carried-over acceleration never overshoots the desired speed
+            a = max(a_model, (vd - v) / h)
         a = max(a, -m.max_decel)
         v_next = max(0.0, v + a * h)
         s += 0.5 * (v + v_next) * h

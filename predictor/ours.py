@@ -115,6 +115,8 @@ class OursPredictor:
         resolution: cell size [m], None to cover the guess.
         keep_costmap: put the CostMap into `Prediction.info["costmap"]` (for drawing).
         driver: the longitudinal driver model of the interpreter.
+        policy_temperature: the modes' weights are the feasible probabilities to the power 1 / T, renormalised
+            (T > 1 flattens an over-confident network; fitted with the weights).
         label: the name, when not derived from the flags (e.g. "ours_handset").
         hedge: predict one optimized trajectory per likely feasible policy (up to `max_modes`, each of at
             least 0.1 of the feasible probability) and return their probability-weighted mean (the
@@ -136,6 +138,7 @@ class OursPredictor:
     driver: DriverModel = field(default_factory=DriverModel)
     hedge: bool = True
     max_modes: int = 3
+    policy_temperature: float = 1.0
     label: str = ""
 
     def __post_init__(self) -> None:
@@ -240,7 +243,7 @@ class OursPredictor:
                         initial_cost=res.initial_cost, reverse_steps_removed=fixed)
         elif ctx.lanemap is None:
             status = "guess (no map)"
-        w = np.array([m.weight for m in modes], dtype=float)
+        w = np.array([m.weight for m in modes], dtype=float) ** (1.0 / self.policy_temperature)
         w = w / w.sum() if w.sum() > 0 else np.full(len(modes), 1.0 / len(modes))
         points = np.tensordot(w, np.stack(trajs), axes=1)  # the mean of the modes: the least-squares point forecast
         info["modes"] = [(m.policy.name, float(wk), t) for m, wk, t in zip(modes, w, trajs)]

@@ -8,6 +8,7 @@ same predictor everywhere.
 from __future__ import annotations
 
 import dataclasses
+import math
 import os
 from collections.abc import Sequence
 from pathlib import Path
@@ -50,7 +51,11 @@ def load_fitted(path: str | os.PathLike | None = FITTED_PARAMS) -> dict:
         return {}
     try:
         data = json.loads(Path(path).read_text(encoding="utf-8"))
-        return {"params": OptimizerParams(weights=dict(data["weights"])), "driver": DriverModel(**data["driver"])}
+        out = {"params": OptimizerParams(weights=dict(data["weights"])), "driver": DriverModel(**data["driver"])}
+        temperature = float(data.get("policy_temperature", 1.0))
+        if not (math.isfinite(temperature) and temperature > 0):
+            raise ValueError(f"policy_temperature = {temperature!r}, expected > 0")
+        return {**out, "policy_temperature": temperature}
     except (OSError, UnicodeDecodeError, json.JSONDecodeError, KeyError, TypeError, ValueError) as exc:
         raise ValueError(f"{path}: fitted parameters unreadable ({exc}); expected the JSON of `trajpred fit-weights`"
                          ) from None

@@ -4,8 +4,9 @@ import numpy as np
 import pytest
 
 from predictor.baselines import ConstantVelocity
-from predictor.online import OnlinePredictor, visible_agents
+from predictor.online import OnlinePredictor, pedestrian_path, visible_agents
 from predictor.ours import OursPredictor
+from predictor.tracking import SensorNoise
 from sim.types import AgentKind, AgentState, LightPhase, Snapshot
 from tests.predictor.test_interpreter import W, straight_road
 
@@ -42,13 +43,14 @@ def test_visibility_range_fov_and_occlusion():
 
 
 def test_predicts_visible_vehicles_once_history_is_full():
-    online = OnlinePredictor(straight_road(), [OursPredictor(), ConstantVelocity()], t_obs=40)
+    online = OnlinePredictor(straight_road(), [OursPredictor(), ConstantVelocity()], t_obs=40, sensor=None)
     for f in range(39):
         assert online.update(_scene(f, STARTS), 1) == {}
     out = online.update(_scene(39, STARTS), 1)
     assert sorted(out) == [2, 4] and set(out[2]) == {"ours", "cv"}
     p = out[4]["ours"]
-    assert p.points.shape == (40, 2) and p.points[-1, 0] == pytest.approx(50 + 9 * 3.9 + 9 * 4.0, abs=1.0)
+    assert p.points.shape == (40, 2)  # at least its speed, at most the limit (13.9 m/s) over the 4 s
+    assert 50 + 9 * 3.9 + 9 * 4.0 - 1.0 < p.points[-1, 0] < 50 + 9 * 3.9 + 13.9 * 4.0
     # the next round uses this round's predictions of the other vehicles as moving obstacles
     out = online.update(_scene(40, STARTS), 1)
     assert sorted(out) == [2, 4] and out[2]["ours"].info["success"]
@@ -58,33 +60,46 @@ def test_red_light_offence_warning():
     m = straight_road(red_at=100.0)
     starts = {1: (20.0, W / 2, 8.0, AgentKind.OBSERVER), 2: (40.0, -W / 2, 14.0, AgentKind.AGENT),
               4: (40.0, W / 2, 6.0, AgentKind.AGENT)}
-    online = OnlinePredictor(m, [OursPredictor()], t_obs=40)
+    online = OnlinePredictor(m, [OursPredictor()], t_obs=40, sensor=None)
     for f in range(40):
         online.update(_scene(f, starts, LightPhase.RED), 1)
     assert online.warnings, "a vehicle at 14 m/s 5 m before a red line must raise a warning"
     w = online.warnings[0]
     assert w.agent_id == 2 and w.stop_id == 0 and w.method == "ours" and w.speed > 13.0 and 0 < w.distance < 10
-    calm = OnlinePredictor(m, [OursPredictor()], t_obs=40)
+    calm = OnlinePredictor(m, [OursPredictor()], t_obs=40, sensor=None)
     for f in range(40):
         calm.update(_scene(f, starts, LightPhase.GREEN), 1)
     assert calm.warnings == []
 
 
-def test_noise_is_deterministic_under_the_seed():
+def test_sensor_noise_is_deterministic_under_the_seed_and_tracked():
     def run(seed):
-        online = OnlinePredictor(straight_road(), [ConstantVelocity()], noise_std=(0.3, 0.02, 0.2), seed=seed,
-                                 t_obs=10)
+        online = OnlinePredictor(straight_road(), [ConstantVelocity()], sensor=SensorNoise(), seed=seed, t_obs=20)
         out = {}
-        for f in range(12):
+        for f in range(25):
             out = online.update(_scene(f, STARTS), 1)
-        return out[2]["cv"].points
+        return out[2]["cv"].points, online
 
-    a, b, c = run(1), run(1), run(2)
+    (a, online), (b, _), (c, _) = run(1), run(1), run(2)
     assert np.array_equal(a, b) and not np.array_equal(a, c)
+    assert all(np.isnan(d.speed) for d in online.detections)  # no speed is measured
+    # the filtered speed of agent 2 (8 m/s) from noisy positions alone: cv's 4 s point within a few metres
+    assert a[-1, 0] == pytest.approx(40.0 + 8.0 * 2.4 + 8.0 * 4.0, abs=4.0)
+
+
+def test_pedestrians_are_detected_and_predicted_along_their_walk():
+    online = OnlinePredictor(straight_road(), [ConstantVelocity()], sensor=None, t_obs=5)
+    starts = {1: (20.0, -W / 2, 8.0, AgentKind.OBSERVER), 100: (45.0, 5.0, 1.0, AgentKind.PEDESTRIAN)}
+    for f in range(8):
+        online.update(_scene(f, starts), 1)
+    assert any(d.agent_id == 100 for d in online.detections)
+    path = pedestrian_path(45.0, 5.0, 1.0, 0.0, 40, 0.1)
+    assert path.shape == (41, 2) and path[-1, 0] == pytest.approx(49.0) and path[0, 0] == pytest.approx(45.0)
+    assert np.allclose(pedestrian_path(1.0, 2.0, 0.1, 0.0, 10, 0.1), [1.0, 2.0])  # standing still
 
 
 def test_history_restarts_after_a_missed_frame_and_input_is_validated():
-    online = OnlinePredictor(straight_road(), [ConstantVelocity()], t_obs=5)
+    online = OnlinePredictor(straight_road(), [ConstantVelocity()], t_obs=5, sensor=None)
     for f in range(4):
         online.update(_scene(f, STARTS), 1)
     online.update(_scene(5, STARTS), 1)  # frame 4 missing: histories restart
