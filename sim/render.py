@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import ctypes.util
 import math
 import os
 import sys
@@ -43,7 +44,8 @@ def choose_backend(requested: str | None = None) -> tuple[str, str]:
     """The GL backend to use and why: (name, reason), without changing anything.
 
     Order: `requested` (e.g. a CLI flag), then a set MUJOCO_GL, then "egl" when an NVIDIA device exists
-    (/dev/nvidia0), else the "osmesa" software fallback.
+    (/dev/nvidia0), else the "osmesa" software fallback when libOSMesa is installed, else "egl" (Mesa's
+    EGL renders in software too).
 
     Raises:
         ValueError: unknown backend name (the message lists egl, osmesa, glfw).
@@ -54,8 +56,10 @@ def choose_backend(requested: str | None = None) -> tuple[str, str]:
         name, why = os.environ["MUJOCO_GL"], "from MUJOCO_GL"
     elif os.path.exists("/dev/nvidia0"):
         name, why = "egl", "NVIDIA device found"
-    else:
+    elif ctypes.util.find_library("OSMesa"):
         name, why = "osmesa", "no GPU: software fallback"
+    else:
+        name, why = "egl", "no GPU and no libOSMesa: EGL software fallback"
     key = str(name).lower().strip()
     if key not in BACKENDS:
         raise ValueError(f"GL backend {name!r} ({why}) is unknown; expected one of {', '.join(BACKENDS)}")

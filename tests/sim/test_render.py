@@ -1,5 +1,6 @@
 """Offscreen rendering: backend choice, observer and bird's-eye views that show the scene, projection vs segmentation."""
 
+import ctypes.util
 import os
 import subprocess
 import sys
@@ -98,7 +99,8 @@ def test_backend_honours_mujoco_gl(capsys):
 def test_backend_auto_choice(monkeypatch):
     loaded = os.environ["MUJOCO_GL"]  # what mujoco was imported with in this session
     monkeypatch.delenv("MUJOCO_GL")
-    expected = "egl" if os.path.exists("/dev/nvidia0") else "osmesa"
+    osmesa = ctypes.util.find_library("OSMesa") and not os.path.exists("/dev/nvidia0")
+    expected = "osmesa" if osmesa else "egl"
     if expected == loaded:
         assert select_backend() == expected
     else:
