@@ -25,7 +25,8 @@ import numpy as np
 from experiments.io import atomic_write_text
 
 ASSETS = Path(__file__).resolve().parents[1] / "assets"
-TEMPERATURE_STEPS = (0.5, 0.7, 1.5, 2.0)  # multiplicative trial steps of the modes' policy temperature
+TEMPERATURE_STEPS = (0.7, 1.5, 2.0, 3.0)  # multiplicative trial steps of the modes' policy temperature
+ANCHOR_STEPS = (0.5, 2.0)  # multiplicative trial steps of the heading anchor's time constant
 WEIGHT_STEPS = (0.25, 0.5, 2.0, 4.0)  # multiplicative trial steps of a term weight
 DRIVER_STEPS = {  # trial values relative to the current one (multiplicative), per driver-model field
     "cruise_factor": (0.9, 0.95, 1.05, 1.1),
@@ -40,8 +41,8 @@ DRIVER_STEPS = {  # trial values relative to the current one (multiplicative), p
 
 def collect_problems(seeds: list[int], seconds: float, predictor, stride: int = 10) -> list[tuple]:
     """(history, probs, ctx, true future (40, 2)) of every vehicle the observer predicts at scored frames."""
+    from controllers.build import run_episode
     from predictor.online import OnlinePredictor
-    from sim.episode import run_episode
     from sim.scenario import get_scenario
     from sim.types import OBSERVER_ID
 
@@ -91,17 +92,21 @@ def objective(predictor, problems: list[tuple]) -> float:
     return float(np.mean(err))
 
 
-def fit(problems: list[tuple], base, passes: int = 2, log=print) -> tuple[dict, dict, float, float, float]:
-    """Coordinate search from `base` (an OursPredictor); returns (weights, driver fields, policy temperature,
-    start J, final J)."""
+def fit(problems: list[tuple], base, passes: int = 2, log=print) -> tuple[dict, dict, dict, float, float]:
+    """Coordinate search from `base` (an OursPredictor); returns (weights, driver fields, the predictor's fitted
+    fields (policy_temperature, anchor_tau_s), start J, final J)."""
     from predictor.longitudinal import DriverModel
     from predictor.optimizer import OptimizerParams
 
-    weights, driver, temp = dict(base.params.weights), asdict(base.driver), base.policy_temperature
+    weights, driver = dict(base.params.weights), asdict(base.driver)
+    temp, anchor = base.policy_temperature, base.anchor_tau_s
 
-    def make(w, d, t=None):
+    def make(w, d, t=None, anchor=None):
         return replace(base, params=replace(base.params, weights=w), driver=DriverModel(**d),
-                       policy_temperature=temp if t is None else t)
+                       policy_temperature=temp if t is None else t, anchor_tau_s=anchor_of(anchor))
+
+    def anchor_of(a):
+        return anchor if a is None else a
 
     best = j0 = objective(make(weights, driver), problems)
     log(f"start: J = {j0:.3f} m^2")
@@ -112,6 +117,11 @@ def fit(problems: list[tuple], base, passes: int = 2, log=print) -> tuple[dict, 
             if j < best - 1e-4:
                 best, temp, improved = j, temp * step, True
                 log(f"policy_temperature = {temp:.3g}: J = {j:.3f}")
+        for step in ANCHOR_STEPS:
+            j = objective(make(weights, driver, anchor=anchor * step), problems)
+            if j < best - 1e-4:
+                best, anchor, improved = j, anchor * step, True
+                log(f"anchor_tau_s = {anchor:.3g}: J = {j:.3f}")
         for term in [t for t in weights if t != "v"]:  # w_v = 1 sets the scale
             for step in WEIGHT_STEPS:
                 w = dict(weights, **{term: weights[term] * step})
@@ -129,7 +139,7 @@ def fit(problems: list[tuple], base, passes: int = 2, log=print) -> tuple[dict, 
         if not improved:
             break
     OptimizerParams(weights=weights)  # validates
-    return weights, driver, temp, j0, best
+    return weights, driver, {"policy_temperature": temp, "anchor_tau_s": anchor}, j0, best
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -148,10 +158,10 @@ def _run(args: argparse.Namespace) -> int:
     base = OursPredictor.variant("ours_handset", policy_net=net)
     problems = collect_problems(seeds, args.seconds, base)
     print(f"fit-weights: {len(problems)} prediction problems from training towns {seeds[0]}..{seeds[-1]}")
-    weights, driver, temp, j0, j1 = fit(problems, base, passes=args.passes)
+    weights, driver, fields, j0, j1 = fit(problems, base, passes=args.passes)
     out = {"schema_version": 1, "method": "coordinate search on the mean squared error at 1-4 s through the solve",
            "towns": [seeds[0], seeds[-1]], "seconds": args.seconds, "problems": len(problems),
-           "objective_handset_m2": j0, "objective_fitted_m2": j1, "weights": weights, "driver": driver, "policy_temperature": temp,
+           "objective_handset_m2": j0, "objective_fitted_m2": j1, "weights": weights, "driver": driver, **fields,
            "elapsed_s": time.perf_counter() - t0}
     atomic_write_text(Path(args.out), json.dumps(out, indent=2) + "\n")
     print(f"fit-weights: J {j0:.3f} -> {j1:.3f} m^2 (RMSE-equivalent {math.sqrt(j0):.2f} -> {math.sqrt(j1):.2f} m); "

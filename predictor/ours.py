@@ -81,6 +81,22 @@ def forward_only(points: np.ndarray, guess: np.ndarray, state: np.ndarray) -> tu
     return out, fixed
 
 
+def heading_anchor(points: np.ndarray, state: np.ndarray, h: float, tau_s: float) -> np.ndarray:
+    """Blend the start of a trajectory towards the current heading: p_k = (1 - w_k) p_k + w_k (x_0 + s_k u_0).
+
+    s_k is the trajectory's own distance travelled to step k and u_0 the measured heading, w_k =
+    exp(-t_k / tau_s): over the first second a car keeps the direction it is measured to have (a lane
+    reference or a mode blend may start off its heading); the distance travelled is kept. tau_s <= 0: none.
+    """
+    if tau_s <= 0:
+        return points
+    x0 = np.asarray(state[:2], dtype=float)
+    s = np.cumsum(np.linalg.norm(np.diff(np.concatenate([x0[None], points]), axis=0), axis=1))
+    u = np.array([math.cos(state[2]), math.sin(state[2])])
+    w = np.exp(-h * np.arange(1, len(points) + 1) / tau_s)[:, None]
+    return (1.0 - w) * points + w * (x0 + s[:, None] * u)
+
+
 class _Clock:
     """Wall-clock and thread-CPU laps [ms] of the stages of one prediction."""
 
@@ -115,8 +131,10 @@ class OursPredictor:
         resolution: cell size [m], None to cover the guess.
         keep_costmap: put the CostMap into `Prediction.info["costmap"]` (for drawing).
         driver: the longitudinal driver model of the interpreter.
-        policy_temperature: the modes' weights are the feasible probabilities to the power 1 / T, renormalised
-            (T > 1 flattens an over-confident network; fitted with the weights).
+        policy_temperature: the network's probabilities are taken to the power 1 / T (then renormalised over
+            the feasible policies) before the modes are chosen and weighted (T > 1 flattens an over-confident
+            network, so a likely FORWARD stays a mode beside a confident maneuver; fitted with the weights).
+        anchor_tau_s: [s] time constant of the measured-heading anchor at the start (`heading_anchor`).
         label: the name, when not derived from the flags (e.g. "ours_handset").
         hedge: predict one optimized trajectory per likely feasible policy (up to `max_modes`, each of at
             least 0.1 of the feasible probability) and return their probability-weighted mean (the
@@ -139,6 +157,7 @@ class OursPredictor:
     hedge: bool = True
     max_modes: int = 3
     policy_temperature: float = 1.0
+    anchor_tau_s: float = 0.5
     label: str = ""
 
     def __post_init__(self) -> None:
@@ -213,7 +232,8 @@ class OursPredictor:
         scene = Scene(light_phases=tuple(ctx.light_phases) if self.use_context else (),
                       vehicles=ctx.others if self.use_moving else {},
                       pedestrians=ctx.pedestrians if self.use_moving else {}, model=self.driver)
-        modes = interpret_modes(ctx.lanemap, hist, probs, n=n, h=ctx.dt, speed_limit=self.use_context, scene=scene,
+        tempered = None if probs is None else np.asarray(probs, dtype=float) ** (1.0 / self.policy_temperature)
+        modes = interpret_modes(ctx.lanemap, hist, tempered, n=n, h=ctx.dt, speed_limit=self.use_context, scene=scene,
                                 gate=not self.hedge, max_modes=self.max_modes if self.hedge else 1)
         it: Interpretation = modes[0]
         clock.lap("interpreter_ms")
@@ -243,9 +263,10 @@ class OursPredictor:
                         initial_cost=res.initial_cost, reverse_steps_removed=fixed)
         elif ctx.lanemap is None:
             status = "guess (no map)"
-        w = np.array([m.weight for m in modes], dtype=float) ** (1.0 / self.policy_temperature)
+        w = np.array([m.weight for m in modes], dtype=float)
         w = w / w.sum() if w.sum() > 0 else np.full(len(modes), 1.0 / len(modes))
         points = np.tensordot(w, np.stack(trajs), axes=1)  # the mean of the modes: the least-squares point forecast
+        points = heading_anchor(points, hist[-1], ctx.dt, self.anchor_tau_s)
         info["modes"] = [(m.policy.name, float(wk), t) for m, wk, t in zip(modes, w, trajs)]
         if ctx.lanemap is not None and self.use_optimization:
             lines = red_stop_lines(ctx.lanemap, it.reference, ctx.light_phases, self._params.cost, hist[-1, :2])

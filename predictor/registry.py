@@ -52,10 +52,13 @@ def load_fitted(path: str | os.PathLike | None = FITTED_PARAMS) -> dict:
     try:
         data = json.loads(Path(path).read_text(encoding="utf-8"))
         out = {"params": OptimizerParams(weights=dict(data["weights"])), "driver": DriverModel(**data["driver"])}
-        temperature = float(data.get("policy_temperature", 1.0))
-        if not (math.isfinite(temperature) and temperature > 0):
-            raise ValueError(f"policy_temperature = {temperature!r}, expected > 0")
-        return {**out, "policy_temperature": temperature}
+        for name in ("policy_temperature", "anchor_tau_s"):
+            if name in data:
+                v = float(data[name])
+                if not (math.isfinite(v) and v > 0):
+                    raise ValueError(f"{name} = {v!r}, expected > 0")
+                out[name] = v
+        return out
     except (OSError, UnicodeDecodeError, json.JSONDecodeError, KeyError, TypeError, ValueError) as exc:
         raise ValueError(f"{path}: fitted parameters unreadable ({exc}); expected the JSON of `trajpred fit-weights`"
                          ) from None

@@ -302,7 +302,8 @@ def _load_split(data_dir, obs_frames: int, seed: int, val_fraction: float, strid
 
 def train_policy(data_dir: str | Path, epochs: int = 30, seed: int = 0, obs_frames: int = 40,
                  use_context: bool = False, lanemap_fn: LanemapFn | None = None, val_fraction: float = 0.2,
-                 stride: int = 1, on_epoch: EpochFn | None = None, **cfg) -> tuple[dict, TrainReport]:
+                 stride: int = 1, on_epoch: EpochFn | None = None, sensor_noise: bool = True,
+                 **cfg) -> tuple[dict, TrainReport]:
     """Load `episode_*.npz` from `data_dir`, split by episode, train the policy network.
 
     Returns:
@@ -316,12 +317,15 @@ def train_policy(data_dir: str | Path, epochs: int = 30, seed: int = 0, obs_fram
         use_context: add the map context (needs `lanemap_fn`, which maps an episode's meta to its LaneMap).
         val_fraction: share of episodes held out for validation (and the reported metrics).
         stride: frames between training windows (validation always uses every frame).
+        sensor_noise: train on what the online predictor sees (SENSOR_NOISE detections through the tracking
+            filter, `predictor.dataset.build_samples`); off: on the exact recorded states.
         **cfg: further TrainConfig fields (batch_size, lr, patience, hidden, layers, class_weighting, dropout,
             weight_decay, progress, threads); lr and dropout default to POLICY_DEFAULTS.
     """
     if use_context and lanemap_fn is None:
         raise ValueError("use_context = True needs a lanemap_fn (episode meta -> LaneMap)")
-    tr, va = _load_split(data_dir, obs_frames, seed, val_fraction, stride, lanemap_fn if use_context else None)
+    tr, va = _load_split(data_dir, obs_frames, seed, val_fraction, stride, lanemap_fn if use_context else None,
+                         sensor_noise)
     if use_context and not tr.has_context:
         raise ValueError("use_context = True but some episode has no map (lanemap_fn returned None)")
     net, report = fit_policy(tr, va, TrainConfig(epochs=epochs, seed=seed, **{**POLICY_DEFAULTS, **cfg}), on_epoch)
@@ -330,8 +334,8 @@ def train_policy(data_dir: str | Path, epochs: int = 30, seed: int = 0, obs_fram
 
 def train_rnn(data_dir: str | Path, epochs: int = 30, seed: int = 0, obs_frames: int = 40,
               val_fraction: float = 0.2, stride: int = 1, on_epoch: EpochFn | None = None,
-              **cfg) -> tuple[dict, TrainReport]:
+              sensor_noise: bool = True, **cfg) -> tuple[dict, TrainReport]:
     """As `train_policy`, for the RNN encoder-decoder baseline (kinematic features only, 1 GRU layer default)."""
-    tr, va = _load_split(data_dir, obs_frames, seed, val_fraction, stride, None)
+    tr, va = _load_split(data_dir, obs_frames, seed, val_fraction, stride, None, sensor_noise)
     net, report = fit_rnn(tr, va, TrainConfig(epochs=epochs, seed=seed, **{"layers": 1, **cfg}), on_epoch)
     return net.checkpoint({"report": report.to_dict()}), report

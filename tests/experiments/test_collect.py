@@ -42,8 +42,21 @@ def test_a_small_collection_holds_every_label(tmp_path):
 def test_episode_plan_is_a_pure_function_of_seed_and_index():
     assert episode_scenario(5, seed=1) == episode_scenario(5, seed=1)
     assert episode_scenario(5, seed=1) != episode_scenario(5, seed=2)
-    assert episode_scenario(0).name == "lane_change" and episode_scenario(1).name == "collect_town"
+    assert episode_scenario(0).name == "collect_town" and episode_scenario(1).name == "collect_town"
     assert get_scenario("random_town", seed=3).town_seed == 3
+
+
+def test_training_data_and_evaluation_scenes_are_disjoint():
+    """No collected episode is an evaluation scene: the paper cases and lane_change run on their own maps,
+    the held-out towns on seeds from EVAL_SEED0; a collection only ever draws training towns."""
+    from experiments.reproduce import EVAL_SEED0, EXTRA_CASES, PAPER_CASES
+
+    eval_maps = {get_scenario(c).map for c in PAPER_CASES + EXTRA_CASES}
+    for seed in (0, 1, 7):
+        for i in range(200):
+            sc = episode_scenario(i, seed=seed)
+            assert sc.name not in PAPER_CASES + EXTRA_CASES and sc.map == "town" and sc.map not in eval_maps
+            assert 0 <= sc.town_seed < EVAL_SEED0
 
 
 def test_rerun_completes_without_duplicates_and_skips_finished_episodes(tmp_path):

@@ -336,5 +336,5 @@ def test_defaults_run_every_method_from_the_shipped_checkpoints(tmp_path):
     out = tmp_path / "all"
     assert main(["evaluate-real", str(src), "--out", str(out), "--quiet"]) == 0
     js = json.loads((out / "results.json").read_text())
-    assert js["methods"] == ["cv", "ctrv", "poly", "rnn", "ours"] and js["tracker"] == "kalman"
+    assert js["methods"] == ["cv", "ctrv", "poly", "lane_cv", "rnn", "ours"] and js["tracker"] == "kalman"
     assert all(s["n_windows"] == 12 for s in js["all"]["methods"].values())

@@ -68,7 +68,7 @@ def test_split_by_episode_is_disjoint_and_seeded():
 def test_policy_network_learns_separable_set_and_checkpoint_reproduces(data_dir, tmp_path):
     out = tmp_path / "policy.pt"
     ckpt, rep = train_policy(data_dir, epochs=12, seed=0, obs_frames=40, stride=3, val_fraction=0.25, hidden=32,
-                             lr=1e-2, batch_size=128, progress=False)
+                             lr=1e-2, batch_size=128, progress=False, sensor_noise=False, class_weighting="sqrt")
     save_checkpoint(ckpt, out)
     assert out.stat().st_mode & 0o777 == 0o666 & ~_umask()  # 0644 by default, not mkstemp's 0600
     assert rep.val_accuracy >= ACCURACY_GOAL, rep.summary()
