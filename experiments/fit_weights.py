@@ -30,6 +30,7 @@ ANCHOR_STEPS = (0.5, 2.0)  # multiplicative trial steps of the heading anchor's 
 WEIGHT_STEPS = (0.25, 0.5, 2.0, 4.0)  # multiplicative trial steps of a term weight
 DRIVER_STEPS = {  # trial values relative to the current one (multiplicative), per driver-model field
     "cruise_factor": (0.9, 0.95, 1.05, 1.1),
+    "limit_weight": (0.25, 0.5, 1.5, 2.0),
     "a_max": (0.6, 0.8, 1.25, 1.6),
     "b_comf": (0.7, 1.4),
     "headway_s": (0.6, 0.8, 1.25, 1.6),
@@ -132,7 +133,10 @@ def fit(problems: list[tuple], base, passes: int = 2, log=print) -> tuple[dict, 
         for name, steps in DRIVER_STEPS.items():
             for step in steps:
                 d = dict(driver, **{name: driver[name] * step})
-                j = objective(make(weights, d), problems)
+                try:
+                    j = objective(make(weights, d), problems)
+                except ValueError:  # outside the field's range (e.g. a share above 1)
+                    continue
                 if j < best - 1e-4:
                     best, driver, improved = j, d, True
                     log(f"{name} = {d[name]:.3g}: J = {j:.3f}")

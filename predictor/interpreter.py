@@ -233,17 +233,20 @@ def measured_accel(history: np.ndarray, h: float = FRAME_DT) -> float:
 
 
 def scene_speeds(lanemap: LaneMap | None, reference: Reference, policy: Policy, v0: float, a0: float, n: int,
-                 h: float, scene: Scene, speed_limit: bool = True) -> tuple[np.ndarray, tuple[int, ...]]:
+                 h: float, scene: Scene, speed_limit: bool = True, v_seen: float = 0.0
+                 ) -> tuple[np.ndarray, tuple[int, ...]]:
     """Speeds (n,) [m/s] along `reference` from the longitudinal model, and the stop ids of the lights it stops at.
 
-    The desired speed is the reference's limit times the model's cruise factor (without a limit, or with
-    `speed_limit` off: where the measured acceleration leads, v0 + max(a0, 0) accel_tau_s), capped by the curve envelope except for lane changes; stop
+    The desired speed blends (`limit_weight`) the reference's limit times the model's cruise factor with the
+    vehicle's own pace, max(v0 + max(a0, 0) accel_tau_s, `v_seen` the fastest speed of its history) (without
+    a limit, or with `speed_limit` off: the own pace alone), capped by the curve envelope except for lane changes; stop
     targets are the RED/AMBER lines the vehicle is expected to stop at, pedestrians in its corridor, and
     for YIELD the next stop line (else a comfortable stop); the vehicle ahead is followed.
     """
     m = scene.model
     limit = reference.speed_limit if speed_limit and math.isfinite(reference.speed_limit) else math.nan
-    cruise = limit * m.cruise_factor if math.isfinite(limit) else max(v0 + max(a0, 0.0) * m.accel_tau_s, 1.0)
+    own = max(v0 + max(a0, 0.0) * m.accel_tau_s, v_seen, 1.0)  # the vehicle's own pace
+    cruise = m.limit_weight * limit * m.cruise_factor + (1.0 - m.limit_weight) * own if math.isfinite(limit) else own
     if policy in (Policy.LANE_CHANGE_LEFT, Policy.LANE_CHANGE_RIGHT):  # a blend's curvature is not a road's
         def v_free(s):
             return cruise
@@ -256,14 +259,21 @@ def scene_speeds(lanemap: LaneMap | None, reference: Reference, policy: Policy, 
     stop_ids: list[int] = []
     if lanemap is not None:
         lines = stop_lines_ahead(lanemap, reference)
+        runs = False  # the kinematics say the car goes through a RED/AMBER line ahead
         for s_line, sid, light in lines:
             if 0 <= light < len(scene.light_phases):
                 phase = LightPhase(int(scene.light_phases[light]))
-                if phase in (LightPhase.RED, LightPhase.AMBER) and stops_at(s_line - CAR_FRONT, v0, a0, phase, m):
+                if phase in (LightPhase.RED, LightPhase.AMBER):
+                    if not stops_at(s_line - CAR_FRONT, v0, a0, phase, m):
+                        runs = True
+                        continue
                     targets.append(s_line)
                     stop_ids.append(sid)
                     break
-        if policy == Policy.YIELD:
+        # A YIELD guess from the network stops at the next line, unless the car is measured to be running the
+        # light there (no braking although it would already need more than run_decel): the kinematic evidence
+        # about that stop outweighs a network that has learned "red light ahead -> stop".
+        if policy == Policy.YIELD and not (runs and not targets):
             reach = CAR_FRONT + m.s0 + v0 * v0 / (2.0 * m.yield_decel)
             ahead = [s_line for s_line, _, _ in lines if s_line > CAR_FRONT + 0.5]
             targets.append(ahead[0] if ahead and ahead[0] < 2.0 * reach + 10.0 else reach)
@@ -367,7 +377,8 @@ def interpret_modes(
         reference = ref_of(q)
         if reference is None:  # no lane at all: drive straight
             reference = straight_reference(pose, length)
-        speeds, stop_ids = scene_speeds(lanemap, reference, q, v0, a0, n, h, scene, speed_limit)
+        speeds, stop_ids = scene_speeds(lanemap, reference, q, v0, a0, n, h, scene, speed_limit,
+                                        v_seen=float(np.max(hist[:, 3])))
         guess, tangent = trajectory_along(reference, pose, speeds, v0, h)
         step = np.hypot(*np.diff(np.concatenate([pose[None, :2], guess]), axis=0).T) / h
         v_des = step[:, None] * tangent  # the guess's own finite-difference speed: f_v(guess) ~ 0

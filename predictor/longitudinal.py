@@ -5,8 +5,9 @@ Helbing 2000) rolled out along its reference line, with every hazard of the scen
 
     a = a_max [1 - (v / v_free(s))^4 - (s*(v, dv) / gap)^2],   s* = s0 + v T + v dv / (2 sqrt(a_max b)),
 
-where v_free(s) is the desired speed at arc length s (the lane's speed limit times `cruise_factor`,
-capped by the comfortable curve speed), and the gap is measured bumper to bumper to
+where v_free(s) is the desired speed at arc length s (a blend of the lane's speed limit times
+`cruise_factor` and the fastest speed the vehicle was seen driving, which carries its own pace; capped by
+the comfortable curve speed), and the gap is measured bumper to bumper to
 
 - the vehicle ahead on the reference (its predicted positions, projected onto the reference),
 - a stop line whose light is RED or AMBER, when the vehicle is expected to stop there (see `stops_at`:
@@ -43,6 +44,7 @@ class DriverModel:
     """Parameters of the longitudinal model (units in the comments); fitted on training towns."""
 
     cruise_factor: float = 1.0  # [-] desired speed / speed limit
+    limit_weight: float = 0.5  # [-] share of the limit-based desired speed; the rest is the fastest speed observed
     a_max: float = 1.5  # [m/s^2] IDM acceleration
     b_comf: float = 2.5  # [m/s^2] IDM comfortable deceleration
     headway_s: float = 1.5  # [s] desired time headway
@@ -57,6 +59,8 @@ class DriverModel:
         for name, v in self.__dict__.items():
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ValueError(f"DriverModel.{name} = {v!r}; expected a finite value > 0")
+        if self.limit_weight > 1:
+            raise ValueError(f"DriverModel.limit_weight = {self.limit_weight!r}; expected a share in (0, 1]")
 
 
 @dataclass(frozen=True)

@@ -3,11 +3,13 @@
 import numpy as np
 import pytest
 
-from predictor.interpreter import interpret, velocity_trend
+from predictor.interpreter import Scene, interpret, velocity_trend
+from predictor.longitudinal import DriverModel
 from sim.lanemap import Lane, LaneMap, StopLine, TrafficLight
 from sim.types import BoundaryType, Policy
 
 W = 3.5  # [m] lane width
+LIMIT = Scene(model=DriverModel(limit_weight=1.0))  # the desired speed is the speed limit alone
 
 
 def _line(x0, y0, x1, y1, n=41):
@@ -120,20 +122,20 @@ def test_lane_change_left_feasible_on_two_lane_road():
 
 def test_guess_accelerates_towards_the_speed_limit_and_is_anchored():
     h = history(50, -W / 2, 10.0, accel=1.0)
-    it = interpret(straight_road(), h, None)
+    it = interpret(straight_road(), h, None, scene=LIMIT)
     assert it.policy == Policy.FORWARD
     assert np.all(np.diff(it.speeds) >= 0) and 10.5 < it.speeds[-1] <= 13.9 + 1e-9
     assert it.speeds[0] == pytest.approx(10.1, abs=0.02)  # the measured acceleration carries over at first
     assert it.guess[0, 0] - 50 == pytest.approx(1.0, abs=0.05)  # first point one step from the pose
     assert np.allclose(np.linalg.norm(it.v_des, axis=1), it.speeds, atol=0.06)
-    fast = interpret(straight_road(), history(50, -W / 2, 13.5, accel=1.0), None)
+    fast = interpret(straight_road(), history(50, -W / 2, 13.5, accel=1.0), None, scene=LIMIT)
     assert fast.speeds.max() <= 13.9 + 1e-6  # never above the desired speed (the limit)
     free = interpret(straight_road(), history(50, -W / 2, 13.5, accel=1.0), None, speed_limit=False)
     assert free.speeds.max() > 13.9  # without the limit the current speed is the desired one
 
 
 def test_speeding_vehicle_slows_to_the_limit_gradually():
-    it = interpret(straight_road(), history(50, -W / 2, 18.0), None)
+    it = interpret(straight_road(), history(50, -W / 2, 18.0), None, scene=LIMIT)
     assert np.all(np.diff(it.speeds) <= 1e-9) and it.speeds[-1] == pytest.approx(13.9, abs=1.0)
     assert np.all(np.diff(np.concatenate([[18.0], it.speeds])) >= -0.41)  # at most FREE_DECEL (4 m/s^2)
 

@@ -103,3 +103,22 @@ def test_forward_only_removes_backward_steps():
 def test_driver_model_rejects_bad_values():
     with pytest.raises(ValueError, match="DriverModel.a_max"):
         DriverModel(a_max=-1.0)
+
+
+def test_yield_guess_does_not_stop_a_car_measured_to_run_the_light():
+    lm = straight_road(red_at=90.0)
+    runner = history(14.0, x_end=60.0)  # 30 m before the line at 14 m/s, not braking: needs 3.9 m/s^2
+    yield_probs = np.eye(6)[Policy.YIELD]
+    it = interpret(lm, runner, yield_probs, scene=Scene(light_phases=(LightPhase.RED,)))
+    assert it.stop_ids == () and it.guess[-1, 0] > 100.0
+    braking = history(14.0, accel=-3.5, x_end=60.0)
+    it = interpret(lm, braking, yield_probs, scene=Scene(light_phases=(LightPhase.RED,)))
+    assert it.stop_ids == (0,) and it.guess[-1, 0] + 3.5 < 90.5
+
+
+def test_desired_speed_blends_the_limit_with_the_vehicles_own_pace():
+    lm = straight_road()  # limit 13.9 m/s
+    steady = history(9.0)
+    own = interpret(lm, steady, None, scene=Scene(model=DriverModel(limit_weight=1e-6)))
+    limit = interpret(lm, steady, None, scene=Scene(model=DriverModel(limit_weight=1.0)))
+    assert np.allclose(own.speeds, 9.0, atol=0.05) and limit.speeds[-1] > 11.0
