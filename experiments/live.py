@@ -15,7 +15,7 @@ import numpy as np
 
 from experiments import figures as figs
 from experiments.media import FrameMedia, annotate, caption, image_boxes
-from predictor.evaluation import HORIZON, EpisodeLog, red_light_events
+from predictor.evaluation import HORIZON, EpisodeLog, red_light_events, trajectory_sanity
 from predictor.registry import MAIN_METHODS, EveryNth, build_predictors
 from predictor.tracking import SENSOR_NOISE
 from sim.types import OBSERVER_ID, PLAYER_ID, LightPhase
@@ -165,6 +165,7 @@ def run_case_episode(case: str, seed: int | None, cfg, out_dir: Path | None, sec
     lanemap = state.get("lanemap")
     if lanemap is not None:
         log.media["red_light"] = red_light_events(log, lanemap)
+        log.media["sanity"] = trajectory_sanity(log, lanemap)
         if out_dir is not None:
             from sim.types import BoundaryType
 

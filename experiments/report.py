@@ -9,9 +9,7 @@ import platform
 from pathlib import Path
 
 from experiments.io import atomic_write_text
-
-BASELINES: tuple[str, ...] = ("poly", "rnn", "cv", "ctrv")
-
+from predictor.metrics import BASELINES
 
 # Figures the paper reports (Sec. VII, Table I); numbers not given there are absent.
 PAPER_CASES: dict[str, dict[str, float]] = {
@@ -230,6 +228,12 @@ def render_markdown(results: dict) -> str:
         if links:
             out += ["", "Media: " + ", ".join(links)]
         out.append("")
+    if results.get("ours_sanity"):
+        sa = results["ours_sanity"]
+        out += ["## Plausibility of ours' predictions", "",
+                f"Of {sa['predictions']} scored predictions of ours: {sa['reversing']} reverse (a step of more than "
+                f"5 cm backwards), {sa['off_drivable']} leave the drivable area (a point outside every lane and "
+                "junction polygon).", ""]
     if results.get("red_light"):
         rl = results["red_light"]
         out += ["## Red-light offence warning", ""]

@@ -268,6 +268,8 @@ def reproduce(
         "cases": cases,
         "fig5": fig5,
         "runtime": runtime,
+        "ours_sanity": {k: sum(lg.media.get("sanity", {}).get(k, 0) for lg in ordered)
+                        for k in ("predictions", "reversing", "off_drivable")},
         "red_light": red_light_summary(ordered),
         "predictions_csv_rows": n_rows,
         "episode_seconds": {lg.case: lg.elapsed_s for lg in ordered},

@@ -466,3 +466,23 @@ def summarize_windows(errors: list[np.ndarray], steps: list[np.ndarray], horizon
     if len(chosen):
         out["policy_counts"] = {p.name: int(sum(c == p for c in chosen)) for p in Policy}
     return out
+
+
+def trajectory_sanity(log: EpisodeLog, lanemap, method: str = "ours") -> dict:
+    """Counts over `method`'s scored predictions of one episode: how many reverse (a step of more than 5 cm
+    against the previous one's direction, or against the vehicle's heading at the start) and how many leave
+    the drivable area (a point outside every lane and junction polygon)."""
+    n = reversing = off = 0
+    for m, f, aid, pts in log.preds:
+        if m != method:
+            continue
+        state = log.tracks.get(aid, {}).get(f)
+        p = np.asarray(pts, dtype=float)
+        start = p[:1] if state is None else np.array([state[:2]])
+        steps = np.diff(np.concatenate([start, p]), axis=0)
+        ref = np.concatenate([[[math.cos(state[2]), math.sin(state[2])]] if state is not None else steps[:1], steps[:-1]])
+        back = np.sum(steps * ref, axis=1) / np.maximum(np.linalg.norm(ref, axis=1), 1e-9) < -0.05
+        n += 1
+        reversing += bool(back.any())
+        off += bool((~lanemap.inside_drivable(p)).any())
+    return {"predictions": n, "reversing": reversing, "off_drivable": off}

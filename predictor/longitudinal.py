@@ -33,6 +33,7 @@ from sim.types import LightPhase
 CAR_FRONT = 3.5  # [m] rear axle to front bumper of a car (length 4.5 m, rear overhang 1.0 m)
 CAR_REAR = 1.0  # [m] rear axle to rear bumper
 PED_CORRIDOR = 2.6  # [m] half-width of the corridor in which a walking pedestrian blocks the path
+PED_STANDING_CLEARANCE = 1.3  # [m] a standing pedestrian blocks only the car body's own corridor
 PED_LOOK_S = 3.0  # [s] how far ahead a pedestrian's walk is checked against the path
 FREE_DECEL = 4.0  # [m/s^2] the hardest braking towards a lower desired speed (a curve, a lower limit)
 ENVELOPE_TAU_S = 0.5  # [s] time constant with which a car above its desired speed comes down to it
@@ -157,7 +158,9 @@ def pedestrian_stop(reference: Reference, pedestrians: dict[int, np.ndarray], h:
         if tr.ndim != 2 or tr.shape[1] != 2 or not np.isfinite(tr).all():
             continue
         s, lat = project_track(pts, cs, tr[: k_look + 1])
-        on = (lat < PED_CORRIDOR) & (s > 0.0) & (s < cs[-1] - 1.0)
+        walking = np.linalg.norm(tr[min(k_look, len(tr) - 1)] - tr[0]) > 0.3 * PED_LOOK_S
+        corridor = PED_CORRIDOR if walking else PED_STANDING_CLEARANCE  # one waiting at the kerb blocks no one
+        on = (lat < corridor) & (s > 0.0) & (s < cs[-1] - 1.0)
         if on.any():
             best = min(best, float(s[on].min()))
     return best

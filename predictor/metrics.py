@@ -21,7 +21,7 @@ import numpy as np
 
 from sim.types import FRAME_DT
 
-BASELINES: tuple[str, ...] = ("poly", "rnn", "cv", "ctrv")
+BASELINES: tuple[str, ...] = ("poly", "rnn", "cv", "ctrv", "lane_cv")
 
 
 def _check_pair(pred: np.ndarray, true: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

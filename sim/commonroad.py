@@ -36,11 +36,9 @@ Limits: files over `MAX_FILE_BYTES` (32 MiB) or with more than `MAX_OBSTACLES` (
 
 from __future__ import annotations
 
-import io
 import logging
 import math
 import os
-import tempfile
 import warnings
 import xml.etree.ElementTree as ET
 from pathlib import Path
@@ -59,11 +57,10 @@ from sim.commonroad_adapt import track as _track
 from sim.commonroad_model import CommonRoadScenario, LoadWarning, Track
 from sim.commonroad_read import MAX_FILE_BYTES, MAX_OBSTACLES, READ_VERSIONS, read_bytes, repair, safe_parse
 from sim.commonroad_write import LANELET_ID_SHIFT, commonroad_xml  # noqa: F401  (re-exported)
-from sim.types import BoundaryType
 
 __all__ = [
-    "CommonRoadScenario", "LoadWarning", "Track", "load_commonroad", "parse_commonroad", "write_commonroad",
-    "commonroad_xml", "tracks_from_arrays", "birdseye_figure", "VEHICLE_TYPES", "SUPPORTED_VERSIONS",
+    "CommonRoadScenario", "LoadWarning", "Track", "load_commonroad", "parse_commonroad",
+    "commonroad_xml", "tracks_from_arrays", "VEHICLE_TYPES", "SUPPORTED_VERSIONS",
     "MAX_FILE_BYTES", "MAX_OBSTACLES", "HIGHWAY_SPEED_LIMIT", "DEFAULT_SPEED_LIMIT",
 ]
 
@@ -236,90 +233,5 @@ def tracks_from_arrays(
 
 
 
-def write_commonroad(
-    path_or_buffer: str | os.PathLike | io.IOBase,
-    lanemap,
-    tracks: tuple[Track, ...] | list[Track],
-    dt: float,
-    benchmark_id: str,
-) -> None:
-    """Write a 2020a CommonRoad file with commonroad-io's writer: lanelets (bounds, markings, successors,
-    same-direction neighbours, stop lines), speed-limit signs, traffic lights, intersections and one
-    dynamicObstacle per track (ids: `sim.commonroad_write`).
-
-    A path is written atomically (temporary file, then rename); a binary or text buffer is written in place.
-    """
-    data = commonroad_xml(lanemap, tracks, dt, benchmark_id)
-    if hasattr(path_or_buffer, "write"):
-        try:
-            path_or_buffer.write(data)
-        except TypeError:
-            path_or_buffer.write(data.decode("utf-8"))
-        return
-    path = Path(path_or_buffer)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
-# ---------------------------------------------------------------------------------------------------- figure
-METHOD_COLORS = {"ours": "tab:green", "poly": "tab:red", "rnn": "tab:purple", "cv": "tab:grey", "ctrv": "tab:blue"}
-
-
-def birdseye_figure(
-    scenario: CommonRoadScenario,
-    predictions: dict[str, list[np.ndarray]] | None = None,
-    title: str | None = None,
-):
-    """A bird's-eye matplotlib Figure: lanelets (solid / broken bounds), recorded tracks, and predictions.
-
-    Args:
-        scenario: the loaded scenario.
-        predictions: {method: [(H, 2) [m] world points, ...]}, drawn in the project colours (ours green,
-            poly red, rnn purple, cv grey, ctrv blue; other methods take the next matplotlib colours).
-        title: figure title (default: the benchmark id).
-
-    Returns:
-        A `matplotlib.figure.Figure` (Agg canvas; nothing is shown or saved).
-    """
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
-    lm = scenario.lanemap
-    span = np.maximum(lm.bounds_max - lm.bounds_min, 1.0)
-    w = 10.0
-    fig = Figure(figsize=(w, float(np.clip(w * span[1] / span[0], 3.0, 14.0))), dpi=120)
-    FigureCanvasAgg(fig)
-    ax = fig.add_subplot(1, 1, 1)
-    for poly in lm.lane_polygons:
-        ax.fill(poly[:, 0], poly[:, 1], color="0.9", lw=0, zorder=0)
-    styles = {BoundaryType.SOLID: dict(color="0.2", lw=1.0, ls="-"), BoundaryType.BROKEN: dict(color="0.45", lw=0.8, ls=(0, (4, 4)))}
-    for bt, st in styles.items():
-        for poly in lm.boundary_polylines(bt):
-            ax.plot(poly[:, 0], poly[:, 1], zorder=1, **st)
-    for sl in lm.stop_lines:
-        ax.plot([sl.p0[0], sl.p1[0]], [sl.p0[1], sl.p1[1]], color="tab:red", lw=2.0, zorder=2)
-    for lt in lm.lights:
-        ax.plot(*lt.position, marker="s", color="k", ms=4, zorder=2)
-    for tr in scenario.tracks:
-        ax.plot(tr.xy[:, 0], tr.xy[:, 1], color="tab:orange", lw=1.0, alpha=0.8, zorder=3)
-        ax.plot(*tr.xy[0], marker="o", color="tab:orange", ms=2.5, zorder=3)
-    extra = iter(["tab:cyan", "tab:olive", "tab:pink", "tab:brown", "gold", "black"])
-    for method, paths in (predictions or {}).items():
-        color = METHOD_COLORS.get(method) or next(extra, "black")
-        for i, pts in enumerate(paths):
-            pts = np.asarray(pts, dtype=float).reshape(-1, 2)
-            ax.plot(pts[:, 0], pts[:, 1], color=color, lw=1.2, zorder=4, label=method if i == 0 else None)
-    ax.plot([], [], color="tab:orange", label="recorded tracks")
-    ax.legend(loc="best", fontsize=7)
-    ax.set_aspect("equal")
-    ax.set_xlabel("x [m]")
-    ax.set_ylabel("y [m]")
-    ax.set_title(title if title is not None else scenario.benchmark_id)
-    fig.tight_layout()
-    return fig

@@ -12,10 +12,11 @@ import numpy as np
 import pytest
 
 from experiments.cli import main
+from experiments.commonroad_files import write_commonroad
 from experiments.real import SHIPPED_POLICY_NET, SHIPPED_RNN, evaluate_real, shipped_files
 from predictor.base import PredictContext, Prediction
 from predictor.evaluation import CSV_HEADER, run_windows, summarize_windows, track_windows, vehicle_split
-from sim.commonroad import Track, load_commonroad, write_commonroad
+from sim.commonroad import Track, load_commonroad
 from sim.lanemap import Lane, LaneMap
 from sim.types import LightPhase, Policy
 from tests.paths import COMMONROAD_DIR, ROOT, TEST_DATA

@@ -8,10 +8,11 @@ import numpy as np
 import pytest
 import torch
 
+from experiments.commonroad_files import write_commonroad
 from predictor.features import N_CONTEXT, N_KIN
 from predictor.finetune import FinetuneConfig, finetune_policy, network_inputs, real_policy_windows, resample_track
 from predictor.network import PolicyNet
-from sim.commonroad import Track, load_commonroad, write_commonroad
+from sim.commonroad import Track, load_commonroad
 from sim.lanemap import Lane, LaneMap
 from sim.types import Policy
 from tests.paths import COMMONROAD_DIR

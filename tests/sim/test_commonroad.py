@@ -10,16 +10,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from experiments.commonroad_files import write_commonroad
 from sim.commonroad import (
     DEFAULT_SPEED_LIMIT,
     HIGHWAY_SPEED_LIMIT,
     Track,
-    birdseye_figure,
     load_commonroad,
     parse_commonroad,
     tracks_from_arrays,
     warning_lines,
-    write_commonroad,
 )
 from sim.lanemap import Lane, LaneMap, StopLine, TrafficLight
 from sim.types import BoundaryType, LightPhase, Policy
@@ -326,17 +325,20 @@ def test_track_validation():
         Track(4, np.arange(3), np.zeros((3, 2)), np.zeros(3), np.zeros(3), length=0.0)
 
 
-def test_birdseye_figure_draws_map_tracks_and_predictions(scenarios):
+def test_scene_figure_draws_map_tracks_and_predictions(scenarios):
+    from experiments.figures import scene_figure
+
     sc = scenarios[US101.name]
     preds = {"cv": [tr.xy[:5] + 1.0 for tr in sc.tracks[:3]], "ours": [sc.tracks[0].xy[:5]]}
-    fig = birdseye_figure(sc, preds)
+    fig = scene_figure(sc, preds)
     ax = fig.axes[0]
     labels = {line.get_label() for line in ax.get_lines()}
-    assert {"cv", "ours", "recorded tracks"} <= labels
-    colors = {line.get_label(): line.get_color() for line in ax.get_lines()}
-    assert colors["ours"] == "tab:green" and colors["cv"] == "tab:grey"
-    fig.canvas.draw()
-    img = np.asarray(fig.canvas.buffer_rgba())
+    assert {"cv", "ours"} <= labels
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    canvas = FigureCanvasAgg(fig)
+    canvas.draw()
+    img = np.asarray(canvas.buffer_rgba())
     assert img.shape[2] == 4 and img[..., :3].std() > 5  # something is drawn
 
 
