@@ -469,20 +469,18 @@ def summarize_windows(errors: list[np.ndarray], steps: list[np.ndarray], horizon
 
 
 def trajectory_sanity(log: EpisodeLog, lanemap, method: str = "ours") -> dict:
-    """Counts over `method`'s scored predictions of one episode: how many reverse (a step of more than 5 cm
-    against the previous one's direction, or against the vehicle's heading at the start) and how many leave
-    the drivable area (a point outside every lane and junction polygon)."""
+    """Counts over `method`'s scored predictions of one episode: how many reverse (a predicted step of more than
+    5 cm against the direction of the step before it) and how many leave the drivable area (a point outside
+    every lane and junction polygon). The first step is not judged: a prediction starts at the tracked
+    position, which may differ from the true one by the sensor noise."""
     n = reversing = off = 0
-    for m, f, aid, pts in log.preds:
+    for m, _f, _aid, pts in log.preds:
         if m != method:
             continue
-        state = log.tracks.get(aid, {}).get(f)
         p = np.asarray(pts, dtype=float)
-        start = p[:1] if state is None else np.array([state[:2]])
-        steps = np.diff(np.concatenate([start, p]), axis=0)
-        ref = np.concatenate([[[math.cos(state[2]), math.sin(state[2])]] if state is not None else steps[:1], steps[:-1]])
-        back = np.sum(steps * ref, axis=1) / np.maximum(np.linalg.norm(ref, axis=1), 1e-9) < -0.05
+        steps = np.diff(p, axis=0)
+        ref = steps[:-1] / np.maximum(np.linalg.norm(steps[:-1], axis=1, keepdims=True), 1e-9)
         n += 1
-        reversing += bool(back.any())
+        reversing += bool((np.sum(steps[1:] * ref, axis=1) < -0.05).any())
         off += bool((~lanemap.inside_drivable(p)).any())
     return {"predictions": n, "reversing": reversing, "off_drivable": off}

@@ -139,7 +139,7 @@ def curve_envelope(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     ds = np.diff(cs)
     kappa = np.zeros(len(points))
     kappa[1:-1] = np.abs(np.diff(heading)) / np.maximum(0.5 * (ds[1:] + ds[:-1]), 1e-6)
-    k = max(1, int(round(4.0 / max(float(np.median(ds)), 1e-3))))
+    k = min(len(points), max(1, int(round(4.0 / max(float(np.median(ds)), 1e-3)))))  # 'same' keeps len <= points
     kappa = np.convolve(kappa, np.ones(k) / k, mode="same")
     cap2 = A_LAT / np.maximum(kappa, 1e-9)
     reach = np.minimum.accumulate((cap2 + 2.0 * CURVE_DECEL * cs)[::-1])[::-1]

@@ -122,3 +122,11 @@ def test_desired_speed_blends_the_limit_with_the_vehicles_own_pace():
     own = interpret(lm, steady, None, scene=Scene(model=DriverModel(limit_weight=1e-6)))
     limit = interpret(lm, steady, None, scene=Scene(model=DriverModel(limit_weight=1.0)))
     assert np.allclose(own.speeds, 9.0, atol=0.05) and limit.speeds[-1] > 11.0
+
+
+def test_curve_envelope_of_a_short_finely_sampled_reference():
+    from predictor.interpreter import curve_envelope
+
+    pts = np.stack([np.linspace(0.0, 1.0, 6), np.zeros(6)], axis=1)  # 6 points 0.2 m apart: a 4 m window is wider
+    cs, env = curve_envelope(pts)
+    assert cs.shape == env.shape == (6,)
