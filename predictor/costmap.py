@@ -12,7 +12,6 @@ that a point over the line is pushed back.
 from __future__ import annotations
 
 import math
-import weakref
 from dataclasses import dataclass, field
 from functools import cached_property
 
@@ -21,6 +20,7 @@ import cv2
 import numpy as np
 from scipy.spatial.distance import cdist
 
+from sim.geometry import convex_polygon_sdf
 from sim.lanemap import LaneMap, Reference
 from sim.types import LightPhase
 
@@ -258,7 +258,6 @@ class StaticRaster:
     dist_broken: np.ndarray  # (H, W) float32 [m]
 
 
-_STATIC_CACHE: dict = {}  # (what, id(lanemap)) -> (weakref to the map, cached value)
 _SHIFT = 4  # fractional bits of cv2 polygon coordinates
 
 
@@ -280,14 +279,8 @@ def build_static_raster(lanemap: LaneMap, resolution: float | None = None, margi
 
 
 def _per_map(lanemap: LaneMap, what: str, build):
-    """`build(lanemap)`, computed once per map object and dropped with it."""
-    key = (what, id(lanemap))
-    hit = _STATIC_CACHE.get(key)
-    if hit is not None and hit[0]() is lanemap:
-        return hit[1]
-    value = build(lanemap)
-    _STATIC_CACHE[key] = (weakref.ref(lanemap, lambda _r, k=key: _STATIC_CACHE.pop(k, None)), value)
-    return value
+    """`build(lanemap)`, computed once per map object and kept by the map (`LaneMap.derived`)."""
+    return lanemap.derived(("costmap", what), build)
 
 
 def static_raster(lanemap: LaneMap) -> StaticRaster:
@@ -342,20 +335,8 @@ def travelable_mask(lanemap: LaneMap, grid: Grid, lane_ids: list[int]) -> np.nda
 
 
 def obstacle_sdf(points: np.ndarray, polygons: list[np.ndarray]) -> np.ndarray:
-    """Signed distance [m] of points (..., 2) to convex polygons: > 0 outside, < 0 inside (extended)."""
-    pts = np.asarray(points, dtype=float)
-    best = np.full(pts.shape[:-1], _FAR)
-    for poly in polygons:
-        a = np.asarray(poly, dtype=float)
-        b = np.roll(a, -1, axis=0)
-        e = b - a
-        rel = pts[..., None, :] - a
-        t = np.clip(np.sum(rel * e, -1) / np.maximum(np.sum(e * e, -1), 1e-12), 0.0, 1.0)
-        dist = np.min(np.linalg.norm(rel - t[..., None] * e, axis=-1), axis=-1)
-        cross = e[:, 0] * rel[..., 1] - e[:, 1] * rel[..., 0]
-        inside = np.all(cross >= 0, axis=-1) | np.all(cross <= 0, axis=-1)
-        best = np.minimum(best, np.where(inside, -dist, dist))
-    return best
+    """Signed distance [m] of points (..., 2) to convex polygons: > 0 outside, < 0 inside (extended); _FAR with none."""
+    return convex_polygon_sdf(points, polygons, far=_FAR)
 
 
 def static_layer(

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import weakref
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -104,18 +103,9 @@ def window_features(history: np.ndarray, context: np.ndarray | None = None, dt: 
     return out[0] if single else out
 
 
-_LANE_CACHE: dict[int, tuple[weakref.ref, dict]] = {}
-
-
 def _lane_table(lanemap: LaneMap) -> dict:
-    """Per-lane facts of a map (built lazily, kept while the map lives)."""
-    key = id(lanemap)
-    hit = _LANE_CACHE.get(key)
-    if hit is None or hit[0]() is not lanemap:
-        table: dict = {}
-        _LANE_CACHE[key] = (weakref.ref(lanemap, lambda _r, k=key: _LANE_CACHE.pop(k, None)), table)
-        return table
-    return hit[1]
+    """Per-lane facts of a map (filled lazily, kept by the map: `LaneMap.derived`)."""
+    return lanemap.derived(("features", "lane_table"), lambda _m: {})
 
 
 def _turn_gap(lanemap: LaneMap, table: dict, lane_id: int, policy: Policy) -> float:

@@ -9,6 +9,16 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, fields
 
+DRIVER_RANGES: dict[str, tuple[float, float, str]] = {  # field -> (lowest, highest, unit) of a plausible driver
+    "speed_factor": (0.05, 1.5, ""), "max_accel": (0.1, 10.0, " m/s^2"), "comfort_decel": (0.1, 10.0, " m/s^2"),
+    "lat_accel": (0.1, 10.0, " m/s^2"), "headway_s": (0.0, 10.0, " s"), "min_gap": (0.0, 50.0, " m"),
+    "preview_s": (0.05, 5.0, " s"), "min_preview": (0.0, 50.0, " m"), "gap_accept_s": (0.0, 30.0, " s"),
+    "lane_change_s": (0.5, 20.0, " s"), "speed_spread": (0.0, 0.5, ""), "reaction_s": (0.0, 3.0, " s"),
+    "steer_lag_s": (0.0, 2.0, " s"), "steer_noise": (0.0, 0.1, " rad"), "steer_noise_tau_s": (0.01, 60.0, " s"),
+    "wander_m": (0.0, 2.0, " m"), "wander_tau_s": (0.01, 60.0, " s"), "speed_wander": (0.0, 0.5, ""),
+    "speed_wander_tau_s": (0.01, 60.0, " s"),
+}
+
 
 @dataclass(frozen=True)
 class AutopilotParams:
@@ -33,6 +43,11 @@ class AutopilotParams:
         for name in ("speed_factor", "max_accel", "comfort_decel", "lat_accel", "preview_s", "lane_change_s"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"{type(self).__name__}.{name} = {getattr(self, name)!r}; expected > 0")
+        for f in fields(self):  # physical ranges: finite but absurd values (1e308, 1e-300) are refused too
+            lo, hi, unit = DRIVER_RANGES.get(f.name, (0.0, math.inf, ""))
+            v = getattr(self, f.name)
+            if not lo <= v <= hi:
+                raise ValueError(f"{type(self).__name__}.{f.name} = {v!r}; expected a value in [{lo}, {hi}]{unit}")
 
 
 @dataclass(frozen=True)

@@ -209,3 +209,11 @@ def test_scenario_map_of_an_unregistered_scenario_uses_map_and_town_seed():
     assert scenario_map({"scenario": "x", "seed": 0, "town_seed": None, "map": "crossing"}).name == "crossing"
     lm = scenario_map({"scenario": "x", "seed": 0, "town_seed": None, "map": "intersection_1lane"})
     assert lm.name == "intersection_1lane"
+
+
+def test_driver_parameters_have_physical_ranges():
+    from sim.driver_spec import HumanParams
+
+    for field, value in (("reaction_s", 1e308), ("wander_m", 1e308), ("lat_accel", 1e-300), ("max_accel", 1e308)):
+        with pytest.raises(ValueError, match=f"HumanParams.{field}"):
+            HumanParams(**{field: value})
