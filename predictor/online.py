@@ -9,6 +9,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from predictor.base import PredictContext, Prediction
+from predictor.interpreter import measured_accel
 from predictor.track_filter import KalmanTrack
 from predictor.tracking import SENSOR_NOISE, SensorNoise
 from sim.types import FRAME_DT, AgentKind, AgentState, Snapshot
@@ -101,6 +102,7 @@ def visible_agents(snapshot: Snapshot, observer_id: int, sensing_range_m: float,
     return sorted(out)
 
 
+WARN_BRAKING = 0.5  # [m/s^2] no red-light warning for a car measured to brake at least this hard (it is stopping)
 MAX_MISSED = 5  # [frames] a track survives this many frames without a detection (the tracker bridges them)
 PED_STANDING = 0.3  # [m/s] a pedestrian slower than this is predicted to stand
 
@@ -160,7 +162,8 @@ class OnlinePredictor:
         t_obs: history length [frames] before a vehicle is predicted.
         horizon: predicted points per vehicle.
         obstacles: static obstacle polygons (4, 2) [m] known to the observer.
-        warn_speed: a predicted RED crossing faster than this [m/s] raises a warning.
+        warn_speed: a predicted RED crossing faster than this [m/s] raises a warning, unless the vehicle is
+            measured to brake harder than WARN_BRAKING (the offence warning is for cars that keep going).
     """
 
     def __init__(self, lanemap, predictors: list, sensing_range_m: float = 60.0, fov_deg: float = 90.0,
@@ -281,9 +284,10 @@ class OnlinePredictor:
         self._prev = {aid: (f, out[aid][first].points) for aid in ready if first in out[aid]}
         self.last_warnings = []
         for aid in ready:
+            braking = measured_accel(hists[aid]) < -WARN_BRAKING  # a braking car is taken to be stopping
             for name, p in out[aid].items():
                 for rc in p.info.get("red_crossings", ()):
-                    if rc.speed > self.warn_speed:
+                    if rc.speed > self.warn_speed and not braking:
                         self.last_warnings.append(RedLightWarning(aid, f, rc.stop_id, rc.distance,
                                                                   float(hists[aid][-1, 3]), rc.speed, name))
         self.warnings += self.last_warnings
