@@ -34,12 +34,8 @@ MIN_POLICY_PROB: dict[Policy, float] = {
 MEASURED_ACCEL_RANGE = (-8.0, 3.0)  # [m/s^2] the measured acceleration is clipped to what cars do
 TREND_TAU = 2.0  # [s] time constant with which the trend's acceleration fades
 ACCEL_RANGE = (-3.0, 2.0)  # [m/s^2] the trend's acceleration is clipped to a comfortable range
-YIELD_DECEL = 2.5  # [m/s^2] yield deceleration without a stop line ahead
-YIELD_DECEL_RANGE = (1.0, 6.0)  # [m/s^2] yield deceleration bounds when stopping at a line
-LIMIT_DECEL = 2.0  # [m/s^2] a vehicle above the speed limit is expected to slow to it at this rate
 A_LAT = 3.0  # [m/s^2] comfortable lateral acceleration in curves and turns
 CURVE_DECEL = 2.5  # [m/s^2] braking ahead of a curve to its comfortable speed
-MAX_DECEL = 4.0  # [m/s^2] the curve cap never asks for harder braking than this
 
 
 @dataclass(frozen=True)
@@ -76,9 +72,9 @@ class Interpretation:
         policy: the most likely feasible policy.
         reference: its reference line.
         guess: (N, 2) [m] initial trajectory at t + h .. t + N h, world frame.
-        speeds: (N,) [m/s] speed profile of the guess: min(v_max, v_trend) (YIELD: the stopping profile),
-            with v_max approached from above at LIMIT_DECEL, and (except for lane changes) at most the
-            comfortable curve speed sqrt(A_LAT / kappa) of the reference, braked for at CURVE_DECEL.
+        speeds: (N,) [m/s] speed profile of the guess: the longitudinal model's rollout along the reference
+            (`scene_speeds`; curve envelope sqrt(A_LAT / kappa) braked for at CURVE_DECEL, except for lane
+            changes).
         v_des: (N, 2) [m/s] desired velocity: `speeds` along the reference direction.
         v_trend: (N,) [m/s] the velocity trend extrapolated from the history.
         candidates: every feasible policy, most likely first.
@@ -119,12 +115,6 @@ def velocity_trend(history: np.ndarray, n: int, h: float = FRAME_DT, dt: float =
     return np.maximum(0.0, max(float(v0), 0.0) + a * TREND_TAU * (1.0 - np.exp(-t_ahead / TREND_TAU)))
 
 
-def desired_speeds(speeds: np.ndarray, v0: float, v_max: float, h: float = FRAME_DT) -> np.ndarray:
-    """min(v_max, v_trend) per step, reached from the current speed `v0` at LIMIT_DECEL (no instant jump)."""
-    ramp = np.maximum(v_max, v0 - LIMIT_DECEL * h * np.arange(1, len(speeds) + 1))
-    return np.minimum(speeds, ramp)
-
-
 def curve_envelope(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Arc lengths (K,) of a reference polyline and the speed envelope (K,) [m/s] of its curves.
 
@@ -144,36 +134,6 @@ def curve_envelope(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     cap2 = A_LAT / np.maximum(kappa, 1e-9)
     reach = np.minimum.accumulate((cap2 + 2.0 * CURVE_DECEL * cs)[::-1])[::-1]
     return cs, np.sqrt(np.maximum(reach - 2.0 * CURVE_DECEL * cs, 0.0))
-
-
-def curve_capped(speeds: np.ndarray, v0: float, reference: Reference, h: float) -> np.ndarray:
-    """Speeds (n,) limited by the reference's curve envelope at the position reached (braking <= MAX_DECEL).
-
-    The position depends on the speeds, so the cap is applied as a fixed point (three vectorised passes).
-    """
-    cs, env = curve_envelope(reference.points)
-    if env.min() >= max(float(speeds.max(initial=0.0)), v0):
-        return speeds
-    idx = MAX_DECEL * h * np.arange(1, len(speeds) + 1)
-    v = speeds
-    for _ in range(3):
-        s = np.concatenate([[0.0], np.cumsum(0.5 * (np.concatenate([[v0], v[:-1]]) + v) * h)[:-1]])
-        capped = np.minimum(speeds, np.interp(s, cs, env))
-        floor = np.maximum.accumulate(np.concatenate([[v0], capped[:-1]]) + idx - MAX_DECEL * h) - idx
-        v = np.minimum(np.maximum(capped, floor), speeds)
-    return np.maximum(v, 0.0)
-
-
-def yield_profile(v0: float, n: int, h: float, stop_distance: float | None,
-                  decel_range: tuple[float, float] = YIELD_DECEL_RANGE) -> np.ndarray:
-    """Speeds (n,) [m/s] decelerating to a stop: at the stop line `stop_distance` [m] ahead, else comfortably.
-
-    The deceleration to stop 0.5 m before the line is clipped to `decel_range` [m/s^2].
-    """
-    b = YIELD_DECEL
-    if stop_distance is not None and stop_distance > 0.5:
-        b = float(np.clip(v0 * v0 / (2.0 * (stop_distance - 0.5)), *decel_range))
-    return np.maximum(0.0, v0 - b * h * np.arange(1, n + 1))
 
 
 def _sample(points: np.ndarray, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -207,19 +167,6 @@ def straight_reference(pose: np.ndarray, length: float, step: float = 0.5) -> Re
     t = np.arange(0.0, length + step, step)
     u = np.array([math.cos(pose[2]), math.sin(pose[2])])
     return Reference(policy=Policy.FORWARD, points=pose[:2] + t[:, None] * u, lane_ids=(), speed_limit=math.inf)
-
-
-def _stop_distance(lanemap: LaneMap, reference: Reference, pose: np.ndarray) -> float | None:
-    """Distance [m] along the reference to the first stop line ahead on its lanes, or None."""
-    cs = arc_length(reference.points)
-    best = None
-    for lid in reference.lane_ids:
-        for sl in lanemap.stop_lines_on(lid):
-            p = lanemap.frenet_to_xy(lid, np.array([sl.s]), np.array([0.0]))[0]
-            k = int(np.argmin(np.linalg.norm(reference.points - p, axis=1)))
-            if np.linalg.norm(reference.points[k] - p) < 2.0 and cs[k] > 0.5:
-                best = cs[k] if best is None else min(best, cs[k])
-    return None if best is None else float(best)
 
 
 def measured_accel(history: np.ndarray, h: float = FRAME_DT) -> float:

@@ -241,7 +241,7 @@ class OnlinePredictor:
                 kf.step(dt, np.array([d.x, d.y]) if d else np.full(2, np.nan), d.yaw if d else math.nan)
             tr.append((f, *kf.state()[:4]))
 
-    def _ready(self, aid: int, frame: int) -> bool:
+    def _ready(self, aid: int) -> bool:
         return len(self._tracks[aid]) >= self.t_obs
 
     def update(self, snapshot: Snapshot, observer_id: int, ego_plan: np.ndarray | None = None
@@ -262,7 +262,7 @@ class OnlinePredictor:
         cars = [aid for aid in live if kinds.get(aid) != AgentKind.PEDESTRIAN]
         peds = [aid for aid in live if kinds.get(aid) == AgentKind.PEDESTRIAN]
         hists = {aid: self._history(aid) for aid in cars}
-        ready = sorted(aid for aid in hists if self._ready(aid, f))
+        ready = sorted(aid for aid in hists if self._ready(aid))
         pedestrians = {}
         for aid in peds:
             x, y, yaw, v = self._tracks[aid][-1][1:5]
