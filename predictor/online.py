@@ -12,6 +12,7 @@ from predictor.base import PredictContext, Prediction
 from predictor.interpreter import measured_accel
 from predictor.track_filter import KalmanTrack
 from predictor.tracking import SENSOR_NOISE, SensorNoise
+from sim.sensors import PEDESTRIAN
 from sim.types import FRAME_DT, AgentKind, AgentState, Snapshot
 
 REAR_OVERHANG = 1.0  # [m] rear axle to the rear bumper, to place a body rectangle around the reported pose
@@ -164,11 +165,14 @@ class OnlinePredictor:
         obstacles: static obstacle polygons (4, 2) [m] known to the observer.
         warn_speed: a predicted RED crossing faster than this [m/s] raises a warning, unless the vehicle is
             measured to brake harder than WARN_BRAKING (the offence warning is for cars that keep going).
+        perception: a camera front end (`predictor.mot.CameraPerception`: rendered depth and segmentation,
+            detector, multi-object tracker) used instead of the simulator's states; then the histories are
+            the tracker's states keyed by its own track ids, and `sensor` and `sensing_range_m` are unused.
     """
 
     def __init__(self, lanemap, predictors: list, sensing_range_m: float = 60.0, fov_deg: float = 90.0,
                  sensor: SensorNoise | None = SENSOR_NOISE, seed: int = 0, t_obs: int = 40,
-                 horizon: int = 40, obstacles: tuple = (), warn_speed: float = 3.0):
+                 horizon: int = 40, obstacles: tuple = (), warn_speed: float = 3.0, perception=None):
         if not predictors:
             raise ValueError("OnlinePredictor.predictors is empty; expected at least one predictor")
         if not (sensing_range_m > 0):
@@ -192,6 +196,7 @@ class OnlinePredictor:
         self.warnings: list[RedLightWarning] = []
         self.last_warnings: list[RedLightWarning] = []
         self.detections: list[Detection] = []
+        self.perception = perception
 
     def detect(self, snapshot: Snapshot, observer_id: int) -> list[Detection]:
         """Detections of the visible vehicles and pedestrians (sorted by id, so the noise draws are deterministic).
@@ -241,6 +246,21 @@ class OnlinePredictor:
                 kf.step(dt, np.array([d.x, d.y]) if d else np.full(2, np.nan), d.yaw if d else math.nan)
             tr.append((f, *kf.state()[:4]))
 
+    def _perceive(self, snapshot: Snapshot, observer_id: int) -> dict[int, AgentKind]:
+        """The camera path: the tracker's confirmed tracks extend the histories (by track id); their kinds."""
+        f = snapshot.frame
+        states = self.perception.observe(snapshot, observer_id)
+        self.detections = [Detection(s.track_id, f, s.x, s.y, s.yaw, s.speed) for s in states]
+        for s in states:
+            tr = self._tracks.get(s.track_id)
+            if tr is None or tr[-1][0] != f - 1:
+                tr = self._tracks[s.track_id] = deque(maxlen=self.t_obs)
+            tr.append((f, s.x, s.y, s.yaw, s.speed))
+        alive = {s.track_id for s in states}
+        for tid in [t for t in self._tracks if t not in alive]:
+            del self._tracks[tid]
+        return {s.track_id: AgentKind.PEDESTRIAN if s.kind == PEDESTRIAN else AgentKind.AGENT for s in states}
+
     def _ready(self, aid: int) -> bool:
         return len(self._tracks[aid]) >= self.t_obs
 
@@ -254,10 +274,13 @@ class OnlinePredictor:
             ego_plan: the observer's own planned positions (H, 2) [m], row k at t + (k + 1) dt, if known.
         """
         f, dt = snapshot.frame, FRAME_DT
-        dets = {d.agent_id: d for d in self.detect(snapshot, observer_id)}
-        self.detections = list(dets.values())
-        self._track(f, dets, dt)
-        kinds = {a.agent_id: a.kind for a in snapshot.agents}
+        if self.perception is not None:
+            kinds = self._perceive(snapshot, observer_id)
+        else:
+            dets = {d.agent_id: d for d in self.detect(snapshot, observer_id)}
+            self.detections = list(dets.values())
+            self._track(f, dets, dt)
+            kinds = {a.agent_id: a.kind for a in snapshot.agents}
         live = sorted(aid for aid in self._tracks if len(self._tracks[aid]) >= 3)
         cars = [aid for aid in live if kinds.get(aid) != AgentKind.PEDESTRIAN]
         peds = [aid for aid in live if kinds.get(aid) == AgentKind.PEDESTRIAN]

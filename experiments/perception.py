@@ -1,0 +1,166 @@
+"""Camera perception in the experiments: `--perception truth|camera`, detections.csv, scoring against truth.
+
+`DrivePerception` is the `trajpred drive --perception camera` callback: each frame the observer's camera
+renders RGB, depth and segmentation, the detector and the multi-object tracker run
+(`predictor.mot.CameraPerception`), and the tracker's output goes to `detections.csv` (header
+DETECTIONS_HEADER, world frame, a car's rear-axle centre like tracks.csv; kind `car` or `pedestrian`)
+and its scores against the ground truth to `perception.json`. `CameraScoring` is the reproduce callback:
+a second online predictor fed by the camera runs beside the default one in the same episode, and its
+predictions enter the log as `<method>@camera` rows, keyed by the true agent a track is matched to.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from experiments.io import atomic_write_text
+from predictor.perception_eval import PerceptionScore, match, silhouette_area, visible_fraction
+from sim.sensors import CLASS_NAMES, PEDESTRIAN, CameraSpec
+from sim.types import FRAME_DT, OBSERVER_ID, PLAYER_ID, AgentKind
+
+PERCEPTIONS = ("truth", "camera")
+DETECTIONS_HEADER = "frame,time_s,track_id,kind,x,y,yaw,length,width,speed"
+CAMERA_SUFFIX = "@camera"
+CAMERA_METHODS = ("ours",)  # the methods the camera-fed predictor runs in reproduce
+
+
+def add_perception_flag(parser) -> None:
+    """Add `--perception truth|camera` to a subcommand's parser."""
+    parser.add_argument("--perception", choices=PERCEPTIONS, default="truth",
+                        help="what the observer's predictor perceives: the simulator's states through the sensor "
+                        "model (truth, default) or its camera: depth + segmentation, detector, tracker (camera)")
+
+
+def build_perception(world, spec: CameraSpec | None = None):
+    """The camera front end of `world`'s observer: sensor (one GL context), detector, tracker."""
+    from predictor.mot import CameraPerception
+    from sim.sensors import SensorCamera
+
+    return CameraPerception(SensorCamera(world, spec), world)
+
+
+def truth_in_view(perception, snapshot) -> list[tuple]:
+    """(agent_id, x, y, yaw, visible fraction) of the true cars in front of the camera at its last frame.
+
+    A car's visible fraction is its segmentation pixels over its unoccluded silhouette.
+    """
+    frame, sensor = perception.last_frame, perception.sensor
+    labels, counts = np.unique(frame.instance[frame.instance >= 0], return_counts=True)
+    pixels = dict(zip(labels.tolist(), counts.tolist()))
+    truth = []
+    for a in snapshot.agents:
+        if a.kind == AgentKind.PEDESTRIAN or a.agent_id == OBSERVER_ID:
+            continue
+        area = silhouette_area(a.x, a.y, a.yaw, frame.focal, frame.cam_pos, frame.cam_rot)
+        if area > 0:
+            truth.append((a.agent_id, a.x, a.y, a.yaw, visible_fraction(pixels.get(sensor.label_of(a.agent_id), 0), area)))
+    return truth
+
+
+def score_frame(score: PerceptionScore, perception, snapshot, detections: bool = False) -> dict[int, int]:
+    """Score the perception's last tracks (or its raw detections, best hypothesis) of cars against the truth.
+
+    Returns:
+        {track id: agent id} of the matched tracks.
+    """
+    if detections:
+        est = [(-1, d.best.x, d.best.y, d.best.yaw) for d in perception.last_detections if d.kind != PEDESTRIAN]
+    else:
+        est = [(t.track_id, t.x, t.y, t.yaw) for t in perception.last_tracks if t.kind != PEDESTRIAN]
+    pairs = score.add_frame(truth_in_view(perception, snapshot), est, tuple(perception.last_frame.cam_pos[:2]))
+    return {eid: aid for aid, eid in pairs}
+
+
+def track_ids_to_agents(perception, snapshot, gate: float = 2.0) -> dict[int, int]:
+    """{track id: agent id} of this frame's tracks matched one to one to the true agents (scoring only)."""
+    agents = [a for a in snapshot.agents if a.agent_id != OBSERVER_ID]
+    tracks = perception.last_tracks
+    pairs = match(np.array([[a.x, a.y] for a in agents]), np.array([[t.x, t.y] for t in tracks]), gate)
+    return {tracks[j].track_id: agents[i].agent_id for i, j, _ in pairs}
+
+
+class DrivePerception:
+    """`drive --perception camera`: camera, detector and tracker every frame; detections.csv and scores."""
+
+    def __init__(self, spec: CameraSpec | None = None) -> None:
+        self.spec, self.perception = spec, None
+        self.rows: list[str] = []
+        self.tracker_score, self.detector_score = PerceptionScore(), PerceptionScore()
+
+    def __call__(self, snapshot, world) -> None:
+        if self.perception is None:
+            self.perception = build_perception(world, self.spec)
+        tracks = self.perception.observe(snapshot, OBSERVER_ID)
+        f, t = snapshot.frame, snapshot.time_s
+        for s in tracks:
+            self.rows.append(f"{f},{t:.1f},{s.track_id},{CLASS_NAMES[s.kind]},{s.x:.3f},{s.y:.3f},{s.yaw:.4f},"
+                             f"{s.length:.2f},{s.width:.2f},{s.speed:.3f}")
+        score_frame(self.tracker_score, self.perception, snapshot)
+        score_frame(self.detector_score, self.perception, snapshot, detections=True)
+
+    def close(self) -> None:
+        if self.perception is not None:
+            self.perception.sensor.close()
+
+    def write(self, out: Path) -> list[Path]:
+        """Write detections.csv and perception.json (atomically); returns their paths."""
+        text = DETECTIONS_HEADER + "\n" + "".join(r + "\n" for r in self.rows)
+        summary = {"tracker": self.tracker_score.summary(), "detector": self.detector_score.summary(),
+                   "frame_dt_s": FRAME_DT}
+        return [atomic_write_text(out / "detections.csv", text),
+                atomic_write_text(out / "perception.json", json.dumps(summary, indent=2, sort_keys=True) + "\n")]
+
+
+class CameraScoring:
+    """Reproduce's camera rows: a camera-fed online predictor beside the default one, scored by true agent.
+
+    Args:
+        log: the episode's `EpisodeLog` (predictions go in as `<method>@camera`; the perception scores
+            into `log.media["perception"]`).
+        predictors: the methods the camera-fed predictor runs.
+        score_all: score every matched vehicle (towns), else only the player.
+        stride: score every this many frames.
+        spec: the camera (image size, depth noise).
+    """
+
+    def __init__(self, log, predictors: list, score_all: bool, stride: int, spec: CameraSpec | None = None,
+                 obstacles: tuple = ()) -> None:
+        self.log, self.predictors, self.score_all, self.stride = log, predictors, score_all, stride
+        self.spec, self.obstacles, self.online = spec, obstacles, None
+        self.score = PerceptionScore()
+
+    def __call__(self, snapshot, world) -> None:
+        from predictor.online import OnlinePredictor
+
+        if self.online is None:
+            self.online = OnlinePredictor(world.lanemap, self.predictors, obstacles=self.obstacles,
+                                          perception=build_perception(world, self.spec))
+        f = snapshot.frame
+        out = self.online.update(snapshot, OBSERVER_ID)
+        perception = self.online.perception
+        score_frame(self.score, perception, snapshot)
+        agent_of = track_ids_to_agents(perception, snapshot)
+        for tid, by_method in out.items():
+            aid = agent_of.get(tid)
+            if aid is None or not (self.score_all or aid == PLAYER_ID) or f % self.stride:
+                continue
+            for m, pred in by_method.items():
+                self.log.preds.append((m + CAMERA_SUFFIX, f, aid, np.asarray(pred.points, dtype=np.float64)))
+        self.log.media["perception"] = {k: v for k, v in self.score.summary().items() if v is not None}
+
+    def close(self) -> None:
+        if self.online is not None:
+            self.online.perception.sensor.close()
+
+
+def camera_method_names(methods: tuple[str, ...]) -> tuple[str, ...]:
+    """The camera rows' method names for the runs methods."""
+    return tuple(m + CAMERA_SUFFIX for m in CAMERA_METHODS if m in methods)
+
+
+__all__ = ["CAMERA_METHODS", "DETECTIONS_HEADER", "PERCEPTIONS", "CameraScoring", "DrivePerception",
+           "add_perception_flag", "build_perception", "camera_method_names", "score_frame", "track_ids_to_agents",
+           "truth_in_view"]
