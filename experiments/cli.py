@@ -15,6 +15,7 @@ from experiments.io import nearest_existing, remove_empty_dirs
 # by calling a plain, testable function of that module.
 COMMAND_MODULES: list[str] = [
     "experiments.drive",
+    "experiments.scenario_args",  # `scenarios`
     "experiments.collect",
     "experiments.bench",
     "experiments.soak",  # adds `bench soak`

@@ -1,4 +1,5 @@
-"""`trajpred drive`: run a scenario (or replay a CommonRoad file) and write tracks.csv, videos and a rerun recording."""
+"""`trajpred drive`: run a scenario or scenario file (or replay a CommonRoad file) with the observer predicting live;
+write tracks.csv, predictions.csv, videos and a rerun recording."""
 
 from __future__ import annotations
 
@@ -10,25 +11,10 @@ from pathlib import Path
 import numpy as np
 
 from experiments.io import atomic_savez, atomic_write_bytes, atomic_write_text
-from experiments.media import FrameMedia
+from predictor.evaluation import EpisodeLog, csv_rows, csv_text
 from sim.types import FRAME_DT, AgentKind
 
-
-def resolve_scenario(scenario_name: str | None, town_seed: int | None, seed: int):
-    """The Scenario to drive: a preset by name, or `random_town` with `town_seed` when no name is given.
-
-    `random_town`'s seed is its town seed, so `--town-seed N` means `random_town` with seed N.
-    """
-    from sim.scenario import get_scenario
-
-    name = scenario_name or "random_town"
-    if town_seed is not None:
-        if name != "random_town":
-            raise ValueError(f"--town-seed = {town_seed}; only random_town (or no scenario name) takes a town seed")
-        if seed not in (0, town_seed):
-            raise ValueError(f"--seed = {seed} and --town-seed = {town_seed}; random_town's seed is its town seed")
-        seed = town_seed
-    return get_scenario(name, seed=seed)
+DEFAULT_METHODS = ("ours",)
 
 
 def drive(
@@ -45,20 +31,29 @@ def drive(
     export_commonroad: bool = False,
     width: int = 640,
     height: int = 480,
+    methods: tuple[str, ...] = DEFAULT_METHODS,
+    script: str | Path | None = None,
+    camera: str = "chase",
+    inset: bool = False,
+    score_all: bool | None = None,
+    exact_detections: bool = False,
+    report=None,
 ) -> dict:
-    """Run one episode and write its outputs into `out_dir`, each file atomically.
+    """Run one episode with the observer predicting live and write its outputs into `out_dir`, each atomically.
 
     Always writes `tracks.csv` (header `frame,time_s,agent_id,kind,x,y,yaw,speed,accel,steer,lane_id`),
-    `episode.npz` (the dataset schema, with labels) and `summary.json`; with `video` also `observer.mp4`
-    (boxes, IDs and speeds drawn) and `birdseye.mp4`; with `rerun` `episode.rrd`; with `export_commonroad`
-    `episode.xml` (CommonRoad 2020a, lanelet map and every car's trajectory).
+    `episode.npz` (the dataset schema, with labels) and `summary.json` (with the red-light warnings); with
+    `methods` also `predictions.csv` (the schema of `trajpred reproduce`, the same code path: `LiveRun`); with
+    `video` `observer.mp4` (`camera` view, boxes, IDs, speeds, past observations and predictions drawn) and
+    `birdseye.mp4`; with `rerun` `episode.rrd`; with `export_commonroad` `episode.xml` (CommonRoad 2020a).
 
     Args:
-        scenario_name: a registered preset; None means `random_town`.
+        scenario_name: a registered preset or a scenario TOML file; None means `random_town`.
         out_dir: output folder (created).
         town_seed: town of `random_town`.
-        seconds: duration [s] (default: the scenario's, or the followed CommonRoad track's).
-        seed: scenario seed.
+        seconds: duration [s] (default: the scenario's, a recording script's length, or the followed
+            CommonRoad track's).
+        seed: scenario seed (also the seed of the sensor noise).
         video: render headless to mp4; None means on exactly when no scenario is named (the foundation form
             `trajpred drive --town-seed N`).
         rerun: render headless to a rerun recording.
@@ -67,40 +62,112 @@ def drive(
         follow_id: the CommonRoad obstacle id the observer follows.
         export_commonroad: also write the episode as CommonRoad XML.
         width, height: image size [px].
+        methods: the predictors run live (names of `predictor.registry`; "ours" is run first); () for none.
+        script: a drive script file (timeline or wheel recording) put on the player.
+        camera: the view of observer.mp4: "chase" (behind the player) or "observer" (the observer car's camera).
+        inset: a bird's-eye inset in observer.mp4.
+        score_all: write every predicted vehicle to predictions.csv; None: as `reproduce` (every vehicle in a
+            random town, else the player).
+        exact_detections: perfect detections instead of the sensor model.
+        report: called with each line to show (red-light warnings), or None.
 
     Returns:
-        A summary dict (scenario, frames, agents, reason, files).
+        A summary dict (scenario, frames, agents, reason, files, predictions).
     """
+    from experiments.drive_media import DriveMedia
+    from experiments.scenario_args import load_script, resolve_scenario, with_script
+
+    methods = _method_list(methods)
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
     if video is None:
         video = scenario_name is None and commonroad is None
     if commonroad is not None:
-        if scenario_name is not None or town_seed is not None:
-            raise ValueError("--commonroad replays a file; do not also give a scenario name or --town-seed")
+        if scenario_name is not None or town_seed is not None or script is not None:
+            raise ValueError("--commonroad replays a file; do not also give a scenario, --town-seed or --script")
         from experiments.replay import replay_commonroad
 
         run = lambda cbs: replay_commonroad(commonroad, seconds, follow_id, cbs)  # noqa: E731
-        title = Path(commonroad).stem
+        title = case = Path(commonroad).stem
+        town = False
     else:
         from controllers.build import run_episode
 
         scenario = resolve_scenario(scenario_name, town_seed, seed)
+        if script is not None:
+            sc = load_script(script)
+            scenario = with_script(scenario, sc)
+            if seconds is None and sc.recording is not None:
+                seconds = sc.recording.duration_s
         run = lambda cbs: run_episode(scenario, seconds, cbs)  # noqa: E731
         title = scenario.name
-    media = None
+        town = scenario.name == "random_town"
+        case = f"random_town_{scenario.seed}" if town else scenario.name
+        seed = scenario.seed
+    out.mkdir(parents=True, exist_ok=True)
+    log = EpisodeLog(case=case)
+    media = DriveMedia(out, title, video, rerun, width, height, camera, inset, log) if video or rerun else None
+    live = None
+    if methods:
+        from experiments.live import LiveRun
+        from experiments.reproduce import ASSETS
+        from predictor.registry import build_predictors
+
+        preds = build_predictors(methods, ASSETS / "policy_net.pt", ASSETS / "rnn.pt")
+        live = LiveRun(log, preds, exact_detections=exact_detections, seed=seed,
+                       score_all=town if score_all is None else score_all, media=media)
+        if media is not None:
+            media.live = live
     files: list[Path] = []
     try:
-        if video or rerun:
-            media = FrameMedia(out, None, title, video, rerun, width, height)
-        rec = run([media] if media is not None else [])
+        rec = run([live] if live is not None else [media] if media is not None else [])
         if media is not None:
             files += media.close()
     except BaseException:
         if media is not None:
             media.abort()
         raise
-    return _write_outputs(out, rec, files, export_commonroad)
+    predict = None
+    if live is not None:
+        live.finish()
+        files.append(atomic_write_text(out / "predictions.csv", csv_text((), header=True) + csv_rows(log, methods)))
+        predict = _prediction_summary(log, methods, live, report)
+    return _write_outputs(out, rec, files, export_commonroad, predict)
+
+
+def _method_list(methods) -> tuple[str, ...]:
+    """The methods to run, "ours" first; ValueError naming an unknown one."""
+    from predictor.registry import METHODS
+
+    methods = tuple(dict.fromkeys(methods))
+    unknown = [m for m in methods if m not in METHODS]
+    if unknown:
+        raise ValueError(f"--methods: unknown {unknown}; expected names from {list(METHODS)}")
+    return tuple(sorted(methods, key=lambda m: m != "ours"))
+
+
+def _prediction_summary(log: EpisodeLog, methods: tuple[str, ...], live, report) -> dict:
+    """The summary's predictions block; each red-light warning episode (first frame per car and stop line)
+    is also passed to `report` as a line."""
+    warnings = [
+        {"frame": w.frame, "time_s": round(w.frame * FRAME_DT, 3), "agent_id": w.agent_id, "stop_id": w.stop_id,
+         "distance_m": round(w.distance, 2), "speed_mps": round(w.speed, 2), "method": w.method}
+        for w in live.online.warnings
+    ] if live.online is not None else []
+    last: dict[tuple, int] = {}
+    for w in warnings:
+        key = (w["agent_id"], w["stop_id"], w["method"])
+        if report is not None and last.get(key, -10) < w["frame"] - 1:
+            report(f"red-light warning at t = {w['time_s']:.1f} s ({w['method']}): car {w['agent_id']} "
+                   f"{w['distance_m']:.1f} m before stop line {w['stop_id']} at {w['speed_mps']:.1f} m/s")
+        last[key] = w["frame"]
+    total = [t[-1] for t in log.timings]
+    return {
+        "methods": list(methods),
+        "rounds_with_predictions": len({f for _, f, _, _ in log.preds}),
+        "ours_total_ms_mean": round(float(np.mean(total)), 3) if total else None,
+        "red_light_warnings": warnings,
+        "red_light": log.media.get("red_light", {}),
+    }
 
 
 def _meta(res):
@@ -113,7 +180,7 @@ def _meta(res):
     return EpisodeMeta(scenario=sc.name, seed=sc.seed, town_seed=sc.town_seed, map=res.lanemap.name or sc.map)
 
 
-def _write_outputs(out: Path, res, files: list[Path], export_commonroad: bool) -> dict:
+def _write_outputs(out: Path, res, files: list[Path], export_commonroad: bool, predict: dict | None = None) -> dict:
     from sim.recording import episode_arrays, tracks_csv
 
     snaps, meta = res.snapshots, _meta(res)
@@ -138,6 +205,8 @@ def _write_outputs(out: Path, res, files: list[Path], export_commonroad: bool) -
         "files": sorted(p.name for p in files) + ["summary.json"],
     }
     summary.update({k: v for k, v in res.info.items() if k == "followed"})
+    if predict is not None:
+        summary["predictions"] = predict
     atomic_write_text(out / "summary.json", json.dumps(summary, indent=2, sort_keys=True) + "\n")
     return summary
 
@@ -160,6 +229,9 @@ def episode_commonroad_xml(arrays: dict[str, np.ndarray], lanemap, name: str) ->
 
 
 def _cmd(args: argparse.Namespace) -> int:
+    methods = () if args.no_predict else tuple(m.strip() for m in args.methods.split(",") if m.strip())
+    if not args.no_predict and not methods:
+        raise ValueError(f"--methods = {args.methods!r}; expected comma-separated method names, e.g. ours,rnn,cv")
     summary = drive(
         args.scenario,
         args.out,
@@ -173,9 +245,20 @@ def _cmd(args: argparse.Namespace) -> int:
         export_commonroad=args.export_commonroad,
         width=args.width,
         height=args.height,
+        methods=methods,
+        script=args.script,
+        camera=args.camera,
+        inset=args.inset,
+        score_all=True if args.score_all else None,
+        exact_detections=args.exact_detections,
+        report=lambda line: print(f"trajpred drive: {line}"),
     )
+    pred = summary.get("predictions")
+    extra = ""
+    if pred is not None:
+        extra = f"; predicted {', '.join(pred['methods'])} live: {len(pred['red_light_warnings'])} red-light warning frames"
     print(
-        f"trajpred drive: {summary['scenario']}: {summary['frames']} frames ({summary['reason']}); wrote "
+        f"trajpred drive: {summary['scenario']}: {summary['frames']} frames ({summary['reason']}){extra}; wrote "
         + ", ".join(str(Path(args.out) / f) for f in summary["files"])
     )
     return 0
@@ -190,8 +273,10 @@ def _positive(text: str) -> float:
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add the `drive` subcommand."""
-    p = sub.add_parser("drive", help="run a scenario headless; write tracks.csv, videos and a rerun recording")
-    p.add_argument("scenario", nargs="?", default=None, help="preset name (default: random_town)")
+    p = sub.add_parser("drive", help="run a scenario headless with the predictor live; write tracks.csv, "
+                       "predictions.csv, videos and a rerun recording")
+    p.add_argument("scenario", nargs="?", default=None,
+                   help="preset name or scenario TOML file (default: random_town; see `trajpred scenarios`)")
     p.add_argument("--town-seed", type=int, default=None, help="town of random_town")
     p.add_argument("--seconds", type=_positive, default=None, help="duration [s] (default: the scenario's)")
     p.add_argument("--seed", type=int, default=0, help="scenario seed")
@@ -208,4 +293,15 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--export-commonroad", action="store_true", help="also write episode.xml (CommonRoad 2020a)")
     p.add_argument("--width", type=int, default=640, help="image width [px]")
     p.add_argument("--height", type=int, default=480, help="image height [px]")
+    p.add_argument("--methods", default=",".join(DEFAULT_METHODS),
+                   help="predictors run live, comma-separated (default: ours; e.g. ours,rnn,cv)")
+    p.add_argument("--no-predict", action="store_true", help="run no predictor (no predictions.csv)")
+    p.add_argument("--script", default=None, help="drive script (timeline or wheel recording TOML) for the player")
+    p.add_argument("--camera", choices=("chase", "observer"), default="chase",
+                   help="view of observer.mp4: chase (behind the player, default) or observer (the observer car's camera)")
+    p.add_argument("--inset", action="store_true", help="bird's-eye inset in observer.mp4")
+    p.add_argument("--score-all", action="store_true",
+                   help="predictions.csv rows for every predicted vehicle (default: as reproduce; the player, "
+                   "every vehicle in a random town)")
+    p.add_argument("--exact-detections", action="store_true", help="perfect detections instead of the sensor model")
     p.set_defaults(func=_cmd)

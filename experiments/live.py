@@ -1,4 +1,5 @@
-"""One closed-loop case of `trajpred reproduce`: the scenario in the MuJoCo loop with the online predictor live.
+"""The scenario in the MuJoCo loop with the online predictor live: one case of `trajpred reproduce`, and every
+`trajpred drive` (both through `LiveRun`, so a drive's predictions are reproduce's).
 
 At every 0.1 s frame the observer's online predictor predicts every vehicle it sees with every method;
 `LiveScoring` records the ground truth, the scored predictions, the stage timings and the red-light
@@ -15,7 +16,7 @@ import numpy as np
 
 from experiments import figures as figs
 from experiments.media import FrameMedia, annotate, caption, image_boxes
-from predictor.evaluation import HORIZON, EpisodeLog, red_light_events, trajectory_sanity
+from predictor.evaluation import HORIZON, EpisodeLog, pack_modes, record_prediction, red_light_events, trajectory_sanity
 from predictor.registry import MAIN_METHODS, EveryNth, build_predictors
 from predictor.tracking import SENSOR_NOISE
 from sim.types import OBSERVER_ID, PLAYER_ID, LightPhase
@@ -60,7 +61,7 @@ class LiveScoring:
                 log.timings.append(t + [float(ours.info.get("total_ms", sum(t)))])
             if (self.score_all or aid == PLAYER_ID) and f % self.stride == 0:
                 for m, pred in by_method.items():
-                    log.preds.append((m, f, aid, np.asarray(pred.points, dtype=np.float64)))
+                    record_prediction(log, m, f, aid, pred)
         log.warnings += [(f, w.agent_id, w.distance) for w in self.online.last_warnings if w.method == "ours"]
         if self.media is not None:
             self.media(snapshot, world, out)
@@ -124,6 +125,57 @@ class PredictionMedia(FrameMedia):
         return uv[vis]
 
 
+class LiveRun:
+    """The closed-loop predictor as an episode callback; `trajpred reproduce` and `trajpred drive` both run it.
+
+    On the first frame it builds the observer's `OnlinePredictor` (the world's map and static obstacles,
+    the sensor model, `seed`), then every frame `LiveScoring` runs a round and logs it. `finish()` adds the
+    red-light events and the sanity counts to the log.
+
+    Args:
+        log: the episode log to fill.
+        predictors: the predictor objects, "ours" first (its previous round is the moving-obstacle term).
+        exact_detections: exact poses and speeds instead of the sensor model.
+        seed: seed of the sensor noise.
+        score_all: log every predicted vehicle (else only the player).
+        stride: log a prediction every this many frames.
+        media: a per-frame media callback `media(snapshot, world, predictions)`, or None.
+    """
+
+    def __init__(self, log: EpisodeLog, predictors: list, *, exact_detections: bool = False, seed: int = 0,
+                 score_all: bool = False, stride: int = 1, media=None) -> None:
+        import torch
+
+        torch.set_num_threads(1)  # batch-1 inference is fastest on one thread (PLATFORM.md); workers run in parallel
+        self.log, self.predictors, self.exact, self.seed = log, list(predictors), exact_detections, int(seed)
+        self.score_all, self.stride, self.media = score_all, int(stride), media
+        self.scoring: LiveScoring | None = None
+        self.lanemap, self.obstacles = None, ()
+
+    def __call__(self, snapshot, world) -> None:
+        if self.scoring is None:  # the first frame builds what needs the world
+            from predictor.online import OnlinePredictor
+
+            self.lanemap = world.lanemap
+            self.obstacles = tuple(o.footprint() for o in world.spec.obstacles)
+            online = OnlinePredictor(world.lanemap, self.predictors, obstacles=self.obstacles,
+                                     sensor=None if self.exact else SENSOR_NOISE, seed=self.seed)
+            self.scoring = LiveScoring(self.log, online, self.score_all, self.stride, self.media)
+        self.scoring(snapshot, world)
+
+    @property
+    def online(self):
+        """The observer's OnlinePredictor (None before the first frame)."""
+        return None if self.scoring is None else self.scoring.online
+
+    def finish(self) -> EpisodeLog:
+        """The log with the red-light events and trajectory sanity counts added (after the run)."""
+        if self.lanemap is not None:
+            self.log.media["red_light"] = red_light_events(self.log, self.lanemap)
+            self.log.media["sanity"] = trajectory_sanity(self.log, self.lanemap)
+        return self.log
+
+
 def run_case_episode(case: str, seed: int | None, cfg, out_dir: Path | None, seconds=None) -> EpisodeLog:
     """Run one case (a paper case, or random_town_<seed>) closed loop and return its log.
 
@@ -134,44 +186,29 @@ def run_case_episode(case: str, seed: int | None, cfg, out_dir: Path | None, sec
         out_dir: output folder for the mp4/rrd, or None for no media.
         seconds: episode length [s], or None for the scenario's own.
     """
-    import torch
-
     from controllers.build import run_episode
-    from predictor.online import OnlinePredictor
 
-    torch.set_num_threads(1)  # batch-1 inference is fastest on one thread (PLATFORM.md); workers run in parallel
     t0 = time.perf_counter()
     scenario = scenario_of(case, seed)
     log = EpisodeLog(case=case)
     town = case.startswith("random_town")
-    state: dict = {}
-
-    def start(snapshot, world):  # the first frame builds what needs the world
-        if "live" not in state:
-            obstacles = tuple(o.footprint() for o in world.spec.obstacles)
-            online = OnlinePredictor(world.lanemap, case_predictors(cfg, cfg.town_stride if town else 1),
-                                     obstacles=obstacles, sensor=None if cfg.exact_detections else SENSOR_NOISE,
-                                     seed=seed or 0)
-            media = PredictionMedia(out_dir, case, cfg, log) if out_dir is not None else None
-            state["live"] = LiveScoring(log, online, score_all=town, stride=cfg.town_stride if town else 1, media=media)
-            state["media"], state["lanemap"], state["obstacles"] = media, world.lanemap, obstacles
-        state["live"](snapshot, world)
-
+    stride = cfg.town_stride if town else 1
+    media = PredictionMedia(out_dir, case, cfg, log) if out_dir is not None else None
+    live = LiveRun(log, case_predictors(cfg, stride), exact_detections=cfg.exact_detections, seed=seed or 0,
+                   score_all=town, stride=stride, media=media)
     try:
-        run_episode(scenario, seconds=seconds, callbacks=(start,))
+        run_episode(scenario, seconds=seconds, callbacks=(live,))
     finally:
-        if state.get("media") is not None:
-            state["media"].close()
-    lanemap = state.get("lanemap")
-    if lanemap is not None:
-        log.media["red_light"] = red_light_events(log, lanemap)
-        log.media["sanity"] = trajectory_sanity(log, lanemap)
-        if out_dir is not None:
-            from sim.types import BoundaryType
+        if media is not None:
+            media.close()
+    live.finish()
+    if out_dir is not None and live.lanemap is not None:
+        from sim.types import BoundaryType
 
-            log.media["map_lines"] = lanemap.boundary_polylines(BoundaryType.SOLID) + lanemap.boundary_polylines(
-                BoundaryType.BROKEN
-            )
-            log.media["obstacles"] = state["obstacles"]
+        log.media["map_lines"] = live.lanemap.boundary_polylines(BoundaryType.SOLID) + live.lanemap.boundary_polylines(
+            BoundaryType.BROKEN
+        )
+        log.media["obstacles"] = live.obstacles
+    pack_modes(log)  # the modes as a few arrays in log.media (what the episode cache stores)
     log.elapsed_s = time.perf_counter() - t0
     return log

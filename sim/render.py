@@ -12,6 +12,7 @@ import numpy as np
 
 BACKENDS = ("egl", "osmesa", "glfw")
 OBSERVER_GROUP = 2  # = sim.world.OBSERVER_GROUP (not imported: importing sim.world imports mujoco)
+CAMERAS = ("chase", "observer")  # the main view of a drive's video
 
 
 def _loaded_backend() -> str | None:
@@ -151,6 +152,8 @@ class SceneRenderer:
         self._bird = mujoco.MjvCamera()
         self._bird.type = mujoco.mjtCamera.mjCAMERA_FREE
         self._bird.elevation, self._bird.azimuth = -90.0, 90.0  # straight down, +x right, +y up in the image
+        self._chase = mujoco.MjvCamera()
+        self._chase.type = mujoco.mjtCamera.mjCAMERA_FREE
 
     def _camera(self, world, camera):
         if camera == "observer":
@@ -159,6 +162,8 @@ class SceneRenderer:
             return self.observer_camera
         if camera == "birdseye":
             return self._bird
+        if camera == "chase":
+            return self._chase
         return camera
 
     def _scene_option(self, camera):
@@ -202,12 +207,39 @@ class SceneRenderer:
         self._bird.distance = extent_m / 2 / math.tan(fovy / 2)
         return self._render(world, "birdseye", depth, seg)
 
+    def chase(
+        self,
+        world,
+        pose: tuple[float, float, float],
+        distance_m: float = 14.0,
+        elevation_deg: float = -12.0,
+        lookahead_m: float = 6.0,
+        depth: bool = False,
+        seg: bool = False,
+    ) -> RenderOutput:
+        """A chase camera behind and above a car, looking along its heading (the paper's Fig. 5 sensor images).
+
+        Args:
+            pose: the car's (x [m], y [m], yaw [rad]).
+            distance_m: camera distance from the point it looks at [m].
+            elevation_deg: camera pitch [deg] (negative: looking down).
+            lookahead_m: the point looked at lies this far ahead of `pose` along the heading, 1 m up [m].
+        """
+        x, y, yaw = (float(v) for v in pose)
+        if not all(math.isfinite(v) for v in (x, y, yaw, distance_m, elevation_deg, lookahead_m)) or distance_m <= 0:
+            raise ValueError(f"chase pose = {pose!r}, distance_m = {distance_m!r}; expected finite values, distance > 0 [m]")
+        c = self._chase
+        c.lookat[:] = [x + lookahead_m * math.cos(yaw), y + lookahead_m * math.sin(yaw), 1.0]
+        c.azimuth, c.elevation, c.distance = math.degrees(yaw), float(elevation_deg), float(distance_m)
+        return self._render(world, "chase", depth, seg)
+
     def project(self, world, points_world: np.ndarray, camera: str = "observer") -> tuple[np.ndarray, np.ndarray]:
         """Pixel coordinates of world points in a camera's image.
 
         Args:
             points_world: (N, 3) [m] world frame.
-            camera: "observer", "birdseye" (the last bird's-eye view) or a model camera name.
+            camera: "observer", "birdseye" (the last bird's-eye view), "chase" (the last chase view) or a model
+                camera name.
 
         Returns:
             uv (N, 2) float pixels (column, row; origin top-left), visible (N,) bool (in front and inside the image).

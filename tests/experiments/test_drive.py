@@ -23,8 +23,8 @@ def _no_temp_files(folder: Path) -> bool:
 
 
 def test_foundation_form_is_bit_identical_over_30_seconds(tmp_path):
-    a = drive(None, tmp_path / "a", town_seed=3, seconds=30, video=False)
-    drive(None, tmp_path / "b", town_seed=3, seconds=30, video=False)
+    a = drive(None, tmp_path / "a", town_seed=3, seconds=30, video=False, methods=())
+    drive(None, tmp_path / "b", town_seed=3, seconds=30, video=False, methods=())
     text = (tmp_path / "a" / "tracks.csv").read_bytes()
     assert text == (tmp_path / "b" / "tracks.csv").read_bytes()
     lines = text.decode().splitlines()
@@ -76,23 +76,23 @@ def test_the_player_is_boxed_in_the_observer_image(tmp_path, monkeypatch):
     seen = []
     orig = FrameMedia.__call__
 
-    def spy(self, snap, world):
-        orig(self, snap, world)
+    def spy(self, snap, world, predictions=None):
+        orig(self, snap, world, predictions)
         obs = self.renderer.observer(world, seg=True)
         seen.append(int(np.count_nonzero(obs.seg == 0)))
 
     monkeypatch.setattr(FrameMedia, "__call__", spy)
-    drive("lane_change", tmp_path, seconds=0.3, video=True, width=160, height=120)
+    drive("lane_change", tmp_path, seconds=0.3, video=True, width=160, height=120, camera="observer")
     assert min(seen) > 30  # the player car ahead covers pixels: it gets an annotated box
 
 
 def test_an_interrupted_drive_leaves_no_half_file(tmp_path, monkeypatch):
     orig = FrameMedia.__call__
 
-    def boom(self, snap, world):
+    def boom(self, snap, world, predictions=None):
         if snap.frame == 3:
             raise KeyboardInterrupt
-        orig(self, snap, world)
+        orig(self, snap, world, predictions)
 
     monkeypatch.setattr(FrameMedia, "__call__", boom)
     with pytest.raises(KeyboardInterrupt):
