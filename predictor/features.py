@@ -27,6 +27,7 @@ N_KIN = len(KINEMATIC_FEATURES)
 N_CONTEXT = len(CONTEXT_FEATURES)
 STOP_CAP_M = 60.0  # [m] distances beyond this read as "none ahead"
 TURN_SEARCH_M = 80.0  # [m] a turn counts as available when its connector starts within this distance
+PROJECT_CELL_M = 50.0  # [m] poses within one such square are projected onto the lanes together
 
 
 def wrap_angle(a: np.ndarray) -> np.ndarray:
@@ -163,6 +164,24 @@ def _beyond_end(lanemap: LaneMap, table: dict, lane_id: int, cap: float) -> floa
     return table[key]
 
 
+def project_local(lanemap: LaneMap, poses: np.ndarray, cell: float = PROJECT_CELL_M) -> tuple[np.ndarray, ...]:
+    """`lanemap.project` of poses (N, 3), querying the poses of each `cell` x `cell` [m] square together.
+
+    One query box around poses spread over a town would test every lane segment against every pose;
+    per square, each query sees only nearby segments. The result equals one `project` call: a segment
+    the search accepts for a pose lies within the search radius of that pose, so it is found from any
+    box that contains the pose (and ties still go to the lowest segment index).
+    """
+    if len(poses) <= 1:
+        return lanemap.project(poses[:, :2], poses[:, 2])
+    lid, s, d = np.empty(len(poses), int), np.empty(len(poses)), np.empty(len(poses))
+    group = np.unique(np.floor(poses[:, :2] / cell), axis=0, return_inverse=True)[1].ravel()
+    for g in range(int(group.max()) + 1):
+        on = np.flatnonzero(group == g)
+        lid[on], s[on], d[on] = lanemap.project(poses[on, :2], poses[on, 2])
+    return lid, s, d
+
+
 def map_contexts(lanemap: LaneMap, poses: np.ndarray, cap: float = STOP_CAP_M) -> np.ndarray:
     """Map context (N, 8) of many poses (N, 3) rows (x [m], y [m], yaw [rad]); see CONTEXT_FEATURES.
 
@@ -173,10 +192,13 @@ def map_contexts(lanemap: LaneMap, poses: np.ndarray, cap: float = STOP_CAP_M) -
     poses = np.atleast_2d(np.asarray(poses, dtype=np.float64))
     if poses.ndim != 2 or poses.shape[1] != 3 or not np.all(np.isfinite(poses)):
         raise ValueError(f"poses have shape {poses.shape}; expected finite (N, 3) rows (x, y, yaw)")
-    lid, s, d = lanemap.project(poses[:, :2], poses[:, 2])
+    lid, s, d = project_local(lanemap, poses)
     table = _lane_table(lanemap)
     out = np.empty((len(poses), N_CONTEXT))
     heading = np.empty(len(poses))
+    for lane_id in np.unique(lid).tolist():
+        on = lid == lane_id
+        heading[on] = lanemap.lane_heading(lane_id, s[on])
     for i, (lane_id, s0) in enumerate(zip(lid.tolist(), s.tolist())):
         info = _lane_info(lanemap, table, lane_id)
         turns = [float(ent or info["length"] - s0 + gap <= TURN_SEARCH_M) for ent, gap in info["turn"]]
@@ -188,7 +210,6 @@ def map_contexts(lanemap: LaneMap, poses: np.ndarray, cap: float = STOP_CAP_M) -
         else:
             stop = min(cap, info["length"] - s0 + _beyond_end(lanemap, table, lane_id, cap))
         out[i, :6] = [max(stop, 0.0) / cap, info["in_int"], *info["lc"], *turns]
-        heading[i] = lanemap.lane_heading(lane_id, np.array([s0]))[0]
     out[:, 6] = d
     out[:, 7] = wrap_angle(poses[:, 2] - heading)
     return out

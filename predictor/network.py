@@ -74,7 +74,12 @@ class PolicyNet(nn.Module):
         """
         x = torch.from_numpy(self.features(histories, contexts))
         with torch.inference_mode():
-            return torch.exp(self(x)).double().numpy()
+            if self.training:
+                return torch.exp(self(x)).double().numpy()
+            # `forward` in eval mode (dropout is the identity) without the module-call overhead: the same ops
+            out, _ = self.lstm((x - self.feat_mean) / self.feat_std)
+            logits = nn.functional.linear(out[:, -1], self.head.weight, self.head.bias)
+            return torch.exp(torch.log_softmax(logits, dim=-1)).double().numpy()
 
     def checkpoint(self, extra: dict | None = None) -> dict:
         """A plain dict (tensors, ints, floats, strings, lists) for `torch.save`; `extra` adds metrics."""
