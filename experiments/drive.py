@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from experiments.io import atomic_savez, atomic_write_bytes, atomic_write_text
+from experiments.perception import add_perception_flag, perception_callback
 from predictor.evaluation import EpisodeLog, csv_rows, csv_text
 from sim.types import FRAME_DT, AgentKind
 
@@ -38,6 +39,7 @@ def drive(
     score_all: bool | None = None,
     exact_detections: bool = False,
     report=None,
+    perception: str = "truth",
 ) -> dict:
     """Run one episode with the observer predicting live and write its outputs into `out_dir`, each atomically.
 
@@ -70,6 +72,8 @@ def drive(
             random town, else the player).
         exact_detections: perfect detections instead of the sensor model.
         report: called with each line to show (red-light warnings), or None.
+        perception: "truth" (the simulator's states) or "camera" (rendered depth + segmentation, detector,
+            tracker: `experiments.perception`; also writes detections.csv and perception.json).
 
     Returns:
         A summary dict (scenario, frames, agents, reason, files, predictions).
@@ -106,32 +110,53 @@ def drive(
     out.mkdir(parents=True, exist_ok=True)
     log = EpisodeLog(case=case)
     media = DriveMedia(out, title, video, rerun, width, height, camera, inset, log) if video or rerun else None
+    camera = perception_callback(perception)
     live = None
     if methods:
         from experiments.live import LiveRun
-        from experiments.reproduce import ASSETS
-        from predictor.registry import build_predictors
 
-        preds = build_predictors(methods, ASSETS / "policy_net.pt", ASSETS / "rnn.pt")
-        live = LiveRun(log, preds, exact_detections=exact_detections, seed=seed,
-                       score_all=town if score_all is None else score_all, media=media)
+        live = LiveRun(log, shipped_predictors(methods), exact_detections=exact_detections, seed=seed,
+                       score_all=town if score_all is None else score_all, media=media, perception=camera)
         if media is not None:
             media.live = live
     files: list[Path] = []
     try:
-        rec = run([live] if live is not None else [media] if media is not None else [])
+        rec = run([live] if live is not None else [c for c in (camera, media) if c is not None])
         if media is not None:
             files += media.close()
     except BaseException:
         if media is not None:
             media.abort()
         raise
+    finally:
+        if camera is not None:
+            camera.close()
+    if camera is not None:
+        files += camera.write(out)
     predict = None
     if live is not None:
         live.finish()
         files.append(atomic_write_text(out / "predictions.csv", csv_text((), header=True) + csv_rows(log, methods)))
         predict = _prediction_summary(log, methods, live, report)
     return _write_outputs(out, rec, files, export_commonroad, predict)
+
+
+def shipped_predictors(methods: tuple[str, ...]) -> list:
+    """The predictors called `methods` with the shipped checkpoints (assets/)."""
+    from experiments.reproduce import ASSETS
+    from predictor.registry import build_predictors
+
+    return build_predictors(methods, ASSETS / "policy_net.pt", ASSETS / "rnn.pt")
+
+
+def parse_methods(text: str, no_predict: bool = False) -> tuple[str, ...]:
+    """The --methods list ("ours" first), or () with --no-predict; ValueError naming an unknown or empty one."""
+    if no_predict:
+        return ()
+    methods = tuple(m.strip() for m in text.split(",") if m.strip())
+    if not methods:
+        raise ValueError(f"--methods = {text!r}; expected comma-separated method names, e.g. ours,rnn,cv")
+    return _method_list(methods)
 
 
 def _method_list(methods) -> tuple[str, ...]:
@@ -229,9 +254,7 @@ def episode_commonroad_xml(arrays: dict[str, np.ndarray], lanemap, name: str) ->
 
 
 def _cmd(args: argparse.Namespace) -> int:
-    methods = () if args.no_predict else tuple(m.strip() for m in args.methods.split(",") if m.strip())
-    if not args.no_predict and not methods:
-        raise ValueError(f"--methods = {args.methods!r}; expected comma-separated method names, e.g. ours,rnn,cv")
+    methods = parse_methods(args.methods, args.no_predict)
     summary = drive(
         args.scenario,
         args.out,
@@ -252,6 +275,7 @@ def _cmd(args: argparse.Namespace) -> int:
         score_all=True if args.score_all else None,
         exact_detections=args.exact_detections,
         report=lambda line: print(f"trajpred drive: {line}"),
+        perception=args.perception,
     )
     pred = summary.get("predictions")
     extra = ""
@@ -304,4 +328,5 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="predictions.csv rows for every predicted vehicle (default: as reproduce; the player, "
                    "every vehicle in a random town)")
     p.add_argument("--exact-detections", action="store_true", help="perfect detections instead of the sensor model")
+    add_perception_flag(p)
     p.set_defaults(func=_cmd)

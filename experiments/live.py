@@ -140,15 +140,17 @@ class LiveRun:
         score_all: log every predicted vehicle (else only the player).
         stride: log a prediction every this many frames.
         media: a per-frame media callback `media(snapshot, world, predictions)`, or None.
+        perception: the camera front end instead of the simulator's states (`experiments.perception`), or None.
     """
 
     def __init__(self, log: EpisodeLog, predictors: list, *, exact_detections: bool = False, seed: int = 0,
-                 score_all: bool = False, stride: int = 1, media=None) -> None:
+                 score_all: bool = False, stride: int = 1, media=None, perception=None) -> None:
         import torch
 
         torch.set_num_threads(1)  # batch-1 inference is fastest on one thread (PLATFORM.md); workers run in parallel
         self.log, self.predictors, self.exact, self.seed = log, list(predictors), exact_detections, int(seed)
         self.score_all, self.stride, self.media = score_all, int(stride), media
+        self.perception = perception  # a camera front end with bind(world) (experiments.perception), or None
         self.scoring: LiveScoring | None = None
         self.lanemap, self.obstacles = None, ()
 
@@ -159,7 +161,8 @@ class LiveRun:
             self.lanemap = world.lanemap
             self.obstacles = tuple(o.footprint() for o in world.spec.obstacles)
             online = OnlinePredictor(world.lanemap, self.predictors, obstacles=self.obstacles,
-                                     sensor=None if self.exact else SENSOR_NOISE, seed=self.seed)
+                                     sensor=None if self.exact else SENSOR_NOISE, seed=self.seed,
+                                     perception=None if self.perception is None else self.perception.bind(world))
             self.scoring = LiveScoring(self.log, online, self.score_all, self.stride, self.media)
         self.scoring(snapshot, world)
 

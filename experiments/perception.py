@@ -19,7 +19,7 @@ import numpy as np
 from experiments.io import atomic_write_text
 from predictor.perception_eval import PerceptionScore, match, silhouette_area, visible_fraction
 from sim.sensors import CLASS_NAMES, PEDESTRIAN, CameraSpec
-from sim.types import FRAME_DT, OBSERVER_ID, PLAYER_ID, AgentKind
+from sim.types import OBSERVER_ID, PLAYER_ID, AgentKind
 
 PERCEPTIONS = ("truth", "camera")
 DETECTIONS_HEADER = "frame,time_s,track_id,kind,x,y,yaw,length,width,speed"
@@ -34,6 +34,13 @@ def add_perception_flag(parser) -> None:
                         "model (truth, default) or its camera: depth + segmentation, detector, tracker (camera)")
 
 
+def perception_callback(perception: str, spec: CameraSpec | None = None) -> DrivePerception | None:
+    """The drive callback of `--perception` (None for truth); ValueError naming an unknown value."""
+    if perception not in PERCEPTIONS:
+        raise ValueError(f"--perception = {perception!r}; expected one of {', '.join(PERCEPTIONS)}")
+    return DrivePerception(spec) if perception == "camera" else None
+
+
 def build_perception(world, spec: CameraSpec | None = None):
     """The camera front end of `world`'s observer: sensor (one GL context), detector, tracker."""
     from predictor.mot import CameraPerception
@@ -43,9 +50,10 @@ def build_perception(world, spec: CameraSpec | None = None):
 
 
 def truth_in_view(perception, snapshot) -> list[tuple]:
-    """(agent_id, x, y, yaw, visible fraction) of the true cars in front of the camera at its last frame.
+    """(agent_id, x, y, yaw, visible fraction) of every true car but the observer at the camera's last frame.
 
-    A car's visible fraction is its segmentation pixels over its unoccluded silhouette.
+    A car's visible fraction is its segmentation pixels over its unoccluded silhouette (0 for a car partly
+    behind the camera: it never counts for the recall, but a detection of it is not a false one).
     """
     frame, sensor = perception.last_frame, perception.sensor
     labels, counts = np.unique(frame.instance[frame.instance >= 0], return_counts=True)
@@ -55,8 +63,7 @@ def truth_in_view(perception, snapshot) -> list[tuple]:
         if a.kind == AgentKind.PEDESTRIAN or a.agent_id == OBSERVER_ID:
             continue
         area = silhouette_area(a.x, a.y, a.yaw, frame.focal, frame.cam_pos, frame.cam_rot)
-        if area > 0:
-            truth.append((a.agent_id, a.x, a.y, a.yaw, visible_fraction(pixels.get(sensor.label_of(a.agent_id), 0), area)))
+        truth.append((a.agent_id, a.x, a.y, a.yaw, visible_fraction(pixels.get(sensor.label_of(a.agent_id), 0), area)))
     return truth
 
 
@@ -83,35 +90,54 @@ def track_ids_to_agents(perception, snapshot, gate: float = 2.0) -> dict[int, in
 
 
 class DrivePerception:
-    """`drive --perception camera`: camera, detector and tracker every frame; detections.csv and scores."""
+    """`drive --perception camera`: camera, detector and tracker every frame; detections.csv and scores.
+
+    Either a callback of its own (`drive --no-predict`) or the online predictor's perception
+    (`bind(world)` builds it on the first frame; the predictor then calls `observe`).
+    """
 
     def __init__(self, spec: CameraSpec | None = None) -> None:
         self.spec, self.perception = spec, None
         self.rows: list[str] = []
         self.tracker_score, self.detector_score = PerceptionScore(), PerceptionScore()
 
-    def __call__(self, snapshot, world) -> None:
+    def bind(self, world) -> DrivePerception:
+        """Build the camera front end of `world` (once) and return self."""
         if self.perception is None:
             self.perception = build_perception(world, self.spec)
-        tracks = self.perception.observe(snapshot, OBSERVER_ID)
+        return self
+
+    def __call__(self, snapshot, world) -> None:
+        self.bind(world).observe(snapshot, OBSERVER_ID)
+
+    def observe(self, snapshot, observer_id: int) -> list:
+        """One frame: the tracker's confirmed tracks, recorded for detections.csv and scored."""
+        tracks = self.perception.observe(snapshot, observer_id)
         f, t = snapshot.frame, snapshot.time_s
         for s in tracks:
             self.rows.append(f"{f},{t:.1f},{s.track_id},{CLASS_NAMES[s.kind]},{s.x:.3f},{s.y:.3f},{s.yaw:.4f},"
                              f"{s.length:.2f},{s.width:.2f},{s.speed:.3f}")
         score_frame(self.tracker_score, self.perception, snapshot)
         score_frame(self.detector_score, self.perception, snapshot, detections=True)
+        return tracks
+
+    @property
+    def sensor(self):
+        return None if self.perception is None else self.perception.sensor
 
     def close(self) -> None:
         if self.perception is not None:
             self.perception.sensor.close()
 
+    def summary(self) -> dict:
+        """The scores of the tracker's output and of the raw detections (best hypothesis)."""
+        return {"tracker": self.tracker_score.summary(), "detector": self.detector_score.summary()}
+
     def write(self, out: Path) -> list[Path]:
         """Write detections.csv and perception.json (atomically); returns their paths."""
         text = DETECTIONS_HEADER + "\n" + "".join(r + "\n" for r in self.rows)
-        summary = {"tracker": self.tracker_score.summary(), "detector": self.detector_score.summary(),
-                   "frame_dt_s": FRAME_DT}
         return [atomic_write_text(out / "detections.csv", text),
-                atomic_write_text(out / "perception.json", json.dumps(summary, indent=2, sort_keys=True) + "\n")]
+                atomic_write_text(out / "perception.json", json.dumps(self.summary(), indent=2, sort_keys=True) + "\n")]
 
 
 class CameraScoring:
@@ -162,5 +188,5 @@ def camera_method_names(methods: tuple[str, ...]) -> tuple[str, ...]:
 
 
 __all__ = ["CAMERA_METHODS", "DETECTIONS_HEADER", "PERCEPTIONS", "CameraScoring", "DrivePerception",
-           "add_perception_flag", "build_perception", "camera_method_names", "score_frame", "track_ids_to_agents",
+           "add_perception_flag", "build_perception", "perception_callback", "camera_method_names", "score_frame", "track_ids_to_agents",
            "truth_in_view"]

@@ -5,8 +5,8 @@ with its depth into world points. A car's footprint comes from the points of its
 band, below the bonnet top and above the sills): the heading by L-shape fitting (the rotation whose
 box edges the points hug most closely, Zhang et al. 2017's closeness criterion) and the box from the
 known class dimensions anchored on the faces that are really seen. A face counts as seen when the mask
-is not cut there: mask pixels next to the image border, or next to a nearer non-ground surface (an
-occluder), mark a cut, and an end of the box with a cut near it is not used as an anchor. Which axis
+is not cut there: mask pixels next to the image border, or left or right of a nearer non-ground surface
+(an occluder; one above or below hides height, not extent), mark a cut, and an end of the box with a cut near it is not used as an anchor. Which axis
 is the length and which end is the front stay ambiguous for a car seen end-on or half hidden, so a
 detection carries every (axis, direction) hypothesis with a score; the tracker picks the one its track
 continues (`predictor.mot`), a new track the best scored. The front/back cue is the cabin: it sits
@@ -87,8 +87,8 @@ def _cuts(frame: CameraFrame, label: int, r0: int, r1: int, c0: int, c1: int) ->
     """The instance's pixels in the crop rows r0:r1, cols c0:c1 and where its mask is cut.
 
     Returns:
-        (mask (h, w) bool, cut (h, w) bool: beside a nearer non-ground surface or the image border,
-        truncated, occluded).
+        (mask (h, w) bool, cut (h, w) bool: left or right of a nearer non-ground surface, or at the image
+        border; truncated (touches the border), occluded (a nearer surface beside it on any side)).
     """
     h, w = frame.instance.shape
     R0, R1, C0, C1 = max(r0 - 1, 0), min(r1 + 1, h), max(c0 - 1, 0), min(c1 + 1, w)
@@ -98,18 +98,18 @@ def _cuts(frame: CameraFrame, label: int, r0: int, r1: int, c0: int, c1: int) ->
     z = frame.points_world(rows.ravel(), cols.ravel())[:, 2].reshape(inst.shape)
     mask = inst == label
     solid = z > 0.15  # not the road: the ground in front of a car is nearer but hides nothing
-    occl = np.zeros(inst.shape, bool)
-    for axis, shift in ((0, 1), (0, -1), (1, 1), (1, -1)):
+    side = np.zeros(inst.shape, bool)  # occluded from the left or right: the footprint's extent is cut there
+    above = np.zeros(inst.shape, bool)  # from above or below: the extents are not cut
+    for axis, shift, out in ((1, 1, side), (1, -1, side), (0, 1, above), (0, -1, above)):
         n_depth = np.roll(depth, shift, axis)
-        occl |= (np.roll(inst, shift, axis) != label) & np.roll(solid, shift, axis) & (n_depth < depth - 0.3)
-    occl[[0, -1], :] = False  # rolled-in rows and columns
-    occl[:, [0, -1]] = False
-    border = np.zeros(inst.shape, bool)
-    border[(rows <= 1) | (rows >= h - 2) | (cols <= 1) | (cols >= w - 2)] = True
-    occl &= mask
-    border &= mask
+        out |= (np.roll(inst, shift, axis) != label) & np.roll(solid, shift, axis) & (n_depth < depth - 0.3)
+    for a in (side, above):
+        a[[0, -1], :] = False  # rolled-in rows and columns
+        a[:, [0, -1]] = False
+        a &= mask
+    border = mask & ((rows <= 1) | (rows >= h - 2) | (cols <= 1) | (cols >= w - 2))
     sl = (slice(r0 - R0, r1 - R0), slice(c0 - C0, c1 - C0))
-    return mask[sl], (occl | border)[sl], bool(border.any()), bool(occl.any())
+    return mask[sl], (side | border)[sl], bool(border.any()), bool(side.any() or above.any())
 
 
 def _closeness_yaw(xy: np.ndarray) -> float:
@@ -146,6 +146,18 @@ def _place(lo: float, hi: float, cam: float, size: float, cut_lo: bool, cut_hi: 
     return 0.5 * (lo + hi)
 
 
+def _cut_ends(cut: np.ndarray, lo: float, hi: float) -> tuple[bool, bool]:
+    """Whether cut points (their coordinates along one axis) lie at the low and the high end of [lo, hi].
+
+    A face seen end-on (an extent under 0.3 m) is taken as whole: its cuts are across the other axis.
+    """
+    ext = hi - lo
+    if ext < 0.3 or len(cut) == 0:
+        return False, False
+    tol = min(0.3, ext / 3)
+    return bool(np.any(np.abs(cut - lo) < tol)), bool(np.any(np.abs(cut - hi) < tol))
+
+
 def _car(points: np.ndarray, cut_pts: np.ndarray, cam_xy: np.ndarray, p: DetectorParams) -> tuple[Box, ...]:
     """Pose hypotheses of one car from its world points (N, 3) and the points at mask cuts (M, 3)."""
     band = points[(points[:, 2] > p.band_low) & (points[:, 2] < p.band_high)]
@@ -167,11 +179,8 @@ def _car(points: np.ndarray, cut_pts: np.ndarray, cam_xy: np.ndarray, p: Detecto
         cam_a, cam_b = (cam_xy - origin) @ u, (cam_xy - origin) @ v
         lo_a, hi_a = np.percentile(a, [0.5, 99.5])
         lo_b, hi_b = np.percentile(b, [0.5, 99.5])
-        tol = 0.3
-        centre_a = _place(lo_a, hi_a, cam_a, p.car_length, bool(np.any(np.abs(ca - lo_a) < tol)),
-                          bool(np.any(np.abs(ca - hi_a) < tol)))
-        centre_b = _place(lo_b, hi_b, cam_b, p.car_width, bool(np.any(np.abs(cb - lo_b) < tol)),
-                          bool(np.any(np.abs(cb - hi_b) < tol)))
+        centre_a = _place(lo_a, hi_a, cam_a, p.car_length, *_cut_ends(ca, lo_a, hi_a))
+        centre_b = _place(lo_b, hi_b, cam_b, p.car_width, *_cut_ends(cb, lo_b, hi_b))
         # Dimension fit: visible extents beyond the class size make the axis choice unlikely.
         ext_a, ext_b = hi_a - lo_a, hi_b - lo_b
         misfit = max(0.0, ext_a - p.car_length) + 3.0 * max(0.0, ext_b - p.car_width - 0.15)
@@ -181,7 +190,7 @@ def _car(points: np.ndarray, cut_pts: np.ndarray, cam_xy: np.ndarray, p: Detecto
             misfit += 0.5 * (ext_a < ext_b)
         centre = origin + centre_a * u + centre_b * v
         lo_box, hi_box = centre_a - p.car_length / 2, centre_a + p.car_length / 2
-        front_cost = _front_cost(cabin, origin, u, lo_box, hi_box, cam_a, p)
+        front_cost = _front_cost(cabin, origin, u, lo_box, hi_box, cam_a, ext_a > p.car_width + 0.4, p)
         for direction, dcost in ((1.0, front_cost), (-1.0, -front_cost)):
             fwd = direction * u
             rear = centre - (p.car_length / 2 - p.rear_overhang) * fwd
@@ -190,14 +199,19 @@ def _car(points: np.ndarray, cut_pts: np.ndarray, cam_xy: np.ndarray, p: Detecto
     return tuple(sorted(out, key=lambda bx: bx.score))
 
 
-def _front_cost(cabin: np.ndarray, origin, u, lo_box: float, hi_box: float, cam_a: float, p: DetectorParams) -> float:
-    """In [-1, 1]: -1 when the cabin says the +u end is the front, +1 when it says the -u end is, 0 unknown."""
+def _front_cost(cabin: np.ndarray, origin, u, lo_box: float, hi_box: float, cam_a: float, side_seen: bool,
+                p: DetectorParams) -> float:
+    """In [-1, 1]: -1 when the cabin says the +u end is the front, +1 when it says the -u end is, 0 unknown.
+
+    With the side and the whole cabin seen both cabin gaps count, else only the near one (the roof's far end
+    is barely seen from the roof camera).
+    """
     if len(cabin) < 5:
         return 0.0
     s = (cabin - origin) @ u
     c_lo, c_hi = np.percentile(s, [2, 98])
     g_lo, g_hi = c_lo - lo_box, hi_box - c_hi
-    if c_hi - c_lo > 1.0:  # the side is seen: both gaps
+    if side_seen and c_hi - c_lo > 0.8 * (p.car_length - p.cabin_rear_gap - p.cabin_front_gap):
         fwd_plus = abs(g_lo - p.cabin_rear_gap) + abs(g_hi - p.cabin_front_gap)
         fwd_minus = abs(g_lo - p.cabin_front_gap) + abs(g_hi - p.cabin_rear_gap)
     elif cam_a <= 0.5 * (lo_box + hi_box):  # end-on from the -u side: only the near gap
