@@ -9,6 +9,7 @@ import time
 from controllers.lane_keeping import LaneKeeping
 from sim.bench import spawn_cars
 from sim.control import Observation
+from sim.sensors import sensor_fps
 from sim.world import WorldSpec, build_world, snapshot, step
 
 
@@ -33,6 +34,8 @@ def bench_sim(
         *_cpu_time: the same per second of this thread's CPU time (what a quiet machine would show when other
             processes share the cores);
         render_fps_640x480: observer RGB frames per second (shadows, reflections, multisampling off);
+        sensor_rgb_depth_seg_fps_640x480: the observer's sensor camera, RGB + depth + segmentation per frame
+            (`sim.sensors`; only where the benchmark world has an observer car);
         town_build_s: `generate_town` + `build_world` (MjSpec build and compile);
         and the set-up (cars, seconds, physics_dt, backend, model size).
     """
@@ -79,7 +82,9 @@ def bench_sim(
             for _ in range(render_frames):
                 renderer.observer(world)
             render_s = min(render_s, time.perf_counter() - t0)
+    sensor = sensor_fps(world, render_frames, repeats) if world.layout.observer_cameras else {}
     return {
+        **sensor,
         "realtime_factor_10_cars": round(sim_seconds / step_s, 2),
         "realtime_factor_10_cars_cpu_time": round(sim_seconds / step_cpu, 2),
         "closed_loop_factor": round(sim_seconds / closed_s, 2),

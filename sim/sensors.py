@@ -149,4 +149,26 @@ class SensorCamera:
         self.close()
 
 
-__all__ = ["CAR", "CLASS_NAMES", "PEDESTRIAN", "CameraFrame", "CameraSpec", "SensorCamera"]
+def sensor_fps(world, frames: int = 60, repeats: int = 3, spec: CameraSpec | None = None) -> dict:
+    """Frames per second of the sensor (RGB + depth + segmentation, one context), best of `repeats` runs.
+
+    Returns:
+        {"sensor_rgb_depth_seg_fps_<W>x<H>": frames per wall second, "..._cpu_time": per second of this
+        process's CPU time (all threads: software GL renders in its own threads; with LP_NUM_THREADS=1 it is
+        the one-core rate a quiet machine shows when other processes share the cores)}.
+    """
+    import time
+
+    with SensorCamera(world, spec) as cam:
+        cam.capture(world)
+        best = best_cpu = float("inf")
+        for _ in range(repeats):
+            t0, c0 = time.perf_counter(), time.process_time()
+            for _ in range(frames):
+                cam.capture(world)
+            best, best_cpu = min(best, time.perf_counter() - t0), min(best_cpu, time.process_time() - c0)
+    key = f"sensor_rgb_depth_seg_fps_{cam.spec.width}x{cam.spec.height}"
+    return {key: round(frames / best, 1), f"{key}_cpu_time": round(frames / max(best_cpu, 1e-9), 1)}
+
+
+__all__ = ["CAR", "CLASS_NAMES", "PEDESTRIAN", "CameraFrame", "CameraSpec", "SensorCamera", "sensor_fps"]
