@@ -19,6 +19,12 @@ BIT_WHEEL = 4
 BIT_OBSTACLE = 8
 WHEELS = ("fl", "fr", "rl", "rr")
 _ROOT = "body"  # root body of a car spec, renamed car{agent_id} when attached
+# Tyre-road contact. MuJoCo's soft contacts turn a large friction demand (a sliding tyre) into extra normal force;
+# with the default stiff contact a tyre sliding sideways launched the wheel and the car rolled over. A contact
+# that stiffens with penetration (impedance 0.01 at touch -> 0.95 at 2 cm, solimp) and a 40 ms time constant
+# (solref) keeps that lift self-limiting: saturated cornering slides or spins at about mu*g, the car stays upright.
+TYRE_SOLREF = (0.04, 1.0)  # [s] time constant, damping ratio
+TYRE_SOLIMP = (0.01, 0.95, 0.02, 0.5, 1.0)  # impedance at 0 and at `width` [m] penetration, width, midpoint, power
 
 
 @dataclass(frozen=True)
@@ -39,6 +45,7 @@ class CarParams:
     max_brake_torque: float = 1500.0  # [N m] per wheel at pedal -1
     rolling_damping: float = 0.5  # [N m s/rad] per wheel (rolling resistance)
     friction: float = 1.0  # tyre-road sliding friction coefficient
+    cg_height: float = 0.55  # [m] centre of mass of the sprung mass above the ground (a sedan: 0.5-0.6)
     steer_kp: float = 1e5  # [N m/rad] steering position servo
     steer_kv: float = 2e3  # [N m s/rad]
 
@@ -57,6 +64,7 @@ class CarParams:
             "max_drive_torque",
             "max_brake_torque",
             "friction",
+            "cg_height",
             "steer_kp",
             "steer_kv",
         ):
@@ -71,6 +79,9 @@ class CarParams:
             raise ValueError(f"CarParams.track = {self.track!r}; expected < width {self.width} [m]")
         if self.max_steer >= 1.2:
             raise ValueError(f"CarParams.max_steer = {self.max_steer!r}; expected < 1.2 [rad]")
+        if not self.wheel_radius < self.cg_height < self.height:
+            raise ValueError(f"CarParams.cg_height = {self.cg_height!r}; expected between wheel_radius "
+                             f"{self.wheel_radius} and height {self.height} [m]")
         if 4 * self.wheel_mass >= self.mass:
             raise ValueError(f"CarParams.wheel_mass = {self.wheel_mass!r}; expected 4 wheels lighter than mass")
 
@@ -250,13 +261,19 @@ def car_spec(
     cx = p.wheelbase / 2
     body_mass = p.mass - 4 * p.wheel_mass - (0 if kinematic else 2 * 5.0)
     lower_h = 0.5 * p.height
+    if not kinematic:  # the sprung mass: a box's inertia (the lower body's size), its centre at cg_height
+        body.explicitinertial = True
+        body.mass = body_mass
+        body.ipos = [cx, 0, p.cg_height - r]
+        body.inertia = [body_mass / 12 * (a * a + b * b)
+                        for a, b in ((p.width, lower_h), (p.length, lower_h), (p.length, p.width))]
     body.add_geom(
         name="chassis",
         type=mujoco.mjtGeom.mjGEOM_BOX,
         size=[p.length / 2, p.width / 2, lower_h / 2],
         pos=[cx, 0, 0.2 - r + lower_h / 2],
         rgba=list(rgba),
-        mass=0.9 * body_mass,
+        mass=0.0,
         **chassis_bits,
     )
     cab_h = p.height - 0.2 - lower_h
@@ -267,7 +284,7 @@ def car_spec(
         size=[0.3 * p.length, 0.45 * p.width, cab_h / 2],
         pos=[cx - 0.1 * p.length, 0, cab_top - cab_h / 2],
         rgba=[0.15, 0.18, 0.22, 1.0],
-        mass=0.1 * body_mass,
+        mass=0.0,
         **no_bits,
     )  # visual: the chassis box takes the car-to-car contacts
     body.add_geom(
@@ -330,6 +347,9 @@ def car_spec(
                 size=[r, 0, 0],
                 mass=0.0,
                 friction=[p.friction, 0.005, 1e-4],
+                solref=list(TYRE_SOLREF),
+                solimp=list(TYRE_SOLIMP),
+                priority=1,  # its own friction and softness, not a mix with the ground's
                 group=3,
                 rgba=[0, 0, 0, 0],
                 **wheel_bits,
