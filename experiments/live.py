@@ -16,6 +16,7 @@ import numpy as np
 
 from experiments import figures as figs
 from experiments.media import FrameMedia, annotate, caption, image_boxes
+from experiments.perception import camera_scoring
 from predictor.evaluation import HORIZON, EpisodeLog, pack_modes, record_prediction, red_light_events, trajectory_sanity
 from predictor.registry import MAIN_METHODS, EveryNth, build_predictors
 from predictor.tracking import SENSOR_NOISE
@@ -199,11 +200,14 @@ def run_case_episode(case: str, seed: int | None, cfg, out_dir: Path | None, sec
     media = PredictionMedia(out_dir, case, cfg, log) if out_dir is not None else None
     live = LiveRun(log, case_predictors(cfg, stride), exact_detections=cfg.exact_detections, seed=seed or 0,
                    score_all=town, stride=stride, media=media)
+    camera = camera_scoring(cfg, log, live, town, stride)  # the camera-fed rows beside (perception camera)
     try:
-        run_episode(scenario, seconds=seconds, callbacks=(live,))
+        run_episode(scenario, seconds=seconds, callbacks=(live,) + ((camera,) if camera is not None else ()))
     finally:
         if media is not None:
             media.close()
+        if camera is not None:
+            camera.close()
     live.finish()
     if out_dir is not None and live.lanemap is not None:
         from sim.types import BoundaryType

@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from experiments.io import atomic_write_text
-from predictor.perception_eval import PerceptionScore, match, silhouette_area, visible_fraction
+from predictor.perception_eval import PerceptionScore, match, paired_rmse, silhouette_area, visible_fraction
 from sim.sensors import CLASS_NAMES, PEDESTRIAN, CameraSpec
 from sim.types import OBSERVER_ID, PLAYER_ID, AgentKind
 
@@ -36,8 +36,7 @@ def add_perception_flag(parser) -> None:
 
 def perception_callback(perception: str, spec: CameraSpec | None = None) -> DrivePerception | None:
     """The drive callback of `--perception` (None for truth); ValueError naming an unknown value."""
-    if perception not in PERCEPTIONS:
-        raise ValueError(f"--perception = {perception!r}; expected one of {', '.join(PERCEPTIONS)}")
+    check_perception(perception)
     return DrivePerception(spec) if perception == "camera" else None
 
 
@@ -150,19 +149,21 @@ class CameraScoring:
         score_all: score every matched vehicle (towns), else only the player.
         stride: score every this many frames.
         spec: the camera (image size, depth noise).
+        obstacles_of: world -> the static obstacle polygons the observer knows (as the default predictor).
     """
 
     def __init__(self, log, predictors: list, score_all: bool, stride: int, spec: CameraSpec | None = None,
-                 obstacles: tuple = ()) -> None:
+                 obstacles_of=None) -> None:
         self.log, self.predictors, self.score_all, self.stride = log, predictors, score_all, stride
-        self.spec, self.obstacles, self.online = spec, obstacles, None
+        self.spec, self.obstacles_of, self.online = spec, obstacles_of, None
         self.score = PerceptionScore()
 
     def __call__(self, snapshot, world) -> None:
         from predictor.online import OnlinePredictor
 
         if self.online is None:
-            self.online = OnlinePredictor(world.lanemap, self.predictors, obstacles=self.obstacles,
+            obstacles = self.obstacles_of(world) if self.obstacles_of is not None else ()
+            self.online = OnlinePredictor(world.lanemap, self.predictors, obstacles=obstacles,
                                           perception=build_perception(world, self.spec))
         f = snapshot.frame
         out = self.online.update(snapshot, OBSERVER_ID)
@@ -183,10 +184,53 @@ class CameraScoring:
 
 
 def camera_method_names(methods: tuple[str, ...]) -> tuple[str, ...]:
-    """The camera rows' method names for the runs methods."""
+    """The camera rows' method names for a run of `methods`."""
     return tuple(m + CAMERA_SUFFIX for m in CAMERA_METHODS if m in methods)
 
 
+def camera_vs_truth(logs: list, method: str = "ours", step: int = 40) -> dict:
+    """Paired RMSE at `step` of `method` with truth and with camera perception over `logs` (the predictions
+    both made of the same agent at the same frame), as `predictor.perception_eval.paired_rmse`."""
+    a, b, truth = {}, {}, {}
+    for i, lg in enumerate(logs):
+        for m, f, aid, pts in lg.preds:
+            if m in (method, method + CAMERA_SUFFIX):
+                (a if m == method else b)[(i, f, aid)] = pts
+                p = lg.tracks.get(aid, {}).get(f + step)
+                if p is not None:
+                    truth[(i, f, aid)] = p[:2]
+    return paired_rmse(a, b, truth, step)
+
+
+def perception_results(cfg, logs: dict, town_seeds: list[int]) -> dict:
+    """Reproduce's results.json entries of camera perception (none for truth): the perception scores per
+    episode and `camera_vs_truth` per case and over the towns."""
+    if getattr(cfg, "perception", "truth") != "camera":
+        return {}
+    towns = [logs[f"random_town_{s}"] for s in town_seeds]
+    paired = {c: camera_vs_truth([logs[c]]) for c in cfg.cases}
+    if towns:
+        paired["random_towns"] = camera_vs_truth(towns)
+    return {"perception": {k: lg.media["perception"] for k, lg in logs.items() if "perception" in lg.media},
+            "camera_vs_truth_rmse_4s": paired}
+
+
+def check_perception(value: str, where: str = "--perception") -> None:
+    """ValueError naming `where` unless `value` is one of PERCEPTIONS."""
+    if value not in PERCEPTIONS:
+        raise ValueError(f"{where} = {value!r}; expected one of {', '.join(PERCEPTIONS)}")
+
+
+def camera_scoring(cfg, log, live, town: bool, stride: int) -> CameraScoring | None:
+    """Reproduce's camera callback for one case (None unless `cfg.perception` is "camera"): CAMERA_METHODS of
+    the live run's predictors, the same objects, fed by the camera."""
+    if getattr(cfg, "perception", "truth") != "camera":
+        return None
+    preds = [p for p in live.predictors if p.name in CAMERA_METHODS]
+    return CameraScoring(log, preds, score_all=town, stride=stride,
+                         obstacles_of=lambda world: tuple(o.footprint() for o in world.spec.obstacles))
+
+
 __all__ = ["CAMERA_METHODS", "DETECTIONS_HEADER", "PERCEPTIONS", "CameraScoring", "DrivePerception",
-           "add_perception_flag", "build_perception", "perception_callback", "camera_method_names", "score_frame", "track_ids_to_agents",
+           "add_perception_flag", "build_perception", "camera_scoring", "camera_vs_truth", "perception_results", "check_perception", "perception_callback", "camera_method_names", "score_frame", "track_ids_to_agents",
            "truth_in_view"]

@@ -23,6 +23,7 @@ from experiments import figures as figs
 from experiments.case_figures import case_figures
 from experiments.episode_cache import cache_path, cached_or_run
 from experiments.live import STAGES, run_case_episode
+from experiments.perception import add_perception_flag, camera_method_names, check_perception, perception_results
 from experiments.pool import run_jobs
 from experiments.report import machine_description, write_results
 from predictor import metrics
@@ -68,6 +69,10 @@ class ReproduceConfig:
         image_size: (width, height) [px] of the observer images.
         policy_net: policy network checkpoint, or None to use the predictor's default.
         rnn: RNN baseline checkpoint, or None to use the predictor's default.
+        perception: "truth" (the rows as before) or "camera": a second online predictor fed by the
+            observer's camera (depth + segmentation, detector, tracker; `experiments.perception`) runs beside
+            in the same episode, its rows named `<method>@camera` (CAMERA_METHODS), its perception scores in
+            results.json.
         exact_detections: the observer sees exact poses and speeds (the paper's set-up) instead of the
             default sensor model (predictor.tracking.SENSOR_NOISE through the Kalman filter).
     """
@@ -84,8 +89,10 @@ class ReproduceConfig:
     policy_net: str | None = str(ASSETS / "policy_net.pt")
     rnn: str | None = str(ASSETS / "rnn.pt")
     exact_detections: bool = False
+    perception: str = "truth"
 
     def __post_init__(self) -> None:
+        check_perception(self.perception, "ReproduceConfig.perception")
         if self.n_towns < 0:
             raise ValueError(f"ReproduceConfig.n_towns = {self.n_towns!r}; expected >= 0")
         if self.town_seed0 < 0 or (self.town_seed0 < EVAL_SEED0 < self.town_seed0 + self.n_towns):
@@ -101,6 +108,11 @@ class ReproduceConfig:
         unknown = sorted(set(self.cases) - set(PAPER_CASES + EXTRA_CASES))
         if unknown:
             raise ValueError(f"ReproduceConfig.cases: unknown {unknown}; expected some of {PAPER_CASES + EXTRA_CASES}")
+
+    @property
+    def scored_methods(self) -> tuple[str, ...]:
+        """The methods, and with camera perception the camera rows."""
+        return self.methods + (camera_method_names(self.methods) if self.perception == "camera" else ())
 
     @classmethod
     def make(cls, quick: bool = False, seeds: int | None = None, **kw) -> ReproduceConfig:
@@ -220,7 +232,7 @@ def reproduce(
         offence = [o for o in lg.media.get("red_light", {}).get("offences", []) if o["agent_id"] == PLAYER_ID]
         if kind == "crossing" and offence:
             ev = offence[0]["frame"]
-        summ = summarize([lg], cfg.methods, ev)
+        summ = summarize([lg], cfg.scored_methods, ev)
         columns.append({})
         files = case_figures(out, name, TITLES[name], [lg], summ, ev, columns[-1])
         cases[name] = {
@@ -237,7 +249,7 @@ def reproduce(
         fig5 = "fig5.png"
     if town_seeds:
         tl = [logs[f"random_town_{s}"] for s in town_seeds]
-        summ = summarize(tl, cfg.methods)
+        summ = summarize(tl, cfg.scored_methods)
         files = case_figures(out, "random_towns", TITLES["random_towns"], tl, summ, None)
         cases["random_towns"] = {
             "title": TITLES["random_towns"] if held_out else "Training towns (tuning only, not held out)",
@@ -251,14 +263,16 @@ def reproduce(
             **{k: v for k, v in summ.items() if k != "inst_series"},
         }
     runtime = metrics.runtime_summary([lg.timings for lg in ordered], STAGES + ("interpreter_ms", "total_ms"))
-    n_rows = _write_csv(out / "predictions.csv", ordered, cfg.methods)
+    n_rows = _write_csv(out / "predictions.csv", ordered, cfg.scored_methods)
     results = {
         "schema_version": 1,
         "command": f"trajpred reproduce --out {out_dir}{' --quick' if cfg.quick else ''} --seeds {cfg.n_towns}"
         + (f" --town-seed0 {cfg.town_seed0}" if not held_out else "") + f" --workers {workers}"
-        + (" --exact-detections" if cfg.exact_detections else ""),
+        + (" --exact-detections" if cfg.exact_detections else "")
+        + (f" --perception {cfg.perception}" if cfg.perception != "truth" else ""),
         "detections": "exact (simulator poses and speeds)" if cfg.exact_detections else
         "sensor model: position sigma 0.2 m, heading sigma 3 deg, 2 % missed, no speed measured; Kalman filter",
+        **perception_results(cfg, logs, town_seeds),
         "machine": machine_description(workers),
         "quick": cfg.quick,
         "config": asdict(cfg),
@@ -287,6 +301,8 @@ def _parse_args(args: argparse.Namespace) -> int:
         kw["town_seed0"] = args.town_seed0
     if args.exact_detections:
         kw["exact_detections"] = True
+    if args.perception != "truth":
+        kw["perception"] = args.perception
     cfg = ReproduceConfig.make(quick=args.quick, seeds=args.seeds, **kw)
     res = reproduce(args.out, workers=args.workers, config=cfg)
     print(f"trajpred reproduce: wrote {res['files']['results_md']}")
@@ -303,6 +319,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="parallel episode processes (default: min(2, cores)); results do not depend on it")
     p.add_argument("--policy-net", default=None, help="policy network checkpoint (default assets/policy_net.pt)")
     p.add_argument("--rnn", default=None, help="RNN baseline checkpoint (default assets/rnn.pt)")
+    add_perception_flag(p)
     p.add_argument("--exact-detections", action="store_true",
                    help="perfect detections (the paper's set-up) instead of the default sensor model")
     p.add_argument("--town-seed0", type=int, default=None,

@@ -21,10 +21,14 @@ from scipy.optimize import linear_sum_assignment
 
 from predictor.detector import Box, BoxDetection, DetectorParams, detect
 from predictor.track_filter import KalmanTrack
+from predictor.tracking import TrackerParams
 from sim.sensors import PEDESTRIAN
 from sim.types import FRAME_DT
 
 _BIG = 1e6
+# The detector's noise measured on training towns 3, 7, 11 (30 s each, boxes of cars within 40 m: position
+# p95 0.1-0.2 m, heading p95 1.3-1.7 deg); the process noise is the fitted one of the truth path.
+CAMERA_FILTER = TrackerParams(pos_sigma=0.1, heading_sigma=math.radians(1.5))
 
 
 @dataclass(frozen=True)
@@ -36,6 +40,7 @@ class MotParams:
     heading_weight: float = 1.0  # [m/rad] heading difference cost of a car hypothesis
     confirm_hits: int = 3  # detections before a track is reported
     max_missed: int = 5  # [frames] a track survives this many frames without a detection
+    filter: TrackerParams = CAMERA_FILTER  # the Kalman filter's noise
 
     def __post_init__(self) -> None:
         for name in ("car_gate", "ped_gate"):
@@ -64,9 +69,9 @@ class TrackState:
 
 
 class _Track:
-    def __init__(self, tid: int, kind: int, box: Box, frame: int) -> None:
+    def __init__(self, tid: int, kind: int, box: Box, frame: int, params: TrackerParams) -> None:
         self.id, self.kind, self.box = tid, kind, box
-        self.kf = KalmanTrack(np.array([box.cx, box.cy]), box.yaw)
+        self.kf = KalmanTrack(np.array([box.cx, box.cy]), box.yaw, params)
         self.hits, self.missed, self.born = 1, 0, frame
 
     def predicted(self, dt: float) -> tuple[np.ndarray, float]:
@@ -139,7 +144,7 @@ class MultiObjectTracker:
             survivors.append(trk)
         for j, det in enumerate(detections):
             if j not in used:
-                survivors.append(_Track(self._next_id, det.kind, det.best, frame))
+                survivors.append(_Track(self._next_id, det.kind, det.best, frame, self.p.filter))
                 self._next_id += 1
         self._tracks = survivors
         out = []

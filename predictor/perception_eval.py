@@ -70,6 +70,8 @@ class PerceptionScore:
     precision_total: int = 0
     pos_err: list = field(default_factory=list)  # [m]
     head_err: list = field(default_factory=list)  # [rad]
+    seen_pos_err: list = field(default_factory=list)  # [m] of the cars at least min_visible seen
+    seen_head_err: list = field(default_factory=list)  # [rad]
     id_switches: int = 0
     _last_id: dict = field(default_factory=dict)  # truth id -> estimate id of its last match
 
@@ -103,9 +105,14 @@ class PerceptionScore:
         for i, j, dist in pairs:
             if not near_t[i]:
                 continue
+            seen = truth[i][4] >= self.min_visible
             self.pos_err.append(dist)
+            if seen:
+                self.seen_pos_err.append(dist)
             if math.isfinite(est[j][3]):
                 self.head_err.append(abs(float(wrap_angle(est[j][3] - truth[i][3]))))
+                if seen:
+                    self.seen_head_err.append(self.head_err[-1])
             aid, eid = truth[i][0], est[j][0]
             if eid >= 0:
                 prev = self._last_id.get(aid)
@@ -115,7 +122,8 @@ class PerceptionScore:
         return out
 
     def summary(self) -> dict:
-        """recall, precision, position error [m] and heading error [deg] (median, p95), id switches, counts."""
+        """recall, precision, position error [m] and heading error [deg] (median, p95; of every matched car in
+        range, and `seen_*` of those at least min_visible seen), id switches, counts."""
         def pct(v, q, scale=1.0):
             return float(np.percentile(np.asarray(v) * scale, q)) if v else None
 
@@ -126,6 +134,10 @@ class PerceptionScore:
             "pos_err_p95_m": pct(self.pos_err, 95),
             "heading_err_median_deg": pct(self.head_err, 50, 180 / math.pi),
             "heading_err_p95_deg": pct(self.head_err, 95, 180 / math.pi),
+            "seen_pos_err_median_m": pct(self.seen_pos_err, 50),
+            "seen_pos_err_p95_m": pct(self.seen_pos_err, 95),
+            "seen_heading_err_median_deg": pct(self.seen_head_err, 50, 180 / math.pi),
+            "seen_heading_err_p95_deg": pct(self.seen_head_err, 95, 180 / math.pi),
             "id_switches": self.id_switches,
             "n_truth": self.recall_total,
             "n_estimates": self.precision_total,
@@ -135,4 +147,26 @@ class PerceptionScore:
         }
 
 
-__all__ = ["PerceptionScore", "match", "silhouette_area", "visible_fraction"]
+def paired_rmse(preds_a: dict, preds_b: dict, truth: dict, step: int = 40) -> dict:
+    """RMSE at `step` of two methods on the predictions both made (same frame and agent): a fair ratio.
+
+    Args:
+        preds_a, preds_b: {(frame, agent_id): (H, 2) [m] points} of each method.
+        truth: {(frame, agent_id): (2,) [m] true position `step` frames later}.
+        step: compared step (40 = 4 s at 10 Hz).
+
+    Returns:
+        {"n": common predictions, "rmse_a", "rmse_b" [m], "ratio": rmse_b / rmse_a} (None where undefined).
+    """
+    keys = sorted(k for k in preds_a if k in preds_b and k in truth
+                  and len(preds_a[k]) >= step and len(preds_b[k]) >= step)
+    if not keys:
+        return {"n": 0, "rmse_a": None, "rmse_b": None, "ratio": None}
+    t = np.array([truth[k] for k in keys], float)
+    ea = np.array([preds_a[k][step - 1] for k in keys], float) - t
+    eb = np.array([preds_b[k][step - 1] for k in keys], float) - t
+    ra, rb = float(np.sqrt((ea**2).sum(1).mean())), float(np.sqrt((eb**2).sum(1).mean()))
+    return {"n": len(keys), "rmse_a": ra, "rmse_b": rb, "ratio": rb / ra if ra > 0 else None}
+
+
+__all__ = ["PerceptionScore", "match", "paired_rmse", "silhouette_area", "visible_fraction"]
