@@ -1,0 +1,57 @@
+"""`--perception camera` in the experiments: detections.csv from drive, reproduce's config and paired RMSE."""
+
+import csv
+import json
+
+import numpy as np
+import pytest
+
+from experiments.perception import DETECTIONS_HEADER, camera_vs_truth, check_perception
+from experiments.reproduce import ReproduceConfig
+from predictor.evaluation import EpisodeLog
+
+
+def test_drive_with_camera_perception_writes_detections_csv(tmp_path):
+    from experiments.drive import drive
+
+    summary = drive(None, tmp_path, town_seed=3, seconds=1.5, video=False, methods=(), perception="camera")
+    assert "detections.csv" in summary["files"] and "perception.json" in summary["files"]
+    lines = (tmp_path / "detections.csv").read_text().splitlines()
+    assert lines[0] == DETECTIONS_HEADER == "frame,time_s,track_id,kind,x,y,yaw,length,width,speed"
+    rows = list(csv.DictReader(lines))
+    assert rows, "no tracks in 1.5 s of a town"
+    assert {r["kind"] for r in rows} <= {"car", "pedestrian"}
+    assert all(int(r["track_id"]) >= 1 and float(r["speed"]) >= 0 for r in rows)
+    # Every reported car is within 2 m of a true car at that frame (tracks.csv, same rear-axle convention).
+    truth = {}
+    for r in csv.DictReader((tmp_path / "tracks.csv").read_text().splitlines()):
+        truth.setdefault(int(r["frame"]), []).append((float(r["x"]), float(r["y"])))
+    for r in rows:
+        if r["kind"] == "car":
+            d = min(np.hypot(float(r["x"]) - x, float(r["y"]) - y) for x, y in truth[int(r["frame"])])
+            assert d < 2.0
+    scores = json.loads((tmp_path / "perception.json").read_text())
+    assert set(scores) == {"tracker", "detector"}
+
+
+def test_reproduce_config_takes_the_perception_and_names_a_bad_one():
+    cfg = ReproduceConfig(perception="camera", methods=("ours", "cv"))
+    assert cfg.scored_methods == ("ours", "cv", "ours@camera")
+    assert ReproduceConfig(methods=("ours", "cv")).scored_methods == ("ours", "cv")
+    assert cfg.key() != ReproduceConfig(methods=("ours", "cv")).key()
+    with pytest.raises(ValueError, match="ReproduceConfig.perception.*'lidar'"):
+        ReproduceConfig(perception="lidar")
+    with pytest.raises(ValueError, match="--perception"):
+        check_perception("radar")
+
+
+def test_camera_vs_truth_pairs_the_same_predictions():
+    log = EpisodeLog(case="x")
+    log.tracks[5] = {f: (float(f), 0.0, 0.0, 10.0, 0.0, 0.0) for f in range(100)}
+    fut = np.c_[np.arange(1, 41, dtype=float), np.zeros(40)]
+    for f in (0, 10):
+        log.preds.append(("ours", f, 5, fut + [f + 1.0, 0.0]))  # 1 m off at 4 s
+        log.preds.append(("ours@camera", f, 5, fut + [f + 2.0, 0.0]))  # 2 m off
+    log.preds.append(("ours", 20, 5, fut + 20.0))  # no camera partner: left out
+    out = camera_vs_truth([log])
+    assert out["n"] == 2 and out["rmse_a"] == pytest.approx(1.0) and out["ratio"] == pytest.approx(2.0)
