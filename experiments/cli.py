@@ -16,6 +16,7 @@ from experiments.io import nearest_existing, remove_empty_dirs
 COMMAND_MODULES: list[str] = [
     "experiments.drive",
     "experiments.scenario_args",  # `scenarios`
+    "experiments.teleop",
     "experiments.collect",
     "experiments.bench",
     "experiments.soak",  # adds `bench soak`

@@ -68,11 +68,21 @@ def with_script(scenario, script):
     return replace(scenario, player=player)
 
 
+def _short(lines: list[str], width: int = 100) -> str:
+    """The first paragraph of `lines` as one line, cut to `width` characters."""
+    words: list[str] = []
+    for ln in lines:
+        if not ln.strip():
+            break
+        words += ln.split()
+    text = " ".join(words)
+    return text if len(text) <= width else text[: width - 3].rstrip() + "..."
+
+
 def _first_comment(path: Path) -> str:
-    for line in path.read_text(encoding="utf-8").splitlines():
-        if line.startswith("#"):
-            return line.lstrip("# ").strip()
-    return ""
+    lines = path.read_text(encoding="utf-8").splitlines()
+    comments = [ln.lstrip("#").strip() for ln in lines[: next((i for i, ln in enumerate(lines) if not ln.startswith("#")), len(lines))]]
+    return _short(comments)
 
 
 def scenario_lines() -> list[str]:
@@ -81,13 +91,12 @@ def scenario_lines() -> list[str]:
 
     lines = []
     for name, fn in sorted(PRESETS.items()):
-        doc = (fn.__doc__ or "").strip().splitlines()
-        lines.append(f"preset    {name:<28} {doc[0] if doc else ''}")
+        lines.append(f"preset  {name:<40} {_short((fn.__doc__ or '').strip().splitlines())}")
     for p in sorted(SCENARIO_DIR.glob("*.toml")):
-        lines.append(f"file      {p.relative_to(ROOT).as_posix():<28} {_first_comment(p)}")
+        lines.append(f"file    {p.relative_to(ROOT).as_posix():<40} {_first_comment(p)}")
     for p in sorted(DRIVES_DIR.glob("*.toml")):
         kind = "recording" if "[recording]" in p.read_text(encoding="utf-8") else "timeline"
-        lines.append(f"script    {p.relative_to(ROOT).as_posix():<28} ({kind}) {_first_comment(p)}")
+        lines.append(f"script  {p.relative_to(ROOT).as_posix():<40} ({kind}) {_first_comment(p)}")
     return lines
 
 
