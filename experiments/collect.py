@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import multiprocessing as mp
 import os
 import signal
 import sys
@@ -16,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from experiments.io import atomic_savez, atomic_write_text
+from experiments.pool import add_backend_args, check_backend, imap_jobs
 from sim.types import Policy
 
 DEFAULT_EPISODES = 52  # about 26,600 player frames, 24,500 labelled: more than the paper's 21,260
@@ -177,6 +177,8 @@ def collect(
     seed: int = 0,
     seconds: float = DEFAULT_SECONDS,
     progress: bool = True,
+    backend: str = "local",
+    address: str | None = None,
 ) -> dict:
     """Collect `n_episodes` episodes into `out_dir` with `workers` processes, skipping finished ones.
 
@@ -185,7 +187,8 @@ def collect(
     a folder of the same request: `collect.json` (written first) and every kept episode's recorded
     configuration must match `seed`, `seconds` and the episode plan, else ValueError (nothing is written);
     a truncated or corrupt episode file is recomputed with a warning. Ends by writing `summary.json` with
-    the label counts and the simulation rate.
+    the label counts and the simulation rate. `backend`/`address`: local processes or Ray
+    (`experiments.pool`); the episode files do not depend on them.
 
     Returns:
         The summary dict (also printed by the CLI).
@@ -198,6 +201,7 @@ def collect(
         raise ValueError(f"collect: seconds = {seconds!r}; expected a duration in [1, 3600] [s]")
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
         raise ValueError(f"collect: seed = {seed!r}; expected an int >= 0")
+    check_backend(backend, address)
     out = Path(out_dir)
     todo = episodes_to_run(out, n_episodes, seed, seconds)
     out.mkdir(parents=True, exist_ok=True)
@@ -213,15 +217,9 @@ def collect(
 
     bar = tqdm(total=n_episodes, initial=n_episodes - len(todo), unit="ep", disable=not progress, desc="collect")
     try:
-        if workers == 1 or len(tasks) <= 1:
-            for t in tasks:
-                results.append(_run_task(t))
-                bar.update(1)
-        else:
-            with mp.get_context("spawn").Pool(min(workers, len(tasks)), initializer=_ignore_sigint) as pool:
-                for r in pool.imap_unordered(_run_task, tasks):
-                    results.append(r)
-                    bar.update(1)
+        for _, r in imap_jobs(tasks, _run_task, workers, backend, address, initializer=_ignore_sigint):
+            results.append(r)
+            bar.update(1)
     finally:
         bar.close()
     wall = time.perf_counter() - start
@@ -250,7 +248,7 @@ def collect(
 
 def _cmd(args: argparse.Namespace) -> int:
     s = collect(args.episodes, args.workers, args.out, seed=args.seed, seconds=args.seconds,
-                progress=sys.stderr.isatty())  # no progress bar in logs and pipes
+                progress=sys.stderr.isatty(), backend=args.backend, address=args.address)  # no progress bar in logs and pipes
     lab = s["labels"]
     print(
         f"trajpred collect: {s['episodes']} episodes in {args.out} ({s['ran_now']} run now, "
@@ -276,4 +274,5 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--seed", type=int, default=0, help="collection seed")
     p.add_argument("--seconds", type=float, default=DEFAULT_SECONDS, help="random-town episode length [s]")
+    add_backend_args(p)
     p.set_defaults(func=_cmd)

@@ -24,7 +24,7 @@ from experiments.case_figures import case_figures
 from experiments.episode_cache import cache_path, cached_or_run
 from experiments.live import STAGES, run_case_episode
 from experiments.perception import add_perception_flag, camera_method_names, check_perception, perception_results
-from experiments.pool import run_jobs
+from experiments.pool import add_backend_args, check_backend, run_jobs
 from experiments.report import machine_description, write_results
 from predictor import metrics
 from predictor.evaluation import CSV_HEADER, EpisodeLog, csv_rows, event_frame, red_light_summary, summarize
@@ -191,6 +191,8 @@ def reproduce(
     workers: int = 1,
     config: ReproduceConfig | None = None,
     progress: bool = True,
+    backend: str = "local",
+    address: str | None = None,
 ) -> dict:
     """Run the paper's experiments and write predictions.csv, figures, media, results.md and results.json.
 
@@ -202,12 +204,14 @@ def reproduce(
         workers: parallel episode processes.
         config: a full config, overriding `quick` and `seeds`.
         progress: show a tqdm progress bar.
+        backend, address: where the episodes run (`experiments.pool`: local processes or Ray); same results.
 
     Returns:
         The results dict (as in results.json) with "files" naming what was written.
     """
     if isinstance(workers, bool) or int(workers) != workers or workers < 1:
         raise ValueError(f"reproduce: workers = {workers!r}; expected an integer >= 1")
+    check_backend(backend, address)
     t0 = time.perf_counter()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -219,7 +223,8 @@ def reproduce(
     key = cfg.key()  # once per run: code edited mid-run does not split the cache
     jobs = [(c, None, True, cfg, out, key) for c in cfg.cases]
     jobs += [(f"random_town_{s}", s, i == 0, cfg, out, key) for i, s in enumerate(town_seeds)]
-    logs = run_jobs(jobs, _run_job, workers, progress, desc="reproduce", unit="episode")
+    logs = run_jobs(jobs, _run_job, workers, progress, desc="reproduce", unit="episode", backend=backend,
+                    address=address)
     ordered = [logs[j[0]] for j in jobs]
 
     cases: dict = {}
@@ -304,7 +309,7 @@ def _parse_args(args: argparse.Namespace) -> int:
     if args.perception != "truth":
         kw["perception"] = args.perception
     cfg = ReproduceConfig.make(quick=args.quick, seeds=args.seeds, **kw)
-    res = reproduce(args.out, workers=args.workers, config=cfg)
+    res = reproduce(args.out, workers=args.workers, config=cfg, backend=args.backend, address=args.address)
     print(f"trajpred reproduce: wrote {res['files']['results_md']}")
     return 0
 
@@ -324,4 +329,5 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="perfect detections (the paper's set-up) instead of the default sensor model")
     p.add_argument("--town-seed0", type=int, default=None,
                    help=f"first town seed (default {EVAL_SEED0}, held out); below it: training towns, for tuning")
+    add_backend_args(p)
     p.set_defaults(func=_parse_args)

@@ -1,0 +1,72 @@
+"""The job backends: local processes and Ray give the same results and the same files (Ray tests skip without ray)."""
+
+import os
+
+import numpy as np
+import pytest
+
+from experiments.pool import check_backend, run_jobs
+
+
+def square(job: tuple) -> int:
+    return job[1] * job[1]
+
+
+def test_local_backend_keys_results_by_job_name():
+    jobs = [(f"j{i}", i) for i in range(5)]
+    assert run_jobs(jobs, square, workers=1, progress=False) == {f"j{i}": i * i for i in range(5)}
+
+
+@pytest.mark.parametrize("backend, address, words", [
+    ("dask", None, ["--backend", "'dask'", "local", "ray"]),
+    ("local", "auto", ["--address", "--backend ray"]),
+    ("ray", "  ", ["--address", "Ray cluster address"]),
+])
+def test_bad_backend_arguments_are_named(backend, address, words):
+    with pytest.raises(ValueError) as e:
+        check_backend(backend, address)
+    assert all(w in str(e.value) for w in words), str(e.value)
+
+
+@pytest.fixture(scope="module")
+def local_ray():
+    ray = pytest.importorskip("ray")
+    os.environ.setdefault("RAY_AUTH_MODE", "disabled")
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    yield ray
+    ray.shutdown()
+
+
+def _npz_arrays(path):
+    with np.load(path) as z:
+        return {k: z[k] for k in z.files}
+
+
+def test_ray_jobs_equal_local_jobs(local_ray):
+    jobs = [(f"j{i}", i) for i in range(7)]
+    assert run_jobs(jobs, square, workers=2, progress=False, backend="ray") == run_jobs(jobs, square, 2, False)
+
+
+def test_collect_on_ray_writes_the_same_episodes_as_local_processes(local_ray, tmp_path):
+    from experiments.collect import collect, episode_path
+
+    a = collect(3, 2, tmp_path / "local", seconds=2, progress=False)
+    b = collect(3, 2, tmp_path / "ray", seconds=2, progress=False, backend="ray")
+    assert a["labels"] == b["labels"] and b["ran_now"] == 3
+    for i in range(3):
+        x, y = _npz_arrays(episode_path(tmp_path / "local", i)), _npz_arrays(episode_path(tmp_path / "ray", i))
+        assert sorted(x) == sorted(y)
+        for k in x:  # bit for bit (the zip container holds write times, the arrays do not)
+            assert x[k].dtype == y[k].dtype and x[k].tobytes() == y[k].tobytes(), k
+
+
+def test_reproduce_on_ray_writes_the_same_predictions(local_ray, tmp_path):
+    from experiments import reproduce as rp
+
+    cfg = rp.ReproduceConfig(quick=True, n_towns=2, town_seconds=9.0, cases=(), methods=("ours", "cv"),
+                             image_size=(160, 120))
+    rp.reproduce(tmp_path / "local", workers=2, config=cfg, progress=False)
+    rp.reproduce(tmp_path / "ray", workers=2, config=cfg, progress=False, backend="ray")
+    local = (tmp_path / "local" / "predictions.csv").read_bytes()
+    assert local.count(b"\n") > 10
+    assert (tmp_path / "ray" / "predictions.csv").read_bytes() == local
