@@ -83,7 +83,8 @@ class BoxDetection:
         return self.hypotheses[0]
 
 
-def _cuts(frame: CameraFrame, label: int, r0: int, r1: int, c0: int, c1: int) -> tuple[np.ndarray, bool, bool]:
+def _cuts(frame: CameraFrame, label: int, r0: int, r1: int, c0: int, c1: int
+          ) -> tuple[np.ndarray, np.ndarray, bool, bool]:
     """The instance's pixels in the crop rows r0:r1, cols c0:c1 and where its mask is cut.
 
     Returns:

@@ -71,14 +71,6 @@ class CameraFrame:
     cam_pos: np.ndarray
     cam_rot: np.ndarray
 
-    def rays(self) -> np.ndarray:
-        """(H, W, 3) camera-frame directions of the pixel centres, scaled so that depth * ray is the point."""
-        h, w = self.depth.shape
-        u = (np.arange(w) + 0.5 - w / 2) / self.focal
-        v = (np.arange(h) + 0.5 - h / 2) / self.focal
-        uu, vv = np.meshgrid(u, v)
-        return np.stack([uu, -vv, -np.ones_like(uu)], axis=-1)
-
     def points_world(self, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
         """(N, 3) [m] world points of pixels (rows, cols) from their depth."""
         d = self.depth[rows, cols].astype(float)
