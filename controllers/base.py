@@ -6,6 +6,7 @@ The controller interface (`Observation` in, `Command` out) is `sim.control`; its
 from __future__ import annotations
 
 import math
+from bisect import bisect_left
 from collections.abc import Callable
 
 import numpy as np
@@ -74,9 +75,12 @@ class _LaneGeom:
     def __init__(self, lane: Lane) -> None:
         self.pts = lane.centerline
         self.s = arc_length(self.pts)
+        self.s_list = self.s.tolist()
         d = np.diff(self.pts, axis=0)
         self.seg_len = np.linalg.norm(d, axis=1)
         self.dir = d / self.seg_len[:, None]
+        self.px, self.py = self.pts[:-1, 0].copy(), self.pts[:-1, 1].copy()  # segment starts, contiguous columns
+        self.dx, self.dy = self.dir[:, 0].copy(), self.dir[:, 1].copy()
         self.length = float(self.s[-1])
         # Unsigned curvature [1/m] at the points: heading change over arc length, smoothed over ~5 m.
         if len(self.pts) >= 3:
@@ -97,16 +101,17 @@ class _LaneGeom:
         """
         a, b = 0, len(self.seg_len)
         if s_hint is not None:
-            a = max(int(np.searchsorted(self.s, s_hint - 20.0)) - 1, 0)
-            b = min(int(np.searchsorted(self.s, s_hint + 40.0)) + 1, len(self.seg_len))
-        rel = np.array([x, y]) - self.pts[a:b]
-        t = np.minimum(np.maximum(np.einsum("mk,mk->m", rel, self.dir[a:b]), 0.0), self.seg_len[a:b])
-        diff = rel - t[:, None] * self.dir[a:b]
-        dist = np.einsum("mk,mk->m", diff, diff)
+            a = max(bisect_left(self.s_list, s_hint - 20.0) - 1, 0)  # np.searchsorted (left), on a list: faster
+            b = min(bisect_left(self.s_list, s_hint + 40.0) + 1, len(self.seg_len))
+        rx, ry = x - self.px[a:b], y - self.py[a:b]  # the components of (x, y) - pts, as arrays
+        dx, dy = self.dx[a:b], self.dy[a:b]
+        t = np.minimum(np.maximum(rx * dx + ry * dy, 0.0), self.seg_len[a:b])
+        ex, ey = rx - t * dx, ry - t * dy
+        dist = ex * ex + ey * ey
         j = int(np.argmin(dist))
         if s_hint is not None and dist[j] > 9.0 and (a, b) != (0, len(self.seg_len)):
             return self.project(x, y)
-        cross = self.dir[a + j, 0] * diff[j, 1] - self.dir[a + j, 1] * diff[j, 0]
+        cross = dx[j] * ey[j] - dy[j] * ex[j]
         return float(self.s[a + j] + t[j]), math.copysign(math.sqrt(dist[j]), cross + 0.0), math.sqrt(dist[j])
 
 
@@ -242,20 +247,49 @@ def project_on_path(pts: np.ndarray, q: np.ndarray, x: float, y: float) -> tuple
     return float(q[j]), math.sqrt(float(d2[j]))
 
 
+class _SnapshotArrays:
+    """The agents of one snapshot as arrays, built once per snapshot for all drivers (`snapshot_arrays`)."""
+
+    def __init__(self, snapshot: Snapshot) -> None:
+        self.cars = [a for a in snapshot.agents if a.kind != AgentKind.PEDESTRIAN]
+        self.car_id = np.array([a.agent_id for a in self.cars], dtype=int)
+        self.car_x = np.array([a.x for a in self.cars], dtype=float)
+        self.car_y = np.array([a.y for a in self.cars], dtype=float)
+        self.car_speed = np.array([a.speed for a in self.cars], dtype=float)
+        self.peds = np.array([(a.x, a.y, a.yaw, a.speed) for a in snapshot.agents if a.kind == AgentKind.PEDESTRIAN],
+                             dtype=float).reshape(-1, 4)
+
+
+_LAST_SNAPSHOT: list = [None, None]  # (snapshot, its arrays): every driver of a frame reads the same snapshot
+
+
+def snapshot_arrays(snapshot: Snapshot) -> _SnapshotArrays:
+    """The arrays of `snapshot`, cached for the last snapshot asked for (held, so its id stays unique)."""
+    if _LAST_SNAPSHOT[0] is not snapshot:
+        _LAST_SNAPSHOT[:] = [snapshot, _SnapshotArrays(snapshot)]
+    return _LAST_SNAPSHOT[1]
+
+
+def _project_cars(arr: _SnapshotArrays, keep: np.ndarray, pts: np.ndarray, q: np.ndarray):
+    """Indices (into arr.cars) of the kept cars with their `project_on_path` arc lengths and distances."""
+    idx = np.flatnonzero(keep)
+    d2 = (pts[None, :, 0] - arr.car_x[idx, None]) ** 2 + (pts[None, :, 1] - arr.car_y[idx, None]) ** 2
+    j = np.argmin(d2, axis=1) if len(idx) else np.zeros(0, int)
+    return idx.tolist(), q[j].tolist(), np.sqrt(d2[np.arange(len(idx)), j]).tolist()
+
+
 def cars_on_path(
     snapshot: Snapshot, me: AgentState, pts: np.ndarray, q: np.ndarray, half_width: float
 ) -> list[tuple[float, float, AgentState]]:
     """Cars whose rear axle lies on the path ahead: (arc length [m], speed along the path [m/s], state)."""
     out = []
     reach = q[-1] + 5.0
-    for a in snapshot.agents:
-        if a.agent_id == me.agent_id or a.kind == AgentKind.PEDESTRIAN:
-            continue
-        if (a.x - me.x) ** 2 + (a.y - me.y) ** 2 > reach * reach:
-            continue
-        s, lat = project_on_path(pts, q, a.x, a.y)
+    arr = snapshot_arrays(snapshot)
+    keep = (arr.car_id != me.agent_id) & ((arr.car_x - me.x) ** 2 + (arr.car_y - me.y) ** 2 <= reach * reach)
+    for i, s, lat in zip(*_project_cars(arr, keep, pts, q)):
         if s <= 0.5 or lat > half_width:
             continue
+        a = arr.cars[i]
         j = min(int(round(s / max(q[1] - q[0], 1e-6))), len(pts) - 2)
         hx, hy = pts[j + 1] - pts[j]
         along = a.speed * (math.cos(a.yaw) * hx + math.sin(a.yaw) * hy) / max(math.hypot(hx, hy), 1e-9)
@@ -279,14 +313,13 @@ def cars_converging(
     out = []
     reach = q[-1]
     v = max(me.speed, 0.0)
-    for a in snapshot.agents:
-        if a.agent_id == me.agent_id or a.kind == AgentKind.PEDESTRIAN or a.speed < 0.5:
-            continue
-        if (a.x - me.x) ** 2 + (a.y - me.y) ** 2 > reach * reach:
-            continue
-        s_now, lat_now = project_on_path(pts, q, a.x, a.y)
+    arr = snapshot_arrays(snapshot)
+    keep = (arr.car_id != me.agent_id) & (arr.car_speed >= 0.5)
+    keep &= (arr.car_x - me.x) ** 2 + (arr.car_y - me.y) ** 2 <= reach * reach
+    for i, _, lat_now in zip(*_project_cars(arr, keep, pts, q)):
         if lat_now <= half_width:  # on the path already: cars_on_path handles it
             continue
+        a = arr.cars[i]
         for t in horizon:
             yaw = a.yaw + a.yaw_rate * t
             px = a.x + a.speed * t * math.cos(0.5 * (a.yaw + yaw))
@@ -304,17 +337,19 @@ def cars_converging(
     return out
 
 
+_PED_T = np.arange(0.0, 3.0 + 1e-9, 0.5)  # [s] look-ahead times of pedestrian_stop's default look_s
+
+
 def pedestrian_stop(snapshot: Snapshot, pts: np.ndarray, q: np.ndarray, corridor: float,
                     look_s: float = 3.0) -> float:
     """Arc length [m] of the nearest pedestrian who is, or within `look_s` seconds will be, on the path; inf if none."""
     reach = q[-1] + look_s * 2.0
     x0, y0 = pts[0]
-    near = [(a.x, a.y, a.yaw, a.speed) for a in snapshot.agents
-            if a.kind == AgentKind.PEDESTRIAN and (a.x - x0) ** 2 + (a.y - y0) ** 2 < reach * reach]
-    if not near:
+    peds = snapshot_arrays(snapshot).peds
+    st = peds[(peds[:, 0] - x0) ** 2 + (peds[:, 1] - y0) ** 2 < reach * reach]
+    if not len(st):
         return math.inf
-    st = np.array(near)
-    t = np.arange(0.0, look_s + 1e-9, 0.5)
+    t = _PED_T if look_s == 3.0 else np.arange(0.0, look_s + 1e-9, 0.5)
     px = st[:, 0:1] + t[None] * (st[:, 3:4] * np.cos(st[:, 2:3]))  # (P, K) predicted positions, walking straight
     py = st[:, 1:2] + t[None] * (st[:, 3:4] * np.sin(st[:, 2:3]))
     d2 = (px[..., None] - pts[:, 0]) ** 2 + (py[..., None] - pts[:, 1]) ** 2  # (P, K, M)

@@ -150,6 +150,7 @@ class World:
     lamp_phase: dict[int, LightPhase] = field(default_factory=dict)  # phase shown by each light's lamps
     phases: tuple[int, tuple[LightPhase, ...]] = (-1, ())  # (frame, light phases) of the last scenery update
     last_motion: tuple[int, np.ndarray, np.ndarray] = (-1, np.zeros(0), np.zeros(0))  # (frame, yaw, speed) snapshotted
+    ped_poses: tuple[int, tuple] = (-1, ())  # (frame, pedestrian (x, y, yaw, speed)) of the last scenery update
 
     @property
     def car_ids(self) -> tuple[int, ...]:
@@ -216,8 +217,8 @@ def _update_scenery(world: World) -> None:
         if world.lamp_phase.get(k) != phase:
             m.geom_rgba[geoms] = LAMP_TABLE[phase]
             world.lamp_phase[k] = phase
-    for p, mid in zip(world.spec.pedestrians, world.layout.ped_mocap):
-        x, y, yaw, _ = p.position_at(world.frame, world.spec.frame_dt)
+    world.ped_poses = (world.frame, tuple(p.position_at(world.frame, world.spec.frame_dt) for p in world.spec.pedestrians))
+    for (x, y, yaw, _), mid in zip(world.ped_poses[1], world.layout.ped_mocap):
         d.mocap_pos[mid] = [x, y, 0.0]
         d.mocap_quat[mid] = yaw_quat(yaw)
 
@@ -337,8 +338,11 @@ def snapshot(world: World) -> Snapshot:
         )
         for c, row in zip(world.spec.cars, cols):
             agents.append(AgentState(c.agent_id, c.kind, *row, c.params.length, c.params.width))
-    for p in world.spec.pedestrians:
-        px, py, pyaw, pv = p.position_at(world.frame, fdt)
+    if world.ped_poses[0] == world.frame:
+        poses = world.ped_poses[1]
+    else:
+        poses = tuple(p.position_at(world.frame, fdt) for p in world.spec.pedestrians)
+    for p, (px, py, pyaw, pv) in zip(world.spec.pedestrians, poses):
         agents.append(
             AgentState(
                 p.agent_id, AgentKind.PEDESTRIAN, px, py, pyaw, pv, 0.0, 0.0, 0.0, -1, PEDESTRIAN_SIZE, PEDESTRIAN_SIZE

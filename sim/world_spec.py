@@ -95,10 +95,7 @@ class PedestrianSpec:
 
     def position_at(self, frame: int, frame_dt: float = FRAME_DT) -> tuple[float, float, float, float]:
         """(x [m], y [m], yaw [rad], speed [m/s]) at integer `frame`; a pure function of the frame."""
-        pts = np.array(self.path)
-        seg = np.diff(pts, axis=0)
-        seg_len = np.linalg.norm(seg, axis=1)
-        cum = arc_length(pts)
+        pts, seg, seg_len, cum = self._geometry()
         t = frame * frame_dt - self.start_time_s
         dist = min(max(t, 0.0) * self.speed, cum[-1])
         moving = 0.0 < t and dist < cum[-1]
@@ -108,6 +105,18 @@ class PedestrianSpec:
         u = (dist - cum[k]) / seg_len[k] if seg_len[k] > 0 else 0.0
         x, y = pts[k] + u * seg[k]
         return float(x), float(y), float(math.atan2(seg[k, 1], seg[k, 0])), self.speed if moving else 0.0
+
+    def _geometry(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(points, segments, segment lengths, cumulative arc length) of the path, computed once (read-only)."""
+        cached = self.__dict__.get("_geom")
+        if cached is None:
+            pts = np.array(self.path)
+            seg = np.diff(pts, axis=0)
+            cached = (pts, seg, np.linalg.norm(seg, axis=1), arc_length(pts))
+            for a in cached:
+                a.setflags(write=False)
+            object.__setattr__(self, "_geom", cached)  # a cache, not a field: eq, hash and repr ignore it
+        return cached
 
 
 @dataclass(frozen=True)
