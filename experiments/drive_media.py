@@ -19,6 +19,7 @@ from sim.types import OBSERVER_ID, PLAYER_ID, Policy
 PAST_S = 4.0  # [s] of past observations drawn
 MIN_ALPHA = 0.15  # opacity of the least probable mode drawn
 PATH_Z = 0.3  # [m] height at which ground paths are projected into a camera image
+BIRDSEYE_M = 60.0  # [m] ground spanned by the bird's-eye image height
 
 
 def prediction_paths(predictions: dict | None) -> list[tuple[int, str, np.ndarray, float]]:
@@ -46,9 +47,10 @@ def path_colour(method: str) -> tuple[int, int, int]:
     return figs.rgb255(figs.method_color(method.removesuffix("_mode")))
 
 
-def draw_paths(img: np.ndarray, paths: list[tuple[np.ndarray, tuple[int, int, int], float]], thickness: int = 2
+def draw_paths(img: np.ndarray, paths: list[tuple[np.ndarray, tuple[int, int, int], float]], thickness: int = 3
                ) -> np.ndarray:
-    """`img` with each (uv (N, 2) [px], RGB, opacity) polyline drawn, blended by opacity (grouped to 0.05)."""
+    """`img` with each (uv (N, 2) [px], RGB, opacity) polyline drawn, blended by opacity (grouped to 0.05);
+    opaque paths (top-1 predictions, pasts) `thickness` px wide, the translucent modes 1 px thinner."""
     out = np.ascontiguousarray(img.copy())
     groups: dict[float, list] = {}
     for uv, colour, alpha in paths:
@@ -57,7 +59,8 @@ def draw_paths(img: np.ndarray, paths: list[tuple[np.ndarray, tuple[int, int, in
     for alpha in sorted(groups):
         layer = out.copy() if alpha < 1.0 else out
         for uv, colour in groups[alpha]:
-            cv2.polylines(layer, [np.round(uv).astype(np.int32)], False, colour, thickness, cv2.LINE_AA)
+            width = thickness if alpha >= 1.0 else max(1, thickness - 1)
+            cv2.polylines(layer, [np.round(uv).astype(np.int32)], False, colour, width, cv2.LINE_AA)
         if alpha < 1.0:
             out = cv2.addWeighted(layer, alpha, out, 1.0 - alpha, 0.0)
     return out
@@ -95,7 +98,7 @@ class DriveMedia(FrameMedia):
 
         if camera not in CAMERAS:
             raise ValueError(f"--camera = {camera!r}; expected one of {list(CAMERAS)}")
-        super().__init__(out_dir, None, title, video, rerun, width, height)
+        super().__init__(out_dir, None, title, video, rerun, width, height, birdseye_extent_m=BIRDSEYE_M)
         self.camera, self.inset, self.log = camera, inset, log
         self.live = None  # the LiveRun whose warnings are shown (set by the caller)
         self._methods: list[str] = []
