@@ -32,6 +32,7 @@ RANGES: dict[str, tuple[float, float, bool, str]] = {
     "batch_size": (1, 1_000_000, True, "an int in [1, 1000000]"),
     "hidden": (1, 4096, True, "an int in [1, 4096]"),
     "layers": (1, 16, True, "an int in [1, 16]"),
+    "modes": (0, 16, True, "an int in [0, 16]"),
     "patience": (0, 100_000, True, "an int in [0, 100000]"),
     "threads": (1, 256, True, "an int in [1, 256]"),
     "lr": (1e-12, 10.0, False, "a learning rate in (0, 10]"),

@@ -1,5 +1,5 @@
 """The Fig. 5 set of one `trajpred reproduce` case as PNGs: look-ahead curves, ablations, instantaneous error,
-the sensor view with projected predictions and the top view."""
+minFDE at k = 1, 3, 6, the sensor view with projected predictions and the top view."""
 
 from __future__ import annotations
 
@@ -43,6 +43,11 @@ def case_figures(out_dir: Path, name: str, title: str, logs: list[EpisodeLog], s
     if main:
         figs.save_png(figs.lookahead_figure(main, f"{title}: RMSE vs look-ahead"), out_dir / rel / "lookahead.png")
         files["lookahead"] = str(rel / "lookahead.png")
+    multi = {m: r for m, r in summary.get("multimodal", {}).items() if m in MAIN_METHODS}
+    if multi:
+        column["multimodal"] = multi
+        figs.save_png(figs.min_fde_figure(multi, f"{title}: minFDE_k"), out_dir / rel / "min_fde.png")
+        files["min_fde"] = str(rel / "min_fde.png")
     if len(ablations) > 1:
         figs.save_png(figs.lookahead_figure(ablations, f"{title}: ablations"), out_dir / rel / "ablations.png")
         files["ablations"] = str(rel / "ablations.png")

@@ -283,17 +283,54 @@ def instantaneous_figure(
     return fig
 
 
+MODE_KS = (1, 3, 6)
+
+
+def draw_min_fde(ax, multimodal: Mapping[str, Mapping], title: str = "", legend: bool = True) -> None:
+    """Bars of minFDE_k (k = 1, 3, 6; lighter for larger k) per method into `ax`; `multimodal` is
+    {method: `predictor.evaluation.summarize_modes` output}. minFDE_6 is the last, lightest bar of each."""
+    names = [m for m, r in multimodal.items() if r.get("k6")]
+    width = 0.8 / len(MODE_KS)
+    for i, m in enumerate(names):
+        for j, k in enumerate(MODE_KS):
+            v = multimodal[m].get(f"k{k}", {}).get("min_fde")
+            if v is not None:
+                ax.bar(i + (j - 1) * width, v, width, color=method_color(m), alpha=1.0 - 0.3 * j,
+                       label=f"minFDE_{k}" if i == 0 else None, edgecolor="k", linewidth=0.3)
+        v6 = multimodal[m]["k6"].get("min_fde")
+        if v6 is not None:
+            ax.annotate(f"{v6:.1f}", (i + width, v6), ha="center", va="bottom", fontsize=6)
+    ax.set_xticks(range(len(names)), names, rotation=30, fontsize=7)
+    ax.set_ylabel("minFDE_k [m] (k = 1, 3, 6)")
+    ax.set_ylim(bottom=0)
+    ax.grid(alpha=0.3, axis="y")
+    if legend and names:
+        ax.legend(fontsize=6)
+    ax.set_title(title, fontsize=9)
+
+
+def min_fde_figure(multimodal: Mapping[str, Mapping], title: str = "") -> Figure:
+    """minFDE at k = 1, 3, 6 per method (`draw_min_fde`) as a figure."""
+    fig, ax = plt.subplots(figsize=(5, 3.4), dpi=100)
+    draw_min_fde(ax, multimodal, title)
+    fig.tight_layout()
+    return fig
+
+
 def fig5_grid(columns: Sequence[Mapping]) -> Figure:
-    """The paper's Fig. 5 layout: one column per case; sensor image, RMSE vs look-ahead, instantaneous error.
+    """The paper's Fig. 5 layout: one column per case; sensor image, RMSE vs look-ahead, instantaneous error,
+    and a fourth row of minFDE_k bars where a column has "multimodal".
 
     Args:
         columns: per case a mapping with "title" and optionally "sensor" (kwargs of `draw_sensor` without
-            ax), "stats" (for `draw_lookahead`) and "series", "event_t", "window" (for `draw_instantaneous`).
+            ax), "stats" (for `draw_lookahead`), "series", "event_t", "window" (for `draw_instantaneous`)
+            and "multimodal" (for `draw_min_fde`).
     """
     n = len(columns)
     if n == 0:
         raise ValueError("fig5_grid: columns is empty; expected at least one case")
-    fig, axes = plt.subplots(3, n, figsize=(3.6 * n, 8.4), dpi=100, squeeze=False)
+    rows = 4 if any(col.get("multimodal") for col in columns) else 3
+    fig, axes = plt.subplots(rows, n, figsize=(3.6 * n, 2.8 * rows), dpi=100, squeeze=False)
     for j, col in enumerate(columns):
         first = j == 0
         if col.get("sensor"):
@@ -309,6 +346,11 @@ def fig5_grid(columns: Sequence[Mapping]) -> Figure:
             draw_instantaneous(axes[2, j], col["series"], col.get("event_t"), col.get("window"), legend=first)
         else:
             axes[2, j].set_axis_off()
+        if rows == 4:
+            if col.get("multimodal"):
+                draw_min_fde(axes[3, j], col["multimodal"], legend=first)
+            else:
+                axes[3, j].set_axis_off()
     fig.tight_layout()
     return fig
 

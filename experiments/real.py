@@ -39,7 +39,7 @@ from experiments.io import atomic_write_text
 from experiments.real_report import real_markdown
 from experiments.real_tracking import TRACKERS, tracked
 from predictor.base import Predictor
-from predictor.evaluation import csv_text, run_windows, summarize_windows, track_windows, vehicle_split
+from predictor.evaluation import csv_text, multi_csv_text, run_windows, summarize_windows, track_windows, vehicle_split
 from predictor.registry import Renamed, available_methods, build_predictors
 from sim.commonroad import CommonRoadScenario, load_commonroad, warning_lines
 from sim.types import FRAME_DT
@@ -150,8 +150,8 @@ def evaluate_real(files: Sequence[str | os.PathLike], out_dir: str | os.PathLike
                "skipped": skipped, "all": {"methods": {}}}
     if finetune is not None:
         results["finetune"] = dict(finetune)
-    pooled = {k: {m: [] for m in names} for k in ("errors", "steps", "probs", "chosen")}
-    parts = [csv_text((), header=True)]
+    pooled = {k: {m: [] for m in names} for k in ("errors", "steps", "probs", "chosen", "modes")}
+    parts, multi_parts = [csv_text((), header=True)], [multi_csv_text((), header=True)]
     for sc in scenarios:
         sel = None if agents is None else agents.get(sc.benchmark_id, ())
         if bar is not None:
@@ -160,6 +160,7 @@ def evaluate_real(files: Sequence[str | os.PathLike], out_dir: str | os.PathLike
         preds, scene = tracked(predictors, sc, obs_s, tracker)
         res = run_windows(sc, preds, obs_s, horizon_s, progress=bar, agents=sel)
         parts.append(csv_text(res["rows"]))
+        multi_parts.append(multi_csv_text(res["multi_rows"]))
         fig_name = f"birdseye_{sc.benchmark_id}.png"
         save_png(scene_figure(sc, res["first"], title=f"{sc.benchmark_id}: each track's first prediction"), out / fig_name)
         results["files"][sc.benchmark_id] = {
@@ -167,8 +168,8 @@ def evaluate_real(files: Sequence[str | os.PathLike], out_dir: str | os.PathLike
             "figure": fig_name, "agents": "all" if sel is None else sorted(int(i) for i in sel),
             "warning_counts": sc.warning_counts, "warnings": warning_lines(sc),
             "untracked_windows": 0 if scene is None else scene.unmatched,
-            "methods": {m: summarize_windows(res["errors"][m], res["steps"][m], horizon, res["probs"][m], res["chosen"][m])
-                        for m in names},
+            "methods": {m: summarize_windows(res["errors"][m], res["steps"][m], horizon, res["probs"][m], res["chosen"][m],
+                                             res["modes"][m]) for m in names},
         }
         for k in pooled:
             for m in names:
@@ -176,8 +177,10 @@ def evaluate_real(files: Sequence[str | os.PathLike], out_dir: str | os.PathLike
     if bar is not None:
         bar.close()
     results["all"]["methods"] = {m: summarize_windows(pooled["errors"][m], pooled["steps"][m], horizon,
-                                                      pooled["probs"][m], pooled["chosen"][m]) for m in names}
+                                                      pooled["probs"][m], pooled["chosen"][m], pooled["modes"][m])
+                                 for m in names}
     atomic_write_text(out / "predictions.csv", "".join(parts))
+    atomic_write_text(out / "predictions_multi.csv", "".join(multi_parts))
     atomic_write_text(out / "results.json", json.dumps(results, indent=2) + "\n")
     atomic_write_text(out / "results.md", real_markdown(results) + files_markdown(results))
     return results

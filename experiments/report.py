@@ -34,6 +34,8 @@ STAGE_TITLES = {
 }
 GOAL_IMPROVEMENT = {"curved_road": 44.0, "intersection_construction": 56.0}
 GOAL_TOWN_RATIOS = {"cv": 0.5, "rnn": 0.7}
+GOAL_MODES = {"own_top1_fde": 0.5, "lane_cv": 0.8}  # issue 14: minFDE_6 of ours <= these x the reference
+MODE_KS = (1, 3, 6)
 
 
 def _clean(obj):
@@ -110,7 +112,65 @@ def evaluate_goals(results: dict) -> list[dict]:
                         "shortfall": "" if met else f"ratio {ratio:.2f} vs {limit} ({ratio - limit:+.2f})",
                     }
                 )
+    goals += multimodal_goals(results)
     return goals
+
+
+def _goal(goal: str, case: str, measured: float, target: float, met: bool, shortfall: str) -> dict:
+    return {"goal": goal, "case": case, "measured": measured, "target": target, "met": met,
+            "shortfall": "" if met else shortfall}
+
+
+def multimodal_goals(results: dict) -> list[dict]:
+    """Issue 14's goals on the held-out towns: minFDE_6 of ours <= 0.5 x its top-1 FDE and <= 0.8 x lane_cv's
+    minFDE_6, and its Brier-minFDE_6 below that of every multimodal baseline (a method with more than one mode)."""
+    goals = []
+    for case, c in results["cases"].items():
+        mm = c.get("multimodal", {})
+        if c.get("kind") != "towns" or not c.get("held_out", True) or "ours" not in mm or not mm["ours"].get("k6"):
+            continue
+        ours = mm["ours"]["k6"]
+        top1 = c["methods"]["ours"]["fde"]
+        lim = GOAL_MODES["own_top1_fde"] * top1
+        goals.append(_goal(f"minFDE_6 ours <= {GOAL_MODES['own_top1_fde']} x its top-1 FDE", case, ours["min_fde"], lim,
+                           ours["min_fde"] <= lim, f"{ours['min_fde']:.2f} m vs {lim:.2f} m (top-1 FDE {top1:.2f} m)"))
+        if mm.get("lane_cv", {}).get("k6"):
+            ref = mm["lane_cv"]["k6"]["min_fde"]
+            lim = GOAL_MODES["lane_cv"] * ref
+            goals.append(_goal(f"minFDE_6 ours <= {GOAL_MODES['lane_cv']} x lane_cv's", case, ours["min_fde"], lim,
+                               ours["min_fde"] <= lim, f"{ours['min_fde']:.2f} m vs {lim:.2f} m (lane_cv {ref:.2f} m)"))
+        for b in BASELINES:
+            r = mm.get(b, {})
+            if r.get("mean_modes", 1.0) <= 1.0 or not r.get("k6"):
+                continue
+            ref = r["k6"]["brier_min_fde"]
+            goals.append(_goal(f"Brier-minFDE_6 ours < {b}'s", case, ours["brier_min_fde"], ref,
+                               ours["brier_min_fde"] < ref, f"{ours['brier_min_fde']:.2f} vs {ref:.2f}"))
+    return goals
+
+
+def multimodal_table(mm: dict) -> list[str]:
+    """Markdown rows of the multimodal metrics {method: summarize_modes output} at k = 1, 3, 6."""
+    head = ("| method | # pred | modes (mean) | " + " | ".join(f"minADE_{k}" for k in MODE_KS) + " | "
+            + " | ".join(f"minFDE_{k}" for k in MODE_KS) + " | " + " | ".join(f"MR_{k}" for k in MODE_KS)
+            + " | " + " | ".join(f"Brier-minFDE_{k}" for k in MODE_KS) + " | NLL_6 |")
+    lines = [head, "|---|---|---|" + "---|" * (4 * len(MODE_KS) + 1)]
+    for m, r in mm.items():
+        ks = [r.get(f"k{k}", {}) for k in MODE_KS]
+        cells = ([_f(k.get("min_ade")) for k in ks] + [_f(k.get("min_fde")) for k in ks]
+                 + [_f(k.get("miss_rate")) for k in ks] + [_f(k.get("brier_min_fde")) for k in ks]
+                 + [_f(ks[-1].get("nll"))])
+        name = f"**{m}**" if m == "ours" else m
+        lines.append(f"| {name} | {r.get('n', 0)} | {_f(r.get('mean_modes'), '{:.1f}')} | " + " | ".join(cells) + " |")
+    return lines
+
+
+MULTIMODAL_NOTE = ("Multimodal metrics (Argoverse 2 conventions): each method's k most probable modes, probabilities "
+                   "renormalised over them; minADE_k / minFDE_k [m] of the best of them, MR_k the share with minFDE_k "
+                   "> 2 m, Brier-minFDE_k = minFDE_k + (1 - p of that mode)^2, NLL_6 [nats] of the true end point "
+                   "under the modes' Gaussians where a covariance is given. A method without modes is one mode of "
+                   "probability 1; k = 1 is the most probable mode (ours' top-1 tables score the probability-weighted "
+                   "mean of its modes instead). Every mode is in [predictions_multi.csv](predictions_multi.csv).")
 
 
 def _f(x, fmt: str = "{:.2f}") -> str:
@@ -203,6 +263,8 @@ def render_markdown(results: dict) -> str:
         if c.get("note"):
             out += [c["note"], ""]
         out += _case_table(c) + [""]
+        if c.get("multimodal"):
+            out += ["Multimodal forecasts:", "", *multimodal_table(c["multimodal"]), ""]
         if c.get("end_frame_improvement_pct") is not None:
             line = f"End-frame (4 s) improvement of ours over the best baseline ({c['best_baseline']}): **{c['end_frame_improvement_pct']:.1f} %**"
             paper = PAPER_CASES.get(case, {})
@@ -221,13 +283,16 @@ def render_markdown(results: dict) -> str:
             out.append(line + ".")
         out.append("")
         files = c.get("files", {})
-        for key in ("sensor", "birdseye", "lookahead", "instantaneous", "ablations"):
+        for key in ("sensor", "birdseye", "lookahead", "instantaneous", "ablations", "min_fde"):
             if key in files:
                 out.append(f"![{case} {key}]({files[key]})")
         links = [f"[{k}]({files[k]})" for k in ("video", "rrd") if k in files]
         if links:
             out += ["", "Media: " + ", ".join(links)]
         out.append("")
+    if results.get("multimodal_pooled"):
+        out += ["## Multimodal forecasts, every case pooled", "", MULTIMODAL_NOTE, "",
+                *multimodal_table(results["multimodal_pooled"]), ""]
     if results.get("ours_sanity"):
         sa = results["ours_sanity"]
         out += ["## Plausibility of ours' predictions", "",

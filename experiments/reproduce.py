@@ -27,7 +27,17 @@ from experiments.perception import add_perception_flag, camera_method_names, che
 from experiments.pool import add_backend_args, check_backend, run_jobs
 from experiments.report import machine_description, write_results
 from predictor import metrics
-from predictor.evaluation import CSV_HEADER, EpisodeLog, csv_rows, event_frame, red_light_summary, summarize
+from predictor.evaluation import (
+    CSV_HEADER,
+    MULTI_CSV_HEADER,
+    EpisodeLog,
+    csv_rows,
+    event_frame,
+    multi_csv_rows,
+    red_light_summary,
+    summarize,
+    summarize_logs_modes,
+)
 from predictor.registry import ABLATION_METHODS, MAIN_METHODS
 from sim.types import FRAME_DT, PLAYER_ID
 
@@ -170,14 +180,15 @@ def _run_job(job: tuple) -> EpisodeLog:
                          lambda: run_case_episode(case, seed, cfg, out_dir if media else None, seconds=seconds))
 
 
-def _write_csv(path: Path, logs: list[EpisodeLog], methods: tuple[str, ...]) -> int:
-    """Stream every log's rows into predictions.csv under a temporary name, then rename; returns the row count."""
+def _write_csv(path: Path, logs: list[EpisodeLog], methods: tuple[str, ...], multi: bool = False) -> int:
+    """Stream every log's rows into predictions.csv (`multi`: every mode, predictions_multi.csv) under a temporary
+    name, then rename; returns the row count."""
     tmp = path.with_name(f".{path.name}.tmp")
     n = 0
     with open(tmp, "w", encoding="utf-8") as f:
-        f.write(",".join(CSV_HEADER) + "\n")
+        f.write(",".join(MULTI_CSV_HEADER if multi else CSV_HEADER) + "\n")
         for lg in logs:
-            rows = csv_rows(lg, methods)
+            rows = multi_csv_rows(lg) if multi else csv_rows(lg, methods)
             n += rows.count("\n")
             f.write(rows)
     tmp.replace(path)
@@ -269,6 +280,7 @@ def reproduce(
         }
     runtime = metrics.runtime_summary([lg.timings for lg in ordered], STAGES + ("interpreter_ms", "total_ms"))
     n_rows = _write_csv(out / "predictions.csv", ordered, cfg.scored_methods)
+    n_multi = _write_csv(out / "predictions_multi.csv", ordered, cfg.methods, multi=True)
     results = {
         "schema_version": 1,
         "command": f"trajpred reproduce --out {out_dir}{' --quick' if cfg.quick else ''} --seeds {cfg.n_towns}"
@@ -291,11 +303,14 @@ def reproduce(
                         for k in ("predictions", "reversing", "off_drivable")},
         "red_light": red_light_summary(ordered),
         "predictions_csv_rows": n_rows,
+        "predictions_multi_csv_rows": n_multi,
+        "multimodal_pooled": summarize_logs_modes(ordered, cfg.methods),
         "episode_seconds": {lg.case: lg.elapsed_s for lg in ordered},
         "elapsed_s": time.perf_counter() - t0,
     }
     md, js = write_results(out, results)
-    results["files"] = {"results_md": str(md), "results_json": str(js), "predictions_csv": str(out / "predictions.csv")}
+    results["files"] = {"results_md": str(md), "results_json": str(js), "predictions_csv": str(out / "predictions.csv"),
+                        "predictions_multi_csv": str(out / "predictions_multi.csv")}
     return results
 
 

@@ -81,7 +81,7 @@ def _policy(args: argparse.Namespace) -> int:
 def _rnn(args: argparse.Namespace) -> int:
     from predictor.train import train_rnn
 
-    return _train(train_rnn, args, lr=args.lr)
+    return _train(train_rnn, args, lr=args.lr, modes=args.modes)
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -99,8 +99,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     pol.add_argument("--dropout", type=float, default=0.2)
     pol.add_argument("--weight-decay", type=float, default=0.0)
     pol.set_defaults(func=_policy)
-    rnn = kinds.add_parser("rnn", help="RNN encoder-decoder trajectory regressor (MSE)")
+    rnn = kinds.add_parser("rnn", help="RNN encoder-decoder trajectory regressor (MSE; K-mode head, winner-takes-all)")
     _common(rnn)
     rnn.add_argument("--layers", type=int, default=1)
+    rnn.add_argument("--modes", type=int, default=6, help="K trajectories of the multi-head decoder (0: top-1 only)")
     rnn.add_argument("--lr", type=float, default=3e-3)
     rnn.set_defaults(func=_rnn)

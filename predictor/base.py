@@ -42,6 +42,57 @@ def validate_history(history: np.ndarray, min_frames: int = 2) -> np.ndarray:
 
 
 @dataclass(frozen=True)
+class Modes:
+    """K alternative future trajectories of one vehicle with their probabilities (a multimodal forecast).
+
+    Attributes:
+        points: (K, H, 2) [m] world frame, at t+0.1 .. t+H*0.1, mode k = points[k].
+        probs: (K,) probabilities, non-negative, summing to 1 (within 1e-6; stored renormalised exactly).
+        cov: optional (K, H, 2, 2) [m^2] per-step position covariance of each mode, or None.
+        labels: optional names of the modes (e.g. the policy of each), empty or K strings.
+    """
+
+    points: np.ndarray  # (K, H, 2) [m]
+    probs: np.ndarray  # (K,)
+    cov: np.ndarray | None = None  # (K, H, 2, 2) [m^2]
+    labels: tuple[str, ...] = ()
+
+    def __post_init__(self) -> None:
+        pts = np.asarray(self.points, dtype=np.float64)
+        if pts.ndim != 3 or pts.shape[0] < 1 or pts.shape[2] != 2 or not np.isfinite(pts).all():
+            raise ValueError(f"Modes.points has shape {pts.shape}; expected finite (K, H, 2) with K >= 1")
+        probs = np.asarray(self.probs, dtype=np.float64).ravel()
+        if probs.shape != (pts.shape[0],) or not np.isfinite(probs).all() or (probs < 0).any() \
+                or abs(probs.sum() - 1.0) > 1e-6:
+            raise ValueError(f"Modes.probs = {probs.tolist()}; expected {pts.shape[0]} non-negative values summing to 1")
+        object.__setattr__(self, "points", pts)
+        object.__setattr__(self, "probs", probs / probs.sum())
+        if self.cov is not None:
+            cov = np.asarray(self.cov, dtype=np.float64)
+            if cov.shape != pts.shape + (2,) or not np.isfinite(cov).all() \
+                    or (cov[..., 0, 0] <= 0).any() or (cov[..., 1, 1] <= 0).any():
+                raise ValueError(f"Modes.cov has shape {cov.shape}; expected finite {pts.shape + (2,)} covariances "
+                                 "with positive variances [m^2]")
+            object.__setattr__(self, "cov", cov)
+        if self.labels and len(self.labels) != pts.shape[0]:
+            raise ValueError(f"Modes.labels has {len(self.labels)} names; expected none or {pts.shape[0]}")
+        object.__setattr__(self, "labels", tuple(str(x) for x in self.labels))
+
+    def __len__(self) -> int:
+        return int(self.points.shape[0])
+
+    def top(self, k: int) -> Modes:
+        """The `k` most probable modes (ties: the earlier first), probabilities renormalised over them."""
+        if isinstance(k, bool) or int(k) != k or k < 1:
+            raise ValueError(f"Modes.top k = {k!r}; expected a positive integer")
+        order = np.argsort(-self.probs, kind="stable")[: int(k)]
+        p = self.probs[order]
+        p = p / p.sum() if p.sum() > 0 else np.full(len(order), 1.0 / len(order))
+        return Modes(self.points[order], p, None if self.cov is None else self.cov[order],
+                     tuple(self.labels[i] for i in order) if self.labels else ())
+
+
+@dataclass(frozen=True)
 class Prediction:
     """One predicted future trajectory of one vehicle.
 
@@ -51,6 +102,8 @@ class Prediction:
         policy: the chosen high-level policy, or None for policy-free methods.
         policy_probs: (6,) probabilities indexed by Policy, or None.
         info: free-form diagnostics (costs, iterations, status, ...).
+        modes: the multimodal forecast (K trajectories of the same horizon, with probabilities), or None for a
+            single-trajectory method; `points` stays the point forecast the top-1 tables score.
     """
 
     method: str
@@ -58,12 +111,15 @@ class Prediction:
     policy: Policy | None = None
     policy_probs: np.ndarray | None = None  # (6,)
     info: dict = field(default_factory=dict)
+    modes: Modes | None = None
 
     def __post_init__(self) -> None:
         pts = np.asarray(self.points, dtype=np.float64)
         if pts.ndim != 2 or pts.shape[1] != 2:
             raise ValueError(f"Prediction.points has shape {pts.shape}; expected (H, 2)")
         object.__setattr__(self, "points", pts)
+        if self.modes is not None and (not isinstance(self.modes, Modes) or self.modes.points.shape[1] != len(pts)):
+            raise ValueError(f"Prediction.modes = {type(self.modes).__name__}; expected Modes of horizon {len(pts)}")
         if self.policy_probs is not None:
             probs = np.asarray(self.policy_probs, dtype=np.float64)
             if probs.shape != (N_POLICIES,):

@@ -18,7 +18,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from predictor.base import PredictContext, Prediction, SequentialPredictMany, check_horizon, validate_history
+from predictor.base import Modes, PredictContext, Prediction, SequentialPredictMany, check_horizon, validate_history
 from predictor.features import wrap_angle
 from predictor.interpreter import trajectory_along
 from sim.types import Policy
@@ -111,29 +111,63 @@ class PolyFit(SequentialPredictMany):
                                                 "t_stop": float(t_stop)})
 
 
+LANE_POLICIES = (Policy.FORWARD, Policy.TURN_LEFT, Policy.TURN_RIGHT, Policy.LANE_CHANGE_LEFT,
+                 Policy.LANE_CHANGE_RIGHT)  # the lane sequences of lane_cv's modes (YIELD follows FORWARD's lanes)
+
+
 @dataclass(frozen=True)
 class LaneCV(SequentialPredictMany):
     """Predictor "lane_cv": the latest speed along the current lane's centre line and its straight successors.
 
     The map-aware constant-velocity baseline: the FORWARD reference of the lane map (the lateral offset
     from the centre line blended out as in the interpreter), at constant speed; without a map, "cv".
+    Its modes (`Prediction.modes`) are the same constant speed along every reachable lane sequence (the
+    reference line of each feasible policy of LANE_POLICIES: straight on, the next turns, the lane changes),
+    weighted uniformly or, with `weighting = "curvature"`, by exp(-|heading change along the mode| /
+    `turn_scale`) (a straight path more likely than a turn), renormalised.
     """
 
     name: str = "lane_cv"
+    weighting: str = "curvature"  # "uniform" or "curvature"
+    turn_scale: float = 1.0  # [rad] heading change that divides a mode's weight by e (not fitted)
+
+    def __post_init__(self) -> None:
+        if self.weighting not in ("uniform", "curvature"):
+            raise ValueError(f"LaneCV.weighting = {self.weighting!r}; expected 'uniform' or 'curvature'")
+        if not self.turn_scale > 0:
+            raise ValueError(f"LaneCV.turn_scale = {self.turn_scale!r}; expected > 0 [rad]")
 
     def predict(self, history: np.ndarray, horizon: int, ctx: PredictContext) -> Prediction:
-        """Constant speed along the lane."""
+        """Constant speed along the lane (the point forecast) and along every reachable lane sequence (the modes)."""
         h = validate_history(history, min_frames=1)
         n = check_horizon(horizon)
         x, y, yaw, v = h[-1]
         v = max(float(v), 0.0)
-        ref = None
+        refs = {}
         if ctx.lanemap is not None:
-            ref = ctx.lanemap.reference_line(x, y, yaw, Policy.FORWARD, max(20.0, v * n * ctx.dt + 15.0), speed=v)
-        if ref is None or len(ref.points) < 2:
+            length = max(20.0, v * n * ctx.dt + 15.0)
+            feasible = set(ctx.lanemap.feasible_policies(x, y, yaw))
+            for q in LANE_POLICIES:
+                ref = ctx.lanemap.reference_line(x, y, yaw, q, length, speed=v) if q in feasible else None
+                if ref is not None and len(ref.points) >= 2:
+                    refs[q] = ref
+        if Policy.FORWARD not in refs:
             return replace(ConstantVelocity().predict(h, n, ctx), method=self.name)
-        pts, _ = trajectory_along(ref, h[-1, :3], np.full(n, v), v, ctx.dt)
-        return Prediction(self.name, pts)
+        paths = {q: trajectory_along(r, h[-1, :3], np.full(n, v), v, ctx.dt)[0] for q, r in refs.items()}
+        w = np.array([self._weight(pts, yaw) for pts in paths.values()])
+        modes = Modes(np.stack(list(paths.values())), w / w.sum(), labels=tuple(q.name for q in paths))
+        return Prediction(self.name, paths[Policy.FORWARD], modes=modes)
+
+    def _weight(self, pts: np.ndarray, yaw0: float) -> float:
+        if self.weighting == "uniform" or len(pts) < 2:
+            return 1.0
+        d = np.diff(pts, axis=0)
+        moving = np.hypot(d[:, 0], d[:, 1]) > 1e-6
+        if not moving.any():
+            return 1.0
+        heading = np.arctan2(d[moving, 1], d[moving, 0])
+        turn = float(np.max(np.abs(wrap_angle(heading - yaw0))))
+        return float(np.exp(-turn / self.turn_scale))
 
 
 BASELINES = {"cv": ConstantVelocity, "ctrv": CTRV, "poly": PolyFit, "lane_cv": LaneCV}

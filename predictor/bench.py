@@ -5,6 +5,7 @@ from __future__ import annotations
 import os
 import time
 from contextlib import contextmanager
+from dataclasses import replace
 
 import numpy as np
 
@@ -127,6 +128,10 @@ def bench_predictor(rounds: int = 500, town_seed: int = 3, policy_net=None) -> d
             ours.predict_many(list(hists), HORIZON, cs)
             round_ms.append((time.perf_counter() - t0) * 1e3)
             round_cpu.append((time.thread_time() - c0) * 1e3)
+        single = replace(ours, hedge=False)  # one policy mode, one optimization: the single-mode time
+        one = [single.predict(variants[r % len(variants)][i], HORIZON, ctxs[r % len(variants)][i]).info
+               for r in range(min(rounds, 50)) for i in range(N_VEHICLES)]
+    single_ms, single_cpu = [i["total_ms"] for i in one], [i["cpu"]["total_ms"] for i in one]
     med = {k: float(np.median(v)) for k, v in stages.items()}
     out = {f"cpu_{k.removesuffix('_ms')}_ms": float(np.median(v)) for k, v in cpu.items()}
     out["cpu_total_ms"] = out.pop("cpu_total_ms")
@@ -139,6 +144,9 @@ def bench_predictor(rounds: int = 500, town_seed: int = 3, policy_net=None) -> d
         "total_ms_per_vehicle": med["total_ms"],
         "round_10_vehicles_ms": float(np.median(round_ms)),
         "p90_total_ms_per_vehicle": float(np.percentile(stages["total_ms"], 90)),
+        "single_mode_total_ms_per_vehicle": float(np.median(single_ms)),  # all modes (above) vs one mode
+        "cpu_single_mode_total_ms": float(np.median(single_cpu)),
+        "all_modes_over_single_mode_cpu": out["cpu_total_ms"] / max(float(np.median(single_cpu)), 1e-9),
         "mean_iterations": float(np.mean(iters)),
         "second_start_share": float(np.mean(second)),
         "rounds": int(rounds),

@@ -4,8 +4,10 @@ Two sources feed it, scored the same way: closed-loop simulation episodes (`Epis
 `trajpred reproduce`: fixed 40-step horizons, `pair_predictions`, `summarize`, `event_frame`,
 `red_light_events`) and recorded CommonRoad tracks (`trajpred evaluate-real`: `track_windows`,
 `run_windows`, `summarize_windows`, variable horizons near a track's end). Both write the same
-predictions.csv schema (`CSV_HEADER`, `csv_rows`/`window_csv_rows`, `csv_text`). The metric math is
-`predictor.metrics`. Pure computation: nothing here reads or writes files. The module is longer than
+predictions.csv schema (`CSV_HEADER`, `csv_rows`/`window_csv_rows`, `csv_text`), and the multimodal
+predictions_multi.csv (`MULTI_CSV_HEADER`, `multi_csv_rows`, `mode_rows`, `multi_csv_text`: every mode of a
+method with `Prediction.modes`, mode 0 the most probable) scored at k = 1, 3, 6 (`summarize_modes`; a method
+without modes counts as one mode of probability 1). The metric math is `predictor.metrics`. Pure computation: nothing here reads or writes files. The module is longer than
 300 lines because both sources share its schema and pairing rules; splitting them would split the schema.
 """
 
@@ -20,25 +22,90 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from predictor import metrics
-from predictor.base import PredictContext, Predictor
+from predictor.base import Modes, PredictContext, Prediction, Predictor
 from sim.types import FIRST_PEDESTRIAN_ID, FRAME_DT, OBSERVER_ID, PLAYER_ID, LightPhase, Policy
 
 HORIZON = 40  # [frames] T_pred of the simulation episodes
 LOOKAHEADS_S: tuple[float, ...] = (1.0, 2.0, 3.0, 4.0)  # the rmse_<t>s columns of a summary
 MISS_THRESHOLD_M = 2.0  # [m] a window is a miss when its final error exceeds this
 CSV_HEADER = ("case", "method", "frame", "agent_id", "step", "t_ahead", "x_pred", "y_pred", "x_true", "y_true")
+MULTI_CSV_HEADER = ("case", "method", "frame", "agent_id", "mode", "prob", "step", "t_ahead", "x_pred", "y_pred",
+                    "x_true", "y_true")
 _EPS = 1e-6
 
 
 # ------------------------------------------------------------------------------------- the CSV schema
-def csv_text(rows: Iterable[Sequence], header: bool = False) -> str:
-    """predictions.csv text of `rows` (fields in CSV_HEADER order), with the header line first if asked."""
+def csv_text(rows: Iterable[Sequence], header: bool = False, columns: Sequence[str] = CSV_HEADER) -> str:
+    """predictions.csv text of `rows` (fields in `columns` order), with the header line first if asked."""
     buf = io.StringIO()
     writer = csv.writer(buf, lineterminator="\n")
     if header:
-        writer.writerow(CSV_HEADER)
+        writer.writerow(columns)
     writer.writerows(rows)
     return buf.getvalue()
+
+
+def as_modes(pred: Prediction | Modes) -> Modes:
+    """The modes of a prediction, most probable first; a prediction without modes is its one point forecast."""
+    if isinstance(pred, Modes):
+        m = pred
+    elif pred.modes is not None:
+        m = pred.modes
+    else:
+        return Modes(np.asarray(pred.points)[None], np.ones(1))
+    return m.top(len(m))
+
+
+def mode_rows(case: str, method: str, frame: int, agent_id: int, pred: Prediction | Modes,
+              steps: np.ndarray | None = None, truth: np.ndarray | None = None, dt: float = FRAME_DT) -> list[tuple]:
+    """predictions_multi.csv rows (fields in MULTI_CSV_HEADER order) of one prediction: every mode (0 = the most
+    probable) at the 1-based `steps` (default every step); `truth` (len(steps), 2) [m] or None (empty fields)."""
+    m = as_modes(pred)
+    st = np.arange(1, m.points.shape[1] + 1) if steps is None else np.asarray(steps, dtype=int)
+    rows = []
+    for j in range(len(m)):
+        for i, k in enumerate(st):
+            x, y = m.points[j, k - 1]
+            tx, ty = ("", "") if truth is None else (f"{truth[i][0]:.3f}", f"{truth[i][1]:.3f}")
+            rows.append((case, method, int(frame), int(agent_id), j, f"{m.probs[j]:.6f}", int(k), f"{k * dt:.1f}",
+                         f"{x:.3f}", f"{y:.3f}", tx, ty))
+    return rows
+
+
+def multi_csv_text(rows: Iterable[Sequence], header: bool = False) -> str:
+    """predictions_multi.csv text of `rows` (fields in MULTI_CSV_HEADER order, e.g. from `mode_rows`)."""
+    return csv_text(rows, header, MULTI_CSV_HEADER)
+
+
+def mode_errors(pred: Prediction | Modes, steps: np.ndarray, truth: np.ndarray) -> dict:
+    """One prediction's modes against the truth at 1-based `steps`: {"errors" (K, S) [m], "probs" (K,),
+    "end_log_lik" (K,) [nats] of the last compared step where the modes carry a covariance, else None}."""
+    m = as_modes(pred)
+    idx = np.asarray(steps, dtype=int) - 1
+    t = np.asarray(truth, dtype=np.float64)
+    err = np.linalg.norm(m.points[:, idx] - t[None], axis=2)
+    ll = None if m.cov is None else metrics.gaussian_log_pdf(t[-1][None] - m.points[:, idx[-1]], m.cov[:, idx[-1]])
+    return {"errors": err, "probs": m.probs, "end_log_lik": ll}
+
+
+def summarize_modes(items: list[dict], ks: tuple[int, ...] = metrics.MODE_KS) -> dict:
+    """minADE_k, minFDE_k, miss rate at k (MISS_THRESHOLD_M), Brier-minFDE_k and the end point NLL (where every
+    item has a covariance) of `mode_errors` items, pooled: {"k1": {...}, "k3": {...}, "k6": {...}, "n": N,
+    "mean_modes": mean K}; {} without an item. Items of equal shape are scored together."""
+    if not items:
+        return {}
+    groups: dict = {}
+    for it in items:
+        groups.setdefault((it["errors"].shape, it["end_log_lik"] is None), []).append(it)
+    out: dict = {"n": len(items), "mean_modes": float(np.mean([len(it["probs"]) for it in items]))}
+    for k in ks:
+        scores = []
+        for (_shape, no_cov), g in groups.items():
+            ll = None if no_cov else np.stack([it["end_log_lik"] for it in g])
+            scores.append(metrics.multimodal_scores(np.stack([it["errors"] for it in g]),
+                                                    np.stack([it["probs"] for it in g]), k, MISS_THRESHOLD_M, ll))
+        out[f"k{k}"] = metrics.multimodal_summary(scores)
+    return out
 
 
 # ------------------------------------------------------------------------------- simulation episodes
@@ -54,8 +121,10 @@ class EpisodeLog:
         warnings: (frame, agent_id, distance [m] to the stop line) red-light offence warnings of "ours".
         observed: agent_id -> frames at which the online predictor predicted it.
         lights: frame -> light phases.
-        media: file names relative to the output folder, and the figure frame's data.
+        media: file names relative to the output folder, and the figure frame's data; "modes" holds the packed
+            multimodal predictions after `pack_modes` (so the episode cache keeps them).
         elapsed_s: wall time of the episode [s].
+        modes: (method, frame, agent_id, Modes) of every scored prediction that has modes (`record_prediction`).
     """
 
     case: str
@@ -67,6 +136,48 @@ class EpisodeLog:
     lights: dict = field(default_factory=dict)
     media: dict = field(default_factory=dict)
     elapsed_s: float = 0.0  # [s]
+    modes: list = field(default_factory=list)
+
+
+def record_prediction(log: EpisodeLog, method: str, frame: int, agent_id: int, pred: Prediction) -> None:
+    """Add a scored prediction to the log: its point forecast to `preds`, its modes (if any) to `modes`."""
+    log.preds.append((method, frame, agent_id, np.asarray(pred.points, dtype=np.float64)))
+    if pred.modes is not None:
+        log.modes.append((method, frame, agent_id, pred.modes))
+
+
+def pack_modes(log: EpisodeLog) -> None:
+    """Move `log.modes` into `log.media["modes"]` as a few flat arrays (what the episode cache stores):
+    methods (names), method/frame/agent/count (M,), probs (sum K,), points (sum K, H, 2) [m], and cov
+    (sum K, H, 2, 2) [m^2] float32 when every entry has one."""
+    if not log.modes:
+        return
+    names = sorted({m for m, *_ in log.modes})
+    ms = [e[3] for e in log.modes]
+    packed = {"methods": names, "method": np.array([names.index(e[0]) for e in log.modes], dtype=np.int64),
+              "frame": np.array([e[1] for e in log.modes], dtype=np.int64),
+              "agent": np.array([e[2] for e in log.modes], dtype=np.int64),
+              "count": np.array([len(m) for m in ms], dtype=np.int64),
+              "probs": np.concatenate([m.probs for m in ms]),
+              "points": np.concatenate([m.points for m in ms])}
+    if all(m.cov is not None for m in ms):
+        packed["cov"] = np.concatenate([m.cov for m in ms]).astype(np.float32)
+    log.media["modes"] = packed
+    log.modes = []
+
+
+def modes_of(log: EpisodeLog) -> dict:
+    """{(method, frame, agent_id): Modes} of a log, from `log.modes` and the packed `log.media["modes"]`."""
+    out = {(m, int(f), int(a)): md for m, f, a, md in log.modes}
+    pk = log.media.get("modes")
+    if pk:
+        ends = np.cumsum(pk["count"])
+        for i, e in enumerate(ends):
+            b = e - pk["count"][i]
+            cov = pk["cov"][b:e].astype(np.float64) if "cov" in pk else None
+            out[(pk["methods"][int(pk["method"][i])], int(pk["frame"][i]), int(pk["agent"][i]))] = Modes(
+                pk["points"][b:e], pk["probs"][b:e] / pk["probs"][b:e].sum(), cov)
+    return out
 
 
 def pair_predictions(log: EpisodeLog, method: str, horizon: int = HORIZON):
@@ -90,6 +201,43 @@ def pair_predictions(log: EpisodeLog, method: str, horizon: int = HORIZON):
     if not ps:
         return np.zeros(0, int), np.zeros(0, int), np.zeros((0, horizon, 2)), np.zeros((0, horizon, 2))
     return np.array(frames), np.array(ids), np.stack(ps), np.stack(ts)
+
+
+def pair_modes(log: EpisodeLog, method: str, horizon: int = HORIZON, table: dict | None = None) -> list[dict]:
+    """`mode_errors` items of `method`'s scored predictions whose whole future is known (as `pair_predictions`);
+    a prediction without modes is one mode of probability 1. `table`: `modes_of(log)`, if already built."""
+    table = modes_of(log) if table is None else table
+    frames, ids, pred, true = pair_predictions(log, method, horizon)
+    steps = np.arange(1, horizon + 1)
+    out = []
+    for f, a, p, t in zip(frames, ids, pred, true):
+        md = table.get((method, int(f), int(a)))
+        out.append(mode_errors(md if md is not None else Modes(p[None], np.ones(1)), steps, t))
+    return out
+
+
+def summarize_logs_modes(logs: list[EpisodeLog], methods: tuple[str, ...]) -> dict:
+    """{method: `summarize_modes` of its complete predictions over `logs`} (methods without any are left out)."""
+    tables = [modes_of(lg) for lg in logs]
+    out = {}
+    for m in methods:
+        mm = summarize_modes([it for lg, tb in zip(logs, tables) for it in pair_modes(lg, m, table=tb)])
+        if mm:
+            out[m] = mm
+    return out
+
+
+def multi_csv_rows(log: EpisodeLog, dt: float = FRAME_DT) -> str:
+    """The predictions_multi.csv rows (no header) of one episode: every mode of every complete prediction of the
+    methods with modes, in recording order."""
+    rows = []
+    for (m, f, aid), md in modes_of(log).items():
+        tr = log.tracks.get(aid, {})
+        fut = [tr.get(f + k) for k in range(1, md.points.shape[1] + 1)]
+        if any(q is None for q in fut):
+            continue
+        rows += mode_rows(log.case, m, f, aid, md, truth=np.array([q[:2] for q in fut]), dt=dt)
+    return multi_csv_text(rows)
 
 
 def csv_rows(log: EpisodeLog, methods: tuple[str, ...], dt: float = FRAME_DT) -> str:
@@ -132,7 +280,8 @@ def event_frame(track: dict, frames: np.ndarray | None = None, kind: str = "turn
 
 def summarize(logs: list[EpisodeLog], methods: tuple[str, ...], event: int | None = None) -> dict:
     """Per-method metrics of a case (one or many episodes), the curves, and the end-frame improvement."""
-    out: dict = {"methods": {}, "curves": {}, "max_inst_error_roi": {}, "inst_series": {}}
+    out: dict = {"methods": {}, "curves": {}, "max_inst_error_roi": {}, "inst_series": {},
+                 "multimodal": summarize_logs_modes(logs, methods)}
     for m in methods:
         parts = [pair_predictions(lg, m) for lg in logs]
         frames = np.concatenate([p[0] for p in parts])
@@ -369,7 +518,8 @@ def run_windows(sc, predictors: Sequence[Predictor], obs_s: float = 2.0, horizon
     Returns:
         {"rows": CSV rows, "errors": {method: [per-window (K,) errors]}, "steps": {method: [(K,) steps]},
          "probs": {method: [(6,) arrays]}, "chosen": {method: [Policy]}, "first": {method: [(H, 2)]}
-         (each track's first window, for the figure), "n_windows": int}.
+         (each track's first window, for the figure), "modes": {method: [`mode_errors` items]},
+         "multi_rows": predictions_multi.csv rows of the methods with modes, "n_windows": int}.
     """
     horizon = round(horizon_s / FRAME_DT)
     windows = track_windows(sc, obs_s, horizon_s, agents)
@@ -377,8 +527,8 @@ def run_windows(sc, predictors: Sequence[Predictor], obs_s: float = 2.0, horizon
     obstacles = tuple(p if p.shape == (4, 2) else np.array([p.min(0), [p[:, 0].max(), p[:, 1].min()], p.max(0),
                       [p[:, 0].min(), p[:, 1].max()]]) for p in sc.static_obstacles)
     names = [p.name for p in predictors]
-    res = {k: {m: [] for m in names} for k in ("errors", "steps", "probs", "chosen", "first")}
-    res["rows"], res["n_windows"] = [], len(windows)
+    res = {k: {m: [] for m in names} for k in ("errors", "steps", "probs", "chosen", "first", "modes")}
+    res["rows"], res["multi_rows"], res["n_windows"] = [], [], len(windows)
     prev: dict[str, dict[int, tuple[np.ndarray, int]]] = {m: {} for m in names}
     seen: dict[str, set] = {m: set() for m in names}
     by_step: dict[int, list[dict]] = {}
@@ -415,6 +565,9 @@ def run_windows(sc, predictors: Sequence[Predictor], obs_s: float = 2.0, horizon
                 est = pts[w["steps"] - 1]
                 res["errors"][m].append(np.linalg.norm(est - w["truth"], axis=1))
                 res["steps"][m].append(w["steps"])
+                res["modes"][m].append(mode_errors(p, w["steps"], w["truth"]))
+                if p.modes is not None:
+                    res["multi_rows"] += mode_rows(sc.benchmark_id, m, frame, aid, p, w["steps"], w["truth"])
                 if p.policy_probs is not None:
                     res["probs"][m].append(np.asarray(p.policy_probs, dtype=float))
                 if p.policy is not None:
@@ -431,14 +584,16 @@ def run_windows(sc, predictors: Sequence[Predictor], obs_s: float = 2.0, horizon
     return res
 
 
-def summarize_windows(errors: list[np.ndarray], steps: list[np.ndarray], horizon: int, probs=(), chosen=()) -> dict:
+def summarize_windows(errors: list[np.ndarray], steps: list[np.ndarray], horizon: int, probs=(), chosen=(),
+                      modes=()) -> dict:
     """One method's metrics over windows of variable horizon.
 
     RMSE against look-ahead (sqrt of the mean squared error over the windows reaching that step), ADE (mean
     over windows of the mean error over the window's compared steps), FDE (mean over windows of the error at
     its last compared step), miss rate (that error > MISS_THRESHOLD_M), the same FDE and miss rate over the
     windows reaching the full horizon, and for methods that output policy probabilities their mean
-    distribution and the counts of the chosen policy.
+    distribution and the counts of the chosen policy; with `modes` (`mode_errors` items, `run_windows`) the
+    multimodal metrics ("multimodal", `summarize_modes`; a window's end is its last compared step).
     """
     if not errors:
         return {"n_windows": 0}
@@ -465,6 +620,8 @@ def summarize_windows(errors: list[np.ndarray], steps: list[np.ndarray], horizon
         out["policy_mean_probs"] = {p.name: float(mean[p]) for p in Policy}
     if len(chosen):
         out["policy_counts"] = {p.name: int(sum(c == p for c in chosen)) for p in Policy}
+    if len(modes):
+        out["multimodal"] = summarize_modes(list(modes))
     return out
 
 

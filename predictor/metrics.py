@@ -10,6 +10,12 @@ Conventions (all pure functions on arrays, no I/O):
 * The instantaneous average prediction error of one prediction (the paper's Fig. 5 bottom row) is the
   mean of e_ik over its horizon.
 * The end-frame improvement of ours over the best baseline is 100 * (1 - RMSE_ours(T) / min_b RMSE_b(T)) %.
+* Multimodal forecasts (Argoverse 2 / Waymo Open Motion conventions): prediction i has modes j with
+  probabilities p_ij; at k only its k most probable modes count, their probabilities renormalised over them.
+  minADE_k = mean_i min_j mean_t e_ijt, minFDE_k = mean_i min_j e_ijT, miss rate at k = share of i with
+  min_j e_ijT > 2 m, Brier-minFDE_k = mean_i (e_ij*T + (1 - p_ij*)^2) with j* the minFDE mode, and the NLL
+  of the true end point under the mixture of the modes' Gaussians at T (where a covariance is given)
+  -mean_i log sum_j p_ij N(y_iT; mu_ijT, S_ijT) [nats, positions in m].
 """
 
 from __future__ import annotations
@@ -208,3 +214,80 @@ def event_window(frames: np.ndarray, event_frame: int, half_width_s: float = 2.0
     """Boolean mask of `frames` within +-`half_width_s` of `event_frame` (the paper's ~4 s region of interest)."""
     f = np.asarray(frames)
     return np.abs(f - event_frame) * dt <= half_width_s + 1e-9
+
+
+MODE_KS: tuple[int, ...] = (1, 3, 6)  # the k of the multimodal metrics
+
+
+def gaussian_log_pdf(diff: np.ndarray, cov: np.ndarray) -> np.ndarray:
+    """log N(diff; 0, cov) of 2-D offsets: diff (..., 2) [m], cov (..., 2, 2) [m^2]; returns (...,) [nats]."""
+    d = np.asarray(diff, dtype=np.float64)
+    c = np.asarray(cov, dtype=np.float64)
+    a, b, dd = c[..., 0, 0], 0.5 * (c[..., 0, 1] + c[..., 1, 0]), c[..., 1, 1]
+    det = a * dd - b * b
+    if (det <= 0).any() or (a <= 0).any():
+        raise ValueError("cov holds a matrix that is not positive definite; expected covariances [m^2]")
+    maha = (dd * d[..., 0] ** 2 - 2 * b * d[..., 0] * d[..., 1] + a * d[..., 1] ** 2) / det
+    return -0.5 * maha - 0.5 * np.log(det) - np.log(2 * np.pi)
+
+
+def multimodal_scores(errors: np.ndarray, probs: np.ndarray, k: int, threshold: float = 2.0,
+                      end_log_lik: np.ndarray | None = None) -> dict[str, np.ndarray]:
+    """Per-prediction multimodal scores at `k` (module docstring).
+
+    Args:
+        errors: (N, K, H) [m] error of mode j at step t; a mode a prediction does not have is NaN throughout.
+        probs: (N, K) the modes' probabilities (each row's present modes summing to 1).
+        k: how many of the most probable modes count (ties: the earlier mode first).
+        threshold: [m] the miss distance.
+        end_log_lik: optional (N, K) log N(y_T; mu_jT, S_jT) [nats] of each mode's end point Gaussian.
+
+    Returns:
+        {"min_ade", "min_fde", "miss", "brier_min_fde"} (N,) arrays, and "nll" (N,) [nats] with `end_log_lik`.
+    """
+    e = np.asarray(errors, dtype=np.float64)
+    p = np.asarray(probs, dtype=np.float64)
+    if e.ndim != 3 or e.shape[0] == 0 or p.shape != e.shape[:2]:
+        raise ValueError(f"errors {e.shape}, probs {p.shape}; expected (N, K, H) and (N, K) with N >= 1")
+    if isinstance(k, bool) or int(k) != k or k < 1:
+        raise ValueError(f"k = {k!r}; expected a positive integer")
+    if not threshold > 0:
+        raise ValueError(f"threshold = {threshold!r}; expected a positive distance [m]")
+    present = ~np.isnan(e).all(axis=2)
+    if not present.any(axis=1).all():
+        raise ValueError("a prediction has no mode; expected at least one per row")
+    order = np.argsort(np.where(present, -np.nan_to_num(p), np.inf), axis=1, kind="stable")[:, : int(k)]
+    rows = np.arange(len(e))[:, None]
+    sel_p = np.where(present[rows, order], p[rows, order], 0.0)
+    tot = sel_p.sum(axis=1, keepdims=True)
+    n_sel = np.maximum(present[rows, order].sum(axis=1, keepdims=True), 1)
+    sel_p = np.where(tot > 0, sel_p / np.where(tot > 0, tot, 1.0), present[rows, order] / n_sel)
+    sel_e = e[rows, order]  # (N, k', H)
+    ade_j = np.where(present[rows, order], np.nan_to_num(sel_e).mean(axis=2), np.inf)
+    fde_j = np.where(present[rows, order], sel_e[:, :, -1], np.inf)
+    best = np.argmin(fde_j, axis=1)
+    min_fde = fde_j[np.arange(len(e)), best]
+    out = {"min_ade": ade_j.min(axis=1), "min_fde": min_fde, "miss": (min_fde > threshold).astype(float),
+           "brier_min_fde": min_fde + (1.0 - sel_p[np.arange(len(e)), best]) ** 2}
+    if end_log_lik is not None:
+        ll = np.asarray(end_log_lik, dtype=np.float64)[rows, order]
+        with np.errstate(divide="ignore"):
+            terms = np.where(present[rows, order] & (sel_p > 0), np.log(sel_p) + np.nan_to_num(ll, nan=-np.inf),
+                             -np.inf)
+        m = terms.max(axis=1, keepdims=True)
+        out["nll"] = -(m[:, 0] + np.log(np.exp(terms - m).sum(axis=1)))
+    return out
+
+
+def multimodal_summary(scores: list[dict[str, np.ndarray]]) -> dict[str, float]:
+    """Means of `multimodal_scores` outputs (one per batch, pooled over all predictions): min_ade, min_fde,
+    miss_rate, brier_min_fde, and nll where every batch has it; {} without a prediction."""
+    if not scores or sum(len(s["min_fde"]) for s in scores) == 0:
+        return {}
+    cat = {key: np.concatenate([s[key] for s in scores]) for key in ("min_ade", "min_fde", "miss", "brier_min_fde")}
+    out = {"min_ade": float(cat["min_ade"].mean()), "min_fde": float(cat["min_fde"].mean()),
+           "miss_rate": float(cat["miss"].mean()), "brier_min_fde": float(cat["brier_min_fde"].mean())}
+    if all("nll" in s for s in scores):
+        nll = np.concatenate([s["nll"] for s in scores])
+        out["nll"] = float(nll.mean()) if np.isfinite(nll).all() else float("inf")
+    return out

@@ -13,6 +13,7 @@ from predictor.costmap import build_costmap, red_stop_lines, stop_line_distance
 from predictor.features import map_contexts
 from predictor.interpreter import Interpretation, Scene, interpret_modes
 from predictor.longitudinal import DriverModel
+from predictor.modes import ModeSpec, multimodal_set
 from predictor.optimizer import OptimizerParams, optimize
 from sim.types import LightPhase, Policy
 
@@ -136,6 +137,9 @@ class OursPredictor:
             network, so a likely FORWARD stays a mode beside a confident maneuver; fitted with the weights).
         anchor_tau_s: [s] time constant of the measured-heading anchor at the start (`heading_anchor`).
         label: the name, when not derived from the flags (e.g. "ours_handset").
+        mode_spec: how `Prediction.modes` is formed (`predictor.modes`): the policy modes (optimized, weighted as
+            in the point forecast) and their longitudinal variants, the `k` most probable; the point forecast
+            does not depend on it.
         hedge: predict one optimized trajectory per likely feasible policy (up to `max_modes`, each of at
             least 0.1 of the feasible probability) and return their probability-weighted mean (the
             least-squares point forecast; the modes are in `info["modes"]`); off: the most likely policy
@@ -159,6 +163,7 @@ class OursPredictor:
     policy_temperature: float = 1.0
     anchor_tau_s: float = 0.5
     label: str = ""
+    mode_spec: ModeSpec = field(default_factory=ModeSpec)  # Prediction.modes: policy modes + longitudinal variants
 
     def __post_init__(self) -> None:
         w = dict(self.params.weights)
@@ -268,6 +273,8 @@ class OursPredictor:
         points = np.tensordot(w, np.stack(trajs), axes=1)  # the mean of the modes: the least-squares point forecast
         points = heading_anchor(points, hist[-1], ctx.dt, self.anchor_tau_s)
         info["modes"] = [(m.policy.name, float(wk), t) for m, wk, t in zip(modes, w, trajs)]
+        multi = multimodal_set([heading_anchor(t, hist[-1], ctx.dt, self.anchor_tau_s) for t in trajs], w,
+                               tuple(m.policy.name for m in modes), hist[-1], ctx.dt, self.mode_spec)
         if ctx.lanemap is not None and self.use_optimization:
             lines = red_stop_lines(ctx.lanemap, it.reference, ctx.light_phases, self._params.cost, hist[-1, :2])
             info["red_crossings"] = red_crossings(lines, ctx.lanemap, ctx.light_phases, hist[-1], points, ctx.dt)
@@ -279,7 +286,8 @@ class OursPredictor:
         info.update(clock.wall)
         info["cpu"] = dict(clock.cpu)
         return Prediction(method=self.name, points=points, policy=Policy(it.policy),
-                          policy_probs=None if probs is None else np.asarray(probs, dtype=float), info=info)
+                          policy_probs=None if probs is None else np.asarray(probs, dtype=float), info=info,
+                          modes=multi)
 
 
 def stage_times(pred: Prediction) -> dict[str, float]:

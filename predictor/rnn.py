@@ -1,4 +1,9 @@
-"""The RNN encoder-decoder regression baseline ("rnn"): GRU encoder over the features, GRU decoder of 40 steps."""
+"""The RNN encoder-decoder regression baseline ("rnn"): GRU encoder over the features, GRU decoder of 40 steps.
+
+With `modes` = K > 0 the decoder also has a multi-head output of K trajectories and K mode logits (trained
+with a winner-takes-all loss, `predictor.train.fit_rnn`); the single regression head stays the point
+forecast (top-1), the K heads with the softmax of the logits are `Prediction.modes`.
+"""
 
 from __future__ import annotations
 
@@ -8,7 +13,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from predictor.base import PredictContext, Prediction, SequentialPredictMany, check_horizon, validate_history
+from predictor.base import Modes, PredictContext, Prediction, SequentialPredictMany, check_horizon, validate_history
 from predictor.features import KINEMATIC_FEATURES, N_KIN, to_world, window_features
 from predictor.network import check_config, load_state, make_checkpoint, read_checkpoint
 
@@ -18,17 +23,24 @@ RNN_KIND = "trajpred.rnn_encdec"
 class RNNEncoderDecoder(nn.Module):
     """GRU encoder of the (T_obs, 7) kinematic features; a GRU decoder fed the encoding at each of
     `t_pred` steps emits per-step local displacements (dx, dy), summed into positions in the frame of
-    the latest pose (as the encoder-decoder of DESIRE, Lee et al. 2017, without its sampling stage)."""
+    the latest pose (as the encoder-decoder of DESIRE, Lee et al. 2017, without its sampling stage).
+    `modes` > 0 adds the K-trajectory head on the same decoder states and the mode logits on the encoding."""
 
-    def __init__(self, hidden: int = 64, layers: int = 1, t_obs: int = 40, t_pred: int = 40):
+    def __init__(self, hidden: int = 64, layers: int = 1, t_obs: int = 40, t_pred: int = 40, modes: int = 0):
         super().__init__()
         for name, val in (("hidden", hidden), ("layers", layers), ("t_obs", t_obs), ("t_pred", t_pred)):
             if int(val) != val or val < 1:
                 raise ValueError(f"RNNEncoderDecoder {name} = {val!r}; expected a positive integer")
-        self.config = {"in_dim": N_KIN, "hidden": hidden, "layers": layers, "t_obs": t_obs, "t_pred": t_pred}
+        if isinstance(modes, bool) or int(modes) != modes or not 0 <= modes <= 16:
+            raise ValueError(f"RNNEncoderDecoder modes = {modes!r}; expected an integer in 0..16")
+        self.config = {"in_dim": N_KIN, "hidden": hidden, "layers": layers, "t_obs": t_obs, "t_pred": t_pred,
+                       "modes": int(modes)}
         self.encoder = nn.GRU(N_KIN, hidden, num_layers=layers, batch_first=True)
         self.decoder = nn.GRU(hidden, hidden, batch_first=True)
         self.out = nn.Linear(hidden, 2)
+        if modes:
+            self.modes_out = nn.Linear(hidden, 2 * modes)
+            self.mode_logits = nn.Linear(hidden, modes)
         self.register_buffer("feat_mean", torch.zeros(N_KIN))
         self.register_buffer("feat_std", torch.ones(N_KIN))
         self.register_buffer("step_scale", torch.ones(2))
@@ -41,12 +53,26 @@ class RNNEncoderDecoder(nn.Module):
         steps = np.diff(futures, axis=1, prepend=np.zeros_like(futures[:, :1]))
         self.step_scale.copy_(torch.as_tensor(np.abs(steps).reshape(-1, 2).mean(0) + 1e-2, dtype=torch.float32))
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        """(B, T, 7) features -> (B, t_pred, 2) [m] future positions in the latest pose's frame."""
+    def _decode(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         _, h = self.encoder((x - self.feat_mean) / self.feat_std)
         z = h[-1]
         out, _ = self.decoder(z.unsqueeze(1).expand(-1, self.config["t_pred"], -1).contiguous(), z.unsqueeze(0))
-        return torch.cumsum(self.out(out) * self.step_scale, dim=1)
+        return z, out
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """(B, T, 7) features -> (B, t_pred, 2) [m] future positions in the latest pose's frame."""
+        return torch.cumsum(self.out(self._decode(x)[1]) * self.step_scale, dim=1)
+
+    def forward_modes(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(B, T, 7) features -> top-1 (B, t_pred, 2) [m], modes (B, K, t_pred, 2) [m], mode logits (B, K)."""
+        k = self.config["modes"]
+        if not k:
+            raise ValueError("RNNEncoderDecoder.forward_modes: this network has modes = 0 (no multi-head decoder)")
+        z, out = self._decode(x)
+        top = torch.cumsum(self.out(out) * self.step_scale, dim=1)
+        b, t, _ = out.shape
+        steps = self.modes_out(out).view(b, t, k, 2).permute(0, 2, 1, 3) * self.step_scale
+        return top, torch.cumsum(steps, dim=2), self.mode_logits(z)
 
     def checkpoint(self, extra: dict | None = None) -> dict:
         """A plain-dict checkpoint (tensors, ints, floats, strings, lists) for torch.save."""
@@ -59,8 +85,11 @@ def rnn_from_checkpoint(ckpt: dict, source: str = "<dict>") -> RNNEncoderDecoder
                        source)
     if cfg["in_dim"] != N_KIN:
         raise ValueError(f"checkpoint {source}: config field 'in_dim' = {cfg['in_dim']}; expected {N_KIN}")
+    modes = cfg.get("modes", 0)  # checkpoints before the multi-head decoder have none
+    if not isinstance(modes, int) or isinstance(modes, bool):
+        raise ValueError(f"checkpoint {source}: config field 'modes' = {modes!r}; expected int")
     try:
-        net = RNNEncoderDecoder(cfg["hidden"], cfg["layers"], cfg["t_obs"], cfg["t_pred"])
+        net = RNNEncoderDecoder(cfg["hidden"], cfg["layers"], cfg["t_obs"], cfg["t_pred"], modes)
     except ValueError as exc:
         raise ValueError(f"checkpoint {source}: config {exc}") from None
     load_state(net, ckpt["state_dict"], source)
@@ -104,9 +133,22 @@ class RNNPredictor(SequentialPredictMany):
         hs[:, :2] = h[-1, :2] + k * (h[:, :2] - h[-1, :2])
         hs[:, 3] *= k
         x = torch.from_numpy(window_features(hs)[None])
+        modes = None
         with torch.inference_mode():
-            local = self.net(x)[0].double().numpy() / k
-        if horizon > len(local):
-            step = local[-1] - local[-2]
-            local = np.concatenate([local, local[-1] + step * np.arange(1, horizon - len(local) + 1)[:, None]])
-        return Prediction(self.name, to_world(local[:horizon], h[-1, :3]))
+            if self.net.config.get("modes", 0):
+                top, multi, logits = self.net.forward_modes(x)
+                probs = torch.softmax(logits[0].double(), dim=0).numpy()
+                pts = np.stack([to_world(_extend(m / k, horizon), h[-1, :3]) for m in multi[0].double().numpy()])
+                modes = Modes(pts, probs / probs.sum())
+                local = top[0].double().numpy() / k
+            else:
+                local = self.net(x)[0].double().numpy() / k
+        return Prediction(self.name, to_world(_extend(local, horizon), h[-1, :3]), modes=modes)
+
+
+def _extend(local: np.ndarray, horizon: int) -> np.ndarray:
+    """The first `horizon` rows of (T, 2) points, continued at the last step's constant velocity beyond T."""
+    if horizon > len(local):
+        step = local[-1] - local[-2]
+        local = np.concatenate([local, local[-1] + step * np.arange(1, horizon - len(local) + 1)[:, None]])
+    return local[:horizon]

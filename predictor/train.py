@@ -37,8 +37,11 @@ class TrainConfig:
     weight_decay: float = 0.0  # Adam L2 penalty
     progress: bool = True  # for the caller: show progress through `on_epoch` (predictor/ itself prints nothing)
     threads: int = 1  # torch intra-op threads while training (more threads thrash on a shared 2-core machine)
+    modes: int = 0  # rnn: K trajectories of the multi-head decoder (winner-takes-all), 0 for the single head only
 
     def __post_init__(self) -> None:
+        if isinstance(self.modes, bool) or int(self.modes) != self.modes or not 0 <= self.modes <= 16:
+            raise ValueError(f"TrainConfig.modes = {self.modes!r}; expected an integer in 0..16")
         for name in ("epochs", "batch_size", "patience", "hidden", "layers", "threads"):
             v = getattr(self, name)
             if isinstance(v, bool) or int(v) != v or v < 1:
@@ -69,6 +72,8 @@ class TrainReport:
     val_accuracy_player: float = float("nan")  # top-1 on the player car's windows only (agent id 0)
     val_ade: float = float("nan")  # [m] (rnn)
     val_fde: float = float("nan")  # [m] (rnn)
+    val_min_ade: float = float("nan")  # [m] (rnn with modes): the best of the K modes per window
+    val_min_fde: float = float("nan")  # [m] (rnn with modes)
     confusion: list = field(default_factory=list)  # rows true policy, columns predicted
     anticipation: dict = field(default_factory=dict)
     history: list = field(default_factory=list)  # [epoch, train_loss, val_loss, val_metric]
@@ -91,6 +96,8 @@ class TrainReport:
                 lines.append(f"anticipation {name}: {a}")
         else:
             lines.append(f"val ADE {self.val_ade:.3f} m, FDE {self.val_fde:.3f} m")
+            if self.val_min_fde == self.val_min_fde:
+                lines.append(f"val minADE {self.val_min_ade:.3f} m, minFDE {self.val_min_fde:.3f} m (over the modes)")
         return "\n".join(lines)
 
 
@@ -263,31 +270,69 @@ def fit_policy(train: Samples, val: Samples, cfg: TrainConfig = TrainConfig(),
     return net, report
 
 
+class _AllHeads(torch.nn.Module):
+    """The RNN's top-1, K modes and mode logits packed into one (B, D) tensor (for `_fit`'s batching)."""
+
+    def __init__(self, net: RNNEncoderDecoder) -> None:
+        super().__init__()
+        self.net = net
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        top, modes, logits = self.net.forward_modes(x)
+        return torch.cat([top.flatten(1), modes.flatten(1), logits], dim=1)
+
+
+def unpack_heads(out: torch.Tensor, k: int, t: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """`_AllHeads` output (B, D) -> top-1 (B, t, 2), modes (B, k, t, 2), logits (B, k)."""
+    b = out.shape[0]
+    return out[:, : 2 * t].view(b, t, 2), out[:, 2 * t : 2 * t * (k + 1)].view(b, k, t, 2), out[:, 2 * t * (k + 1) :]
+
+
+def wta_loss(top: torch.Tensor, modes: torch.Tensor, logits: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+    """MSE of the top-1 head + winner-takes-all MSE of the K modes (only the mode closest to the truth, by mean
+    squared error over the horizon, learns) + cross-entropy of the mode logits towards that winner."""
+    d = ((modes - y[:, None]) ** 2).mean(dim=(2, 3))  # (B, K)
+    win = d.argmin(dim=1)
+    return (torch.mean((top - y) ** 2) + d.gather(1, win[:, None]).mean()
+            + torch.nn.functional.cross_entropy(logits, win))
+
+
 def fit_rnn(train: Samples, val: Samples, cfg: TrainConfig = TrainConfig(layers=1),
             on_epoch: EpochFn | None = None) -> tuple[RNNEncoderDecoder, TrainReport]:
-    """Train the RNN encoder-decoder on local futures (MSE), early-stopped on `val` (pure: no file I/O)."""
+    """Train the RNN encoder-decoder on local futures (MSE; with `cfg.modes` the K-mode head too, `wta_loss`),
+    early-stopped on the validation loss (pure: no file I/O). The validation metric is the top-1 ADE."""
     if len(train) == 0 or len(val) == 0:
         raise ValueError(f"{len(train)} training and {len(val)} validation windows; expected both > 0")
     train, val = train.kinematic_only(), val.kinematic_only()
     torch.manual_seed(cfg.seed)
-    net = RNNEncoderDecoder(cfg.hidden, cfg.layers, train.features.shape[1], train.futures.shape[1])
+    t, k = train.futures.shape[1], cfg.modes
+    net = RNNEncoderDecoder(cfg.hidden, cfg.layers, train.features.shape[1], t, k)
     net.set_normalisation(train.features, train.futures)
 
     def mse(out, y):
-        return torch.mean((out - y) ** 2)
+        return torch.mean((out - y) ** 2) if not k else wta_loss(*unpack_heads(out, k, t), y)
 
     def ade(out, y):
-        return float(torch.linalg.norm(out - y, dim=-1).mean())
+        return float(torch.linalg.norm((out if not k else unpack_heads(out, k, t)[0]) - y, dim=-1).mean())
 
     x_tr, y_tr = torch.from_numpy(train.features), torch.from_numpy(train.futures)
     x_va, y_va = torch.from_numpy(val.features), torch.from_numpy(val.futures)
-    net, hist, best_epoch, run = _fit(net, mse, ade, x_tr, y_tr, x_va, y_va, cfg, "rnn", lambda loss, a: loss, on_epoch)
+    model = _AllHeads(net) if k else net
+    model, hist, best_epoch, run = _fit(model, mse, ade, x_tr, y_tr, x_va, y_va, cfg, "rnn", lambda loss, a: loss,
+                                        on_epoch)
     with torch.no_grad():
-        out = torch.cat([net(x_va[i : i + 4096]) for i in range(0, len(x_va), 4096)])
-    err = torch.linalg.norm(out - y_va, dim=-1)
+        out = torch.cat([model(x_va[i : i + 4096]) for i in range(0, len(x_va), 4096)])
+    net = model.net if k else model
+    extra = {}
+    top = out
+    if k:
+        top, modes, _ = unpack_heads(out, k, t)
+        dm = torch.linalg.norm(modes - y_va[:, None], dim=-1)  # (B, K, t)
+        extra = {"val_min_ade": float(dm.mean(2).min(1).values.mean()), "val_min_fde": float(dm[:, :, -1].min(1).values.mean())}
+    err = torch.linalg.norm(top - y_va, dim=-1)
     report = TrainReport("rnn", len(train), len(val), len(np.unique(train.episode)), len(np.unique(val.episode)),
                          False, run, best_epoch, float(mse(out, y_va)), val_ade=float(err.mean()),
-                         val_fde=float(err[:, -1].mean()), history=hist)
+                         val_fde=float(err[:, -1].mean()), history=hist, **extra)
     return net, report
 
 
@@ -335,7 +380,8 @@ def train_policy(data_dir: str | Path, epochs: int = 30, seed: int = 0, obs_fram
 def train_rnn(data_dir: str | Path, epochs: int = 30, seed: int = 0, obs_frames: int = 40,
               val_fraction: float = 0.2, stride: int = 1, on_epoch: EpochFn | None = None,
               sensor_noise: bool = True, **cfg) -> tuple[dict, TrainReport]:
-    """As `train_policy`, for the RNN encoder-decoder baseline (kinematic features only, 1 GRU layer default)."""
+    """As `train_policy`, for the RNN encoder-decoder baseline (kinematic features only, 1 GRU layer and
+    6 modes by default)."""
     tr, va = _load_split(data_dir, obs_frames, seed, val_fraction, stride, None, sensor_noise)
-    net, report = fit_rnn(tr, va, TrainConfig(epochs=epochs, seed=seed, **{"layers": 1, **cfg}), on_epoch)
+    net, report = fit_rnn(tr, va, TrainConfig(epochs=epochs, seed=seed, **{"layers": 1, "modes": 6, **cfg}), on_epoch)
     return net.checkpoint({"report": report.to_dict()}), report
