@@ -25,19 +25,27 @@ BIRDSEYE_M = 60.0  # [m] ground spanned by the bird's-eye image height
 def prediction_paths(predictions: dict | None) -> list[tuple[int, str, np.ndarray, float]]:
     """What to draw of one round: (agent_id, method, points (H, 2) [m], opacity) per path.
 
-    Every method's top-1 prediction is opaque; ours' modes (`Prediction.info["modes"]`, (policy, probability,
-    points)) are drawn too when there are several, each with opacity by its probability (at least MIN_ALPHA).
+    Every method's top-1 prediction is opaque; its modes (`mode_list`: ours', and any method's with modes) are
+    drawn too when there are several, each with opacity by its probability (at least MIN_ALPHA).
     """
     out = []
     for aid, by_method in sorted((predictions or {}).items()):
         for m, pred in by_method.items():
-            modes = pred.info.get("modes") or ()
+            modes = mode_list(pred)
             if len(modes) > 1:
-                for _, prob, pts in modes:
-                    out.append((aid, f"{m}_mode", np.asarray(pts, dtype=float).reshape(-1, 2),
-                                float(np.clip(prob, MIN_ALPHA, 1.0))))
+                for prob, pts in modes:
+                    out.append((aid, f"{m}_mode", pts, float(np.clip(prob, MIN_ALPHA, 1.0))))
             out.append((aid, m, np.asarray(pred.points, dtype=float), 1.0))
     return out
+
+
+def mode_list(pred) -> list[tuple[float, np.ndarray]]:
+    """(probability, points (H, 2) [m]) of each mode of a prediction: its `modes` (`predictor.base.Modes`) when
+    set, else the `info["modes"]` (policy, probability, points) list, else none."""
+    modes = getattr(pred, "modes", None)
+    if modes is not None:
+        return [(float(p), np.asarray(pts, dtype=float)) for p, pts in zip(modes.probs, modes.points)]
+    return [(float(p), np.asarray(pts, dtype=float).reshape(-1, 2)) for _, p, pts in pred.info.get("modes") or ()]
 
 
 def path_colour(method: str) -> tuple[int, int, int]:

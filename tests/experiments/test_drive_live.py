@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import inspect
 import json
 import subprocess
 import sys
@@ -83,6 +84,11 @@ def test_modes_are_drawn_with_opacity_by_probability():
     alphas = sorted(a for _, m, _, a in paths if m == "ours_mode")
     assert alphas == pytest.approx([0.15, 0.3, 0.7])  # the least probable mode is still visible
     assert [a for _, m, _, a in paths if m in ("ours", "cv")] == [1.0, 1.0]
+    if "modes" in inspect.signature(Prediction).parameters:  # the multimodal field, where the predictor has it
+        from predictor.base import Modes
+
+        multi = Prediction("ours", pts, modes=Modes(np.stack([pts, pts + [0, 2.0]]), np.array([0.75, 0.25])))
+        assert sorted(a for _, m, _, a in prediction_paths({0: {"ours": multi}}) if m == "ours_mode") == [0.25, 0.75]
     img = np.zeros((50, 80, 3), np.uint8)
     faint = draw_paths(img, [(np.array([[5.0, 10.0], [70.0, 10.0]]), (255, 255, 255), 0.3)])
     solid = draw_paths(img, [(np.array([[5.0, 10.0], [70.0, 10.0]]), (255, 255, 255), 1.0)])
