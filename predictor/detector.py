@@ -10,7 +10,7 @@ is not cut there: mask pixels next to the image border, or left or right of a ne
 is the length and which end is the front stay ambiguous for a car seen end-on or half hidden, so a
 detection carries every (axis, direction) hypothesis with a score; the tracker picks the one its track
 continues (`predictor.mot`), a new track the best scored. The front/back cue is the cabin: it sits
-0.55 m from the rear bumper and 1.25 m from the front bumper of the known car body.
+0.45 m from the rear bumper and 1.35 m from the front bumper of the known car body.
 """
 
 from __future__ import annotations
@@ -31,12 +31,12 @@ class DetectorParams:
     min_pixels: int = 25  # [px] smaller masks are not detected
     car_length: float = 4.5  # [m]
     car_width: float = 1.8  # [m]
-    rear_overhang: float = 1.0  # [m] rear bumper to the rear axle (the reported point)
+    rear_overhang: float = 0.9  # [m] rear bumper to the rear axle (the reported point)
     band_low: float = 0.3  # [m] lower body band used for the footprint (above the sills)
     band_high: float = 0.85  # [m] (below the bonnet top, 0.925 m)
     cabin_low: float = 1.0  # [m] points above this are the cabin
-    cabin_rear_gap: float = 0.55  # [m] rear bumper to the cabin
-    cabin_front_gap: float = 1.25  # [m] front bumper to the cabin
+    cabin_rear_gap: float = 0.45  # [m] rear bumper to the cabin
+    cabin_front_gap: float = 1.35  # [m] front bumper to the cabin
     ped_size: float = 0.6  # [m] pedestrian footprint (square)
     ped_radius: float = 0.2  # [m] body radius: the visible surface is this much nearer than the axis
     max_points: int = 1500  # points used for the heading fit (a deterministic subsample)
@@ -126,8 +126,9 @@ def _closeness_yaw(xy: np.ndarray) -> float:
 
     coarse = np.radians(np.arange(0.0, 90.0, 2.0))
     th0 = coarse[int(np.argmax(score(coarse)))]
-    fine = th0 + np.radians(np.arange(-2.0, 2.01, 0.25))
-    return float(fine[int(np.argmax(score(fine)))])
+    fine = th0 + np.radians(np.arange(-2.0, 2.01, 0.1))
+    s = score(fine)
+    return float(fine[s >= s.max() * (1 - 1e-3)].mean())  # the middle of a plateau (points all within the floor)
 
 
 def _place(lo: float, hi: float, cam: float, size: float, cut_lo: bool, cut_hi: bool) -> float:

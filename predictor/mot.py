@@ -93,7 +93,7 @@ class MultiObjectTracker:
         rear_offset: [m] a car footprint's centre to its rear axle (length / 2 - rear overhang).
     """
 
-    def __init__(self, params: MotParams | None = None, rear_offset: float = 1.25) -> None:
+    def __init__(self, params: MotParams | None = None, rear_offset: float = 1.35) -> None:
         self.p = params or MotParams()
         self.rear_offset = float(rear_offset)  # [m] footprint centre to the rear axle (the reported point)
         self._tracks: list[_Track] = []

@@ -21,7 +21,7 @@ from sim.geometry import wrap_angle
 
 # The simulator's car body (sim.car.CarParams and car_spec): rear-axle frame, z up from the ground.
 _BODY_BOXES = (  # (x_lo, x_hi, half width, z_lo, z_hi) [m]
-    (-1.0, 3.5, 0.9, 0.0, 0.925),  # chassis, with the wheels below it
+    (-0.9, 3.6, 0.9, 0.0, 0.925),  # chassis, with the wheels below it
     (-0.45, 2.25, 0.81, 0.925, 1.45),  # cabin
 )
 

@@ -10,12 +10,13 @@ from predictor.mot import MotParams, MultiObjectTracker
 from sim.sensors import CAR, PEDESTRIAN
 
 DT = 0.1
+REAR = 1.35  # [m] footprint centre to the rear axle (the tracker default)
 
 
 def _car(cx, cy, yaw, alt_yaw=None):
-    hyps = [Box(cx - 1.25 * math.cos(yaw), cy - 1.25 * math.sin(yaw), cx, cy, yaw, 4.5, 1.8, 0.0)]
+    hyps = [Box(cx - REAR * math.cos(yaw), cy - REAR * math.sin(yaw), cx, cy, yaw, 4.5, 1.8, 0.0)]
     if alt_yaw is not None:
-        hyps.append(Box(cx - 1.25 * math.cos(alt_yaw), cy - 1.25 * math.sin(alt_yaw), cx, cy, alt_yaw, 4.5, 1.8, 0.5))
+        hyps.append(Box(cx - REAR * math.cos(alt_yaw), cy - REAR * math.sin(alt_yaw), cx, cy, alt_yaw, 4.5, 1.8, 0.5))
     return BoxDetection(CAR, tuple(hyps), 500, False, False)
 
 
@@ -35,7 +36,7 @@ def test_two_crossing_cars_keep_their_ids_and_a_track_reports_its_rear_axle():
     assert all(i == ids[0] for i in ids)
     last = seen[-1]
     east = min(last.values(), key=lambda s: abs(s[1]))
-    assert east[0] == pytest.approx(10.0 + 29 - 1.25, abs=0.3) and abs(east[2]) < 0.05
+    assert east[0] == pytest.approx(10.0 + 29 - REAR, abs=0.3) and abs(east[2]) < 0.05
     assert east[3] == pytest.approx(10.0, abs=1.0)
 
 
@@ -68,7 +69,7 @@ def test_the_hypothesis_continuing_the_track_is_taken():
         det = _car(10.0 + k, 0.0, math.pi, alt_yaw=0.0) if yaw_alt else _car(10.0 + k, 0.0, 0.0)
         tracks = mot.step(k, [det], DT)
     (t,) = tracks
-    assert abs(t.yaw) < 0.1 and t.x == pytest.approx(19.0 - 1.25, abs=0.3)
+    assert abs(t.yaw) < 0.1 and t.x == pytest.approx(19.0 - REAR, abs=0.3)
 
 
 def test_classes_are_not_mixed():

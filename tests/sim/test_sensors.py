@@ -36,8 +36,8 @@ def test_back_projected_pixels_lie_on_the_car_ahead(scene):
     f = cam.capture(world)
     rows, cols = np.nonzero(f.instance == cam.label_of(0))
     pts = f.points_world(rows, cols)
-    # Car 0: rear axle at (80, 0), rear bumper 1.0 m behind it, 1.8 m wide, 1.45 m tall.
-    assert np.median(pts[:, 0]) == pytest.approx(79.0, abs=0.15)
+    # Car 0: rear axle at (80, 0), rear face 0.9 m behind it (the chassis box), 1.8 m wide, 1.45 m tall.
+    assert np.median(pts[:, 0]) == pytest.approx(79.1, abs=0.05)
     assert pts[:, 1].min() == pytest.approx(-0.9, abs=0.1) and pts[:, 1].max() == pytest.approx(0.9, abs=0.1)
     assert pts[:, 2].max() == pytest.approx(1.45, abs=0.1) and pts[:, 2].min() > -0.05
     uv, vis = cam.renderer.project(world, pts[:50])  # the points project back onto their own pixels
