@@ -51,3 +51,21 @@ def test_the_online_predictor_predicts_the_tracks_by_track_id(run):
         assert by_method["cv"].points.shape == (10, 2)
     _, _, early = run[3]
     assert early == {}  # histories shorter than t_obs are not predicted
+
+
+def test_the_camera_path_is_deterministic():
+    def tracks_of_a_run():
+        cars = (CarSpec(1, AgentKind.OBSERVER, 40.0, 0.0, 0.0, speed=6.0), CarSpec(2, AgentKind.AGENT, 58.0, W, 0.2))
+        world = build_world(two_lane_map(), WorldSpec(cars=cars))
+        out = []
+        with SensorCamera(world, CameraSpec(width=160, height=120, depth_sigma_m=0.05, seed=3)) as cam:
+            perception = CameraPerception(cam, world)
+            snap = snapshot(world)
+            for _ in range(5):
+                out.append(perception.observe(snap, 1))
+                snap = step(world, {})
+        return out
+
+    first = tracks_of_a_run()
+    assert first[-1], "no confirmed track"
+    assert first == tracks_of_a_run()
