@@ -21,10 +21,11 @@ WHEELS = ("fl", "fr", "rl", "rr")
 _ROOT = "body"  # root body of a car spec, renamed car{agent_id} when attached
 # Tyre-road contact. MuJoCo's soft contacts turn a large friction demand (a sliding tyre) into extra normal force;
 # with the default stiff contact a tyre sliding sideways launched the wheel and the car rolled over. A contact
-# that stiffens with penetration (impedance 0.01 at touch -> 0.95 at 2 cm, solimp) and a 40 ms time constant
-# (solref) keeps that lift self-limiting: saturated cornering slides or spins at about mu*g, the car stays upright.
-TYRE_SOLREF = (0.04, 1.0)  # [s] time constant, damping ratio
-TYRE_SOLIMP = (0.01, 0.95, 0.02, 0.5, 1.0)  # impedance at 0 and at `width` [m] penetration, width, midpoint, power
+# that stiffens with penetration (impedance 0.01 at touch -> 0.95 at 3 cm, solimp) with an overdamped 40 ms
+# time constant (solref) keeps that lift self-limiting: saturated cornering slides or spins at about mu*g and
+# the car stays upright (sim.bench.cornering: 15-40 m/s, steer 0.1-0.6 rad, roll < 1.1 deg).
+TYRE_SOLREF = (0.04, 3.0)  # [s] time constant, damping ratio
+TYRE_SOLIMP = (0.01, 0.95, 0.03, 0.5, 1.0)  # impedance at 0 and at `width` [m] penetration, width, midpoint, power
 
 
 @dataclass(frozen=True)

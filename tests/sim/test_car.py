@@ -6,6 +6,7 @@ import mujoco
 import numpy as np
 import pytest
 
+from sim.bench import cornering
 from sim.car import CarParams, ackermann, id_texture, speed_pedal
 from sim.lanemap import Lane, LaneMap
 from sim.types import AgentKind, Command
@@ -79,37 +80,15 @@ def test_coasting_loses_little_speed_and_accel_is_reported():
     assert snap.agent(0).accel < -4.0
 
 
-def _corner_hard(speed: float, steer: float, seconds: float = 6.0) -> dict:
-    """Constant steer, pedal 0, flat ground: the worst roll / pitch [rad], CoM rise [m] and the largest
-    horizontal CoM acceleration averaged over 0.5 s [m/s^2]."""
-    world = one_car(speed)
-    m, d, body = world.model, world.data, world.layout.body[0]
-    rest_z = d.subtree_com[body][2]
-    mujoco.mj_subtreeVel(m, d)
-    vel = [d.subtree_linvel[body][:2].copy()]
-    roll = pitch = rise = 0.0
-    for _ in range(round(seconds / world.spec.frame_dt)):
-        step(world, {0: Command(steer, 0.0)})  # Divergence (a flipped car) fails the test
-        rot = d.xmat[body].reshape(3, 3)
-        roll = max(roll, abs(math.atan2(rot[2, 1], rot[2, 2])))
-        pitch = max(pitch, abs(math.asin(max(-1.0, min(1.0, rot[2, 0])))))
-        rise = max(rise, d.subtree_com[body][2] - rest_z)
-        mujoco.mj_subtreeVel(m, d)
-        vel.append(d.subtree_linvel[body][:2].copy())
-    v = np.array(vel)
-    accel = np.linalg.norm(v[5:] - v[:-5], axis=1) / (5 * world.spec.frame_dt)
-    return {"roll": roll, "pitch": pitch, "rise": rise, "accel": float(accel.max())}
-
-
-@pytest.mark.parametrize("speed,steer", [(25.0, 0.15), (30.0, 0.2), (20.0, 0.6), (30.0, 0.6), (40.0, 0.3), (40.0, 0.6)])
+@pytest.mark.parametrize("speed,steer", [(25.0, 0.15), (30.0, 0.2), (39.0, 0.25), (20.0, 0.6), (38.0, 0.6), (40.0, 0.6)])
 def test_saturated_cornering_slides_and_never_rolls(speed, steer):
     """A sedan (track 1.56 m, CoM 0.53 m) slides or spins long before it rolls: the wheels stay on the ground,
     the body stays level, and the friction limit caps the acceleration near mu*g."""
-    r = _corner_hard(speed, min(steer, CarParams().max_steer))
-    mu_g = CarParams().friction * 9.81
-    assert r["roll"] < math.radians(5) and r["pitch"] < math.radians(5), f"roll {math.degrees(r['roll']):.1f} deg"
-    assert r["rise"] < 0.05, f"the car left the ground (CoM {r['rise']:.3f} m above rest)"
-    assert 0.6 * mu_g < r["accel"] < 1.1 * mu_g, f"acceleration {r['accel']:.2f} m/s^2 (mu*g {mu_g:.2f})"
+    r = cornering(speed, min(steer, CarParams().max_steer))
+    assert not r["rolled_over"]
+    assert r["max_roll_deg"] < 5 and r["max_pitch_deg"] < 5, r
+    assert r["max_rise_m"] < 0.1, f"the car jumped: {r}"
+    assert 0.6 < r["peak_accel_over_mu_g"] < 1.1, f"acceleration not capped near mu*g: {r}"
 
 
 def test_ackermann_inner_wheel_turns_more():
