@@ -93,17 +93,25 @@ def test_without_a_display_teleop_is_a_one_line_error(tmp_path, monkeypatch, cap
 
 @pytest.mark.skipif(shutil.which("xvfb-run") is None, reason="xvfb-run not installed")
 def test_the_viewer_runs_under_xvfb_with_synthetic_keys(tmp_path):
+    # real X key events (xdotool) into the viewer's window where xdotool exists, else the key callback directly
     code = textwrap.dedent(f"""
-        import threading
+        import shutil, subprocess, threading, time
         from experiments import teleop as tp
         from sim.scenario import get_scenario, with_duration
-        s = tp.TeleopSession(with_duration(get_scenario("curved_road"), 6.0))
-        def press():  # keys from another thread, as the viewer's key callback delivers them
-            for k in [tp.KEY_UP] * 3 + [tp.KEY_LEFT] * 2:
-                s.key_callback(k)
-        threading.Timer(0.5, press).start()
-        files = tp.run_viewer(s, {str(tmp_path / "x")!r}, realtime=4.0)
-        print(len(s.steer), max(s.steer))
+        s = tp.TeleopSession(with_duration(get_scenario("curved_road"), 8.0))
+        def press():
+            if shutil.which("xdotool") is None:
+                for k in [tp.KEY_UP] * 3 + [tp.KEY_LEFT] * 2:
+                    s.key_callback(k)
+                return
+            time.sleep(1.0)
+            win = subprocess.run(["xdotool", "search", "--sync", "--name", "MuJoCo"], capture_output=True,
+                                 text=True, timeout=30).stdout.split()[0]
+            subprocess.run(["xdotool", "windowfocus", "--sync", win], timeout=30)
+            subprocess.run(["xdotool", "key", "--delay", "50", "Up", "Up", "Up", "Left", "Left"], timeout=30)
+        threading.Thread(target=press, daemon=True).start()
+        files = tp.run_viewer(s, {str(tmp_path / "x")!r}, realtime=2.0)
+        print(len(s.steer), max(s.steer), max(s.pedal))
     """)
     env = {k: v for k, v in os.environ.items() if k != "MUJOCO_GL"}
     proc = subprocess.Popen(["xvfb-run", "-a", "-s", "-screen 0 1024x768x24", sys.executable, "-c", code], cwd=ROOT,
@@ -115,6 +123,7 @@ def test_the_viewer_runs_under_xvfb_with_synthetic_keys(tmp_path):
         proc.communicate()
         raise
     assert proc.returncode == 0, err[-2000:]
-    frames, steer = out.split()[-2:]
-    assert int(frames) == 60 and float(steer) > 0
+    frames, steer, pedal = out.split()[-3:]
+    assert int(frames) == 80 and float(steer) == pytest.approx(2 * tp.STEER_STEP, abs=1e-6)
+    assert float(pedal) == pytest.approx(3 * tp.THROTTLE_STEP)
     assert (tmp_path / "x" / "recording.toml").exists()
