@@ -15,6 +15,7 @@ from predictor.ours import OursPredictor
 from sim.types import LightPhase
 
 N_VEHICLES = 10
+BUSY_VEHICLES = 100  # vehicles of the busy-intersection round
 T_OBS = 40
 HORIZON = 40
 
@@ -63,6 +64,72 @@ def bench_vehicles(lanemap, n: int, variants: int = 10, speed: float = 9.0):
     return rounds, phases
 
 
+def intersection_vehicles(lanemap, n: int = BUSY_VEHICLES, spacing: float = 8.0):
+    """A busy synthetic intersection: `n` vehicles queued on the lanes nearest the map's largest intersection.
+
+    Slots every `spacing` [m] along each non-connector lane, the `n` nearest the intersection's centre
+    taken; vehicle i drives its lane at 4 + (i mod 7) m/s for T_OBS frames (standing at the lane's start
+    where its history would begin before it). Every second light is red.
+
+    Returns:
+        histories (n, T_OBS, 4) and the light phases.
+    """
+    counts: dict[int, list] = {}
+    for ln in lanemap.lanes:
+        if ln.intersection_id != -1:
+            counts.setdefault(ln.intersection_id, []).append(ln.centerline)
+    if not counts:
+        raise ValueError(f"intersection_vehicles: map {lanemap.name!r} has no intersection")
+    node = max(sorted(counts), key=lambda k: len(counts[k]))
+    centre = np.concatenate(counts[node]).mean(axis=0)
+    slots = []
+    for ln in lanemap.lanes:
+        if ln.intersection_id == -1:
+            s = np.arange(spacing / 2, ln.length - 1.0, spacing)
+            xy = lanemap.frenet_to_xy(ln.lane_id, s, np.zeros_like(s))
+            slots += [(float(np.linalg.norm(p - centre)), ln.lane_id, float(q)) for p, q in zip(xy, s)]
+    slots.sort()
+    if len(slots) < n:
+        raise ValueError(f"intersection_vehicles: map {lanemap.name!r} has {len(slots)} slots; need {n}")
+    hists = []
+    for i, (_, lane_id, s_end) in enumerate(slots[:n]):
+        v = 4.0 + (i % 7)
+        s = np.clip(s_end - v * 0.1 * np.arange(T_OBS - 1, -1, -1), 0.0, None)
+        xy = lanemap.frenet_to_xy(lane_id, s, np.zeros_like(s))
+        speed = np.concatenate([[0.0], np.diff(s) / 0.1])
+        speed[0] = speed[1]
+        hists.append(np.column_stack([xy, np.unwrap(lanemap.lane_heading(lane_id, s)), speed]))
+    phases = tuple(LightPhase.RED if k % 2 == 0 else LightPhase.GREEN for k in range(len(lanemap.lights)))
+    return np.stack(hists), phases
+
+
+def _round_times(ours, hists: np.ndarray, ctxs: list, rounds: int) -> tuple[list[float], list[float], list]:
+    """Wall and thread-CPU times [ms] of `rounds` batched rounds (`predict_many` of every vehicle) and the last
+    round's predictions."""
+    wall, cpu, preds = [], [], []
+    for _ in range(rounds):
+        t0, c0 = time.perf_counter(), time.thread_time()
+        preds = ours.predict_many(list(hists), HORIZON, ctxs)
+        wall.append((time.perf_counter() - t0) * 1e3)
+        cpu.append((time.thread_time() - c0) * 1e3)
+    return wall, cpu, preds
+
+
+def bench_busy_intersection(ours, lanemap, rounds: int = 5) -> dict:
+    """round_100_vehicles_ms (median of `rounds` batched rounds of the `intersection_vehicles` scene), the single
+    vehicle's median time in that scene (each vehicle predicted alone) and their ratio, wall and CPU."""
+    hists, phases = intersection_vehicles(lanemap)
+    ctxs = [PredictContext(lanemap=lanemap, light_phases=phases, others=o) for o in _others(lanemap, hists)]
+    ours.predict_many(list(hists), HORIZON, ctxs)  # warm-up
+    wall, cpu, _ = _round_times(ours, hists, ctxs, rounds)
+    alone = [ours.predict(h, HORIZON, c).info for h, c in zip(hists, ctxs)]
+    single, single_cpu = float(np.median([i["total_ms"] for i in alone])), float(np.median([i["cpu"]["total_ms"]
+                                                                                          for i in alone]))
+    return {"round_100_vehicles_ms": float(np.median(wall)), "cpu_round_100_vehicles_ms": float(np.median(cpu)),
+            "single_ms_busy_intersection": single, "round_100_over_single": float(np.median(wall)) / single,
+            "cpu_round_100_over_single": float(np.median(cpu)) / single_cpu, "busy_vehicles": len(hists)}
+
+
 def _others(lanemap, hists: np.ndarray) -> list[dict[int, np.ndarray]]:
     """For each vehicle, the other vehicles' lane-following guesses (stand-ins for last round's predictions)."""
     guesses = [interpret(lanemap, h, None, n=HORIZON).guess for h in hists]
@@ -85,7 +152,8 @@ def bench_predictor(rounds: int = 500, town_seed: int = 3, policy_net=None) -> d
 
     Ten vehicles on the longest road lanes of `generate_town(town_seed)`, every second light red, the
     others' lane-following guesses as their previous-round predictions (moving obstacles). Each round predicts every vehicle alone
-    (batch-1 network: the per-vehicle stages) and then all ten in one batched `predict_many` call.
+    (batch-1 network: the per-vehicle stages) and then all ten in one batched `predict_many` call; then
+    the busy intersection (`bench_busy_intersection`: 100 vehicles in one round against one alone).
 
     Args:
         rounds: measured rounds (after 3 warm-up rounds).
@@ -95,7 +163,8 @@ def bench_predictor(rounds: int = 500, town_seed: int = 3, policy_net=None) -> d
 
     Returns:
         network_ms, cost_map_ms, optimization_ms, interpreter_ms, total_ms_per_vehicle (wall-clock
-        medians over rounds x vehicles), round_10_vehicles_ms (median over rounds), the same as thread
+        medians over rounds x vehicles), round_10_vehicles_ms (median over rounds) and round_10_over_single
+        (over total_ms_per_vehicle), network_ms_in_round_10, the busy-intersection keys, the same as thread
         CPU time under "cpu_*" keys (robust when other processes share the core), mean_iterations,
         the share of solves won by the second (stop-line) start, and the set-up.
     """
@@ -111,7 +180,7 @@ def bench_predictor(rounds: int = 500, town_seed: int = 3, policy_net=None) -> d
     keys = ("network_ms", "interpreter_ms", "cost_map_ms", "optimization_ms", "total_ms")
     stages = {k: [] for k in keys}
     cpu = {k: [] for k in keys}
-    iters, second, round_ms, round_cpu = [], [], [], []
+    iters, second, round_ms, round_cpu, round_net = [], [], [], [], []
     with one_core():
         for r in range(3):  # warm-up: build the solver sizes, the static raster, torch kernels
             ours.predict_many(list(variants[r % len(variants)]), HORIZON, ctxs[r % len(variants)])
@@ -124,13 +193,14 @@ def bench_predictor(rounds: int = 500, town_seed: int = 3, policy_net=None) -> d
                     cpu[k].append(p.info["cpu"].get(k, 0.0))
                 iters.append(p.info.get("iterations", 0))
                 second.append(p.info.get("start") == "stop")
-            t0, c0 = time.perf_counter(), time.thread_time()
-            ours.predict_many(list(hists), HORIZON, cs)
-            round_ms.append((time.perf_counter() - t0) * 1e3)
-            round_cpu.append((time.thread_time() - c0) * 1e3)
+            wall, c, preds = _round_times(ours, hists, cs, 1)
+            round_ms += wall
+            round_cpu += c
+            round_net += [p.info["network_ms"] for p in preds]
         single = replace(ours, hedge=False)  # one policy mode, one optimization: the single-mode time
         one = [single.predict(variants[r % len(variants)][i], HORIZON, ctxs[r % len(variants)][i]).info
                for r in range(min(rounds, 50)) for i in range(N_VEHICLES)]
+        busy = bench_busy_intersection(ours, lanemap, rounds=max(1, min(rounds, 5)))
     single_ms, single_cpu = [i["total_ms"] for i in one], [i["cpu"]["total_ms"] for i in one]
     med = {k: float(np.median(v)) for k, v in stages.items()}
     out = {f"cpu_{k.removesuffix('_ms')}_ms": float(np.median(v)) for k, v in cpu.items()}
@@ -143,6 +213,9 @@ def bench_predictor(rounds: int = 500, town_seed: int = 3, policy_net=None) -> d
         "optimization_ms": med["optimization_ms"],
         "total_ms_per_vehicle": med["total_ms"],
         "round_10_vehicles_ms": float(np.median(round_ms)),
+        "round_10_over_single": float(np.median(round_ms)) / med["total_ms"],
+        "cpu_round_10_over_single": out["cpu_round_10_vehicles_ms"] / out["cpu_total_ms"],
+        "network_ms_in_round_10": float(np.median(round_net)),  # a vehicle's share of the round's one network call
         "p90_total_ms_per_vehicle": float(np.percentile(stages["total_ms"], 90)),
         "single_mode_total_ms_per_vehicle": float(np.median(single_ms)),  # all modes (above) vs one mode
         "cpu_single_mode_total_ms": float(np.median(single_cpu)),
@@ -154,4 +227,4 @@ def bench_predictor(rounds: int = 500, town_seed: int = 3, policy_net=None) -> d
         "map": lanemap.name,
         "grid": "40x40",
         "horizon": HORIZON,
-    }
+    } | busy

@@ -236,9 +236,10 @@ class _Problem:
         self._full_buf.set_res(2, memoryview(self.grad))
         self._cost_buf.set_res(0, memoryview(self.terms))
 
-    def put(self, name: str, values) -> None:
+    def put(self, p: np.ndarray, name: str, values) -> None:
+        """Write parameter block `name` of a problem's own parameter vector `p` (loaded by `_solve`'s `load`)."""
         a, b = self.layout[name]
-        self.p[a:b] = np.ravel(values, order="F") if np.ndim(values) > 1 else values
+        p[a:b] = np.ravel(values, order="F") if np.ndim(values) > 1 else values
 
     def full(self) -> tuple[float, np.ndarray, np.ndarray, np.ndarray]:
         """Cost, cost per term, J^T J in upper banded storage (BAND+1, 2N), J^T r."""
@@ -310,7 +311,40 @@ def optimize(
         The result; on a non-finite cost or a solver error it is the guess with success False and the
         reason in `status`.
     """
+    return optimize_many([(costmap, guess, state)], params, h)[0]
+
+
+def optimize_many(problems: list[tuple[CostMap, np.ndarray, np.ndarray]], params: OptimizerParams | None = None,
+                  h: float = 0.1) -> list[OptResult]:
+    """`optimize` of many (costmap, guess, state) problems (e.g. every mode of every vehicle of a round) in one solve.
+
+    The problems form one block-diagonal least-squares problem: Levenberg-Marquardt runs on every block
+    in lockstep, each block with its own damping, step acceptance and stopping (exactly its `optimize`
+    iterations), and each round of damped normal equations of all blocks is one banded LAPACK solve.
+    The results equal `optimize` one problem at a time.
+    """
     p = params or OptimizerParams()
+    runs = [_solve(*_setup(cm, g, st, p, h), p) for cm, g, st in problems]
+    out: list[OptResult | None] = [None] * len(runs)
+    asks: dict[int, tuple] = {}
+
+    def advance(i: int, value=None) -> None:
+        try:
+            asks[i] = runs[i].throw(value) if isinstance(value, Exception) else runs[i].send(value)
+        except StopIteration as stop:
+            out[i] = stop.value
+
+    for i in range(len(runs)):
+        advance(i)
+    while asks:
+        batch, asks = asks, {}
+        for i, step in zip(batch, _solve_banded_many(list(batch.values()))):
+            advance(i, step)
+    return out
+
+
+def _setup(costmap: CostMap, guess: np.ndarray, state: np.ndarray, p: OptimizerParams, h: float):
+    """The cached problem of this size, the problem's own parameter vector, its term scales and the guess."""
     guess = np.asarray(guess, dtype=float)
     n = len(guess)
     if guess.shape != (n, 2) or n < 2 or not np.all(np.isfinite(guess)):
@@ -320,11 +354,12 @@ def optimize(
     m = _bucket(min(len(costmap.obstacles), p.max_agents), p.max_agents)
     s = _bucket(min(len(costmap.stop_points), p.max_stop_lines), p.max_stop_lines)
     prob = _problem(n, h, m, s)
+    pp = np.zeros_like(prob.p)
     st = np.asarray(state, dtype=float)
     x0 = st[:2]
-    prob.put("anchor", np.concatenate([x0 - h * st[3] * np.array([math.cos(st[2]), math.sin(st[2])]), x0]))
+    prob.put(pp, "anchor", np.concatenate([x0 - h * st[3] * np.array([math.cos(st[2]), math.sin(st[2])]), x0]))
     g = costmap.grid
-    prob.put("grid", [g.origin[0], g.origin[1], math.cos(g.yaw), math.sin(g.yaw), 1.0 / g.resolution,
+    prob.put(pp, "grid", [g.origin[0], g.origin[1], math.cos(g.yaw), math.sin(g.yaw), 1.0 / g.resolution,
                       1.0 / g.resolution_y])
     k = min(m, len(costmap.obstacles))
     obs = np.zeros((m, n, 2))
@@ -333,10 +368,10 @@ def optimize(
     omask = np.zeros((m, n))
     follow = np.zeros(m)
     obs[:k], odir[:k], omask[:k], follow[:k] = costmap.obstacles[:k], costmap.obstacle_dirs[:k], 1.0, costmap.obstacle_follow[:k]
-    prob.put("obs", obs.transpose(2, 1, 0))  # F-order ravel: coordinate fastest, then step, then agent
-    prob.put("odir", odir.transpose(2, 1, 0))
-    prob.put("omask", omask.T)
-    prob.put("follow", follow)
+    prob.put(pp, "obs", obs.transpose(2, 1, 0))  # F-order ravel: coordinate fastest, then step, then agent
+    prob.put(pp, "odir", odir.transpose(2, 1, 0))
+    prob.put(pp, "omask", omask.T)
+    prob.put(pp, "follow", follow)
     ks = min(s, len(costmap.stop_points))
     stop = np.zeros((4, s))
     smask = np.zeros(s)
@@ -344,30 +379,56 @@ def optimize(
         stop[:2, :ks] = costmap.stop_points[:ks].T
         stop[2:, :ks] = costmap.stop_dirs[:ks].T
         smask[:ks] = 1.0
-    prob.put("stop", stop)
-    prob.put("smask", smask)
-    prob.put("vdes", costmap.v_des.T)
+    prob.put(pp, "stop", stop)
+    prob.put(pp, "smask", smask)
+    prob.put(pp, "vdes", costmap.v_des.T)
     w, c = p.weights, p.cost
     scales = np.sqrt(h * np.array([
         w["g"] * c.alpha_solid, w["g"] * c.alpha_broken, w["s"] * c.alpha_static, w["d"] * c.alpha_moving,
         w["r"] * c.alpha_red, w["v"], w["k"] * c.alpha_kappa, w["a"] * c.alpha_accel,
     ]))
-    prob.put("scalar", [getattr(c, name) for name in _SCALARS])
-    return _solve(prob, costmap, guess, scales, p)
+    prob.put(pp, "scalar", [getattr(c, name) for name in _SCALARS])
+    return prob, pp, costmap, guess, scales
 
 
 _PBSV = get_lapack_funcs("pbsv", (np.zeros(1),))
 
 
-def _solve_banded(ab: np.ndarray, rhs: np.ndarray, lam: float) -> np.ndarray:
-    """Solve (H + lam diag(H)) dx = rhs for the banded SPD Gauss-Newton matrix H in upper band storage (LAPACK pbsv)."""
+def _damped(ab: np.ndarray, lam: float) -> np.ndarray:
+    """H + lam diag(H) (with a small floor) of the banded Gauss-Newton matrix H in upper band storage."""
     ab = ab.copy()
     d = ab[-1]
     ab[-1] = d + lam * (d + 1e-9 + 1e-6 * d.max())
-    _, x, info = _PBSV(ab, rhs, lower=0, overwrite_ab=1, overwrite_b=0)
+    return ab
+
+
+def _solve_banded(ab: np.ndarray, rhs: np.ndarray, lam: float) -> np.ndarray:
+    """Solve (H + lam diag(H)) dx = rhs for the banded SPD Gauss-Newton matrix H in upper band storage (LAPACK pbsv)."""
+    _, x, info = _PBSV(_damped(ab, lam), rhs, lower=0, overwrite_ab=1, overwrite_b=0)
     if info != 0:
         raise np.linalg.LinAlgError(f"pbsv info {info}: damped J^T J is not positive definite")
     return x
+
+
+def _solve_banded_many(asks: list[tuple[np.ndarray, np.ndarray, float]]) -> list:
+    """The steps of many damped systems (ab, rhs, lam) as one block-diagonal banded solve.
+
+    The blocks' band storages side by side are the band of the block-diagonal matrix (the entries that
+    would couple two blocks are the unused corner of each block's storage, zero), so the Cholesky
+    factorisation of each block is the one it gets alone. If a block is not positive definite, every
+    block is solved on its own: a LinAlgError for that one, its step for the others.
+    """
+    if len(asks) == 1:
+        ab, rhs, lam = asks[0]
+        try:
+            return [_solve_banded(ab, rhs, lam)]
+        except np.linalg.LinAlgError as exc:
+            return [exc]
+    _, x, info = _PBSV(np.concatenate([_damped(ab, lam) for ab, _, lam in asks], axis=1),
+                       np.concatenate([rhs for _, rhs, _ in asks]), lower=0, overwrite_ab=1, overwrite_b=0)
+    if info != 0:
+        return [step for a in asks for step in _solve_banded_many([a])]
+    return np.split(x, np.cumsum([len(rhs) for _, rhs, _ in asks])[:-1])
 
 
 class _Fallback(Exception):
@@ -375,7 +436,11 @@ class _Fallback(Exception):
 
 
 def _levenberg_marquardt(prob: _Problem, load, x: np.ndarray, max_iter: int, tol: float, atol: float):
-    """Minimise the loaded problem from x; returns (x, cost, terms, iterations, status). Never raises cost."""
+    """Minimise the loaded problem from x; returns (x, cost, terms, iterations, status). Never raises cost.
+
+    A generator: each damped system (J^T J, -J^T r, lambda) is yielded, and its step (or the LinAlgError of
+    the solve) is sent back, so `optimize_many` solves the systems of many problems together.
+    """
     load(x)
     f, terms, hess, grad = prob.full()
     if not math.isfinite(f):
@@ -387,7 +452,7 @@ def _levenberg_marquardt(prob: _Problem, load, x: np.ndarray, max_iter: int, tol
             status = "converged: zero cost" if f <= atol else "converged: zero gradient"
             break
         for _ in range(8):
-            step = _solve_banded(hess, -grad, lam)
+            step = yield hess, -grad, lam
             if not np.all(np.isfinite(step)):
                 raise _Fallback("non-finite step")
             load(x + step)
@@ -408,11 +473,14 @@ def _levenberg_marquardt(prob: _Problem, load, x: np.ndarray, max_iter: int, tol
     return x, f, terms, it, status
 
 
-def _solve(prob: _Problem, costmap: CostMap, guess: np.ndarray, scales: np.ndarray, p: OptimizerParams) -> OptResult:
+def _solve(prob: _Problem, pp: np.ndarray, costmap: CostMap, guess: np.ndarray, scales: np.ndarray,
+           p: OptimizerParams):
     """Two phases: the map terms alone (half the iterations), then every term from the better start.
 
     The nonholonomic residuals are finite differences (stiff, 1/h^2); with them active from the start
-    the Gauss-Newton steps that pull points back over a boundary keep violating them and stall.
+    the Gauss-Newton steps that pull points back over a boundary keep violating them and stall. A
+    generator returning the OptResult (see `_levenberg_marquardt`); problems of one size share the
+    casadi buffers, so `load` puts this problem's whole parameter vector `pp` before each evaluation.
     """
     n = len(guess)
     corners = _corners(costmap)
@@ -421,14 +489,15 @@ def _solve(prob: _Problem, costmap: CostMap, guess: np.ndarray, scales: np.ndarr
 
     def load(xv):
         prob.x[:] = xv
-        prob.p[a:b] = _patches(costmap, corners, xv.reshape(n, 2)).reshape(-1)
+        pp[a:b] = _patches(costmap, corners, xv.reshape(n, 2)).reshape(-1)
+        prob.p[:] = pp
 
     bad = [k for k in FIELDS if not np.all(np.isfinite(costmap.fields[k]))]
     if bad:
         return OptResult(guess.copy(), {t: math.nan for t in TERMS}, 0, f"fallback: non-finite cost-map field {bad}", False)
     try:
         x0 = guess.reshape(-1).copy()
-        prob.p[sa:sb] = scales
+        pp[sa:sb] = scales
         load(x0)
         f0, terms0 = prob.cost()
         if not math.isfinite(f0):
@@ -439,13 +508,13 @@ def _solve(prob: _Problem, costmap: CostMap, guess: np.ndarray, scales: np.ndarr
         if nonholonomic and p.max_iter >= 2 and map_cost > p.atol:
             map_only = scales.copy()
             map_only[[_SCALES.index("k"), _SCALES.index("a")]] = 0.0
-            prob.p[sa:sb] = map_only
-            x1, _, _, it1, _ = _levenberg_marquardt(prob, load, x0, p.max_iter // 2, p.tol, p.atol)
-            prob.p[sa:sb] = scales
+            pp[sa:sb] = map_only
+            x1, _, _, it1, _ = yield from _levenberg_marquardt(prob, load, x0, p.max_iter // 2, p.tol, p.atol)
+            pp[sa:sb] = scales
             load(x1)
             if prob.cost()[0] < f0:
                 start = x1
-        x, f, terms, it2, status = _levenberg_marquardt(prob, load, start, p.max_iter - it1, p.tol, p.atol)
+        x, f, terms, it2, status = yield from _levenberg_marquardt(prob, load, start, p.max_iter - it1, p.tol, p.atol)
         return OptResult(x.reshape(n, 2), dict(zip(TERMS, map(float, terms))), it1 + it2, status, True, f0)
     except (_Fallback, np.linalg.LinAlgError, ValueError, RuntimeError) as e:
         return OptResult(guess.copy(), {t: math.nan for t in TERMS}, 0, f"fallback: {type(e).__name__}: {e}", False)

@@ -14,7 +14,7 @@ from predictor.features import map_contexts
 from predictor.interpreter import Interpretation, Scene, interpret_modes
 from predictor.longitudinal import DriverModel
 from predictor.modes import ModeSpec, multimodal_set
-from predictor.optimizer import OptimizerParams, optimize
+from predictor.optimizer import OptimizerParams, optimize_many
 from sim.types import LightPhase, Policy
 
 ABLATIONS = {
@@ -222,17 +222,50 @@ class OursPredictor:
         return self.predict_many([history], horizon, [ctx])[0]
 
     def predict_many(self, histories: list[np.ndarray], horizon: int, ctxs: list[PredictContext]) -> list[Prediction]:
-        """Predict several vehicles of one frame, batching the network; `ctxs[i]` belongs to `histories[i]`."""
+        """Predict the vehicles of one frame as one batched round; `ctxs[i]` belongs to `histories[i]`.
+
+        One network call for all vehicles, then each vehicle's interpreter and cost maps, then one solve of
+        every mode of every vehicle (`optimize_many`, equal to one at a time), then each vehicle's forecast.
+        """
         n = check_horizon(horizon)
         hists = [validate_history(h) for h in histories]
         t0, c0 = time.perf_counter(), time.thread_time()
         probs = self.policy_probs(hists, ctxs[0]) if hists else []
         k = max(len(hists), 1)
         net = ((time.perf_counter() - t0) * 1e3 / k, (time.thread_time() - c0) * 1e3 / k)
-        return [self._low_level(h, p, n, c, net) for h, p, c in zip(hists, probs, ctxs)]
+        if "_low_level" in vars(self):  # an instance override (fit-weights records the problems): one at a time
+            return [self._low_level(h, p, n, c, net) for h, p, c in zip(hists, probs, ctxs)]
+        return self._round([self._stages(h, p, n, c, net) for h, p, c in zip(hists, probs, ctxs)])
 
     def _low_level(self, hist: np.ndarray, probs, n: int, ctx: PredictContext, net: tuple[float, float]) -> Prediction:
         """Interpreter, cost map and optimization of one vehicle; `net` is its share of the network time (wall, CPU)."""
+        return self._round([self._stages(hist, probs, n, ctx, net)])[0]
+
+    def _round(self, runs: list) -> list[Prediction]:
+        """Run the vehicles' `_stages` together: every optimization problem they ask for in one `optimize_many` per
+        frame period; each vehicle's optimization_ms (wall, CPU) is its share of that solve."""
+        out: list[Prediction | None] = [None] * len(runs)
+        asks: dict[int, tuple[float, list]] = {}
+        for i, run in enumerate(runs):
+            try:
+                asks[i] = next(run)
+            except StopIteration as stop:
+                out[i] = stop.value
+        for h in sorted({dt for dt, _ in asks.values()}):
+            ids = [i for i, (dt, _) in asks.items() if dt == h]
+            t0, c0 = time.perf_counter(), time.thread_time()
+            results = iter(optimize_many([q for i in ids for q in asks[i][1]], self._params, h=h))
+            share = ((time.perf_counter() - t0) * 1e3 / len(ids), (time.thread_time() - c0) * 1e3 / len(ids))
+            for i in ids:
+                try:
+                    runs[i].send(([next(results) for _ in asks[i][1]], share))
+                except StopIteration as stop:
+                    out[i] = stop.value
+        return out
+
+    def _stages(self, hist: np.ndarray, probs, n: int, ctx: PredictContext, net: tuple[float, float]):
+        """One vehicle's stages (a generator returning its Prediction): interpreter and cost maps, then it yields
+        (dt, its optimization problems) and is sent (their results, its share of the solve time), then the forecast."""
         clock = _Clock()
         scene = Scene(light_phases=tuple(ctx.light_phases) if self.use_context else (),
                       vehicles=ctx.others if self.use_moving else {},
@@ -245,23 +278,21 @@ class OursPredictor:
         info = {"candidates": [(c.policy.name, c.probability) for c in it.candidates]}
         trajs, status = [m.guess for m in modes], "guess (no optimization)"
         if ctx.lanemap is not None and self.use_optimization:
-            results, fixed = [], 0
-            clock.wall["cost_map_ms"] = clock.cpu["cost_map_ms"] = 0.0
-            clock.wall["optimization_ms"] = clock.cpu["optimization_ms"] = 0.0
-            for k, mode in enumerate(modes):
-                cm = build_costmap(ctx.lanemap, hist[-1, :3], mode.guess, mode.reference, mode.v_des,
-                                   light_phases=ctx.light_phases, obstacles=ctx.obstacles,
-                                   others=ctx.others if self.use_moving else None, params=self._params.cost,
-                                   shape=self.grid_shape, resolution=self.resolution,
-                                   max_agents=self._params.max_agents, stop_ids=mode.stop_ids)
-                clock.lap("cost_map_ms", add=True)
-                res = optimize(cm, mode.guess, hist[-1], self._params, h=ctx.dt)
-                clock.lap("optimization_ms", add=True)
-                pts, nfix = forward_only(res.trajectory, mode.guess, hist[-1])
-                trajs[k], fixed = pts, fixed + nfix
-                results.append(res)
-                if k == 0 and self.keep_costmap:
-                    info["costmap"] = cm
+            cms = [build_costmap(ctx.lanemap, hist[-1, :3], mode.guess, mode.reference, mode.v_des,
+                                 light_phases=ctx.light_phases, obstacles=ctx.obstacles,
+                                 others=ctx.others if self.use_moving else None, params=self._params.cost,
+                                 shape=self.grid_shape, resolution=self.resolution,
+                                 max_agents=self._params.max_agents, stop_ids=mode.stop_ids) for mode in modes]
+            clock.lap("cost_map_ms")
+            results, share = yield ctx.dt, [(cm, mode.guess, hist[-1]) for cm, mode in zip(cms, modes)]
+            clock.lap(None)  # the round's solve ran meanwhile: this vehicle's share of it is `share`
+            clock.wall["optimization_ms"], clock.cpu["optimization_ms"] = share
+            fixed = 0
+            for k, (mode, res) in enumerate(zip(modes, results)):
+                trajs[k], nfix = forward_only(res.trajectory, mode.guess, hist[-1])
+                fixed += nfix
+            if self.keep_costmap:
+                info["costmap"] = cms[0]
             res = results[0]
             status = res.status
             info.update(iterations=res.iterations, success=res.success, cost_per_term=res.cost_per_term,
