@@ -148,8 +148,8 @@ def record_prediction(log: EpisodeLog, method: str, frame: int, agent_id: int, p
 
 def pack_modes(log: EpisodeLog) -> None:
     """Move `log.modes` into `log.media["modes"]` as a few flat arrays (what the episode cache stores):
-    methods (names), method/frame/agent/count (M,), probs (sum K,), points (sum K, H, 2) [m], and cov
-    (sum K, H, 2, 2) [m^2] float32 when every entry has one."""
+    methods (names), method/frame/agent/count/has_cov (M,), probs (sum K,), points (sum K, H, 2) [m], and cov
+    (sum K over the entries with one, H, 2, 2) [m^2] float32."""
     if not log.modes:
         return
     names = sorted({m for m, *_ in log.modes})
@@ -160,8 +160,9 @@ def pack_modes(log: EpisodeLog) -> None:
               "count": np.array([len(m) for m in ms], dtype=np.int64),
               "probs": np.concatenate([m.probs for m in ms]),
               "points": np.concatenate([m.points for m in ms])}
-    if all(m.cov is not None for m in ms):
-        packed["cov"] = np.concatenate([m.cov for m in ms]).astype(np.float32)
+    packed["has_cov"] = np.array([m.cov is not None for m in ms], dtype=bool)
+    if packed["has_cov"].any():
+        packed["cov"] = np.concatenate([m.cov for m in ms if m.cov is not None]).astype(np.float32)
     log.media["modes"] = packed
     log.modes = []
 
@@ -172,9 +173,11 @@ def modes_of(log: EpisodeLog) -> dict:
     pk = log.media.get("modes")
     if pk:
         ends = np.cumsum(pk["count"])
+        cov_ends = np.cumsum(np.where(pk["has_cov"], pk["count"], 0))
         for i, e in enumerate(ends):
             b = e - pk["count"][i]
-            cov = pk["cov"][b:e].astype(np.float64) if "cov" in pk else None
+            cb = cov_ends[i] - pk["count"][i]
+            cov = pk["cov"][cb:cov_ends[i]].astype(np.float64) if pk["has_cov"][i] else None
             out[(pk["methods"][int(pk["method"][i])], int(pk["frame"][i]), int(pk["agent"][i]))] = Modes(
                 pk["points"][b:e], pk["probs"][b:e] / pk["probs"][b:e].sum(), cov)
     return out

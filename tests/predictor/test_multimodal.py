@@ -89,6 +89,8 @@ def _log_with_modes():
     pts = true[1:41]
     near = Modes(np.stack([pts + [0.0, 3.0], pts + [0.0, 0.1]]), [0.8, 0.2], labels=("FORWARD", "LANE_CHANGE_LEFT"))
     record_prediction(log, "multi", 0, 0, Prediction("multi", pts + [0.0, 1.5], modes=near))
+    cov = np.broadcast_to(np.eye(2), (1, 40, 2, 2))
+    record_prediction(log, "gauss", 0, 0, Prediction("gauss", pts, modes=Modes(pts[None] + [0.0, 1.0], [1.0], cov=cov)))
     record_prediction(log, "single", 0, 0, Prediction("single", pts + [0.0, 1.5]))
     return log
 
@@ -107,7 +109,7 @@ def test_multi_csv_rows_and_the_cache_keep_every_mode(tmp_path):
     log = _log_with_modes()
     text = multi_csv_rows(log)
     rows = [r.split(",") for r in text.strip().split("\n")]
-    assert len(rows) == 2 * 40 and len(rows[0]) == len(MULTI_CSV_HEADER)
+    assert len(rows) == 3 * 40 and len(rows[0]) == len(MULTI_CSV_HEADER)
     assert rows[0][4:7] == ["0", "0.800000", "1"] and rows[40][4:6] == ["1", "0.200000"]
     assert multi_csv_text((), header=True).strip() == ",".join(MULTI_CSV_HEADER)
     pack_modes(log)
@@ -118,6 +120,9 @@ def test_multi_csv_rows_and_the_cache_keep_every_mode(tmp_path):
     (m,) = [v for key, v in modes_of(back).items() if key[0] == "multi"]
     assert np.allclose(m.probs, [0.8, 0.2])
     assert len(pair_modes(back, "single")) == 1
+    nll = summarize([back], ("gauss", "multi"))["multimodal"]
+    assert nll["gauss"]["k6"]["nll"] == pytest.approx(0.5 + math.log(2 * math.pi))  # unit Gaussian 1 m off
+    assert "nll" not in nll["multi"]["k6"]
 
 
 def test_mode_rows_without_truth_and_window_summaries():
