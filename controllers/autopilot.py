@@ -135,6 +135,7 @@ class Autopilot:
             if ln.intersection_id != -1:
                 self.centres.setdefault(ln.intersection_id, []).append(ln.centerline)
         self.centres = {k: np.concatenate(v).mean(axis=0) for k, v in self.centres.items()}
+        self.end_heading: dict[int, float] = {}  # lane id -> heading at its end [rad], computed on first use
 
     def request_lane_change(self, direction: Policy, now: float, patience_s: float = 10.0) -> None:
         """Change lanes (LANE_CHANGE_LEFT or _RIGHT) as soon as the marking allows, within `patience_s` [s]."""
@@ -354,7 +355,10 @@ class Autopilot:
                 if pol != Policy.TURN_LEFT or off > 30.0:
                     return None
                 centre = self.centres[cur.intersection_id]
-                heading = float(self.map.lane_heading(prev.lane_id, np.array([prev.length]))[0])
+                heading = self.end_heading.get(prev.lane_id)
+                if heading is None:
+                    heading = self.end_heading[prev.lane_id] = float(
+                        self.map.lane_heading(prev.lane_id, np.array([prev.length]))[0])
                 return off if self._oncoming(percept, centre, heading) else None
             off += cur.length
             if off > 30.0:

@@ -220,14 +220,21 @@ class LanePlan:
         total = min(length, pieces[-1][1] + pieces[-1][0].length - pieces[-1][2])
         q = np.arange(0.0, max(total, step) + 1e-9, step)
         out = np.empty((len(q), 2))
+        kappa = np.zeros(len(q))
         for g, off, s0 in pieces:
             m = q >= off - 1e-9
-            out[m, 0] = np.interp(q[m] - off + s0, g.s, g.pts[:, 0])
-            out[m, 1] = np.interp(q[m] - off + s0, g.s, g.pts[:, 1])
+            at = q[m] - off + s0
+            out[m, 0] = np.interp(at, g.s, g.pts[:, 0])
+            out[m, 1] = np.interp(at, g.s, g.pts[:, 1])
+            kappa[m] = np.interp(at, g.s, g.kappa)
+        self._path_kappa = (q, kappa)  # `curvature(q)` of this very q, computed along
         return out, q
 
     def curvature(self, q: np.ndarray) -> np.ndarray:
         """Unsigned lane curvature [1/m] at path arc lengths `q` [m] (as returned by `path`)."""
+        cached = getattr(self, "_path_kappa", None)
+        if cached is not None and cached[0] is q:
+            return cached[1].copy()
         out = np.zeros(len(q))
         for g, off, s0 in self._pieces(float(q[-1]) if len(q) else 0.0):
             m = q >= off - 1e-9
