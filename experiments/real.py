@@ -38,6 +38,7 @@ from experiments.figures import save_png, scene_figure
 from experiments.io import atomic_write_text
 from experiments.real_report import real_markdown
 from experiments.real_tracking import TRACKERS, tracked
+from experiments.report import real_multimodal_markdown
 from predictor.base import Predictor
 from predictor.evaluation import csv_text, multi_csv_text, run_windows, summarize_windows, track_windows, vehicle_split
 from predictor.registry import Renamed, available_methods, build_predictors
@@ -182,7 +183,8 @@ def evaluate_real(files: Sequence[str | os.PathLike], out_dir: str | os.PathLike
     atomic_write_text(out / "predictions.csv", "".join(parts))
     atomic_write_text(out / "predictions_multi.csv", "".join(multi_parts))
     atomic_write_text(out / "results.json", json.dumps(results, indent=2) + "\n")
-    atomic_write_text(out / "results.md", real_markdown(results) + files_markdown(results))
+    atomic_write_text(out / "results.md", real_markdown(results) + files_markdown(results)
+                      + real_multimodal_markdown(results))
     return results
 
 

@@ -173,6 +173,18 @@ MULTIMODAL_NOTE = ("Multimodal metrics (Argoverse 2 conventions): each method's 
                    "mean of its modes instead). Every mode is in [predictions_multi.csv](predictions_multi.csv).")
 
 
+def real_multimodal_markdown(results: dict) -> str:
+    """The results.md section of `trajpred evaluate-real` on the multimodal metrics: all files pooled, then each."""
+    blocks = [("all files", results.get("all", {}))] + list(results.get("files", {}).items())
+    lines = ["", "## Multimodal forecasts", "", MULTIMODAL_NOTE,
+             "A window's end point is its last compared step (shorter near a track's end).", ""]
+    for name, block in blocks:
+        mm = {m: r["multimodal"] for m, r in block.get("methods", {}).items() if r.get("multimodal")}
+        if mm:
+            lines += [f"### {name}", "", *multimodal_table(mm), ""]
+    return "\n".join(lines) if len(lines) > 6 else ""
+
+
 def _f(x, fmt: str = "{:.2f}") -> str:
     return "n/a" if x is None or (isinstance(x, float) and not math.isfinite(x)) else fmt.format(x)
 

@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from experiments.episode_cache import load_log, save_log
-from experiments.report import multimodal_goals, multimodal_table
+from experiments.report import multimodal_goals, multimodal_table, real_multimodal_markdown
 from predictor import metrics
 from predictor.base import Modes, PredictContext, Prediction
 from predictor.baselines import LaneCV
@@ -260,3 +260,7 @@ def test_report_table_and_goals():
     goals = {g["goal"]: g["met"] for g in multimodal_goals(res)}
     assert goals == {"minFDE_6 ours <= 0.5 x its top-1 FDE": True, "minFDE_6 ours <= 0.8 x lane_cv's": True,
                      "Brier-minFDE_6 ours < lane_cv's": False}  # cv has one mode: not a multimodal baseline
+    real = {"all": {"methods": {"ours": {"multimodal": mm["ours"]}, "cv": {}}}, "files": {}}
+    md = real_multimodal_markdown(real)
+    assert "### all files" in md and "| **ours** | 5 |" in md and "| cv |" not in md
+    assert real_multimodal_markdown({"all": {"methods": {"cv": {}}}}) == ""
