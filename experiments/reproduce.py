@@ -181,14 +181,14 @@ def _run_job(job: tuple) -> EpisodeLog:
 
 
 def _write_csv(path: Path, logs: list[EpisodeLog], methods: tuple[str, ...], multi: bool = False) -> int:
-    """Stream every log's rows into predictions.csv (`multi`: every mode, predictions_multi.csv) under a temporary
-    name, then rename; returns the row count."""
+    """Stream every log's rows into predictions.csv (`multi`: every mode of the main methods, predictions_multi.csv)
+    under a temporary name, then rename; returns the row count."""
     tmp = path.with_name(f".{path.name}.tmp")
     n = 0
     with open(tmp, "w", encoding="utf-8") as f:
         f.write(",".join(MULTI_CSV_HEADER if multi else CSV_HEADER) + "\n")
         for lg in logs:
-            rows = multi_csv_rows(lg) if multi else csv_rows(lg, methods)
+            rows = multi_csv_rows(lg, MAIN_METHODS) if multi else csv_rows(lg, methods)
             n += rows.count("\n")
             f.write(rows)
     tmp.replace(path)

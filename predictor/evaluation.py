@@ -230,11 +230,13 @@ def summarize_logs_modes(logs: list[EpisodeLog], methods: tuple[str, ...]) -> di
     return out
 
 
-def multi_csv_rows(log: EpisodeLog, dt: float = FRAME_DT) -> str:
+def multi_csv_rows(log: EpisodeLog, methods: Collection[str] | None = None, dt: float = FRAME_DT) -> str:
     """The predictions_multi.csv rows (no header) of one episode: every mode of every complete prediction of the
-    methods with modes, in recording order."""
+    methods with modes (of `methods` only, if given), in recording order."""
     rows = []
     for (m, f, aid), md in modes_of(log).items():
+        if methods is not None and m not in methods:
+            continue
         tr = log.tracks.get(aid, {})
         fut = [tr.get(f + k) for k in range(1, md.points.shape[1] + 1)]
         if any(q is None for q in fut):

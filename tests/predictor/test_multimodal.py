@@ -112,6 +112,7 @@ def test_multi_csv_rows_and_the_cache_keep_every_mode(tmp_path):
     assert len(rows) == 3 * 40 and len(rows[0]) == len(MULTI_CSV_HEADER)
     assert rows[0][4:7] == ["0", "0.800000", "1"] and rows[40][4:6] == ["1", "0.200000"]
     assert multi_csv_text((), header=True).strip() == ",".join(MULTI_CSV_HEADER)
+    assert multi_csv_rows(log, ("gauss",)).count("\n") == 40
     pack_modes(log)
     assert log.modes == [] and multi_csv_rows(log) == text
     save_log(tmp_path / "c.npz", log, "k")
