@@ -26,9 +26,10 @@ from sim.sensors import PEDESTRIAN
 from sim.types import FRAME_DT
 
 _BIG = 1e6
-# The detector's noise measured on training towns 3, 7, 11 (30 s each, boxes of cars within 40 m: position
-# p95 0.1-0.2 m, heading p95 1.3-1.7 deg); the process noise is the fitted one of the truth path.
-CAMERA_FILTER = TrackerParams(pos_sigma=0.1, heading_sigma=math.radians(1.5))
+# Measurement noise a little above the detector's on training towns 3, 7, 11 (30 s each, cars within 40 m:
+# position median 0.005-0.02 m, p95 0.04-0.26 m; heading p95 0.2-1.6 deg); the process noise is the fitted
+# one of the truth path.
+CAMERA_FILTER = TrackerParams(pos_sigma=0.05, heading_sigma=math.radians(0.5))
 
 
 @dataclass(frozen=True)
