@@ -109,23 +109,60 @@ class SensorCamera:
                 self._label[aid] = label
                 self.instance_class[label] = PEDESTRIAN if kind == AgentKind.PEDESTRIAN else CAR
         self._rng = np.random.default_rng(self.spec.seed)
+        import mujoco
+
+        self._mj = mujoco
+        self._geom_agent = np.asarray(world.geom_agent)
+        self._near, self._far = m.vis.map.znear * m.stat.extent, m.vis.map.zfar * m.stat.extent
 
     def label_of(self, agent_id: int) -> int:
         """The instance label of an agent (for scoring against the ground truth; -1 if it has no geometry)."""
         return int(self._label[agent_id]) if 0 <= agent_id < len(self._label) - 1 else -1
 
+    def _depth_and_agents(self) -> tuple[np.ndarray, np.ndarray]:
+        """Depth [m] and agent ids (-1 background) of the scene last updated, from ONE segmentation pass.
+
+        `SceneRenderer` renders depth and segmentation in two passes of the same segment-coloured scene;
+        one pass gives both buffers (the same depth: mujoco linearises it from that pass too). This reads
+        the `mujoco.Renderer` that `SceneRenderer` keeps (its context, viewport and scene).
+        """
+        mj, r = self._mj, self.renderer._renderer
+        scene, flags = r.scene, r.scene.flags
+        saved = flags.copy()
+        flags[mj.mjtRndFlag.mjRND_SEGMENT] = flags[mj.mjtRndFlag.mjRND_IDCOLOR] = True
+        try:
+            if r._gl_context:
+                r._gl_context.make_current()
+            mj.mjr_render(r._rect, scene, r._mjr_context)
+            colour = np.empty((r.height, r.width, 3), np.uint8)
+            z = np.empty((r.height, r.width), np.float32)
+            mj.mjr_readPixels(colour, z, r._rect, r._mjr_context)
+        finally:
+            np.copyto(flags, saved)
+        far, near = np.float32(self._far), np.float32(self._near)  # reversed-Z perspective, as mujoco.Renderer
+        c = np.float32(-0.5) * (-(far + near) / (far - near)) - np.float32(0.5)
+        d = np.float32(-0.5) * (-(np.float32(2) * far * near) / (far - near))
+        depth = (d / (z.astype(np.float64) + c)).astype(np.float32)[::-1]
+        segid = (colour[..., 0].astype(np.int32) | colour[..., 1].astype(np.int32) << 8
+                 | colour[..., 2].astype(np.int32) << 16)[::-1]
+        lut = np.full(scene.ngeom + 1, -1, np.int32)  # segment id + 1 -> agent id (0: background)
+        geom = int(mj.mjtObj.mjOBJ_GEOM)
+        for g in scene.geoms[: scene.ngeom]:
+            if g.segid != -1 and g.objtype == geom:
+                lut[g.segid + 1] = self._geom_agent[g.objid]
+        return depth, lut[np.minimum(segid, scene.ngeom)]
+
     def capture(self, world) -> CameraFrame:
-        """Render the current world state: RGB, depth (with the spec's noise) and instances."""
-        out = self.renderer.observer(world, depth=True, seg=True)
-        depth = out.depth
+        """Render the current world state: RGB, depth (with the spec's noise) and instances (two passes)."""
+        rgb = self.renderer.observer(world).rgb  # also updates the scene from the observer camera
+        depth, seg = self._depth_and_agents()
         s = self.spec
         if s.depth_sigma_m > 0 or s.depth_sigma_rel > 0:
             noise = self._rng.standard_normal(depth.shape).astype(np.float32)
             depth = depth + noise * (s.depth_sigma_m + s.depth_sigma_rel * depth)
-        seg = out.seg
         instance = self._label[seg]  # -1 (background) picks the last entry, -1
         d = world.data
-        return CameraFrame(frame=int(world.frame), rgb=out.rgb, depth=depth, instance=instance,
+        return CameraFrame(frame=int(world.frame), rgb=rgb, depth=depth, instance=instance,
                            instance_class=self.instance_class, focal=self.focal,
                            cam_pos=np.array(d.cam_xpos[self.camera_id]),
                            cam_rot=np.array(d.cam_xmat[self.camera_id]).reshape(3, 3))

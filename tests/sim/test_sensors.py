@@ -67,3 +67,12 @@ def test_sensor_fps_reports_positive_rates(scene):
     world, _ = scene
     out = sensor_fps(world, frames=2, repeats=1, spec=CameraSpec(width=64, height=48))
     assert out["sensor_rgb_depth_seg_fps_64x48"] > 0 and out["sensor_rgb_depth_seg_fps_64x48_cpu_time"] > 0
+
+
+def test_the_one_pass_depth_and_segmentation_equal_the_renderers_separate_passes(scene):
+    world, cam = scene
+    f = cam.capture(world)
+    ref = cam.renderer.observer(world, depth=True, seg=True)
+    assert np.array_equal(f.rgb, ref.rgb) and np.array_equal(f.depth, ref.depth)
+    assert np.array_equal(f.instance, np.array([cam.label_of(a) if a >= 0 else -1 for a in ref.seg.ravel()]).reshape(
+        ref.seg.shape))
