@@ -40,6 +40,7 @@ KEY_RIGHT, KEY_LEFT, KEY_DOWN, KEY_UP = 262, 263, 264, 265
 KEY_A, KEY_D, KEY_Q, KEY_S, KEY_W = 65, 68, 81, 83, 87
 STEER_STEP = 0.05  # [rad] per key press
 THROTTLE_STEP, BRAKE_STEP = 0.2, 0.25  # [-] pedal per key press
+PATH_Z = 0.1  # [m] height of the paths drawn in the viewer (on the road, under the car bodies)
 
 
 class KeyboardDriver:
@@ -189,6 +190,34 @@ class TeleopSession:
         return files
 
 
+KEY_HELP = ("Up/W throttle, Down/S brake, Left/A Right/D steer\nSpace centre + release, Backspace/Q end",)
+
+
+def hud_lines(session: TeleopSession) -> tuple[str, str]:
+    """The viewer's status text (labels, values): time, the player's speed, wheel and pedal, ours' most
+    likely policy of the player and any red-light warning."""
+    from sim.types import Policy
+
+    snap, kd = session.episode.snapshot, session.driver
+    me = next((a for a in snap.agents if a.agent_id == PLAYER_ID), None)
+    labels = ["time", "speed", "steer", "pedal"]
+    values = [f"{snap.time_s:.1f} s", f"{me.speed:.1f} m/s" if me else "-", f"{kd.steer:+.3f} rad", f"{kd.pedal:+.2f}"]
+    ours = session.predictions.get(PLAYER_ID, {}).get("ours")
+    if ours is not None and ours.policy_probs is not None:
+        k = int(np.argmax(ours.policy_probs))
+        labels.append("ours")
+        values.append(f"{Policy(k).name} {ours.policy_probs[k]:.2f}")
+    online = session.live.online if session.live is not None else None
+    warn = sorted({w.agent_id for w in online.last_warnings}) if online is not None else []
+    if warn:
+        labels.append("WARNING")
+        values.append("red light: car " + ", ".join(map(str, warn)))
+    if session.done:
+        labels.append("session")
+        values.append(f"over ({session.reason}); close the window")
+    return "\n".join(labels), "\n".join(values)
+
+
 def has_display() -> bool:
     """Whether a window can be opened (an X11 or Wayland display is set)."""
     return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
@@ -212,13 +241,14 @@ def draw_predictions(scn, session, max_geoms: int | None = None) -> int:
     n = 0
     for m, pts, alpha in paths:
         rgba = np.array([*np.array(path_colour(m)) / 255.0, alpha], dtype=np.float32)
+        radius = 0.05 if m == "past" or m.endswith("_mode") else 0.09  # [m] thin past and modes, bold top-1
         for p0, p1 in zip(pts[:-1:2], pts[2::2]):  # every other point: half the geoms, the same path
             if n >= cap:
                 scn.ngeom = n
                 return n
             g = scn.geoms[n]
             mujoco.mjv_initGeom(g, mujoco.mjtGeom.mjGEOM_CAPSULE, np.zeros(3), np.zeros(3), np.zeros(9), rgba)
-            mujoco.mjv_connector(g, mujoco.mjtGeom.mjGEOM_CAPSULE, 0.08, np.r_[p0, 0.3], np.r_[p1, 0.3])
+            mujoco.mjv_connector(g, mujoco.mjtGeom.mjGEOM_CAPSULE, radius, np.r_[p0, PATH_Z], np.r_[p1, PATH_Z])
             n += 1
     scn.ngeom = n
     return n
@@ -246,6 +276,8 @@ def run_viewer(session: TeleopSession, out_dir: str | Path, realtime: float = 1.
             session.step()
             with viewer.lock():
                 draw_predictions(viewer.user_scn, session)
+            viewer.set_texts([(None, mujoco.mjtGridPos.mjGRID_TOPLEFT, *hud_lines(session)),
+                              (None, mujoco.mjtGridPos.mjGRID_BOTTOMLEFT, "keys", KEY_HELP[0])])
             viewer.sync()
             t_next += FRAME_DT / realtime
             time.sleep(max(0.0, t_next - time.perf_counter()))

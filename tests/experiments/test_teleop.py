@@ -79,8 +79,10 @@ def test_the_predictions_are_drawn_into_a_viewer_scene():
     scn = mujoco.MjvScene(session.episode.world.model, maxgeom=500)
     n = tp.draw_predictions(scn, session)
     assert n == scn.ngeom and n >= 30
-    assert scn.geoms[0].type == mujoco.mjtGeom.mjGEOM_CAPSULE and abs(scn.geoms[0].pos[2] - 0.3) < 1e-6
+    assert scn.geoms[0].type == mujoco.mjtGeom.mjGEOM_CAPSULE and abs(scn.geoms[0].pos[2] - tp.PATH_Z) < 1e-6
     assert tp.draw_predictions(scn, session, max_geoms=7) == 7
+    labels, values = tp.hud_lines(session)
+    assert labels.splitlines()[:5] == ["time", "speed", "steer", "pedal", "ours"] and values.startswith("5.0 s")
 
 
 def test_without_a_display_teleop_is_a_one_line_error(tmp_path, monkeypatch, capsys):
