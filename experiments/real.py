@@ -36,6 +36,7 @@ import numpy as np
 
 from experiments.figures import save_png, scene_figure
 from experiments.io import atomic_write_text
+from experiments.pool import add_backend_args, check_backend, run_jobs
 from experiments.real_report import real_markdown
 from experiments.real_tracking import TRACKERS, tracked
 from experiments.report import real_multimodal_markdown
@@ -106,7 +107,8 @@ def default_predictors(rnn_checkpoint: str | os.PathLike | None = None, policy_n
 def evaluate_real(files: Sequence[str | os.PathLike], out_dir: str | os.PathLike, obs_s: float = 2.0,
                   horizon_s: float = 4.0, predictors: Sequence[Predictor] | None = None, progress: bool = False,
                   agents: Mapping[str, Collection[int]] | None = None, finetune: Mapping | None = None,
-                  tracker: str = "kalman") -> dict:
+                  tracker: str = "kalman", workers: int = 1, backend: str = "local",
+                  address: str | None = None) -> dict:
     """Evaluate predictors on CommonRoad files and write predictions.csv, results.json, results.md, figures.
 
     Args:
@@ -120,6 +122,8 @@ def evaluate_real(files: Sequence[str | os.PathLike], out_dir: str | os.PathLike
             `vehicle_split`); the others stay in the scene as moving obstacles. Default: every vehicle.
         finetune: facts of a fine-tuned row (see `evaluate_real_finetuned`), stored as results["finetune"].
         tracker: "kalman" (every method's history from `experiments.real_tracking`) or "none".
+        workers, backend, address: the files in `workers` local processes or on Ray (`experiments.pool`), one
+            job per file; one local worker: here, in order. The results do not depend on them.
 
     Returns:
         The results dictionary written to results.json.
@@ -132,6 +136,7 @@ def evaluate_real(files: Sequence[str | os.PathLike], out_dir: str | os.PathLike
     check_window(obs_s, horizon_s)
     if tracker not in TRACKERS:
         raise ValueError(f"--tracker = {tracker!r}; expected one of {TRACKERS}")
+    check_backend(backend, address)
     predictors = list(predictors) if predictors is not None else default_predictors()
     names = [p.name for p in predictors]
     if len(set(names)) != len(names) or not names:
@@ -142,8 +147,14 @@ def evaluate_real(files: Sequence[str | os.PathLike], out_dir: str | os.PathLike
         raise ValueError(f"FILES: no file could be evaluated; {'; '.join(skipped.values())}")
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    bar = None
-    if progress:
+    bar, remote = None, {}
+    if workers > 1 or backend != "local":
+        import torch
+
+        jobs = [(sc.benchmark_id, sc, predictors, obs_s, horizon_s, None if agents is None else
+                 agents.get(sc.benchmark_id, ()), tracker, torch.get_num_threads()) for sc in scenarios]
+        remote = run_jobs(jobs, _file_job, workers, progress, "evaluate-real", "file", backend, address)
+    elif progress:
         from tqdm import tqdm
 
         bar = tqdm(total=0, desc="evaluate-real", unit="pred")
@@ -158,8 +169,7 @@ def evaluate_real(files: Sequence[str | os.PathLike], out_dir: str | os.PathLike
         if bar is not None:
             bar.total += len(track_windows(sc, obs_s, horizon_s, sel)) * len(predictors)
             bar.refresh()
-        preds, scene = tracked(predictors, sc, obs_s, tracker)
-        res = run_windows(sc, preds, obs_s, horizon_s, progress=bar, agents=sel)
+        res, unmatched = remote.get(sc.benchmark_id) or _windows(sc, predictors, obs_s, horizon_s, sel, tracker, bar)
         parts.append(csv_text(res["rows"]))
         multi_parts.append(multi_csv_text(res["multi_rows"]))
         fig_name = f"birdseye_{sc.benchmark_id}.png"
@@ -168,7 +178,7 @@ def evaluate_real(files: Sequence[str | os.PathLike], out_dir: str | os.PathLike
             "source": sc.source, "dt": sc.dt, "n_tracks": len(sc.tracks), "n_windows": res["n_windows"],
             "figure": fig_name, "agents": "all" if sel is None else sorted(int(i) for i in sel),
             "warning_counts": sc.warning_counts, "warnings": warning_lines(sc),
-            "untracked_windows": 0 if scene is None else scene.unmatched,
+            "untracked_windows": unmatched,
             "methods": {m: summarize_windows(res["errors"][m], res["steps"][m], horizon, res["probs"][m], res["chosen"][m],
                                              res["modes"][m]) for m in names},
         }
@@ -186,6 +196,20 @@ def evaluate_real(files: Sequence[str | os.PathLike], out_dir: str | os.PathLike
     atomic_write_text(out / "results.md", real_markdown(results) + files_markdown(results)
                       + real_multimodal_markdown(results))
     return results
+
+
+def _windows(sc: CommonRoadScenario, predictors, obs_s: float, horizon_s: float, sel, tracker: str, bar=None):
+    """`run_windows` of one file through the tracking front end; and the count of windows it could not track."""
+    preds, scene = tracked(predictors, sc, obs_s, tracker)
+    res = run_windows(sc, preds, obs_s, horizon_s, progress=bar, agents=sel)
+    return res, 0 if scene is None else scene.unmatched
+
+
+def _file_job(job: tuple) -> tuple:
+    """One file as a pool job (torch threads as in the calling process): `_windows` of it."""
+    _, sc, predictors, obs_s, horizon_s, sel, tracker, threads = job
+    torch_threads(threads)
+    return _windows(sc, predictors, obs_s, horizon_s, sel, tracker)
 
 
 def files_markdown(results: dict) -> str:
@@ -286,7 +310,7 @@ def _run(args: argparse.Namespace) -> int:
     keep = [m.strip() for m in args.methods.split(",") if m.strip()]
     preds = default_predictors(args.rnn, args.policy_net, args.ours, keep)
     res = evaluate_real(files, args.out, args.obs_s, args.horizon_s, preds, progress=not args.quiet,
-                        tracker=args.tracker)
+                        tracker=args.tracker, workers=args.workers, backend=args.backend, address=args.address)
     _print(res, args.out)
     return 0
 
@@ -345,4 +369,6 @@ def register(subparsers) -> None:
     p.add_argument("--seed", type=int, default=0, help="seed of the vehicle split and the fine-tuning (default 0)")
     p.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--workers", type=int, default=1, help="files evaluated in parallel (default 1: in this process)")
+    add_backend_args(p)
     p.set_defaults(func=_run)

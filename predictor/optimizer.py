@@ -93,6 +93,13 @@ class OptimizerParams:
             if not getattr(self, name) >= 0:
                 raise ValueError(f"OptimizerParams.{name} = {getattr(self, name)!r}; expected >= 0")
 
+    def __getstate__(self) -> dict:
+        """Pickles (a predictor sent to worker processes) carry the weights as a plain dict."""
+        return {**self.__dict__, "weights": dict(self.weights)}
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state, weights=MappingProxyType(dict(state["weights"])))
+
 
 @dataclass(frozen=True)
 class OptResult:

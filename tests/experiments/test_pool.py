@@ -70,3 +70,23 @@ def test_reproduce_on_ray_writes_the_same_predictions(local_ray, tmp_path):
     local = (tmp_path / "local" / "predictions.csv").read_bytes()
     assert local.count(b"\n") > 10
     assert (tmp_path / "ray" / "predictions.csv").read_bytes() == local
+
+
+def test_evaluate_real_on_processes_and_ray_writes_the_same_files(local_ray, tmp_path):
+    from experiments.real import SHIPPED_POLICY_NET, default_predictors, evaluate_real, shipped_files
+    from sim.commonroad import VEHICLE_TYPES, load_commonroad
+
+    files = shipped_files()[:2]
+    agents = {}
+    for f in files:  # three vehicles per file keep it short; the others stay in the scene as obstacles
+        sc = load_commonroad(f)
+        agents[sc.benchmark_id] = sorted(tr.obstacle_id for tr in sc.tracks if tr.kind in VEHICLE_TYPES)[:3]
+    preds = default_predictors(policy_net=SHIPPED_POLICY_NET, methods=["cv", "ours"])
+    runs = {"here": {}, "local": {"workers": 2}, "ray": {"workers": 2, "backend": "ray"}}
+    for name, kw in runs.items():
+        evaluate_real(files, tmp_path / name, predictors=preds, agents=agents, **kw)
+    here = (tmp_path / "here" / "predictions.csv").read_bytes()
+    assert here.count(b"\n") > 10
+    for name in ("local", "ray"):
+        for f in ("predictions.csv", "predictions_multi.csv", "results.json"):
+            assert (tmp_path / name / f).read_bytes() == (tmp_path / "here" / f).read_bytes(), (name, f)
