@@ -16,7 +16,7 @@ import numpy as np
 
 from experiments import figures as figs
 from experiments.media import FrameMedia, annotate, caption, image_boxes
-from experiments.perception import camera_scoring
+from experiments.perception import camera_scoring, scored_by_agent
 from predictor.evaluation import HORIZON, EpisodeLog, pack_modes, record_prediction, red_light_events, trajectory_sanity
 from predictor.registry import MAIN_METHODS, EveryNth, build_predictors
 from predictor.tracking import SENSOR_NOISE
@@ -54,6 +54,7 @@ class LiveScoring:
         for a in snapshot.agents:
             log.tracks.setdefault(a.agent_id, {})[f] = (a.x, a.y, a.yaw, a.speed, a.yaw_rate, a.accel)
         out = self.online.update(snapshot, OBSERVER_ID)
+        out = scored_by_agent(self.online, out)  # camera perception: track ids -> the agents they are matched to
         for aid, by_method in out.items():
             log.observed.setdefault(aid, set()).add(f)
             ours = by_method.get("ours")

@@ -97,6 +97,7 @@ class DrivePerception:
 
     def __init__(self, spec: CameraSpec | None = None) -> None:
         self.spec, self.perception = spec, None
+        self.agent_of: dict[int, int] = {}
         self.rows: list[str] = []
         self.tracker_score, self.detector_score = PerceptionScore(), PerceptionScore()
 
@@ -110,8 +111,10 @@ class DrivePerception:
         self.bind(world).observe(snapshot, OBSERVER_ID)
 
     def observe(self, snapshot, observer_id: int) -> list:
-        """One frame: the tracker's confirmed tracks, recorded for detections.csv and scored."""
+        """One frame: the tracker's confirmed tracks, recorded for detections.csv and scored; `agent_of` maps
+        this frame's track ids to the true agents they are matched to (for scoring only)."""
         tracks = self.perception.observe(snapshot, observer_id)
+        self.agent_of = track_ids_to_agents(self.perception, snapshot)
         f, t = snapshot.frame, snapshot.time_s
         for s in tracks:
             self.rows.append(f"{f},{t:.1f},{s.track_id},{CLASS_NAMES[s.kind]},{s.x:.3f},{s.y:.3f},{s.yaw:.4f},"
@@ -183,6 +186,16 @@ class CameraScoring:
             self.online.perception.sensor.close()
 
 
+def scored_by_agent(online, out: dict) -> dict:
+    """An online round's predictions keyed by true agent: unchanged with truth perception; with a camera
+    front end that matches tracks to agents (`DrivePerception.agent_of`), each matched track's predictions
+    under its agent's id (unmatched tracks cannot be scored and are left out)."""
+    agent_of = getattr(getattr(online, "perception", None), "agent_of", None)
+    if agent_of is None:
+        return out
+    return {agent_of[t]: v for t, v in out.items() if t in agent_of}
+
+
 def camera_method_names(methods: tuple[str, ...]) -> tuple[str, ...]:
     """The camera rows' method names for a run of `methods`."""
     return tuple(m + CAMERA_SUFFIX for m in CAMERA_METHODS if m in methods)
@@ -232,5 +245,5 @@ def camera_scoring(cfg, log, live, town: bool, stride: int) -> CameraScoring | N
 
 
 __all__ = ["CAMERA_METHODS", "DETECTIONS_HEADER", "PERCEPTIONS", "CameraScoring", "DrivePerception",
-           "add_perception_flag", "build_perception", "camera_scoring", "camera_vs_truth", "perception_results", "check_perception", "perception_callback", "camera_method_names", "score_frame", "track_ids_to_agents",
+           "add_perception_flag", "build_perception", "camera_scoring", "camera_vs_truth", "perception_results", "check_perception", "perception_callback", "scored_by_agent", "camera_method_names", "score_frame", "track_ids_to_agents",
            "truth_in_view"]

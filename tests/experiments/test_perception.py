@@ -55,3 +55,17 @@ def test_camera_vs_truth_pairs_the_same_predictions():
     log.preds.append(("ours", 20, 5, fut + 20.0))  # no camera partner: left out
     out = camera_vs_truth([log])
     assert out["n"] == 2 and out["rmse_a"] == pytest.approx(1.0) and out["ratio"] == pytest.approx(2.0)
+
+
+def test_drive_camera_predictions_are_scored_by_the_true_agent(tmp_path):
+    from experiments.drive import drive
+
+    drive(None, tmp_path, town_seed=3, seconds=9.0, video=False, methods=("cv",), perception="camera", score_all=True)
+    rows = list(csv.DictReader((tmp_path / "predictions.csv").read_text().splitlines()))
+    assert rows, "no scored camera-fed prediction in 9 s (4 s history, 4 s future)"
+    ids = {int(r["agent_id"]) for r in (csv.DictReader((tmp_path / "tracks.csv").read_text().splitlines()))}
+    assert {int(r["agent_id"]) for r in rows} <= ids
+    first = [r for r in rows if r["step"] == "1"]
+    # One step ahead the constant-velocity forecast of a matched track is near the true agent.
+    assert np.median([np.hypot(float(r["x_pred"]) - float(r["x_true"]), float(r["y_pred"]) - float(r["y_true"]))
+                      for r in first]) < 0.5
