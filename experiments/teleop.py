@@ -134,7 +134,7 @@ class TeleopSession:
 
     @property
     def done(self) -> bool:
-        """Whether the session is over (quit key, the scenario's duration, or a physics divergence)."""
+        """Whether the session is over (quit key, the scenario's duration, a physics divergence, Ctrl-C)."""
         return self.driver.quit or self.reason != "duration" or len(self.steer) >= self.scenario.frames
 
     def step(self):
@@ -272,15 +272,18 @@ def run_viewer(session: TeleopSession, out_dir: str | Path, realtime: float = 1.
         else:
             viewer.cam.type, viewer.cam.trackbodyid = mujoco.mjtCamera.mjCAMERA_TRACKING, int(world.layout.body[0])
         t_next = time.perf_counter()
-        while viewer.is_running() and not session.done:
-            session.step()
-            with viewer.lock():
-                draw_predictions(viewer.user_scn, session)
-            viewer.set_texts([(None, mujoco.mjtGridPos.mjGRID_TOPLEFT, *hud_lines(session)),
-                              (None, mujoco.mjtGridPos.mjGRID_BOTTOMLEFT, "keys", KEY_HELP[0])])
-            viewer.sync()
-            t_next += FRAME_DT / realtime
-            time.sleep(max(0.0, t_next - time.perf_counter()))
+        try:
+            while viewer.is_running() and not session.done:
+                session.step()
+                with viewer.lock():
+                    draw_predictions(viewer.user_scn, session)
+                viewer.set_texts([(None, mujoco.mjtGridPos.mjGRID_TOPLEFT, *hud_lines(session)),
+                                  (None, mujoco.mjtGridPos.mjGRID_BOTTOMLEFT, "keys", KEY_HELP[0])])
+                viewer.sync()
+                t_next += FRAME_DT / realtime
+                time.sleep(max(0.0, t_next - time.perf_counter()))
+        except KeyboardInterrupt:  # Ctrl-C in the terminal ends the session like the quit key: it is saved
+            session.reason = "interrupted"
     for th in ui_threads:  # let the window and its GL context go before the interpreter exits
         th.join(timeout=10.0)
     return session.save(out_dir)
