@@ -85,6 +85,7 @@ def run_one(index: int, seed: int, seconds: float, out_dir: str) -> dict:
         "index": index,
         "frames": len(res.snapshots) - 1,
         "rows": int(len(arrays["frame"])),
+        "cars": sum(1 for a in res.snapshots[-1].agents if a.kind.name != "PEDESTRIAN"),
         "wall_s": wall,
         "cpu_s": cpu,
         "reason": res.reason,
@@ -239,6 +240,7 @@ def collect(
         "frames_per_s_per_core": round(frames / cpu_s, 1) if cpu_s > 0 else None,
         "agent_frames_per_s_per_core": round(rows / cpu_s, 1) if cpu_s > 0 else None,
         "frames_per_wall_s_per_worker": round(frames / worker_s, 1) if worker_s > 0 else None,
+        "mean_cars": round(sum(r.get("cars", 0) for r in results) / len(results), 1) if results else None,
         "diverged": sorted(r["index"] for r in results if r["reason"] != "duration"),
         "labels": label_counts(out, range(n_episodes)),
     }
@@ -259,7 +261,7 @@ def _cmd(args: argparse.Namespace) -> int:
     print("all-car label counts: " + ", ".join(f"{k}={v}" for k, v in lab["all_cars"].items()))
     if s["frames_per_s_per_core"] is not None:
         print(
-            f"simulation: {s['frames_per_s_per_core']} frames/s per core "
+            f"simulation: {s['frames_per_s_per_core']} frames/s per core with {s['mean_cars']} cars on average "
             f"({s['agent_frames_per_s_per_core']} agent-frames/s per core, CPU time; "
             f"{s['frames_per_wall_s_per_worker']} frames per wall second per worker), no rendering"
         )
