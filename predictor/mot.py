@@ -5,8 +5,10 @@ filter and fitted noise the truth path uses) on the footprint's centre, so a fro
 hypothesis does not move the filtered position; detections of the same class are assigned to tracks by
 `scipy.optimize.linear_sum_assignment` on a cost of position distance plus a heading term, with a gate
 (unassignable pairs cost more than any assignment). A car detection's pose hypotheses (which axis is
-the length, which end the front) are resolved against the track: the one nearest the prediction is
-the update. Unassigned detections start tentative tracks, confirmed after `confirm_hits` hits within
+the length, which end the front) are resolved against the track: the axis nearest the predicted
+heading (mod pi) in the track's direction is the update, and which end is the front is a decaying vote
+of the detections' front/back scores and of a velocity against the heading; enough evidence turns the
+track round (a car first seen end-on or cut by the border may start backwards). Unassigned detections start tentative tracks, confirmed after `confirm_hits` hits within
 their first frames; a track dies after `max_missed` frames without a detection. Track ids count up
 from 1 and are never reused. Deterministic: no randomness, detections in the order given.
 """
@@ -22,6 +24,7 @@ from scipy.optimize import linear_sum_assignment
 from predictor.detector import Box, BoxDetection, DetectorParams, detect
 from predictor.track_filter import KalmanTrack
 from predictor.tracking import TrackerParams
+from sim.geometry import wrap_angle
 from sim.sensors import PEDESTRIAN
 from sim.types import FRAME_DT
 
@@ -41,6 +44,8 @@ class MotParams:
     heading_weight: float = 1.0  # [m/rad] heading difference cost of a car hypothesis
     confirm_hits: int = 3  # detections before a track is reported
     max_missed: int = 5  # [frames] a track survives this many frames without a detection
+    flip_evidence: float = 2.5  # decaying vote (0.8 per frame) at which a car track's front and back swap
+    flip_speed: float = 2.0  # [m/s] from this speed a velocity against the heading votes for a swap
     filter: TrackerParams = CAMERA_FILTER  # the Kalman filter's noise
 
     def __post_init__(self) -> None:
@@ -74,6 +79,7 @@ class _Track:
         self.id, self.kind, self.box = tid, kind, box
         self.kf = KalmanTrack(np.array([box.cx, box.cy]), box.yaw, params)
         self.hits, self.missed, self.born = 1, 0, frame
+        self.flip = 0.0  # decaying evidence that the front is the back
 
     def predicted(self, dt: float) -> tuple[np.ndarray, float]:
         x = self.kf.x
@@ -106,12 +112,34 @@ class MultiObjectTracker:
         pos, yaw = trk.predicted(dt)
         gate = self.p.ped_gate if det.kind == PEDESTRIAN else self.p.car_gate
         best, best_cost = det.best, _BIG
-        for box in det.hypotheses:
+        for box in det.hypotheses:  # the axis by the heading mod pi; which end is the front is voted on
             d = float(np.hypot(box.cx - pos[0], box.cy - pos[1]))
-            cost = d + self.p.heading_weight * _heading_gap(box.yaw, yaw) + 0.1 * box.score
+            gap = _heading_gap(box.yaw, yaw)
+            cost = d + self.p.heading_weight * min(gap, math.pi - gap) + 0.1 * box.score
             if d <= gate and cost < best_cost:
                 best, best_cost = box, cost
         return best_cost, best
+
+    def _in_direction(self, trk: _Track, det: BoxDetection, box: Box) -> tuple[Box, float]:
+        """The box (or its twin of the opposite direction) that runs the track's way, and this frame's
+        evidence that the track's front is its back: the detection's preference for the other twin (score
+        difference, in [-1, 1]) plus 1 for a velocity against the heading (-1 along it)."""
+        yaw = float(trk.kf.y[0])
+        twin = next((b for b in det.hypotheses if abs(b.cx - box.cx) < 1e-6 and abs(b.cy - box.cy) < 1e-6
+                     and _heading_gap(b.yaw, box.yaw) > 3.0), None)
+        if twin is None or not math.isfinite(box.yaw):
+            return box, 0.0
+        same, other = (box, twin) if _heading_gap(box.yaw, yaw) <= math.pi / 2 else (twin, box)
+        vote = float(np.clip(same.score - other.score, -1.0, 1.0))
+        v = trk.kf.x[1]
+        if float(np.hypot(*v)) > self.p.flip_speed:
+            vote += 1.0 if v @ np.array([math.cos(yaw), math.sin(yaw)]) < 0 else -1.0
+        trk.flip = 0.8 * trk.flip + vote
+        if trk.flip > self.p.flip_evidence:  # the evidence says the track runs backwards: turn it round
+            trk.kf.y[0] += math.pi
+            trk.flip = 0.0
+            same = other
+        return same, vote
 
     def step(self, frame: int, detections: list[BoxDetection], dt: float) -> list[TrackState]:
         """Associate this frame's detections, update, give birth and death; the confirmed tracks (by id)."""
@@ -137,6 +165,8 @@ class MultiObjectTracker:
                     continue  # dead (a tentative track dies at its first miss)
             else:
                 box = boxes[i, j]
+                if trk.kind != PEDESTRIAN:
+                    box, _ = self._in_direction(trk, detections[j], box)
                 yaw = box.yaw
                 if math.isfinite(yaw):  # continuous with the track (the filter wraps the innovation too)
                     yaw = float(trk.kf.y[0] + (yaw - trk.kf.y[0] + math.pi) % (2 * math.pi) - math.pi)
@@ -153,6 +183,7 @@ class MultiObjectTracker:
             if trk.hits < self.p.confirm_hits:
                 continue
             cx, cy, yaw, v, _ = trk.kf.state()
+            yaw = float(wrap_angle(yaw))
             back = 0.0 if trk.kind == PEDESTRIAN else self.rear_offset
             x, y = cx - back * math.cos(yaw), cy - back * math.sin(yaw)
             out.append(TrackState(trk.id, trk.kind, x, y, yaw, v, trk.box.length, trk.box.width, trk.missed == 0))

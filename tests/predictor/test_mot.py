@@ -85,3 +85,20 @@ def test_bad_params_name_the_field():
     with pytest.raises(ValueError, match="confirm_hits"):
         MotParams(confirm_hits=0)
     assert np.isfinite(MotParams().ped_gate)
+
+
+def test_a_track_born_backwards_turns_round_on_the_evidence():
+    def det(front_yaw, confidence):
+        cx, cy = 20.0, 3.0
+        boxes = [Box(cx - REAR * math.cos(y), cy - REAR * math.sin(y), cx, cy, y, 4.5, 1.8, s)
+                 for y, s in ((front_yaw, 0.0), (front_yaw + math.pi, confidence))]
+        return BoxDetection(CAR, tuple(boxes), 500, False, False)
+
+    mot = MultiObjectTracker()
+    for k in range(3):  # first seen end-on: a weak wrong guess (a parked car: no motion to tell)
+        tracks = mot.step(k, [det(math.pi, 0.1)], DT)
+    assert abs(abs(tracks[0].yaw) - math.pi) < 0.1
+    for k in range(3, 12):  # then the cabin says clearly which end is the front
+        tracks = mot.step(k, [det(0.0, 1.0)], DT)
+    (t,) = tracks
+    assert abs(t.yaw) < 0.1 and t.x == pytest.approx(20.0 - REAR, abs=0.1) and t.track_id == 1
