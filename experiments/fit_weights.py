@@ -37,6 +37,7 @@ DRIVER_STEPS = {  # trial values relative to the current one (multiplicative), p
     "s0": (0.5, 2.0),
     "accel_tau_s": (0.5, 2.0),
     "run_decel": (0.8, 1.25),
+    "free_headway_s": (0.5, 2.0),
 }
 
 

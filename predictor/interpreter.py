@@ -10,6 +10,7 @@ import numpy as np
 from predictor.base import N_POLICIES, validate_history
 from predictor.longitudinal import (
     CAR_FRONT,
+    CAR_REAR,
     DriverModel,
     find_leader,
     idm_rollout,
@@ -36,6 +37,9 @@ TREND_TAU = 2.0  # [s] time constant with which the trend's acceleration fades
 ACCEL_RANGE = (-3.0, 2.0)  # [m/s^2] the trend's acceleration is clipped to a comfortable range
 A_LAT = 3.0  # [m/s^2] comfortable lateral acceleration in curves and turns
 CURVE_DECEL = 2.5  # [m/s^2] braking ahead of a curve to its comfortable speed
+OFFSET_BLEND_S = 1.5  # [s] the lateral offset from the reference is blended out over this much travel
+CURVE_SMOOTH_S = 1.0  # [s] curvature is smoothed over the distance driven in this time (at least 4 m): a kink is no curve
+FREE_GAP_MIN = 30.0  # [m] a vehicle ahead within this bumper gap (at least) puts a car in traffic
 
 
 @dataclass(frozen=True)
@@ -115,11 +119,11 @@ def velocity_trend(history: np.ndarray, n: int, h: float = FRAME_DT, dt: float =
     return np.maximum(0.0, max(float(v0), 0.0) + a * TREND_TAU * (1.0 - np.exp(-t_ahead / TREND_TAU)))
 
 
-def curve_envelope(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def curve_envelope(points: np.ndarray, smooth_m: float = 4.0) -> tuple[np.ndarray, np.ndarray]:
     """Arc lengths (K,) of a reference polyline and the speed envelope (K,) [m/s] of its curves.
 
-    The cap sqrt(A_LAT / |kappa|) (curvature smoothed over about 4 m) with braking at CURVE_DECEL ahead
-    of it: env(s) = min over s' >= s of sqrt(cap(s')^2 + 2 CURVE_DECEL (s' - s)).
+    The cap sqrt(A_LAT / |kappa|) (curvature smoothed over about `smooth_m` [m]) with braking at CURVE_DECEL
+    ahead of it: env(s) = min over s' >= s of sqrt(cap(s')^2 + 2 CURVE_DECEL (s' - s)).
     """
     cs = arc_length(points)
     if len(points) < 3:
@@ -129,7 +133,7 @@ def curve_envelope(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     ds = np.diff(cs)
     kappa = np.zeros(len(points))
     kappa[1:-1] = np.abs(np.diff(heading)) / np.maximum(0.5 * (ds[1:] + ds[:-1]), 1e-6)
-    k = min(len(points), max(1, int(round(4.0 / max(float(np.median(ds)), 1e-3)))))  # 'same' keeps len <= points
+    k = min(len(points), max(1, int(round(smooth_m / max(float(np.median(ds)), 1e-3)))))  # 'same' keeps len <= points
     kappa = np.convolve(kappa, np.ones(k) / k, mode="same")
     cap2 = A_LAT / np.maximum(kappa, 1e-9)
     reach = np.minimum.accumulate((cap2 + 2.0 * CURVE_DECEL * cs)[::-1])[::-1]
@@ -156,7 +160,7 @@ def trajectory_along(reference: Reference, pose: np.ndarray, speeds: np.ndarray,
     s = np.cumsum(0.5 * (v[1:] + v[:-1]) * h)
     xy, tangent = _sample(reference.points, s)
     offset = np.asarray(pose[:2], dtype=float) - reference.points[0]
-    blend = max(10.0, 1.5 * max(v0, float(speeds.max(initial=0.0))))
+    blend = max(10.0, OFFSET_BLEND_S * max(v0, float(speeds.max(initial=0.0))))
     w = np.clip(1.0 - s / blend, 0.0, 1.0)
     w = w * w * (3.0 - 2.0 * w)
     return xy + w[:, None] * offset, tangent
@@ -179,26 +183,48 @@ def measured_accel(history: np.ndarray, h: float = FRAME_DT) -> float:
     return float(np.clip(tc @ (v - v.mean()) / (tc @ tc), *MEASURED_ACCEL_RANGE))
 
 
+def limit_evidence(v0: float, a0: float, leader_gap: float, m: DriverModel) -> float:
+    """How far [0, 1] the speed limit is evidence of where a vehicle's speed is heading.
+
+    In traffic (a vehicle ahead within `m.free_headway_s` at the current speed, at least FREE_GAP_MIN)
+    the car's speed is set by the traffic, which the leader term models; its own pace is the desired
+    speed, so a queue of predictions cannot pull itself up to the limit. On a free road the limit pulls,
+    as it does for a car that is measured to accelerate (fully at `m.limit_accel`, 0: off) or that is
+    (nearly) standing, for which no own pace is measured.
+    """
+    if m.free_headway_s <= 0 or v0 < m.standing_speed or leader_gap > max(FREE_GAP_MIN, m.free_headway_s * v0):
+        return 1.0
+    return min(max(a0, 0.0) / m.limit_accel, 1.0) if m.limit_accel > 0 else 0.0
+
+
 def scene_speeds(lanemap: LaneMap | None, reference: Reference, policy: Policy, v0: float, a0: float, n: int,
                  h: float, scene: Scene, speed_limit: bool = True, v_seen: float = 0.0
                  ) -> tuple[np.ndarray, tuple[int, ...]]:
     """Speeds (n,) [m/s] along `reference` from the longitudinal model, and the stop ids of the lights it stops at.
 
-    The desired speed blends (`limit_weight`) the reference's limit times the model's cruise factor with the
-    vehicle's own pace, max(v0 + max(a0, 0) accel_tau_s, `v_seen` the fastest speed of its history) (without
-    a limit, or with `speed_limit` off: the own pace alone), capped by the curve envelope except for lane changes; stop
+    The desired speed blends (`limit_weight` times `limit_evidence`: on a free road, or accelerating, or
+    standing) the reference's limit times the model's cruise factor with the vehicle's own pace,
+    max(v0 + max(a0, 0) accel_tau_s, `v_seen` the fastest speed of its history) (without a limit, or with
+    `speed_limit` off: the own pace alone); a car that is not braking is never pulled below its current speed
+    by the limit (drivers exceed limits; a file's defaulted limit may be far too low), and the curve
+    envelope (curvature smoothed over CURVE_SMOOTH_S of travel) caps it except for lane changes; stop
     targets are the RED/AMBER lines the vehicle is expected to stop at, pedestrians in its corridor, and
     for YIELD the next stop line (else a comfortable stop); the vehicle ahead is followed.
     """
     m = scene.model
     limit = reference.speed_limit if speed_limit and math.isfinite(reference.speed_limit) else math.nan
     own = max(v0 + max(a0, 0.0) * m.accel_tau_s, v_seen, 1.0)  # the vehicle's own pace
-    cruise = m.limit_weight * limit * m.cruise_factor + (1.0 - m.limit_weight) * own if math.isfinite(limit) else own
+    leader = find_leader(reference, scene.vehicles, n, h)
+    gap = math.inf if leader is None or not math.isfinite(leader.s[0]) else float(leader.s[0]) - CAR_REAR - CAR_FRONT
+    share = m.limit_weight * limit_evidence(v0, a0, gap, m)
+    cruise = share * limit * m.cruise_factor + (1.0 - share) * own if math.isfinite(limit) else own
+    if a0 > -0.5:  # a car at or above its limit target, not braking, is not pulled down by it (nor by an unknown limit)
+        cruise = max(cruise, v0)
     if policy in (Policy.LANE_CHANGE_LEFT, Policy.LANE_CHANGE_RIGHT):  # a blend's curvature is not a road's
         def v_free(s):
             return cruise
     else:
-        cs, env = curve_envelope(reference.points)
+        cs, env = curve_envelope(reference.points, max(4.0, CURVE_SMOOTH_S * v0))
 
         def v_free(s):
             return min(cruise, float(np.interp(s, cs, env)))
@@ -227,7 +253,6 @@ def scene_speeds(lanemap: LaneMap | None, reference: Reference, policy: Policy, 
     s_ped = pedestrian_stop(reference, scene.pedestrians, h)
     if math.isfinite(s_ped):
         targets.append(s_ped - 1.0)
-    leader = find_leader(reference, scene.vehicles, n, h)
     return idm_rollout(v0, a0, n, h, v_free, targets, leader, m), tuple(stop_ids)
 
 

@@ -55,10 +55,13 @@ class DriverModel:
     stop_decel_max: float = 6.0  # [m/s^2] a red light needing more than this to stop is always run
     yield_decel: float = 2.5  # [m/s^2] YIELD without a stop target: decelerate at this rate
     max_decel: float = 8.0  # [m/s^2] the hardest braking predicted
+    free_headway_s: float = 0.0  # [s] a leader farther than this headway leaves the road free (0: always free)
+    limit_accel: float = 0.0  # [m/s^2] in traffic, measured acceleration at which the limit fully pulls (0: never)
+    standing_speed: float = 2.0  # [m/s] below this the limit pulls regardless (no own pace is measured)
 
     def __post_init__(self) -> None:
         for name, v in self.__dict__.items():
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and (v > 0 or (v == 0 and name in ("limit_accel", "free_headway_s")))):
                 raise ValueError(f"DriverModel.{name} = {v!r}; expected a finite value > 0")
         if self.limit_weight > 1:
             raise ValueError(f"DriverModel.limit_weight = {self.limit_weight!r}; expected a share in (0, 1]")

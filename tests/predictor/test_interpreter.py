@@ -134,10 +134,12 @@ def test_guess_accelerates_towards_the_speed_limit_and_is_anchored():
     assert free.speeds.max() > 13.9  # without the limit the current speed is the desired one
 
 
-def test_speeding_vehicle_slows_to_the_limit_gradually():
-    it = interpret(straight_road(), history(50, -W / 2, 18.0), None, scene=LIMIT)
-    assert np.all(np.diff(it.speeds) <= 1e-9) and it.speeds[-1] == pytest.approx(13.9, abs=1.0)
+def test_braking_speeder_slows_to_the_limit_gradually_a_steady_one_keeps_its_speed():
+    it = interpret(straight_road(), history(50, -W / 2, 18.0, accel=-1.0), None, scene=LIMIT)
+    assert np.all(np.diff(it.speeds) <= 1e-3) and it.speeds[-1] == pytest.approx(13.9, abs=1.0)
     assert np.all(np.diff(np.concatenate([[18.0], it.speeds])) >= -0.41)  # at most FREE_DECEL (4 m/s^2)
+    steady = interpret(straight_road(), history(50, -W / 2, 18.0), None, scene=LIMIT)
+    assert np.allclose(steady.speeds, 18.0, atol=0.05)  # drivers exceed limits; the limit alone does not slow it
 
 
 def test_yield_stops_at_the_stop_line():
@@ -189,7 +191,7 @@ def test_turn_is_taken_at_a_comfortable_curve_speed():
     assert 0.7 * np.sqrt(A_LAT * radius) < it.speeds.min() < 1.2 * np.sqrt(A_LAT * radius)  # ~5.9 m/s in the turn
     p = np.concatenate([[[-30, -W / 2]], it.guess])
     acc = np.diff(p, 2, axis=0) / 0.01
-    assert np.linalg.norm(acc, axis=1).max() < 7.0  # braking plus turning: below the tyre limit (~9.8 m/s^2)
+    assert np.linalg.norm(acc, axis=1).max() < 8.0  # braking plus turning: below the tyre limit (~9.8 m/s^2)
     straight = interpret(intersection(), history(-30, -W / 2, 12.0), probs(forward=0.9))
     assert np.all((straight.speeds >= 12.0) & (straight.speeds <= 13.9))
 

@@ -130,3 +130,31 @@ def test_curve_envelope_of_a_short_finely_sampled_reference():
     pts = np.stack([np.linspace(0.0, 1.0, 6), np.zeros(6)], axis=1)  # 6 points 0.2 m apart: a 4 m window is wider
     cs, env = curve_envelope(pts)
     assert cs.shape == env.shape == (6,)
+
+
+def test_a_fast_car_is_not_pulled_down_by_a_low_or_defaulted_limit():
+    # A highway car at 35 m/s on a road whose (e.g. defaulted) limit is 13.9 m/s keeps its speed when not braking.
+    lm = straight_road()
+    it = interpret(lm, history(35.0, x_end=20.0), None, scene=Scene(model=DriverModel(limit_weight=1.0)))
+    assert np.all(it.speeds > 34.5)
+    braking = interpret(lm, history(35.0, accel=-3.0, x_end=20.0), None, scene=Scene(model=DriverModel(limit_weight=1.0)))
+    assert braking.speeds[-1] < 30.0  # a braking car still slows towards the limit
+
+
+def test_in_traffic_the_limit_does_not_pull_a_steady_follower():
+    # A steady car 15 m behind a leader at its own speed keeps its pace; on a free road the limit pulls it up.
+    lm = straight_road()
+    model = DriverModel(limit_weight=1.0, free_headway_s=3.0)
+    steady = history(9.0)
+    lead = {7: np.stack([50.0 + 28.0 + 9.0 * H * np.arange(1, N + 1), np.full(N, -1.75)], axis=1)}  # 23.5 m gap
+    follow = interpret(lm, steady, None, scene=Scene(vehicles=lead, model=model))
+    free = interpret(lm, steady, None, scene=Scene(model=model))
+    assert follow.speeds.max() < 9.2 and free.speeds[-1] > 11.0
+    accelerating = interpret(lm, history(9.0, accel=1.5), None, scene=Scene(vehicles=lead, model=replace_accel(model)))
+    assert accelerating.speeds[5] > 9.0
+
+
+def replace_accel(model: DriverModel) -> DriverModel:
+    import dataclasses
+
+    return dataclasses.replace(model, limit_accel=1.0)
