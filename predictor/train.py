@@ -74,6 +74,9 @@ class TrainReport:
     val_fde: float = float("nan")  # [m] (rnn)
     val_min_ade: float = float("nan")  # [m] (rnn with modes): the best of the K modes per window
     val_min_fde: float = float("nan")  # [m] (rnn with modes)
+    mode_history: list = field(default_factory=list)  # rnn with modes: [epoch, train, val, val minADE] of stage 2
+    mode_best_epoch: int = 0
+    mode_epochs_run: int = 0
     confusion: list = field(default_factory=list)  # rows true policy, columns predicted
     anticipation: dict = field(default_factory=dict)
     history: list = field(default_factory=list)  # [epoch, train_loss, val_loss, val_metric]
@@ -271,65 +274,82 @@ def fit_policy(train: Samples, val: Samples, cfg: TrainConfig = TrainConfig(),
 
 
 class _AllHeads(torch.nn.Module):
-    """The RNN's top-1, K modes and mode logits packed into one (B, D) tensor (for `_fit`'s batching)."""
+    """The RNN's K modes and mode logits packed into one (B, D) tensor (for `_fit`'s batching)."""
 
     def __init__(self, net: RNNEncoderDecoder) -> None:
         super().__init__()
         self.net = net
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        top, modes, logits = self.net.forward_modes(x)
-        return torch.cat([top.flatten(1), modes.flatten(1), logits], dim=1)
+        _, modes, logits = self.net.forward_modes(x)
+        return torch.cat([modes.flatten(1), logits], dim=1)
 
 
-def unpack_heads(out: torch.Tensor, k: int, t: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """`_AllHeads` output (B, D) -> top-1 (B, t, 2), modes (B, k, t, 2), logits (B, k)."""
-    b = out.shape[0]
-    return out[:, : 2 * t].view(b, t, 2), out[:, 2 * t : 2 * t * (k + 1)].view(b, k, t, 2), out[:, 2 * t * (k + 1) :]
+def unpack_heads(out: torch.Tensor, k: int, t: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """`_AllHeads` output (B, D) -> modes (B, k, t, 2), logits (B, k)."""
+    return out[:, : 2 * t * k].view(out.shape[0], k, t, 2), out[:, 2 * t * k :]
 
 
-def wta_loss(top: torch.Tensor, modes: torch.Tensor, logits: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
-    """MSE of the top-1 head + winner-takes-all MSE of the K modes (only the mode closest to the truth, by mean
-    squared error over the horizon, learns) + cross-entropy of the mode logits towards that winner."""
+def wta_loss(modes: torch.Tensor, logits: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+    """Winner-takes-all MSE of the K modes (only the mode closest to the truth, by mean squared error over the
+    horizon, learns) + cross-entropy of the mode logits towards that winner."""
     d = ((modes - y[:, None]) ** 2).mean(dim=(2, 3))  # (B, K)
     win = d.argmin(dim=1)
-    return (torch.mean((top - y) ** 2) + d.gather(1, win[:, None]).mean()
-            + torch.nn.functional.cross_entropy(logits, win))
+    return d.gather(1, win[:, None]).mean() + torch.nn.functional.cross_entropy(logits, win)
 
 
 def fit_rnn(train: Samples, val: Samples, cfg: TrainConfig = TrainConfig(layers=1),
             on_epoch: EpochFn | None = None) -> tuple[RNNEncoderDecoder, TrainReport]:
-    """Train the RNN encoder-decoder on local futures (MSE; with `cfg.modes` the K-mode head too, `wta_loss`),
-    early-stopped on the validation loss (pure: no file I/O). The validation metric is the top-1 ADE."""
+    """Train the RNN encoder-decoder on local futures (MSE), early-stopped on `val` (pure: no file I/O).
+
+    With `cfg.modes` = K a second stage follows: the trained encoder, decoder and top-1 head are frozen and the
+    K-mode head and the mode logits learn on the decoder's states with `wta_loss` (early-stopped on its
+    validation value, the "rnn modes" epochs of `on_epoch`). The top-1 head, the point forecast, is therefore
+    exactly what the single-head training gives.
+    """
     if len(train) == 0 or len(val) == 0:
         raise ValueError(f"{len(train)} training and {len(val)} validation windows; expected both > 0")
     train, val = train.kinematic_only(), val.kinematic_only()
     torch.manual_seed(cfg.seed)
     t, k = train.futures.shape[1], cfg.modes
-    net = RNNEncoderDecoder(cfg.hidden, cfg.layers, train.features.shape[1], t, k)
+    net = RNNEncoderDecoder(cfg.hidden, cfg.layers, train.features.shape[1], t, k)  # the trunk is built first
     net.set_normalisation(train.features, train.futures)
 
     def mse(out, y):
-        return torch.mean((out - y) ** 2) if not k else wta_loss(*unpack_heads(out, k, t), y)
+        return torch.mean((out - y) ** 2)
 
     def ade(out, y):
-        return float(torch.linalg.norm((out if not k else unpack_heads(out, k, t)[0]) - y, dim=-1).mean())
+        return float(torch.linalg.norm(out - y, dim=-1).mean())
 
     x_tr, y_tr = torch.from_numpy(train.features), torch.from_numpy(train.futures)
     x_va, y_va = torch.from_numpy(val.features), torch.from_numpy(val.futures)
-    model = _AllHeads(net) if k else net
-    model, hist, best_epoch, run = _fit(model, mse, ade, x_tr, y_tr, x_va, y_va, cfg, "rnn", lambda loss, a: loss,
-                                        on_epoch)
-    with torch.no_grad():
-        out = torch.cat([model(x_va[i : i + 4096]) for i in range(0, len(x_va), 4096)])
-    net = model.net if k else model
-    extra = {}
-    top = out
+    net, hist, best_epoch, run = _fit(net, mse, ade, x_tr, y_tr, x_va, y_va, cfg, "rnn", lambda loss, a: loss, on_epoch)
+    extra: dict = {}
     if k:
-        top, modes, _ = unpack_heads(out, k, t)
+        heads = [*net.modes_out.parameters(), *net.mode_logits.parameters()]
+        frozen = [q for q in net.parameters() if all(q is not h for h in heads)]
+        for q in frozen:
+            q.requires_grad_(False)
+
+        def head_loss(out, y):
+            return wta_loss(*unpack_heads(out, k, t), y)
+
+        def min_ade(out, y):
+            return float(torch.linalg.norm(unpack_heads(out, k, t)[0] - y[:, None], dim=-1).mean(2).min(1).values.mean())
+
+        model, mhist, mbest, mrun = _fit(_AllHeads(net), head_loss, min_ade, x_tr, y_tr, x_va, y_va, cfg, "rnn modes",
+                                         lambda loss, a: loss, on_epoch)
+        for q in frozen:
+            q.requires_grad_(True)
+        with torch.no_grad():
+            modes = torch.cat([unpack_heads(model(x_va[i : i + 4096]), k, t)[0] for i in range(0, len(x_va), 4096)])
         dm = torch.linalg.norm(modes - y_va[:, None], dim=-1)  # (B, K, t)
-        extra = {"val_min_ade": float(dm.mean(2).min(1).values.mean()), "val_min_fde": float(dm[:, :, -1].min(1).values.mean())}
-    err = torch.linalg.norm(top - y_va, dim=-1)
+        extra = {"val_min_ade": float(dm.mean(2).min(1).values.mean()),
+                 "val_min_fde": float(dm[:, :, -1].min(1).values.mean()), "mode_history": mhist,
+                 "mode_best_epoch": mbest, "mode_epochs_run": mrun}
+    with torch.no_grad():
+        out = torch.cat([net(x_va[i : i + 4096]) for i in range(0, len(x_va), 4096)])
+    err = torch.linalg.norm(out - y_va, dim=-1)
     report = TrainReport("rnn", len(train), len(val), len(np.unique(train.episode)), len(np.unique(val.episode)),
                          False, run, best_epoch, float(mse(out, y_va)), val_ade=float(err.mean()),
                          val_fde=float(err[:, -1].mean()), history=hist, **extra)

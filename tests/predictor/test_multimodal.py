@@ -191,22 +191,27 @@ def test_winner_takes_all_trains_only_the_closest_mode():
     y = torch.zeros(1, 3, 2)
     modes = torch.stack([torch.full((3, 2), 1.0), torch.full((3, 2), 0.1)])[None].requires_grad_()
     logits = torch.zeros(1, 2, requires_grad=True)
-    wta_loss(torch.zeros(1, 3, 2), modes, logits, y).backward()
+    wta_loss(modes, logits, y).backward()
     assert modes.grad[0, 0].abs().sum() == 0 and modes.grad[0, 1].abs().sum() > 0
     assert logits.grad[0, 1] < 0 < logits.grad[0, 0]  # the winner's logit goes up
 
 
-def test_fit_rnn_with_modes_reports_min_over_modes():
+def test_fit_rnn_with_modes_keeps_the_single_head_training_as_top_1():
     from predictor.dataset import build_samples, episode_from_arrays, split_episodes, synthetic_episode
 
     eps = [episode_from_arrays(synthetic_episode(s, label_lookahead=0)) for s in range(6)]
     tr, va = split_episodes(eps, 0.34, 0)
-    net, rep = fit_rnn(build_samples(tr, 20, stride=8), build_samples(va, 20, stride=8),
-                       TrainConfig(epochs=2, hidden=8, layers=1, modes=3, progress=False))
+    tr, va = build_samples(tr, 20, stride=8), build_samples(va, 20, stride=8)
+    cfg = TrainConfig(epochs=2, hidden=8, layers=1, progress=False)
+    single, _ = fit_rnn(tr, va, cfg)
+    net, rep = fit_rnn(tr, va, TrainConfig(epochs=2, hidden=8, layers=1, modes=3, progress=False))
     assert net.config["modes"] == 3 and math.isfinite(rep.val_min_fde) and rep.val_min_fde > 0
-    out = torch.zeros(4, 2 * 40 * 4 + 3)
-    top, m, lg = unpack_heads(out, 3, 40)
-    assert top.shape == (4, 40, 2) and m.shape == (4, 3, 40, 2) and lg.shape == (4, 3)
+    assert rep.mode_epochs_run >= 1 and len(rep.mode_history) == rep.mode_epochs_run
+    trunk = single.state_dict()
+    assert all(torch.equal(v, net.state_dict()[key]) for key, v in trunk.items())  # top-1: bit-identical
+    assert all(q.requires_grad for q in net.parameters())
+    m, lg = unpack_heads(torch.zeros(4, 2 * 40 * 3 + 3), 3, 40)
+    assert m.shape == (4, 3, 40, 2) and lg.shape == (4, 3)
 
 
 # --------------------------------------------------------------------------------------------- ours
@@ -265,3 +270,15 @@ def test_report_table_and_goals():
     md = real_multimodal_markdown(real)
     assert "### all files" in md and "| **ours** | 5 |" in md and "| cv |" not in md
     assert real_multimodal_markdown({"all": {"methods": {"cv": {}}}}) == ""
+
+
+def test_reproduce_writes_predictions_multi_csv_of_the_main_methods(tmp_path):
+    from experiments.reproduce import _write_csv
+
+    log = _log_with_modes()
+    record_prediction(log, "lane_cv", 0, 0, Prediction("lane_cv", _line(10.0, 50)[1:41],
+                                                       modes=Modes(_line(10.0, 50)[None, 1:41], [1.0])))
+    n = _write_csv(tmp_path / "predictions_multi.csv", [log], ("lane_cv", "multi"), multi=True)
+    lines = (tmp_path / "predictions_multi.csv").read_text().splitlines()
+    assert lines[0] == ",".join(MULTI_CSV_HEADER) and n == 40 == len(lines) - 1  # "multi" is no main method
+    assert all(ln.startswith("c,lane_cv,0,0,0,1.000000,") for ln in lines[1:])
