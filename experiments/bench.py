@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 from pathlib import Path
 
@@ -26,6 +27,9 @@ def run_bench(target: str) -> dict:
     else:
         raise ValueError(f"bench target = {target!r}; expected 'sim' or 'predictor'")
     result["machine"] = f"{platform.machine()} {platform.processor() or ''} {platform.python_version()}".strip()
+    if hasattr(os, "getloadavg"):  # other processes on the machine inflate the wall-clock keys (cpu_* less so)
+        result["load_average_1min"] = round(os.getloadavg()[0], 2)
+    result["cpu_count"] = os.cpu_count()
     return result
 
 
