@@ -29,6 +29,12 @@ ABLATIONS = {
 }
 
 
+# [m/s] the fastest speed of the policy network's training towns (limits up to 16.7 m/s, speed factors up to
+# about 1.2); a vehicle seen faster is outside what the network has learned, and gets FORWARD as without a
+# network (a checkpoint trained on faster scenes states its own "max_speed" in its config).
+NET_MAX_SPEED = 20.0
+
+
 @dataclass(frozen=True)
 class RedCrossing:
     """A predicted crossing of a RED stop line: where along the prediction, how fast, how far ahead now."""
@@ -212,9 +218,12 @@ class OursPredictor:
                 return [None] * len(histories)
             contexts = map_contexts(ctx.lanemap, np.stack([h[-1, :3] for h in histories]))
         if batch is None:  # unequal lengths: one call each
-            return [self.policy_net.predict_proba(h[None, -t_obs:], None if contexts is None else contexts[i:i + 1])[0]
-                    for i, h in enumerate(histories)]
-        return list(self.policy_net.predict_proba(batch, contexts))
+            out = [self.policy_net.predict_proba(h[None, -t_obs:], None if contexts is None else contexts[i:i + 1])[0]
+                   for i, h in enumerate(histories)]
+        else:
+            out = list(self.policy_net.predict_proba(batch, contexts))
+        v_max = float(getattr(self.policy_net, "config", {}).get("max_speed", NET_MAX_SPEED))
+        return [None if float(np.max(h[-t_obs:, 3])) > v_max else p for h, p in zip(histories, out)]
 
     # ------------------------------------------------------------------ predict
     def predict(self, history: np.ndarray, horizon: int, ctx: PredictContext) -> Prediction:
