@@ -31,6 +31,8 @@ def check_backend(backend: str, address: str | None = None) -> None:
             import ray  # noqa: F401
         except ImportError:
             raise ValueError(f"--backend ray: ray is not installed; install the optional extra ({RAY_HINT})") from None
+        if address is not None:
+            _check_reachable(address)
 
 
 def _ray(workers: int, address: str | None):
@@ -49,6 +51,21 @@ def _ray(workers: int, address: str | None):
         where = f"--address {address!r}" if address else "a local instance"
         raise ValueError(f"--backend ray: cannot start or reach Ray ({where}): {exc}") from None
     return ray, True
+
+
+def _check_reachable(address: str, timeout_s: float = 5.0) -> None:
+    """ValueError unless a host:port address (not 'auto' or a ray:// client URL) accepts a TCP connection: Ray
+    itself retries an unreachable cluster for minutes."""
+    import socket
+
+    host, sep, port = address.rpartition(":")
+    if not sep or "://" in address or not port.isdigit():
+        return
+    try:
+        socket.create_connection((host or "127.0.0.1", int(port)), timeout=timeout_s).close()
+    except OSError as exc:
+        raise ValueError(f"--address = {address!r}: no Ray cluster answers there ({exc}); expected the head node's "
+                         "host:port (`ray start --head` prints it) or 'auto'") from None
 
 
 def _call(fn: Callable, job: tuple):

@@ -90,3 +90,17 @@ def test_evaluate_real_on_processes_and_ray_writes_the_same_files(local_ray, tmp
     for name in ("local", "ray"):
         for f in ("predictions.csv", "predictions_multi.csv", "results.json"):
             assert (tmp_path / name / f).read_bytes() == (tmp_path / "here" / f).read_bytes(), (name, f)
+
+
+def test_an_unreachable_cluster_is_one_line_naming_the_address():
+    pytest.importorskip("ray")
+    import socket
+
+    from experiments.pool import imap_jobs
+
+    with socket.socket() as s:  # a free port that nothing listens on
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    with pytest.raises(ValueError) as e:
+        list(imap_jobs([("a", 1)], square, backend="ray", address=f"127.0.0.1:{port}"))
+    assert f"127.0.0.1:{port}" in str(e.value) and "--address" in str(e.value) and "\n" not in str(e.value)
