@@ -24,6 +24,7 @@ from sim.types import OBSERVER_ID, PLAYER_ID, AgentKind
 PERCEPTIONS = ("truth", "camera")
 DETECTIONS_HEADER = "frame,time_s,track_id,kind,x,y,yaw,length,width,speed"
 CAMERA_SUFFIX = "@camera"
+NOISY_DEPTH_SMOOTH = 7  # [px] the detector's depth averaging window for a camera with depth noise
 CAMERA_METHODS = ("ours",)  # the methods the camera-fed predictor runs in reproduce
 
 
@@ -41,11 +42,14 @@ def perception_callback(perception: str, spec: CameraSpec | None = None) -> Driv
 
 
 def build_perception(world, spec: CameraSpec | None = None):
-    """The camera front end of `world`'s observer: sensor (one GL context), detector, tracker."""
+    """The camera front end of `world`'s observer: sensor (one GL context), detector (averaging the depth
+    in the masks where the spec has depth noise), tracker."""
+    from predictor.detector import DetectorParams
     from predictor.mot import CameraPerception
     from sim.sensors import SensorCamera
 
-    return CameraPerception(SensorCamera(world, spec), world)
+    noisy = spec is not None and (spec.depth_sigma_m > 0 or spec.depth_sigma_rel > 0)
+    return CameraPerception(SensorCamera(world, spec), world, DetectorParams(depth_smooth=NOISY_DEPTH_SMOOTH if noisy else 0))
 
 
 def truth_in_view(perception, snapshot) -> list[tuple]:

@@ -19,6 +19,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.ndimage import uniform_filter
 
 from sim.sensors import CAR, PEDESTRIAN, CameraFrame
 
@@ -40,6 +41,7 @@ class DetectorParams:
     ped_size: float = 0.6  # [m] pedestrian footprint (square)
     ped_radius: float = 0.2  # [m] body radius: the visible surface is this much nearer than the axis
     max_points: int = 1500  # points used for the heading fit (a deterministic subsample)
+    depth_smooth: int = 0  # [px] window of the in-mask depth averaging for a noisy depth sensor (0: off)
 
     def __post_init__(self) -> None:
         for name in ("max_range", "car_length", "car_width", "ped_size"):
@@ -230,6 +232,16 @@ def _pedestrian(points: np.ndarray, cam_xy: np.ndarray, p: DetectorParams) -> tu
     return (Box(float(c[0]), float(c[1]), float(c[0]), float(c[1]), math.nan, p.ped_size, p.ped_size, 0.0),)
 
 
+def _smoothed(depth: np.ndarray, mask: np.ndarray, k: int) -> np.ndarray | None:
+    """The depth averaged over the mask's pixels in a k x k window (None for k <= 1): noisy depth's spread
+    shrinks about k times, a plane's depth is kept (it is linear in the pixel coordinates)."""
+    if k <= 1:
+        return None
+    m = mask.astype(float)
+    num = uniform_filter(np.where(mask, depth, 0.0).astype(float), k, mode="constant")
+    return num / np.maximum(uniform_filter(m, k, mode="constant"), 1e-9)
+
+
 def detect(frame: CameraFrame, params: DetectorParams | None = None) -> list[BoxDetection]:
     """Every car and pedestrian in a sensor frame within the range and pixel limits, sorted by instance label.
 
@@ -254,8 +266,8 @@ def detect(frame: CameraFrame, params: DetectorParams | None = None) -> list[Box
         mask, cut, truncated, occluded = _cuts(frame, lab, r0, int(rr.max()) + 1, c0, int(cc.max()) + 1)
         rows, cols = np.nonzero(mask)
         cut = cut[rows, cols]
-        rows, cols = rows + r0, cols + c0
-        pts = frame.points_world(rows, cols)
+        depth = _smoothed(frame.depth[r0:r0 + mask.shape[0], c0:c0 + mask.shape[1]], mask, p.depth_smooth)
+        pts = frame.points_world(rows + r0, cols + c0, None if depth is None else depth[rows, cols])
         ok = np.isfinite(pts).all(axis=1)
         pts, cut = pts[ok], cut[ok]
         if len(pts) < p.min_pixels or np.hypot(*(np.median(pts[:, :2], axis=0) - cam_xy)) > p.max_range:

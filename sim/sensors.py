@@ -71,9 +71,9 @@ class CameraFrame:
     cam_pos: np.ndarray
     cam_rot: np.ndarray
 
-    def points_world(self, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
-        """(N, 3) [m] world points of pixels (rows, cols) from their depth."""
-        d = self.depth[rows, cols].astype(float)
+    def points_world(self, rows: np.ndarray, cols: np.ndarray, depth: np.ndarray | None = None) -> np.ndarray:
+        """(N, 3) [m] world points of pixels (rows, cols) from their depth (or the given depths (N,) [m])."""
+        d = (self.depth[rows, cols] if depth is None else depth).astype(float)
         h, w = self.depth.shape
         cam = np.stack([(cols + 0.5 - w / 2) / self.focal * d, -(rows + 0.5 - h / 2) / self.focal * d, -d], axis=1)
         return cam @ self.cam_rot.T + self.cam_pos

@@ -98,9 +98,11 @@ def test_depth_noise_is_seeded_and_the_detection_stays_close():
     clean, _ = _frame(cars)
     assert np.array_equal(a.depth, b.depth) and not np.array_equal(a.depth, clean.depth)
     x, y, yaw = _pose_of(world, 2)
-    d = _nearest(detect(a), x, y)
-    assert math.hypot(d.best.x - x, d.best.y - y) < 0.5
-    assert abs(float(wrap_angle(d.best.yaw - yaw))) < math.radians(8)
+    raw = _nearest(detect(a), x, y)
+    d = _nearest(detect(a, DetectorParams(depth_smooth=7)), x, y)  # averaging the depth in the mask
+    assert math.hypot(d.best.x - x, d.best.y - y) < 0.25
+    assert math.hypot(d.best.x - x, d.best.y - y) < math.hypot(raw.best.x - x, raw.best.y - y)
+    assert abs(float(wrap_angle(d.best.yaw - yaw))) < math.radians(6)
 
 
 def test_bad_detector_params_name_the_field():
