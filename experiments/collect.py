@@ -18,7 +18,8 @@ from experiments.io import atomic_savez, atomic_write_text
 from experiments.pool import add_backend_args, check_backend, imap_jobs
 from sim.types import Policy
 
-DEFAULT_EPISODES = 52  # about 26,600 player frames, 24,500 labelled: more than the paper's 21,260
+DEFAULT_EPISODES = 64  # 48 towns + 16 highways, about 38,000 player frames: more than the paper's 21,260
+HIGHWAY_EVERY = 4  # every 4th episode (index % 4 == 3) is a highway: speeds of 20-35 m/s in the training data
 DEFAULT_SECONDS = 60.0  # [s] random-town episode length
 TOWN_SEEDS = 1000  # town seeds are drawn from range(TOWN_SEEDS)
 
@@ -37,12 +38,17 @@ def episode_scenario(index: int, seed: int = 0, seconds: float = DEFAULT_SECONDS
     the traffic, a random traffic density and red-light-running chance; the first intention alternates
     between right (odd indices) and left (even ones). The paper's cases and `lane_change` are evaluation
     scenes and never collected: their maps are not towns. Episodes are named ``collect_town``, so that the
-    episode meta rebuilds the map from `town_seed`.
+    episode meta rebuilds the map from `town_seed`. Every HIGHWAY_EVERY-th episode is instead
+    `random_highway` on a training seed (named ``collect_highway``): highway speeds (80-120 km/h limits) with
+    lane changes in dense traffic, so that features and networks see 20-35 m/s.
     """
     from sim.scenario import get_scenario
 
     rng = np.random.default_rng([seed, index, 2019])
     ep_seed = int(rng.integers(0, 2**31 - 1))
+    if index % HIGHWAY_EVERY == HIGHWAY_EVERY - 1:
+        sc = get_scenario("random_highway", seed=int(rng.integers(0, TOWN_SEEDS)))
+        return replace(sc, name="collect_highway", seed=ep_seed, duration_s=float(seconds))
     sc = get_scenario("random_town", seed=int(rng.integers(0, TOWN_SEEDS)))
     first_turn = "right" if index % 2 else "left"  # both turns early in every small collection
     player = replace(sc.player, route=(first_turn,) + sc.player.route[1:])

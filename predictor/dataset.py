@@ -138,6 +138,7 @@ def build_samples(
     lanemap_fn: LanemapFn | None = None,
     sensor: SensorNoise | None = None,
     noise_seed: int = 0,
+    sensor_periods: Sequence[int] = (1,),
 ) -> Samples:
     """Sliding windows of every vehicle track whose last frame is labelled and whose future is recorded.
 
@@ -150,6 +151,9 @@ def build_samples(
         sensor: when given, the histories are what the online predictor sees: detections with this noise
             (seeded by `noise_seed`, the episode and the track) through the tracking filter
             (`predictor.track_filter`); the futures stay the true positions.
+        sensor_periods: time-step augmentation (with `sensor`): each track is detected every k frames, k drawn
+            from these (e.g. (1, 1, 2, 5): 0.1 s, or 0.2 s / 0.5 s as in real recordings), the filter predicting
+            the frames between; the histories stay at 0.1 s, as the online predictor and evaluate-real give them.
 
     Returns:
         The samples, in episode/track/frame order.
@@ -167,6 +171,10 @@ def build_samples(
             if sensor is not None:
                 rng = np.random.default_rng([noise_seed, e, int(c["agent_id"][rows[0]]), int(c["frame"][rows[0]])])
                 z, hd = noisy_detections(hist[:, :2], hist[:, 2], rng, sensor)
+                period = int(sensor_periods[int(rng.integers(len(sensor_periods)))]) if len(sensor_periods) > 1 else 1
+                if period > 1:  # a slower sensor: only every period-th frame is detected
+                    off = np.arange(len(z)) % period != 0
+                    z[off], hd[off] = np.nan, np.nan
                 hist = filter_track(z, hd, FRAME_DT)
             lab = c["label"][rows]
             ends = np.arange(t_obs - 1, len(rows) - t_pred, stride)

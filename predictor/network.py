@@ -157,6 +157,11 @@ def policy_net_from_checkpoint(ckpt: dict, source: str = "<dict>") -> PolicyNet:
     except ValueError as exc:
         raise ValueError(f"checkpoint {source}: config {exc}") from None
     load_state(net, ckpt["state_dict"], source)
+    if "max_speed" in cfg:  # the fastest speed of its training windows (checkpoints from highway-speed data)
+        v = cfg["max_speed"]
+        if not (isinstance(v, float) and v > 0):
+            raise ValueError(f"checkpoint {source}: config field 'max_speed' = {v!r}; expected a float > 0 [m/s]")
+        net.config["max_speed"] = v
     return net.eval()
 
 

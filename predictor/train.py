@@ -12,6 +12,7 @@ import torch
 
 from predictor.base import N_POLICIES
 from predictor.dataset import LanemapFn, Samples, build_samples, episode_paths, load_episode, split_episodes
+from predictor.features import KINEMATIC_FEATURES
 from predictor.network import PolicyNet
 from predictor.rnn import RNNEncoderDecoder
 from predictor.tracking import SENSOR_NOISE
@@ -356,12 +357,18 @@ def fit_rnn(train: Samples, val: Samples, cfg: TrainConfig = TrainConfig(layers=
     return net, report
 
 
+# Time-step augmentation of the training windows: each track is detected every k frames (0.1 s, or 0.2 s /
+# 0.5 s as in real recordings, `predictor.dataset.build_samples`); validation keeps the online 0.1 s sensor.
+TRAIN_SENSOR_PERIODS = (1, 1, 2, 5)
+
+
 def _load_split(data_dir, obs_frames: int, seed: int, val_fraction: float, stride: int,
                 lanemap_fn: LanemapFn | None, sensor_noise: bool = True) -> tuple[Samples, Samples]:
     eps = [load_episode(p) for p in episode_paths(data_dir)]
     tr, va = split_episodes(eps, val_fraction, seed)
     noise = SENSOR_NOISE if sensor_noise else None
-    return (build_samples(tr, obs_frames, stride=stride, lanemap_fn=lanemap_fn, sensor=noise, noise_seed=seed),
+    return (build_samples(tr, obs_frames, stride=stride, lanemap_fn=lanemap_fn, sensor=noise, noise_seed=seed,
+                          sensor_periods=TRAIN_SENSOR_PERIODS),
             build_samples(va, obs_frames, stride=1, lanemap_fn=lanemap_fn, sensor=noise, noise_seed=seed + 1))
 
 
@@ -394,7 +401,9 @@ def train_policy(data_dir: str | Path, epochs: int = 30, seed: int = 0, obs_fram
     if use_context and not tr.has_context:
         raise ValueError("use_context = True but some episode has no map (lanemap_fn returned None)")
     net, report = fit_policy(tr, va, TrainConfig(epochs=epochs, seed=seed, **{**POLICY_DEFAULTS, **cfg}), on_epoch)
-    return net.checkpoint({"report": report.to_dict()}), report
+    ckpt = net.checkpoint({"report": report.to_dict()})
+    ckpt["config"]["max_speed"] = float(np.max(tr.features[:, :, KINEMATIC_FEATURES.index("v")]))  # [m/s] trained range
+    return ckpt, report
 
 
 def train_rnn(data_dir: str | Path, epochs: int = 30, seed: int = 0, obs_frames: int = 40,

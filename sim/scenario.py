@@ -30,11 +30,19 @@ from sim.script_spec import (
     parse_drive_script,
     parse_events,
 )
-from sim.town import Town, crossing_town, curved_road_town, generate_town, intersection_town, multilane_town
+from sim.town import (
+    Town,
+    crossing_town,
+    curved_road_town,
+    generate_highway,
+    generate_town,
+    intersection_town,
+    multilane_town,
+)
 from sim.types import FRAME_DT
 from sim.world import OBSTACLE_SIZE
 
-# Map name -> builder of the preset Town; "town" is generate_town(town_seed).
+# Map name -> builder of the preset Town; the seeded maps ("town", "highway") are built from town_seed.
 MAPS: dict[str, Callable[[], Town]] = {
     "curved_road": curved_road_town,
     "intersection": lambda: intersection_town(lanes=1),
@@ -42,6 +50,9 @@ MAPS: dict[str, Callable[[], Town]] = {
     "multilane": multilane_town,
     "crossing": crossing_town,
 }
+
+
+SEEDED_MAPS: dict[str, Callable[[int], Town]] = {"town": generate_town, "highway": generate_highway}
 
 
 def _check(owner: str, name: str, ok: bool, value: object, expected: str) -> None:
@@ -176,7 +187,7 @@ class Scenario:
     """One reproducible episode (see the module docstring)."""
 
     name: str
-    map: str  # a key of MAPS, or "town" (generate_town(town_seed))
+    map: str  # a key of MAPS, or a seeded map: "town" (generate_town(town_seed)), "highway" (generate_highway)
     player: PlayerSpec
     duration_s: float = 30.0  # [s]
     seed: int = 0
@@ -192,11 +203,12 @@ class Scenario:
 
     def __post_init__(self) -> None:
         _check("Scenario", "name", isinstance(self.name, str) and self.name != "", self.name, "a non-empty name")
-        _check("Scenario", "map", self.map in MAPS or self.map == "town", self.map, f"one of {sorted(MAPS) + ['town']}")
+        _check("Scenario", "map", self.map in MAPS or self.map in SEEDED_MAPS, self.map,
+               f"one of {sorted(MAPS) + sorted(SEEDED_MAPS)}")
         _check("Scenario", "town_seed", self.town_seed is None or isinstance(self.town_seed, int) and self.town_seed >= 0,
                self.town_seed, "an int >= 0")
-        _check("Scenario", "town_seed", (self.map == "town") == isinstance(self.town_seed, int), self.town_seed,
-               "an int exactly when map = 'town'")
+        _check("Scenario", "town_seed", (self.map in SEEDED_MAPS) == isinstance(self.town_seed, int), self.town_seed,
+               f"an int exactly when map is one of {sorted(SEEDED_MAPS)}")
         _check("Scenario", "duration_s", _finite(self.duration_s) and 0 < self.duration_s <= 3600, self.duration_s,
                "a duration in (0, 3600] [s]")
         _check("Scenario", "seed", isinstance(self.seed, int) and self.seed >= 0, self.seed, "an int >= 0")
@@ -224,12 +236,12 @@ class Scenario:
 @lru_cache(maxsize=32)
 def scenario_town(map_name: str, town_seed: int | None = None) -> Town:
     """The Town of a map name (cached: towns are immutable)."""
-    if map_name == "town":
+    if map_name in SEEDED_MAPS:
         if not isinstance(town_seed, int):
-            raise ValueError(f"scenario_town: town_seed = {town_seed!r}; expected an int for map 'town'")
-        return generate_town(town_seed)
+            raise ValueError(f"scenario_town: town_seed = {town_seed!r}; expected an int for map {map_name!r}")
+        return SEEDED_MAPS[map_name](town_seed)
     if map_name not in MAPS:
-        raise ValueError(f"map = {map_name!r}; expected one of {sorted(MAPS) + ['town']}")
+        raise ValueError(f"map = {map_name!r}; expected one of {sorted(MAPS) + sorted(SEEDED_MAPS)}")
     return MAPS[map_name]()
 
 
@@ -255,7 +267,7 @@ def scenario_map(meta_or_scenario: Scenario | Mapping[str, object]) -> LaneMap:
     """The lane map of a scenario, or of an episode's meta (keys scenario, seed, town_seed, map).
 
     A registered scenario name is rebuilt from its preset (light timings included); otherwise the map is
-    rebuilt from `map` and `town_seed` ("town_<seed>" names mean a generated town).
+    rebuilt from `map` and `town_seed` ("town_<seed>" / "highway_<seed>" names mean a generated town / highway).
     """
     if isinstance(meta_or_scenario, Scenario):
         return scenario_lanemap(meta_or_scenario)
@@ -265,7 +277,9 @@ def scenario_map(meta_or_scenario: Scenario | Mapping[str, object]) -> LaneMap:
         return scenario_lanemap(PRESETS[name](seed))
     map_name, town_seed = str(meta.get("map", "")), meta.get("town_seed")
     map_name = {"intersection_1lane": "intersection"}.get(map_name, map_name)  # lane-map names of the presets
-    if map_name not in MAPS:
+    if map_name.startswith("highway"):
+        map_name = "highway"
+    elif map_name not in MAPS:
         map_name = "town"
     return scenario_town(map_name, town_seed if isinstance(town_seed, int) else None).lanemap
 
@@ -568,3 +582,26 @@ def random_town(seed: int = 0) -> Scenario:
     return Scenario("random_town", "town", player, duration_s=duration, seed=seed, town_seed=seed,
                     traffic=int(rng.integers(5, 11)), pedestrians=tuple(walkers), obstacles=tuple(obstacles),
                     red_light_run_prob=round(float(rng.uniform(0.05, 0.25)), 3))
+
+
+@register
+def random_highway(seed: int = 0) -> Scenario:
+    """A seeded highway (`generate_highway`, town seed = seed): the player at 75-100 % of an 80-120 km/h limit
+    with 2-4 lane changes, 12-20 autopilot cars at their own speed factors; the highway-speed training scenes."""
+    import numpy as np
+
+    town = scenario_town("highway", seed)
+    lm = town.lanemap
+    rng = np.random.default_rng([seed, 2020])
+    lanes = town.road_lanes(0, 1)
+    start = lanes[int(rng.integers(len(lanes)))]
+    limit = lm.lane(start).speed_limit
+    duration = 40.0
+    events = tuple(sorted((ScriptEvent(round(float(rng.uniform(2, duration - 6)), 1),
+                                       str(rng.choice(["lane_change_left", "lane_change_right"])))
+                           for _ in range(int(rng.integers(2, 5)))), key=lambda e: e.t))
+    player = PlayerSpec(Placement(start, round(float(rng.uniform(80.0, 300.0)), 2),
+                                  round(float(rng.uniform(0.75, 1.0)) * limit, 2)),
+                        personality=str(rng.choice(list(PERSONALITIES))), events=events)
+    return Scenario("random_highway", "highway", player, duration_s=duration, seed=seed, town_seed=seed,
+                    traffic=int(rng.integers(12, 21)))

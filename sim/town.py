@@ -25,6 +25,7 @@ __all__ = [
     "build_map",
     "build_town",
     "generate_town",
+    "generate_highway",
     "curved_road_town",
     "intersection_town",
     "multilane_town",
@@ -180,6 +181,31 @@ def generate_town(
 
 
 # ------------------------------------------------------------------------------------------------ presets
+HIGHWAY_LIMITS = (22.2, 25.0, 27.8, 30.6, 33.3)  # [m/s] 80-120 km/h
+
+
+def generate_highway(seed: int, length: float = 3200.0) -> Town:
+    """A seeded highway: one long divided road of 2-3 lanes each way, gentle curves, a limit of 80-120 km/h.
+
+    Straights of 150-500 m alternate with arcs of radius 400-1500 m turning by up to 0.35 rad each way,
+    until the road is at least `length` [m] long; no intersections (both ends are free ends). These are
+    the highway-speed training scenes (`random_highway`); the towns stay below 17 m/s.
+    """
+    rng = np.random.default_rng([seed, 4242])
+    segs: list[Segment] = []
+    total = 0.0
+    while total < length:
+        straight = float(rng.uniform(150.0, 500.0))
+        radius = float(rng.uniform(400.0, 1500.0))
+        turn = float(rng.choice([-1, 1]) * rng.uniform(0.05, 0.35))
+        segs += [Segment.straight(straight), Segment.arc(radius, turn)]
+        total += straight + radius * abs(turn)
+    lanes = int(rng.integers(2, 4))
+    road = RoadSpec(0, (0.0, 0.0, 0.0), tuple(segs), lanes, lanes, float(rng.choice([3.5, 3.75])),
+                    float(rng.choice(HIGHWAY_LIMITS)))
+    return build_town(TownSpec((road,), (), f"highway_{seed}"))
+
+
 def intersection_town(lanes: int = 1, approach_length: float = 150.0) -> Town:
     """One signalised 4-way intersection at the origin with straight approach roads.
 

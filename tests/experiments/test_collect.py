@@ -55,8 +55,9 @@ def test_training_data_and_evaluation_scenes_are_disjoint():
     for seed in (0, 1, 7):
         for i in range(200):
             sc = episode_scenario(i, seed=seed)
-            assert sc.name not in PAPER_CASES + EXTRA_CASES and sc.map == "town" and sc.map not in eval_maps
+            assert sc.name not in PAPER_CASES + EXTRA_CASES and sc.map in ("town", "highway") and sc.map not in eval_maps
             assert 0 <= sc.town_seed < EVAL_SEED0
+            assert (sc.map == "highway") == (i % 4 == 3)  # every 4th episode a highway (highway-speed training)
 
 
 def test_rerun_completes_without_duplicates_and_skips_finished_episodes(tmp_path):
