@@ -171,7 +171,8 @@ def build_samples(
             if sensor is not None:
                 rng = np.random.default_rng([noise_seed, e, int(c["agent_id"][rows[0]]), int(c["frame"][rows[0]])])
                 z, hd = noisy_detections(hist[:, :2], hist[:, 2], rng, sensor)
-                period = int(sensor_periods[int(rng.integers(len(sensor_periods)))]) if len(sensor_periods) > 1 else 1
+                period = int(sensor_periods[int(rng.integers(len(sensor_periods)))] if len(sensor_periods) > 1
+                             else sensor_periods[0])
                 if period > 1:  # a slower sensor: only every period-th frame is detected
                     off = np.arange(len(z)) % period != 0
                     z[off], hd[off] = np.nan, np.nan

@@ -95,12 +95,17 @@ def find_leader(reference: Reference, tracks: dict[int, np.ndarray], n: int, h: 
         return None
     cs = arc_length(pts)
     best = None
+    cands = []
     for aid in sorted(tracks):
         tr = np.asarray(tracks[aid], dtype=float)
         if tr.ndim != 2 or tr.shape[1] != 2 or len(tr) < 2 or not np.isfinite(tr).all():
             continue
-        tr = tr[:n] if len(tr) >= n else np.concatenate([tr, np.repeat(tr[-1:], n - len(tr), 0)])
-        s, lat = project_track(pts, cs, tr[:1])
+        cands.append(tr[:n] if len(tr) >= n else np.concatenate([tr, np.repeat(tr[-1:], n - len(tr), 0)]))
+    if not cands:
+        return None
+    s0, lat0 = project_track(pts, cs, np.stack([tr[0] for tr in cands]))  # every first point in one call (rows independent)
+    for tr, s_first, lat_first in zip(cands, s0, lat0):
+        s, lat = np.array([s_first]), np.array([lat_first])
         if not (lat[0] < LEADER_HALF_WIDTH and 0.0 < s[0] < cs[-1] - 1.0):
             continue
         s_all, lat_all = project_track(pts, cs, tr)
