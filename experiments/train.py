@@ -35,16 +35,18 @@ def _finish(report, args: argparse.Namespace) -> int:
 
 
 class _EpochBar:
-    """A tqdm bar over training epochs, fed by `predictor.train`'s `on_epoch` hook (opened on the first epoch)."""
+    """A tqdm bar over training epochs, fed by `predictor.train`'s `on_epoch` hook (one bar per stage label,
+    opened on its first epoch)."""
 
     def __init__(self) -> None:
-        self.bar = None
+        self.bar, self.label = None, None
 
     def __call__(self, label: str, epoch: int, epochs: int, m: dict) -> None:
         from tqdm import tqdm
 
-        if self.bar is None:
-            self.bar = tqdm(total=epochs, desc=f"train {label}", unit="epoch")
+        if self.bar is None or label != self.label:
+            self.close()
+            self.bar, self.label = tqdm(total=epochs, desc=f"train {label}", unit="epoch"), label
         self.bar.update()
         self.bar.set_postfix(train=f"{m['train']:.4f}", val=f"{m['val']:.4f}", metric=f"{m['metric']:.4f}")
 

@@ -282,3 +282,16 @@ def test_reproduce_writes_predictions_multi_csv_of_the_main_methods(tmp_path):
     lines = (tmp_path / "predictions_multi.csv").read_text().splitlines()
     assert lines[0] == ",".join(MULTI_CSV_HEADER) and n == 40 == len(lines) - 1  # "multi" is no main method
     assert all(ln.startswith("c,lane_cv,0,0,0,1.000000,") for ln in lines[1:])
+
+
+def test_shipped_rnn_has_six_modes_on_its_single_head_network():
+    from pathlib import Path
+
+    ckpt = torch.load(Path(__file__).resolve().parents[2] / "assets" / "rnn.pt", weights_only=True)
+    net = rnn_from_checkpoint(ckpt)
+    assert net.config["modes"] == 6
+    rep = ckpt["extra"]["report"]
+    assert rep["val_min_fde"] < 0.5 * rep["val_fde"]  # the best of 6 modes vs the top-1 head, validation windows
+    h = np.c_[np.linspace(0, 10, 40), np.zeros(40), np.zeros(40), np.full(40, 10.0)]
+    p = RNNPredictor(net).predict(h, 40, PredictContext())
+    assert len(p.modes) == 6 and np.all(p.modes.probs > 0)
