@@ -184,6 +184,10 @@ class MultiObjectTracker:
                 continue
             cx, cy, yaw, v, _ = trk.kf.state()
             yaw = float(wrap_angle(yaw))
+            if trk.kind == PEDESTRIAN:  # no heading is measured: the walking direction and speed of the velocity
+                vel = trk.kf.x[1]
+                v = float(np.hypot(*vel))
+                yaw = math.atan2(vel[1], vel[0]) if v > 1e-9 else 0.0
             back = 0.0 if trk.kind == PEDESTRIAN else self.rear_offset
             x, y = cx - back * math.cos(yaw), cy - back * math.sin(yaw)
             out.append(TrackState(trk.id, trk.kind, x, y, yaw, v, trk.box.length, trk.box.width, trk.missed == 0))

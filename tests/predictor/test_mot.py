@@ -102,3 +102,12 @@ def test_a_track_born_backwards_turns_round_on_the_evidence():
         tracks = mot.step(k, [det(0.0, 1.0)], DT)
     (t,) = tracks
     assert abs(t.yaw) < 0.1 and t.x == pytest.approx(20.0 - REAR, abs=0.1) and t.track_id == 1
+
+
+def test_a_walking_pedestrian_gets_its_walking_direction_and_speed():
+    mot = MultiObjectTracker()
+    for k in range(15):  # walking north at 1.3 m/s (slower than the car filter's course threshold)
+        tracks = mot.step(k, [_ped(5.0, 1.3 * k * DT)], DT)
+    (t,) = tracks
+    assert t.kind == PEDESTRIAN and t.speed == pytest.approx(1.3, abs=0.15)
+    assert t.yaw == pytest.approx(math.pi / 2, abs=0.1)
