@@ -23,6 +23,7 @@ RUN_S = {
     "red_light_offence": 11.0,
     "lane_change": 10.0,
     "random_town": 10.0,
+    "random_highway": 10.0,
 }
 FRONT = 3.6  # [m] rear axle to front bumper of the default car
 
@@ -83,6 +84,13 @@ def test_other_seed_gives_other_random_town():
     a = run_episode(get_scenario("random_town", 1), seconds=1.0)
     b = run_episode(get_scenario("random_town", 2), seconds=1.0)
     assert a.snapshots[-1].agent(0) != b.snapshots[-1].agent(0)
+
+
+def test_random_highway_player_keeps_highway_speed_on_its_road(runs):
+    res, _ = runs["random_highway"]
+    speeds = [next(a.speed for a in s.agents if a.agent_id == 0) for s in res.snapshots]
+    assert min(speeds[20:]) > 15.0 and max(speeds) < 36.0  # 80-120 km/h limits, no jam at the start
+    assert all(a.lane_id >= 0 for s in res.snapshots for a in s.agents if a.agent_id == 0)
 
 
 def test_pedestrian_crossing_fast_player_brakes_to_a_stop_before_the_crosswalk(runs):
