@@ -18,8 +18,8 @@ from experiments.io import atomic_savez, atomic_write_text
 from experiments.pool import add_backend_args, check_backend, imap_jobs
 from sim.types import Policy
 
-DEFAULT_EPISODES = 64  # 48 towns + 16 highways, about 38,000 player frames: more than the paper's 21,260
-HIGHWAY_EVERY = 4  # every 4th episode (index % 4 == 3) is a highway: speeds of 20-35 m/s in the training data
+DEFAULT_EPISODES = 52  # about 31,000 player frames, 29,000 labelled: more than the paper's 21,260
+HIGHWAY_EVERY = 4  # with --highways every 4th episode (index % 4 == 3) is a highway: 20-35 m/s in the data
 DEFAULT_SECONDS = 60.0  # [s] random-town episode length
 TOWN_SEEDS = 1000  # town seeds are drawn from range(TOWN_SEEDS)
 
@@ -29,7 +29,7 @@ def episode_path(out_dir: str | Path, index: int) -> Path:
     return Path(out_dir) / f"episode_{index:05d}.npz"
 
 
-def episode_scenario(index: int, seed: int = 0, seconds: float = DEFAULT_SECONDS):
+def episode_scenario(index: int, seed: int = 0, seconds: float = DEFAULT_SECONDS, highways: bool = False):
     """The scenario of collection episode `index`: a pure function of (seed, index).
 
     Every episode is `random_town` on a random training town seed (below TOWN_SEEDS, far below the
@@ -38,7 +38,7 @@ def episode_scenario(index: int, seed: int = 0, seconds: float = DEFAULT_SECONDS
     the traffic, a random traffic density and red-light-running chance; the first intention alternates
     between right (odd indices) and left (even ones). The paper's cases and `lane_change` are evaluation
     scenes and never collected: their maps are not towns. Episodes are named ``collect_town``, so that the
-    episode meta rebuilds the map from `town_seed`. Every HIGHWAY_EVERY-th episode is instead
+    episode meta rebuilds the map from `town_seed`. With `highways`, every HIGHWAY_EVERY-th episode is instead
     `random_highway` on a training seed (named ``collect_highway``): highway speeds (80-120 km/h limits) with
     lane changes in dense traffic, so that features and networks see 20-35 m/s.
     """
@@ -46,7 +46,7 @@ def episode_scenario(index: int, seed: int = 0, seconds: float = DEFAULT_SECONDS
 
     rng = np.random.default_rng([seed, index, 2019])
     ep_seed = int(rng.integers(0, 2**31 - 1))
-    if index % HIGHWAY_EVERY == HIGHWAY_EVERY - 1:
+    if highways and index % HIGHWAY_EVERY == HIGHWAY_EVERY - 1:
         sc = get_scenario("random_highway", seed=int(rng.integers(0, TOWN_SEEDS)))
         return replace(sc, name="collect_highway", seed=ep_seed, duration_s=float(seconds))
     sc = get_scenario("random_town", seed=int(rng.integers(0, TOWN_SEEDS)))
@@ -63,13 +63,13 @@ def episode_scenario(index: int, seed: int = 0, seconds: float = DEFAULT_SECONDS
     )
 
 
-def episode_config(index: int, seed: int, seconds: float, scenario=None) -> dict:
+def episode_config(index: int, seed: int, seconds: float, scenario=None, highways: bool = False) -> dict:
     """The full configuration of collection episode `index` as JSON data (stored in its meta as "collect")."""
-    sc = scenario if scenario is not None else episode_scenario(index, seed, seconds)
+    sc = scenario if scenario is not None else episode_scenario(index, seed, seconds, highways)
     return json.loads(json.dumps({"index": index, "seed": seed, "seconds": float(seconds), "scenario": asdict(sc)}))
 
 
-def run_one(index: int, seed: int, seconds: float, out_dir: str) -> dict:
+def run_one(index: int, seed: int, seconds: float, out_dir: str, highways: bool = False) -> dict:
     """Run, label and save collection episode `index` (atomically); returns its statistics.
 
     The episode's meta holds, besides the schema's keys, its whole collection configuration under
@@ -79,7 +79,7 @@ def run_one(index: int, seed: int, seconds: float, out_dir: str) -> dict:
     from sim.recording import EpisodeMeta, episode_arrays
 
     start, cpu = time.perf_counter(), time.process_time()
-    sc = episode_scenario(index, seed, seconds)
+    sc = episode_scenario(index, seed, seconds, highways)
     res = run_episode(sc)
     meta = EpisodeMeta(scenario=sc.name, seed=sc.seed, town_seed=sc.town_seed, map=res.lanemap.name or sc.map)
     arrays = episode_arrays(res.snapshots, meta, res.lanemap)
@@ -99,7 +99,7 @@ def run_one(index: int, seed: int, seconds: float, out_dir: str) -> dict:
     }
 
 
-def _run_task(task: tuple[int, int, float, str]) -> dict:
+def _run_task(task: tuple[int, int, float, str, bool]) -> dict:
     return run_one(*task)
 
 
@@ -117,7 +117,7 @@ def _refuse(out: Path, what: str, field: str, recorded: object, requested: objec
                       f"{requested!r}; use a new --out or delete {out}")
 
 
-def episodes_to_run(out: Path, n_episodes: int, seed: int, seconds: float) -> list[int]:
+def episodes_to_run(out: Path, n_episodes: int, seed: int, seconds: float, highways: bool = False) -> list[int]:
     """Indices of `out` to (re)compute: missing or unreadable files; ValueError for a folder of another collection.
 
     A file whose recorded configuration differs from this request (or that records none, from an older
@@ -151,7 +151,8 @@ def episodes_to_run(out: Path, n_episodes: int, seed: int, seconds: float) -> li
         for key, want in (("seed", seed), ("seconds", float(seconds)), ("index", i)):
             if first_difference(rec.get(key), want):
                 raise _refuse(out, str(path), key, rec.get(key), want)
-        diff = first_difference(rec.get("scenario"), episode_config(i, seed, seconds)["scenario"], "scenario")
+        diff = first_difference(rec.get("scenario"), episode_config(i, seed, seconds, None, highways)["scenario"],
+                                "scenario")
         if diff:
             raise _refuse(out, f"{path} (the episode plan changed since)", *diff)
     return todo
@@ -186,6 +187,7 @@ def collect(
     progress: bool = True,
     backend: str = "local",
     address: str | None = None,
+    highways: bool = False,
 ) -> dict:
     """Collect `n_episodes` episodes into `out_dir` with `workers` processes, skipping finished ones.
 
@@ -195,7 +197,8 @@ def collect(
     configuration must match `seed`, `seconds` and the episode plan, else ValueError (nothing is written);
     a truncated or corrupt episode file is recomputed with a warning. Ends by writing `summary.json` with
     the label counts and the simulation rate. `backend`/`address`: local processes or Ray
-    (`experiments.pool`); the episode files do not depend on them.
+    (`experiments.pool`); the episode files do not depend on them. `highways`: every HIGHWAY_EVERY-th
+    episode a `random_highway` (see `episode_scenario`).
 
     Returns:
         The summary dict (also printed by the CLI).
@@ -210,14 +213,14 @@ def collect(
         raise ValueError(f"collect: seed = {seed!r}; expected an int >= 0")
     check_backend(backend, address)
     out = Path(out_dir)
-    todo = episodes_to_run(out, n_episodes, seed, seconds)
+    todo = episodes_to_run(out, n_episodes, seed, seconds, highways)
     out.mkdir(parents=True, exist_ok=True)
     for stale in out.glob(".episode_*.tmp"):  # temporary files of a killed run
         stale.unlink(missing_ok=True)
     from experiments.episodes import CONFIG_FILE
 
     atomic_write_text(out / CONFIG_FILE, json.dumps({"seed": seed, "seconds": float(seconds)}, indent=2) + "\n")
-    tasks = [(i, seed, float(seconds), str(out)) for i in todo]
+    tasks = [(i, seed, float(seconds), str(out), bool(highways)) for i in todo]
     results: list[dict] = []
     start = time.perf_counter()
     from tqdm import tqdm
@@ -241,6 +244,7 @@ def collect(
         "skipped_existing": n_episodes - len(todo),
         "seed": seed,
         "seconds": float(seconds),
+        "highways": bool(highways),
         "workers": workers,
         "wall_s": round(wall, 3),
         "frames_per_s_per_core": round(frames / cpu_s, 1) if cpu_s > 0 else None,
@@ -256,7 +260,7 @@ def collect(
 
 def _cmd(args: argparse.Namespace) -> int:
     s = collect(args.episodes, args.workers, args.out, seed=args.seed, seconds=args.seconds,
-                progress=sys.stderr.isatty(), backend=args.backend, address=args.address)  # no progress bar in logs and pipes
+                progress=sys.stderr.isatty(), backend=args.backend, address=args.address, highways=args.highways)  # no progress bar in logs and pipes
     lab = s["labels"]
     print(
         f"trajpred collect: {s['episodes']} episodes in {args.out} ({s['ran_now']} run now, "
@@ -282,5 +286,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--seed", type=int, default=0, help="collection seed")
     p.add_argument("--seconds", type=float, default=DEFAULT_SECONDS, help="random-town episode length [s]")
+    p.add_argument("--highways", action="store_true",
+                   help=f"every {HIGHWAY_EVERY}th episode a random highway (80-120 km/h) instead of a town")
     add_backend_args(p)
     p.set_defaults(func=_cmd)

@@ -57,7 +57,10 @@ def test_training_data_and_evaluation_scenes_are_disjoint():
             sc = episode_scenario(i, seed=seed)
             assert sc.name not in PAPER_CASES + EXTRA_CASES and sc.map in ("town", "highway") and sc.map not in eval_maps
             assert 0 <= sc.town_seed < EVAL_SEED0
-            assert (sc.map == "highway") == (i % 4 == 3)  # every 4th episode a highway (highway-speed training)
+            assert sc.map == "town"
+            hw = episode_scenario(i, seed=seed, highways=True)
+            assert hw.map == ("highway" if i % 4 == 3 else "town") and 0 <= hw.town_seed < EVAL_SEED0
+            assert hw.name not in PAPER_CASES + EXTRA_CASES
 
 
 def test_rerun_completes_without_duplicates_and_skips_finished_episodes(tmp_path):
