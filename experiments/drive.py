@@ -1,5 +1,5 @@
 """`trajpred drive`: run a scenario or scenario file (or replay a CommonRoad file) with the observer predicting live;
-write tracks.csv, predictions.csv, videos and a rerun recording."""
+write tracks.csv, predictions.csv (and every mode in predictions_multi.csv), videos and a rerun recording."""
 
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ import numpy as np
 
 from experiments.io import atomic_savez, atomic_write_bytes, atomic_write_text
 from experiments.perception import add_perception_flag, perception_callback
-from predictor.evaluation import EpisodeLog, csv_rows, csv_text
+from predictor.evaluation import EpisodeLog, csv_rows, csv_text, multi_csv_rows, multi_csv_text
 from sim.types import FRAME_DT, AgentKind
 
 DEFAULT_METHODS = ("ours",)
@@ -137,6 +137,8 @@ def drive(
     if live is not None:
         live.finish()
         files.append(atomic_write_text(out / "predictions.csv", csv_text((), header=True) + csv_rows(log, methods)))
+        files.append(atomic_write_text(out / "predictions_multi.csv",  # every mode, beside the top-1 rows
+                                       multi_csv_text((), header=True) + multi_csv_rows(log, methods)))
         predict = _prediction_summary(log, methods, live, report)
     return _write_outputs(out, rec, files, export_commonroad, predict)
 

@@ -37,6 +37,11 @@ def test_drive_writes_reproduces_ours_rows_for_the_same_case_and_frames(tmp_path
     log = run_case_episode("curved_road", None, cfg, None, seconds=9.0)
     expected = csv_rows(log, ("ours",)).splitlines()
     assert len(expected) >= 40 * 10 and lines[1:] == expected
+    from predictor.evaluation import MULTI_CSV_HEADER, multi_csv_rows
+
+    multi = (tmp_path / "predictions_multi.csv").read_text().splitlines()  # every mode, as reproduce writes it
+    assert multi[0] == ",".join(MULTI_CSV_HEADER) and multi[1:] == multi_csv_rows(log, ("ours",)).splitlines()
+    assert len(multi) > len(lines)
     assert s["predictions"]["methods"] == ["ours"] and s["predictions"]["rounds_with_predictions"] > 40
     assert json.loads((tmp_path / "summary.json").read_text())["predictions"]["red_light_warnings"] == []
 
