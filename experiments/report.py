@@ -6,6 +6,7 @@ import json
 import math
 import os
 import platform
+import statistics
 from pathlib import Path
 
 from experiments.io import atomic_write_text
@@ -240,6 +241,33 @@ def runtime_table(runtime: dict) -> list[str]:
     return lines
 
 
+def perception_markdown(results: dict) -> list[str]:
+    """results.md section of a `--perception camera` run: the camera front end's scores per case (the
+    held-out towns pooled: recall and precision weighted by counts, medians of the towns' medians, the worst
+    p95) and ours' RMSE at 4 s on the same predictions with truth and camera perception."""
+    per, pair = results["perception"], results.get("camera_vs_truth_rmse_4s", {})
+    groups: dict[str, list[dict]] = {}
+    for name, sc in per.items():
+        groups.setdefault("random_towns" if name.startswith("random_town_") else name, []).append(sc)
+    out = ["## Camera perception (`--perception camera`)", "",
+           "Tracker output against the truth, cars at least half visible within 40 m (per case; the held-out towns "
+           "pooled: counts-weighted recall and precision, the median of the towns' medians, the worst p95). The last "
+           "column: ours' RMSE at 4 s on the same predictions, default sensor model -> camera.", "",
+           "| case | recall | precision | position error median / p95 [m] | heading error median / p95 [deg] | "
+           "id switches | ours RMSE@4s truth -> camera [m] |", "|---|---|---|---|---|---|---|"]
+    for case, eps in groups.items():
+        nt, ne = sum(e["n_truth"] for e in eps), sum(e["n_estimates"] for e in eps)
+        rec = sum(e["recall"] * e["n_truth"] for e in eps) / nt if nt else float("nan")
+        prec = sum(e["precision"] * e["n_estimates"] for e in eps) / ne if ne else float("nan")
+        med = {k: float(statistics.median(e[k] for e in eps)) for k in ("pos_err_median_m", "heading_err_median_deg")}
+        p = pair.get(case)
+        out.append(f"| `{case}` | {rec:.3f} | {prec:.3f} | {med['pos_err_median_m']:.3f} / "
+                   f"{max(e['pos_err_p95_m'] for e in eps):.2f} | {med['heading_err_median_deg']:.2f} / "
+                   f"{max(e['heading_err_p95_deg'] for e in eps):.1f} | {sum(e['id_switches'] for e in eps)} | "
+                   + (f"{p['rmse_a']:.2f} -> {p['rmse_b']:.2f} ({p['ratio']:.2f}x) |" if p else "- |"))
+    return out + [""]
+
+
 def render_markdown(results: dict) -> str:
     """results.md: how it was run, per-case tables and figures beside the paper, runtime, red light, goals."""
     out = [
@@ -311,6 +339,8 @@ def render_markdown(results: dict) -> str:
                 f"Of {sa['predictions']} scored predictions of ours: {sa['reversing']} reverse (a step of more than "
                 f"5 cm backwards), {sa['off_drivable']} leave the drivable area (a point outside every lane and "
                 "junction polygon).", ""]
+    if results.get("perception"):
+        out += perception_markdown(results)
     if results.get("red_light"):
         rl = results["red_light"]
         out += ["## Red-light offence warning", ""]

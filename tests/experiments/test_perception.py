@@ -69,3 +69,17 @@ def test_drive_camera_predictions_are_scored_by_the_true_agent(tmp_path):
     # One step ahead the constant-velocity forecast of a matched track is near the true agent.
     assert np.median([np.hypot(float(r["x_pred"]) - float(r["x_true"]), float(r["y_pred"]) - float(r["y_true"]))
                       for r in first]) < 0.5
+
+
+def test_results_md_section_pools_the_towns_and_shows_the_paired_rmse():
+    from experiments.report import perception_markdown
+
+    sc = {"recall": 1.0, "precision": 0.5, "pos_err_median_m": 0.02, "pos_err_p95_m": 0.1, "heading_err_median_deg": 0.3,
+          "heading_err_p95_deg": 2.0, "id_switches": 1, "n_truth": 10, "n_estimates": 10}
+    res = {"perception": {"random_town_100000": sc, "random_town_100001": dict(sc, recall=0.5, n_truth=30, precision=1.0),
+                          "curved_road": sc},
+           "camera_vs_truth_rmse_4s": {"random_towns": {"rmse_a": 5.0, "rmse_b": 4.0, "ratio": 0.8}}}
+    md = "\n".join(perception_markdown(res))
+    towns = next(ln for ln in md.splitlines() if ln.startswith("| `random_towns`"))
+    assert "| 0.625 | 0.750 |" in towns and "| 2 |" in towns and "5.00 -> 4.00 (0.80x)" in towns
+    assert "| `curved_road` | 1.000 | 0.500 |" in md and md.count("\n| `") == 2
