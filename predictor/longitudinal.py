@@ -105,18 +105,17 @@ def find_leader(reference: Reference, tracks: dict[int, np.ndarray], n: int, h: 
         return None
     s0, lat0 = project_track(pts, cs, np.stack([tr[0] for tr in cands]))  # every first point in one call (rows independent)
     for tr, s_first, lat_first in zip(cands, s0, lat0):
-        s, lat = np.array([s_first]), np.array([lat_first])
-        if not (lat[0] < LEADER_HALF_WIDTH and 0.0 < s[0] < cs[-1] - 1.0):
+        if not (lat_first < LEADER_HALF_WIDTH and 0.0 < s_first < cs[-1] - 1.0):
             continue
         s_all, lat_all = project_track(pts, cs, tr)
         if s_all[-1] < s_all[0] - 1.0:  # moving against the reference: oncoming, not a leader
             continue
-        if best is None or s[0] < best[0]:
+        if best is None or s_first < best[0]:
             on = lat_all < LEADER_HALF_WIDTH + 1.0  # leaving the reference: it no longer leads
             s_led = np.where(on, np.maximum.accumulate(s_all), np.inf)
             v = np.diff(np.concatenate([[s_all[0]], s_all])) / h
             v[0] = v[1] if len(v) > 1 else v[0]
-            best = (float(s[0]), Leader(s=s_led, v=np.maximum(v, 0.0)))
+            best = (float(s_first), Leader(s=s_led, v=np.maximum(v, 0.0)))
     return None if best is None else best[1]
 
 
