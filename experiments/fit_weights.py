@@ -151,7 +151,7 @@ def _run(args: argparse.Namespace) -> int:
     import torch
 
     from predictor.ours import OursPredictor
-    from predictor.registry import build_predictors
+    from predictor.registry import build_predictors, load_fitted
 
     torch.set_num_threads(1)
     t0 = time.perf_counter()
@@ -160,18 +160,27 @@ def _run(args: argparse.Namespace) -> int:
         raise ValueError(f"--seed0 {args.seed0} with --towns {args.towns}: town seeds must stay below 100000 "
                          "(the evaluation towns)")
     net = build_predictors(["ours"], args.policy_net, None)[0].policy_net
-    base = OursPredictor.variant("ours_handset", policy_net=net)
+    start = {} if args.start is None else load_fitted(_existing_file(args.start, "--start"))
+    base = OursPredictor.variant("ours_handset", policy_net=net, **start)
     problems = collect_problems(seeds, args.seconds, base)
     print(f"fit-weights: {len(problems)} prediction problems from training towns {seeds[0]}..{seeds[-1]}")
     weights, driver, fields, j0, j1 = fit(problems, base, passes=args.passes)
     out = {"schema_version": 1, "method": "coordinate search on the mean squared error at 1-4 s through the solve",
            "towns": [seeds[0], seeds[-1]], "seconds": args.seconds, "problems": len(problems),
-           "objective_handset_m2": j0, "objective_fitted_m2": j1, "weights": weights, "driver": driver, **fields,
+           "start": "hand-set" if args.start is None else Path(args.start).name,
+           "objective_handset_m2" if args.start is None else "objective_start_m2": j0,
+           "objective_fitted_m2": j1, "weights": weights, "driver": driver, **fields,
            "elapsed_s": time.perf_counter() - t0}
     atomic_write_text(Path(args.out), json.dumps(out, indent=2) + "\n")
     print(f"fit-weights: J {j0:.3f} -> {j1:.3f} m^2 (RMSE-equivalent {math.sqrt(j0):.2f} -> {math.sqrt(j1):.2f} m); "
           f"wrote {args.out}")
     return 0
+
+
+def _existing_file(path: str, flag: str) -> str:
+    if not Path(path).is_file():
+        raise ValueError(f"{flag} {path!r}: no such file; expected the JSON of `trajpred fit-weights`")
+    return path
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -182,5 +191,6 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seed0", type=int, default=2000, help="first training town seed (< 100000)")
     p.add_argument("--seconds", type=float, default=30.0, help="episode length [s]")
     p.add_argument("--passes", type=int, default=2, help="coordinate-search passes")
+    p.add_argument("--start", default=None, help="start from this fit's JSON (default: the hand-set values)")
     p.add_argument("--policy-net", default=str(ASSETS / "policy_net.pt"), help="policy network checkpoint")
     p.set_defaults(func=_run)

@@ -40,6 +40,11 @@ CURVE_DECEL = 2.5  # [m/s^2] braking ahead of a curve to its comfortable speed
 OFFSET_BLEND_S = 1.5  # [s] the lateral offset from the reference is blended out over this much travel
 CURVE_SMOOTH_S = 1.0  # [s] curvature is smoothed over the distance driven in this time (at least 4 m): a kink is no curve
 FREE_GAP_MIN = 30.0  # [m] a vehicle ahead within this bumper gap (at least) puts a car in traffic
+# YIELD (a predicted stop) needs a reason in the context: a stop line, a vehicle or a pedestrian within twice its
+# stopping reach, or a car that is standing or braking. Without one its probability goes to FORWARD (a network's
+# unexplained stop is not a mode). Chosen on training towns (see ours_params.json's revisions).
+YIELD_NEEDS_REASON = True
+BRAKING_ACCEL = -1.0  # [m/s^2] a measured acceleration at or below this is braking (a reason to yield)
 
 
 @dataclass(frozen=True)
@@ -197,8 +202,28 @@ def limit_evidence(v0: float, a0: float, leader_gap: float, m: DriverModel) -> f
     return min(max(a0, 0.0) / m.limit_accel, 1.0) if m.limit_accel > 0 else 0.0
 
 
+def yield_reach(v0: float, m: DriverModel) -> float:
+    """[m] how far ahead a stop line or an obstacle can explain a YIELD: twice the comfortable stopping reach + 10 m."""
+    return 2.0 * (CAR_FRONT + m.s0 + v0 * v0 / (2.0 * m.yield_decel)) + 10.0
+
+
+def yield_has_reason(lanemap: LaneMap | None, reference: Reference, v0: float, a0: float, n: int, h: float,
+                     scene: Scene, leader=None) -> bool:
+    """Whether the context explains a stop (YIELD) on `reference`: the car is standing or braking, or a stop line,
+    a vehicle ahead (`leader`, from `find_leader`) or a pedestrian in its corridor lies within `yield_reach`."""
+    m = scene.model
+    if v0 < m.standing_speed or a0 <= BRAKING_ACCEL:
+        return True
+    reach = yield_reach(v0, m)
+    if lanemap is not None and any(0.5 + CAR_FRONT < s_line < reach for s_line, _, _ in stop_lines_ahead(lanemap, reference)):
+        return True
+    if leader is not None and math.isfinite(leader.s[0]) and float(leader.s[0]) - CAR_REAR - CAR_FRONT < reach:
+        return True
+    return float(pedestrian_stop(reference, scene.pedestrians, h)) < reach
+
+
 def scene_speeds(lanemap: LaneMap | None, reference: Reference, policy: Policy, v0: float, a0: float, n: int,
-                 h: float, scene: Scene, speed_limit: bool = True, v_seen: float = 0.0
+                 h: float, scene: Scene, speed_limit: bool = True, v_seen: float = 0.0, leader=False
                  ) -> tuple[np.ndarray, tuple[int, ...]]:
     """Speeds (n,) [m/s] along `reference` from the longitudinal model, and the stop ids of the lights it stops at.
 
@@ -214,7 +239,8 @@ def scene_speeds(lanemap: LaneMap | None, reference: Reference, policy: Policy, 
     m = scene.model
     limit = reference.speed_limit if speed_limit and math.isfinite(reference.speed_limit) else math.nan
     own = max(v0 + max(a0, 0.0) * m.accel_tau_s, v_seen, 1.0)  # the vehicle's own pace
-    leader = find_leader(reference, scene.vehicles, n, h)
+    if leader is False:  # not given: find it (None is "no leader")
+        leader = find_leader(reference, scene.vehicles, n, h)
     gap = math.inf if leader is None or not math.isfinite(leader.s[0]) else float(leader.s[0]) - CAR_REAR - CAR_FRONT
     share = m.limit_weight * limit_evidence(v0, a0, gap, m)
     cruise = share * limit * m.cruise_factor + (1.0 - share) * own if math.isfinite(limit) else own
@@ -247,9 +273,8 @@ def scene_speeds(lanemap: LaneMap | None, reference: Reference, policy: Policy, 
         # light there (no braking although it would already need more than run_decel): the kinematic evidence
         # about that stop outweighs a network that has learned "red light ahead -> stop".
         if policy == Policy.YIELD and not (runs and not targets):
-            reach = CAR_FRONT + m.s0 + v0 * v0 / (2.0 * m.yield_decel)
             ahead = [s_line for s_line, _, _ in lines if s_line > CAR_FRONT + 0.5]
-            targets.append(ahead[0] if ahead and ahead[0] < 2.0 * reach + 10.0 else reach)
+            targets.append(ahead[0] if ahead and ahead[0] < yield_reach(v0, m) else CAR_FRONT + m.s0 + v0 * v0 / (2.0 * m.yield_decel))
     s_ped = pedestrian_stop(reference, scene.pedestrians, h)
     if math.isfinite(s_ped):
         targets.append(s_ped - 1.0)
@@ -321,13 +346,28 @@ def interpret_modes(
     a0 = measured_accel(hist, h)
     length = max(20.0, float(v_trend.max(initial=0.0)) * n * h + 15.0, v0 * n * h + 15.0)
     feasible = [Policy.FORWARD] if lanemap is None else lanemap.feasible_policies(*pose)
-    order = sorted(feasible, key=lambda q: (-probs[q], int(q)))
     refs: dict[Policy, Reference | None] = {}
+    leaders: dict[int, object] = {}
+    scene = scene or Scene()
 
     def ref_of(q: Policy) -> Reference | None:
         if q not in refs:
             refs[q] = straight_reference(pose, length) if lanemap is None else lanemap.reference_line(*pose, q, length, speed=v0)
         return refs[q]
+
+    def leader_of(ref: Reference):
+        if id(ref) not in leaders:
+            leaders[id(ref)] = find_leader(ref, scene.vehicles, n, h)
+        return leaders[id(ref)]
+
+    if YIELD_NEEDS_REASON and Policy.YIELD in feasible and probs[Policy.YIELD] > 0:
+        ref = ref_of(Policy.YIELD) or ref_of(Policy.FORWARD) or straight_reference(pose, length)
+        if not yield_has_reason(lanemap, ref, v0, a0, n, h, scene, leader_of(ref)):
+            if Policy.FORWARD in feasible:  # the same lane at its pace; else renormalised over the others
+                probs = probs.copy()
+                probs[Policy.FORWARD] += probs[Policy.YIELD]
+            feasible = [q for q in feasible if q != Policy.YIELD]
+    order = sorted(feasible, key=lambda q: (-probs[q], int(q)))
 
     usable = [q for q in order if ref_of(q) is not None] if not gate else []
     chosen = usable[0] if usable else next((q for q in order if ref_of(q) is not None), Policy.FORWARD)
@@ -343,14 +383,13 @@ def interpret_modes(
     )
     weight = {c.policy: c.probability for c in candidates}
     modes = [chosen] + [q for q in usable[1:] if weight.get(q, 0.0) >= min_prob][: max_modes - 1]
-    scene = scene or Scene()
     out = []
     for q in modes:
         reference = ref_of(q)
         if reference is None:  # no lane at all: drive straight
             reference = straight_reference(pose, length)
         speeds, stop_ids = scene_speeds(lanemap, reference, q, v0, a0, n, h, scene, speed_limit,
-                                        v_seen=float(np.max(hist[:, 3])))
+                                        v_seen=float(np.max(hist[:, 3])), leader=leader_of(reference))
         guess, tangent = trajectory_along(reference, pose, speeds, v0, h)
         step = np.hypot(*np.diff(np.concatenate([pose[None, :2], guess]), axis=0).T) / h
         v_des = step[:, None] * tangent  # the guess's own finite-difference speed: f_v(guess) ~ 0

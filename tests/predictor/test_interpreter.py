@@ -203,3 +203,21 @@ def test_a_weakly_anticipated_maneuver_keeps_the_lane():
     assert weak.policy == Policy.FORWARD and 10 in weak.reference.lane_ids
     assert interpret(m, hist, probs(turn_left=0.9, forward=0.1)).policy == Policy.TURN_LEFT
     assert interpret(m, hist, probs(**{"yield": 0.9, "forward": 0.1})).policy == Policy.FORWARD  # a stop needs >= 0.95
+
+
+def test_a_yield_needs_a_reason_in_the_context():
+    from predictor.interpreter import interpret_modes
+    free = straight_road()
+    p = probs(**{"yield": 0.97, "forward": 0.03})
+    cruising = history(50, -W / 2, 12.0)
+    it = interpret(free, cruising, p)  # nothing ahead to stop for: the stop is vetoed, FORWARD keeps the pace
+    assert it.policy == Policy.FORWARD and it.speeds[-1] > 11.0
+    modes = interpret_modes(free, cruising, p, gate=False, max_modes=3)
+    assert Policy.YIELD not in {m.policy for m in modes}
+    assert modes[0].weight > 0.95  # YIELD's probability went to FORWARD
+    lined = straight_road(red_at=90.0)  # a stop line 40 m ahead (within twice the stopping reach)
+    assert interpret(lined, cruising, p, scene=Scene(light_phases=(0,))).policy == Policy.YIELD
+    braking = history(50, -W / 2, 12.0, accel=-2.0)  # braking on the free road is a reason too
+    assert interpret(free, braking, p).policy == Policy.YIELD
+    ahead = {7: np.stack([np.linspace(70.0, 75.0, 40), np.full(40, -W / 2)], axis=1)}  # a slow car 20 m ahead
+    assert interpret(free, cruising, p, scene=Scene(vehicles=ahead)).policy == Policy.YIELD
