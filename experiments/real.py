@@ -38,7 +38,7 @@ from experiments.figures import save_png, scene_figure
 from experiments.io import atomic_write_text
 from experiments.pool import add_backend_args, check_backend, run_jobs
 from experiments.real_report import real_markdown
-from experiments.real_tracking import TRACKERS, tracked
+from experiments.real_tracking import TRACKERS, file_pos_sigma, tracked
 from experiments.report import real_multimodal_markdown
 from predictor.base import Predictor
 from predictor.evaluation import csv_text, multi_csv_text, run_windows, summarize_windows, track_windows, vehicle_split
@@ -121,7 +121,8 @@ def evaluate_real(files: Sequence[str | os.PathLike], out_dir: str | os.PathLike
         agents: {benchmark_id: obstacle ids} to evaluate only those vehicles (e.g. the test side of
             `vehicle_split`); the others stay in the scene as moving obstacles. Default: every vehicle.
         finetune: facts of a fine-tuned row (see `evaluate_real_finetuned`), stored as results["finetune"].
-        tracker: "kalman" (every method's history from `experiments.real_tracking`) or "none".
+        tracker: "kalman" (every method's history from `experiments.real_tracking`), "kalman-auto" (the same with
+            the file's own position noise) or "none".
         workers, backend, address: the files in `workers` local processes or on Ray (`experiments.pool`), one
             job per file; one local worker: here, in order. The results do not depend on them.
 
@@ -179,6 +180,7 @@ def evaluate_real(files: Sequence[str | os.PathLike], out_dir: str | os.PathLike
             "figure": fig_name, "agents": "all" if sel is None else sorted(int(i) for i in sel),
             "warning_counts": sc.warning_counts, "warnings": warning_lines(sc),
             "untracked_windows": unmatched,
+            "tracker_pos_sigma_m": file_pos_sigma(sc) if tracker == "kalman-auto" else None,
             "methods": {m: summarize_windows(res["errors"][m], res["steps"][m], horizon, res["probs"][m], res["chosen"][m],
                                              res["modes"][m]) for m in names},
         }
@@ -216,11 +218,14 @@ def files_markdown(results: dict) -> str:
     """The results.md section on the front end and on what was read, defaulted or skipped in each file."""
     lines = ["", "## Inputs", "",
              ("Histories: the Kalman filter + RTS smoother of `predictor.tracking` over each vehicle's recorded "
-              "positions in the observation window (`experiments.real_tracking`), the same for every method."
-              if results["tracker"] == "kalman" else "Histories: the recorded states, interpolated to 0.1 s."), ""]
+              "positions in the observation window (`experiments.real_tracking`), the same for every method, with "
+              + ("each file's own position noise (`predictor.tracking.position_noise_sigma`)." if results["tracker"] == "kalman-auto"
+                 else "the simulated sensor's noise model (`predictor.tracking.SENSOR_NOISE`).")
+              if results["tracker"].startswith("kalman") else "Histories: the recorded states, interpolated to 0.1 s."), ""]
     for bid, block in results["files"].items():
         counts = block.get("warning_counts", {})
-        lines.append(f"- {block['source']} ({bid}): read" + (
+        sigma = block.get("tracker_pos_sigma_m")
+        lines.append(f"- {block['source']} ({bid}): read" + (f" (position noise {sigma:.4f} m, estimated)" if sigma else "") + (
             "; " + ", ".join(f"{n} x {k}" for k, n in counts.items()) + " (skipped or defaulted, see results.json)"
             if counts else ", nothing skipped"))
         lines += [f"  - {w}" for w in block.get("warnings", [])[:10]]
@@ -357,8 +362,9 @@ def register(subparsers) -> None:
                    "(default the shipped assets/policy_net.pt)")
     p.add_argument("--ours", action="store_true", help="also add ours_no_policy (the FORWARD policy only)")
     p.add_argument("--tracker", default="kalman", choices=TRACKERS,
-                   help="histories of every method: kalman (filter + smoother of the recorded positions, default) "
-                        "or none (the recorded states)")
+                   help="histories of every method: kalman (filter + smoother of the recorded positions with the "
+                        "simulated sensor's noise, default), kalman-auto (the same with each file's own position "
+                        "noise, estimated from its tracks) or none (the recorded states)")
     p.add_argument("--finetune", action="store_true",
                    help="split each file's vehicles; add ours_finetuned (the --policy-net fine-tuned on one side) and "
                         "evaluate every row on the other side only")

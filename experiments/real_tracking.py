@@ -2,7 +2,9 @@
 
 `predictor.evaluation.run_windows` hands each method the recorded states of the window's vehicle, linearly
 interpolated to 0.1 s. With a tracker, `Tracked` replaces that history, for every method alike, by
-`predictor.tracking.smooth_track` of the vehicle's recorded positions (at the file's own time step, never
+`predictor.tracking.smooth_track` (with the simulated sensor's noise model; `kalman-auto`: the position noise
+estimated from the file's own tracks by `predictor.tracking.position_noise_sigma`, a calibration without ground
+truth) of the vehicle's recorded positions (at the file's own time step, never
 interpolated) inside the same observation window, ending at the current step, so nothing later than the
 prediction time is used. The recorded orientations and speeds are not used: in the CommonRoad NGSIM files
 they are derived from the positions, the orientation at step k being the direction from position k to
@@ -19,10 +21,10 @@ import math
 import numpy as np
 
 from predictor.base import PredictContext, Prediction, Predictor, SequentialPredictMany
-from predictor.tracking import TrackerParams, smooth_track
+from predictor.tracking import TrackerParams, position_noise_sigma, smooth_track
 from sim.types import FRAME_DT
 
-TRACKERS = ("kalman", "none")  # --tracker choices
+TRACKERS = ("kalman", "kalman-auto", "none")  # --tracker choices
 _MATCH_M = 1e-6  # [m] the history's last row is the recorded position (np.interp at a sample time)
 
 
@@ -79,10 +81,17 @@ class Tracked(SequentialPredictMany):
 
 
 def tracked(predictors, sc, obs_s: float, tracker: str) -> tuple[list, TrackedScene | None]:
-    """The predictors of one scenario under `tracker` ("kalman" wraps each in `Tracked`, "none" keeps them)."""
+    """The predictors of one scenario under `tracker` ("kalman" wraps each in `Tracked` with the simulated sensor's
+    noise model, "kalman-auto" with the file's own position noise, "none" keeps them)."""
     if tracker not in TRACKERS:
         raise ValueError(f"--tracker = {tracker!r}; expected one of {TRACKERS}")
     if tracker == "none":
         return list(predictors), None
-    scene = TrackedScene(sc, obs_s)
+    sigma = file_pos_sigma(sc) if tracker == "kalman-auto" else None
+    scene = TrackedScene(sc, obs_s, None if sigma is None else TrackerParams(pos_sigma=sigma))
     return [Tracked(p, scene) for p in predictors], scene
+
+
+def file_pos_sigma(sc) -> float | None:
+    """[m] the position noise of a recording's tracks (`position_noise_sigma`), for `--tracker kalman-auto`."""
+    return position_noise_sigma([tr.xy for tr in sc.tracks])

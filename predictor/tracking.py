@@ -185,6 +185,26 @@ def _grid(t_obs: np.ndarray, t_out: np.ndarray) -> tuple[np.ndarray, np.ndarray,
     return np.array(grid), idx[: len(t_obs)], idx[len(t_obs) :]
 
 
+POS_SIGMA_FLOOR = 1e-3  # [m] the smallest position noise `position_noise_sigma` returns (numerical floor)
+
+
+def position_noise_sigma(tracks_xy: Sequence[np.ndarray], floor: float = POS_SIGMA_FLOOR) -> float | None:
+    """Position measurement noise [m] per axis of a recording, estimated from its own positions.
+
+    Sensor calibration without ground truth: at a fixed time step the second difference of a track,
+    x[k+1] - 2 x[k] + x[k-1], is a dt^2 plus noise of variance 6 sigma^2; its robust spread (1.4826 x the
+    median absolute deviation, pooled over both axes and every track) over sqrt(6) bounds sigma from above
+    (the motion term only adds to it, more at coarse time steps). None when no track has 3 positions.
+    """
+    d2 = [xy[2:] - 2.0 * xy[1:-1] + xy[:-2] for xy in (np.asarray(a, dtype=float) for a in tracks_xy) if len(xy) >= 3]
+    d2 = np.concatenate(d2).ravel() if d2 else np.empty(0)
+    d2 = d2[np.isfinite(d2)]
+    if not len(d2):
+        return None
+    mad = float(np.median(np.abs(d2 - np.median(d2))))
+    return max(1.4826 * mad / math.sqrt(6.0), floor)
+
+
 def smooth_track(t: Sequence[float], xy: np.ndarray, heading: np.ndarray | None = None,
                  t_out: Sequence[float] | None = None, params: TrackerParams | None = None) -> TrackEstimate:
     """Smoothed state of one vehicle from its observations (module docstring).

@@ -339,3 +339,7 @@ def test_defaults_run_every_method_from_the_shipped_checkpoints(tmp_path):
     js = json.loads((out / "results.json").read_text())
     assert js["methods"] == ["cv", "ctrv", "poly", "lane_cv", "rnn", "ours"] and js["tracker"] == "kalman"
     assert all(s["n_windows"] == 12 for s in js["all"]["methods"].values())
+    auto = tmp_path / "auto"  # the file's own position noise: estimated (a constant-speed file: the floor), reported
+    assert main(["evaluate-real", str(src), "--out", str(auto), "--quiet", "--tracker", "kalman-auto", "--methods", "cv"]) == 0
+    block = next(iter(json.loads((auto / "results.json").read_text())["files"].values()))
+    assert 0 < block["tracker_pos_sigma_m"] <= 0.01 and "estimated" in (auto / "results.md").read_text()

@@ -14,6 +14,7 @@ from predictor.tracking import (
     TrackerParams,
     fit_noise,
     noisy_detections,
+    position_noise_sigma,
     smooth_track,
 )
 
@@ -143,3 +144,14 @@ def test_fit_finds_the_density_that_generated_the_motion():
     assert jerk in (1.0, 4.0, 16.0) and yaw_acc in (0.01, 0.1)
     assert len(table["jerk"]) == 5 and max(table["jerk"], key=lambda r: r[1])[0] == jerk
     assert SENSOR_NOISE.pos_sigma == 0.2 and math.isclose(math.degrees(SENSOR_NOISE.heading_sigma), 3.0)
+
+
+@pytest.mark.parametrize("sigma", [0.01, 0.2])
+def test_position_noise_is_estimated_from_the_tracks_themselves(sigma):
+    rng = np.random.default_rng(3)
+    t = np.arange(0.0, 8.0, 0.1)
+    tracks = [_straight(t, v, a, yaw)[0] + rng.normal(0.0, sigma, (len(t), 2))
+              for v, a, yaw in ((12.0, 0.5, 0.2), (5.0, -0.8, 2.0), (20.0, 0.0, -1.0))]
+    assert position_noise_sigma(tracks) == pytest.approx(sigma, rel=0.2)
+    smooth = [_straight(t, 10.0, 1.0, 0.0)[0]]  # noise-free: the floor (the motion term is a dt^2 = 0.01 m)
+    assert position_noise_sigma(smooth) <= 0.01 and position_noise_sigma([np.zeros((2, 2))]) is None
