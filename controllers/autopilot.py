@@ -7,6 +7,7 @@ its hooks (`_choose`, `_perceive`, `_runs_red`, `_lateral_offset`, `_shape_steer
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -17,13 +18,12 @@ from controllers.base import (
     LanePlan,
     Observation,
     accel_pedal,
-    cars_converging,
-    cars_on_path,
     dead_ends,
     idm_accel,
-    pedestrian_stop,
+    nearest_points,
     pure_pursuit,
 )
+from controllers.traffic import pedestrian_stop_many, traffic_many
 from sim.driver_spec import AutopilotParams
 from sim.geometry import heading_gap
 from sim.lanemap import Lane, LaneMap, StopLine
@@ -31,6 +31,7 @@ from sim.types import AgentKind, AgentState, BoundaryType, Command, LightPhase, 
 
 _LEADER_REAR = DEFAULT_CAR.rear_overhang  # [m] leader rear axle to its rear bumper
 DEFAULT_PARAMS = AutopilotParams()
+Traffic = tuple[list[tuple[float, float, AgentState]], float]  # (cars on/converging onto the path, pedestrian stop)
 INTENT_POLICY = {"left": Policy.TURN_LEFT, "straight": Policy.FORWARD, "right": Policy.TURN_RIGHT}
 
 
@@ -136,6 +137,7 @@ class Autopilot:
                 self.centres.setdefault(ln.intersection_id, []).append(ln.centerline)
         self.centres = {k: np.concatenate(v).mean(axis=0) for k, v in self.centres.items()}
         self.end_heading: dict[int, float] = {}  # lane id -> heading at its end [rad], computed on first use
+        self._obstacles: tuple = (None, np.zeros((0, 2)))  # (the observation's obstacle points, as an array)
 
     def request_lane_change(self, direction: Policy, now: float, patience_s: float = 10.0) -> None:
         """Change lanes (LANE_CHANGE_LEFT or _RIGHT) as soon as the marking allows, within `patience_s` [s]."""
@@ -143,6 +145,40 @@ class Autopilot:
 
     def act(self, obs: Observation) -> Command:
         """One frame of driving."""
+        return Autopilot.act_many([self], [obs])[0]
+
+    @staticmethod
+    def act_many(drivers: Sequence[Autopilot], observations: Sequence[Observation]) -> list[Command]:
+        """`act` of many drivers of this family (any subclass) at once, each with its own observation.
+
+        Each driver plans and steers, then the traffic queries of all drivers that perceive the same
+        snapshot run in one batch (`controllers.traffic`), then each picks its acceleration: the same
+        commands as one `act` after another.
+        """
+        begun = [d._begin(o) for d, o in zip(drivers, observations)]
+        groups: dict[int, list[int]] = {}  # id of the perceived snapshot -> drivers (not braking hard)
+        percepts = {}
+        for k, (d, o, b) in enumerate(zip(drivers, observations, begun)):
+            if not b[5]:
+                percept = d._perceive(o.snapshot)
+                percepts[id(percept)] = percept
+                groups.setdefault(id(percept), []).append(k)
+        traffic: dict[int, tuple] = {}
+        for key, ks in groups.items():
+            paths = [(begun[k][2], begun[k][3]) for k in ks]
+            cars = traffic_many(percepts[key], [begun[k][0] for k in ks], paths, half_width=1.7)
+            peds = pedestrian_stop_many(percepts[key], paths, corridor=2.6)
+            traffic.update({k: (c[0] + c[1], s_ped) for k, c, s_ped in zip(ks, cars, peds)})
+        out = []
+        for k, (d, o, (me, v, pts, q, steer, braking)) in enumerate(zip(drivers, observations, begun)):
+            if braking:
+                out.append(Command(steer=steer, pedal=-1.0))
+            else:
+                out.append(Command(steer=steer, pedal=accel_pedal(d._accel(o, me, pts, q, traffic[k]), v)))
+        return out
+
+    def _begin(self, obs: Observation) -> tuple[AgentState, float, np.ndarray, np.ndarray, float, bool]:
+        """Plan and steer: (state, speed [m/s], path points, arc lengths, steer [rad], braking hard)."""
         me, p, now = obs.me, self.params, obs.snapshot.time_s
         if not self.started:
             self.plan.start(me)
@@ -155,10 +191,7 @@ class Autopilot:
         look = max(40.0, v * v / (2 * p.comfort_decel) + 30.0)
         pts, q = self.plan.path(look)
         steer = self._steer(obs, me, pts, q, now)
-        if now < self.brake_until:
-            return Command(steer=steer, pedal=-1.0)
-        accel = self._accel(obs, me, pts, q)
-        return Command(steer=steer, pedal=accel_pedal(accel, v))
+        return me, v, pts, q, steer, now < self.brake_until
 
     # ---------------------------------------------------------------- lateral
     def _lane_for_route(self, now: float) -> None:
@@ -218,13 +251,12 @@ class Autopilot:
         j = min(int(ld / max(q[1] - q[0], 1e-6)) if len(q) > 1 else 0, len(pts) - 2)
         if len(pts) < 2:
             return 0.0
-        a, b = pts[j], pts[j + 1]
-        t = b - a
-        nrm = np.array([-t[1], t[0]]) / max(float(np.hypot(*t)), 1e-9)
+        (ax, ay), (bx, by) = pts[j : j + 2].tolist()
+        tx, ty = bx - ax, by - ay
+        n = max(float(np.hypot(tx, ty)), 1e-9)
         offset = self._change_offset(now + p.preview_s) + self._lateral_offset(obs)
         offset += self._obstacle_nudge(obs, pts, q, ld + 8.0)
-        target = a + offset * nrm
-        steer = pure_pursuit(me, target)
+        steer = pure_pursuit(me, (ax + offset * (-ty / n), ay + offset * (tx / n)))
         steer = self._shape_steer(steer)
         return min(max(steer, -DEFAULT_CAR.max_steer), DEFAULT_CAR.max_steer)
 
@@ -233,17 +265,20 @@ class Autopilot:
         if not obs.obstacles:
             return 0.0
         clear = 0.5 * DEFAULT_CAR.width + 1.1  # [m] centre-line distance a driver keeps from a cone
-        o = np.asarray(obs.obstacles)
+        if self._obstacles[0] is not obs.obstacles:
+            self._obstacles = (obs.obstacles, np.asarray(obs.obstacles, float).reshape(-1, 2))
+        o = self._obstacles[1]
         o = o[np.hypot(o[:, 0] - pts[0, 0], o[:, 1] - pts[0, 1]) < reach + clear]
+        if not len(o):
+            return 0.0
         lo, hi = 0.0, 0.0
-        for ox, oy in o:
-            d2 = (pts[:, 0] - ox) ** 2 + (pts[:, 1] - oy) ** 2
-            j = int(np.argmin(d2))
-            if q[j] > reach or d2[j] > clear * clear or j >= len(pts) - 1:
+        js, d2s = nearest_points(pts, o[:, 0], o[:, 1])
+        for (ox, oy), j, d2 in zip(o.tolist(), js.tolist(), d2s.tolist()):
+            if q[j] > reach or d2 > clear * clear or j >= len(pts) - 1:
                 continue
             t = pts[j + 1] - pts[j]
             side = t[0] * (oy - pts[j, 1]) - t[1] * (ox - pts[j, 0])  # > 0: obstacle left of the path
-            dist = math.sqrt(d2[j])
+            dist = math.sqrt(d2)
             if side > 0:
                 lo = min(lo, -(clear - dist))
             else:
@@ -251,7 +286,8 @@ class Autopilot:
         return lo if -lo > hi else hi
 
     # ----------------------------------------------------------- longitudinal
-    def _accel(self, obs: Observation, me: AgentState, pts: np.ndarray, q: np.ndarray) -> float:
+    def _accel(self, obs: Observation, me: AgentState, pts: np.ndarray, q: np.ndarray, traffic: Traffic) -> float:
+        """Acceleration [m/s^2] with `traffic` = (cars on and converging onto the path, pedestrian stop [m])."""
         p = self.params
         v = max(me.speed, 0.0)
         limit = self.map.lane(self.plan.lanes[0]).speed_limit
@@ -273,18 +309,15 @@ class Autopilot:
         b_req = (v * v - v_ok**2) / (2.0 * np.maximum(q, 2.0))
         if len(b_req) and float(np.max(b_req)) > 0:
             accel = min(accel, accel - float(np.max(b_req)) ** 2 / p.comfort_decel)
-        # Cars ahead on the path.
-        for s, along, _ in cars_on_path(percept, me, pts, q, half_width=1.7):
-            accel = min(accel, idm(s - FRONT_OFFSET - _LEADER_REAR, v - along, p.min_gap))
-        # Cars about to cut in: merging from another connector, crossing ahead.
-        for s, along, _ in cars_converging(percept, me, pts, q, half_width=1.7):
+        # Cars ahead on the path, then cars about to cut in: merging from another connector, crossing ahead.
+        cars, s_ped = traffic
+        for s, along, _ in cars:
             accel = min(accel, idm(s - FRONT_OFFSET - _LEADER_REAR, v - along, p.min_gap))
         # Red and amber lights.
         stop_s = self._light_stop(percept, v)
         if stop_s is not None:
             accel = min(accel, stop(stop_s - FRONT_OFFSET, 0.5))
         # Pedestrians on or about to be on the path.
-        s_ped = pedestrian_stop(percept, pts, q, corridor=2.6)
         if math.isfinite(s_ped):
             accel = min(accel, stop(s_ped - FRONT_OFFSET - 1.0, 2.0))
         # Left turns give way to oncoming traffic.
@@ -303,7 +336,7 @@ class Autopilot:
         off = 0.0
         for i, lid in enumerate(self.plan.lanes):
             v = self.v_override if self.v_override is not None else self._cruise_speed(self.map.lane(lid).speed_limit)
-            out[q >= off - 1e-9] = v
+            out[int(q.searchsorted(off - 1e-9)) :] = v  # q is sorted: the points from this lane's start on
             off += self.plan.geoms[lid].length - (self.plan.s if i == 0 else 0.0)
             if off > q[-1]:
                 break

@@ -80,6 +80,7 @@ class _LaneGeom:
         self.seg_len = np.linalg.norm(d, axis=1)
         self.dir = d / self.seg_len[:, None]
         self.px, self.py = self.pts[:-1, 0].copy(), self.pts[:-1, 1].copy()  # segment starts, contiguous columns
+        self.xs, self.ys = self.pts[:, 0].copy(), self.pts[:, 1].copy()  # the points' columns, contiguous
         self.dx, self.dy = self.dir[:, 0].copy(), self.dir[:, 1].copy()
         self.length = float(self.s[-1])
         # Unsigned curvature [1/m] at the points: heading change over arc length, smoothed over ~5 m.
@@ -221,12 +222,14 @@ class LanePlan:
         q = np.arange(0.0, max(total, step) + 1e-9, step)
         out = np.empty((len(q), 2))
         kappa = np.zeros(len(q))
-        for g, off, s0 in pieces:
-            m = q >= off - 1e-9
-            at = q[m] - off + s0
-            out[m, 0] = np.interp(at, g.s, g.pts[:, 0])
-            out[m, 1] = np.interp(at, g.s, g.pts[:, 1])
-            kappa[m] = np.interp(at, g.s, g.kappa)
+        # Each piece owns the points from its offset on up to the next piece's (q is sorted): a slice each.
+        starts = q.searchsorted([off - 1e-9 for _, off, _ in pieces]).tolist() + [len(q)]
+        for (g, off, s0), a, b in zip(pieces, starts, starts[1:]):
+            if a < b:
+                at = q[a:b] - off + s0
+                out[a:b, 0] = np.interp(at, g.s, g.xs)
+                out[a:b, 1] = np.interp(at, g.s, g.ys)
+                kappa[a:b] = np.interp(at, g.s, g.kappa)
         self._path_kappa = (q, kappa)  # `curvature(q)` of this very q, computed along
         return out, q
 
@@ -275,6 +278,14 @@ def snapshot_arrays(snapshot: Snapshot) -> _SnapshotArrays:
     if _LAST_SNAPSHOT[0] is not snapshot:
         _LAST_SNAPSHOT[:] = [snapshot, _SnapshotArrays(snapshot)]
     return _LAST_SNAPSHOT[1]
+
+
+def nearest_points(pts: np.ndarray, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """`project_on_path` of many points at once: the index of the nearest path point (M, 2) to each point
+    (x, y) (N,) and the squared distance [m^2] to it."""
+    d2 = (pts[None, :, 0] - x[:, None]) ** 2 + (pts[None, :, 1] - y[:, None]) ** 2
+    j = np.argmin(d2, axis=1) if len(x) else np.zeros(0, int)
+    return j, d2[np.arange(len(x)), j]
 
 
 def _project_cars(arr: _SnapshotArrays, keep: np.ndarray, pts: np.ndarray, q: np.ndarray):

@@ -94,8 +94,8 @@ class Observer(Autopilot):
     def _runs_red(self, stop: StopLine) -> bool:
         return True
 
-    def _accel(self, obs: Observation, me: AgentState, pts: np.ndarray, q: np.ndarray) -> float:
-        accel = super()._accel(obs, me, pts, q)
+    def _accel(self, obs: Observation, me: AgentState, pts: np.ndarray, q: np.ndarray, traffic) -> float:
+        accel = super()._accel(obs, me, pts, q, traffic)
         target = self._target(obs.snapshot)
         if target is None:
             return accel

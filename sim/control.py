@@ -6,6 +6,7 @@ turns a scenario spec into them (`controllers.build`).
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -47,3 +48,22 @@ class Controller(Protocol):
     def act(self, observation: Observation) -> Command:
         """The steering [rad] and pedal [-1, 1] for the next frame."""
         ...
+
+
+def act_all(controllers: Mapping[int, Controller], observations: Mapping[int, Observation]) -> dict[int, Command]:
+    """Every controller's command for its observation (agent id -> Command, in the controllers' order).
+
+    A controller class may offer a static `act_many(controllers, observations) -> commands` that gives what
+    `act` would give each of them, in order (e.g. with work batched across cars); the controllers sharing one
+    such function are handed to it together, the others act one by one.
+    """
+    groups: dict = {}
+    for aid, c in controllers.items():
+        groups.setdefault(getattr(type(c), "act_many", None), []).append(aid)
+    out: dict[int, Command] = {}
+    for many, aids in groups.items():
+        if many is None:
+            out.update({aid: controllers[aid].act(observations[aid]) for aid in aids})
+        else:
+            out.update(zip(aids, many([controllers[a] for a in aids], [observations[a] for a in aids])))
+    return {aid: out[aid] for aid in controllers}

@@ -16,7 +16,7 @@ from __future__ import annotations
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 
-from sim.control import Controller, Observation
+from sim.control import Controller, Observation, act_all
 from sim.lanemap import LaneMap
 from sim.scenario import Scenario
 from sim.types import PLAYER_ID, Command, Snapshot
@@ -93,8 +93,8 @@ class Episode:
     def commands(self) -> dict[int, Command]:
         """Every controller's command for the current snapshot."""
         snap = self.snapshot
-        return {aid: c.act(Observation(snap, aid, self.lanemap, snap.frame, self.obstacle_points))
-                for aid, c in self.controllers.items()}
+        return act_all(self.controllers, {aid: Observation(snap, aid, self.lanemap, snap.frame, self.obstacle_points)
+                                          for aid in self.controllers})
 
     def step(self, override: Mapping[int, Command] | None = None) -> tuple[Snapshot, dict[int, Command]]:
         """Advance one frame; `override` replaces controllers' commands (e.g. an external player).
