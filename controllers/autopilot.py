@@ -18,12 +18,15 @@ from controllers.base import (
     LanePlan,
     Observation,
     accel_pedal,
+    cars_converging,
+    cars_on_path,
     dead_ends,
     idm_accel,
     nearest_points,
+    pedestrian_stop,
     pure_pursuit,
 )
-from controllers.traffic import pedestrian_stop_many, traffic_many
+from controllers.traffic import curve_braking_many, pedestrian_stop_many, traffic_many
 from sim.driver_spec import AutopilotParams
 from sim.geometry import heading_gap
 from sim.lanemap import Lane, LaneMap, StopLine
@@ -31,7 +34,7 @@ from sim.types import AgentKind, AgentState, BoundaryType, Command, LightPhase, 
 
 _LEADER_REAR = DEFAULT_CAR.rear_overhang  # [m] leader rear axle to its rear bumper
 DEFAULT_PARAMS = AutopilotParams()
-Traffic = tuple[list[tuple[float, float, AgentState]], float]  # (cars on/converging onto the path, pedestrian stop)
+Traffic = tuple[list[tuple[float, float, AgentState]], float, float]  # see Autopilot._accel
 INTENT_POLICY = {"left": Policy.TURN_LEFT, "straight": Policy.FORWARD, "right": Policy.TURN_RIGHT}
 
 
@@ -165,10 +168,22 @@ class Autopilot:
                 groups.setdefault(id(percept), []).append(k)
         traffic: dict[int, tuple] = {}
         for key, ks in groups.items():
+            percept = percepts[key]
+            if len(ks) == 1:  # one driver (e.g. a lagged human): the single-path queries cost less
+                me, _, pts, q, _, _ = begun[ks[0]]
+                cars = cars_on_path(percept, me, pts, q, 1.7) + cars_converging(percept, me, pts, q, 1.7)
+                traffic[ks[0]] = (cars, pedestrian_stop(percept, pts, q, corridor=2.6))
+                continue
             paths = [(begun[k][2], begun[k][3]) for k in ks]
-            cars = traffic_many(percepts[key], [begun[k][0] for k in ks], paths, half_width=1.7)
-            peds = pedestrian_stop_many(percepts[key], paths, corridor=2.6)
+            cars = traffic_many(percept, [begun[k][0] for k in ks], paths, half_width=1.7)
+            peds = pedestrian_stop_many(percept, paths, corridor=2.6)
             traffic.update({k: (c[0] + c[1], s_ped) for k, c, s_ped in zip(ks, cars, peds)})
+        ks = [k for ks in groups.values() for k in ks]
+        curves = curve_braking_many([begun[k][3] for k in ks], [drivers[k].plan.curvature(begun[k][3]) for k in ks],
+                                    [drivers[k]._limits_along(begun[k][3]) for k in ks],
+                                    [drivers[k].params.lat_accel for k in ks], [begun[k][1] for k in ks])
+        for k, b_max in zip(ks, curves):
+            traffic[k] += (b_max,)
         out = []
         for k, (d, o, (me, v, pts, q, steer, braking)) in enumerate(zip(drivers, observations, begun)):
             if braking:
@@ -287,7 +302,8 @@ class Autopilot:
 
     # ----------------------------------------------------------- longitudinal
     def _accel(self, obs: Observation, me: AgentState, pts: np.ndarray, q: np.ndarray, traffic: Traffic) -> float:
-        """Acceleration [m/s^2] with `traffic` = (cars on and converging onto the path, pedestrian stop [m])."""
+        """Acceleration [m/s^2] with `traffic` = (cars on and converging onto the path, pedestrian stop [m],
+        the deceleration [m/s^2] curves and lower limits ahead ask for)."""
         p = self.params
         v = max(me.speed, 0.0)
         limit = self.map.lane(self.plan.lanes[0]).speed_limit
@@ -305,12 +321,10 @@ class Autopilot:
         accel = idm(math.inf, 0.0, 0.0)
         # Curves and lower limits ahead: the deceleration b_req needed to be at the allowed speed there enters
         # like IDM's interaction term, a_free - b_req^2 / b, so braking starts smoothly and only when needed.
-        v_ok = np.minimum(np.sqrt(p.lat_accel / np.maximum(self.plan.curvature(q), 1e-6)), self._limits_along(q))
-        b_req = (v * v - v_ok**2) / (2.0 * np.maximum(q, 2.0))
-        if len(b_req) and float(np.max(b_req)) > 0:
-            accel = min(accel, accel - float(np.max(b_req)) ** 2 / p.comfort_decel)
+        cars, s_ped, b_max = traffic  # b_max: `controllers.traffic.curve_braking_many`
+        if b_max > 0:
+            accel = min(accel, accel - b_max**2 / p.comfort_decel)
         # Cars ahead on the path, then cars about to cut in: merging from another connector, crossing ahead.
-        cars, s_ped = traffic
         for s, along, _ in cars:
             accel = min(accel, idm(s - FRONT_OFFSET - _LEADER_REAR, v - along, p.min_gap))
         # Red and amber lights.

@@ -98,15 +98,35 @@ def pedestrian_stop_many(snapshot: Snapshot, paths: Sequence[Path], corridor: fl
     close = (peds[None, :, 0] - x0[:, None]) ** 2 + (peds[None, :, 1] - y0[:, None]) ** 2 < (reach * reach)[:, None]
     if not close.any():
         return [math.inf] * len(paths)
+    ks, ps = np.nonzero(close)  # the (path, pedestrian) pairs within reach
     t = _PED_T
     wx = peds[:, 0:1] + t[None] * (peds[:, 3:4] * np.cos(peds[:, 2:3]))  # (P, K) predicted positions
     wy = peds[:, 1:2] + t[None] * (peds[:, 3:4] * np.sin(peds[:, 2:3]))
     px, py, pq = _padded(paths)
-    d2 = (wx[None, ..., None] - px[:, None, None, :]) ** 2 + (wy[None, ..., None] - py[:, None, None, :]) ** 2
-    j = np.argmin(d2, axis=3)  # (D, P, K)
-    c = np.where(peds[:, 3:4] > 0.05, corridor, min(corridor, STANDING_CLEARANCE))  # (P, 1)
-    sj = np.take_along_axis(pq, j.reshape(len(paths), -1), axis=1).reshape(j.shape)  # arc lengths there
-    last = np.array([q[-1] for _, q in paths])[:, None, None]
-    on = (np.take_along_axis(d2, j[..., None], axis=3)[..., 0] < (c * c)[None]) & (sj > 0.0) & (sj < last - 1.0)
-    on &= close[..., None]
-    return np.where(on, sj, np.inf).min(axis=(1, 2)).tolist()
+    d2 = (wx[ps][..., None] - px[ks][:, None, :]) ** 2 + (wy[ps][..., None] - py[ks][:, None, :]) ** 2  # (n, K, M)
+    j = np.argmin(d2, axis=2)  # (n, K)
+    c = np.where(peds[ps, 3:4] > 0.05, corridor, min(corridor, STANDING_CLEARANCE))  # (n, 1)
+    sj = np.take_along_axis(pq[ks], j, axis=1)  # arc lengths there
+    last = np.array([q[-1] for _, q in paths])[ks, None]
+    on = (np.take_along_axis(d2, j[..., None], axis=2)[..., 0] < c * c) & (sj > 0.0) & (sj < last - 1.0)
+    best = np.where(on, sj, np.inf).min(axis=1)  # per pair
+    out = np.full(len(paths), np.inf)
+    np.minimum.at(out, ks, best)
+    return out.tolist()
+
+
+def curve_braking_many(qs: Sequence[np.ndarray], kappas: Sequence[np.ndarray], limits: Sequence[np.ndarray],
+                       lat_accels: Sequence[float], speeds: Sequence[float]) -> list[float]:
+    """The largest deceleration [m/s^2] b_req = (v^2 - v_ok^2) / (2 max(q, 2)) along each path (arc lengths q,
+    curvature kappa [1/m], speed limits [m/s]) to be at v_ok = min(sqrt(lat_accel / kappa), limit) there."""
+    if not len(qs):
+        return []
+    m = max(len(q) for q in qs)
+    q2, kap, lim = np.full((len(qs), m), 2.0), np.ones((len(qs), m)), np.full((len(qs), m), np.inf)
+    for k, (q, ka, li) in enumerate(zip(qs, kappas, limits)):
+        q2[k, : len(q)], kap[k, : len(q)], lim[k, : len(q)] = q, ka, li
+    lat, v = np.array(lat_accels, float)[:, None], np.array(speeds, float)[:, None]
+    v_ok = np.minimum(np.sqrt(lat / np.maximum(kap, 1e-6)), lim)
+    b_req = (v * v - v_ok**2) / (2.0 * np.maximum(q2, 2.0))
+    b_req[np.arange(m)[None, :] >= np.array([len(q) for q in qs])[:, None]] = -np.inf  # the padding
+    return b_req.max(axis=1).tolist()
