@@ -26,7 +26,7 @@ from controllers.base import (
     pedestrian_stop,
     pure_pursuit,
 )
-from controllers.traffic import curve_braking_many, pedestrian_stop_many, traffic_many
+from controllers.traffic import PathBatch, curve_braking_many, pedestrian_stop_many, traffic_many
 from sim.driver_spec import AutopilotParams
 from sim.geometry import heading_gap
 from sim.lanemap import Lane, LaneMap, StopLine
@@ -166,24 +166,24 @@ class Autopilot:
                 percept = d._perceive(o.snapshot)
                 percepts[id(percept)] = percept
                 groups.setdefault(id(percept), []).append(k)
-        traffic: dict[int, tuple] = {}
-        for key, ks in groups.items():
-            percept = percepts[key]
-            if len(ks) == 1:  # one driver (e.g. a lagged human): the single-path queries cost less
-                me, _, pts, q, _, _ = begun[ks[0]]
-                cars = cars_on_path(percept, me, pts, q, 1.7) + cars_converging(percept, me, pts, q, 1.7)
-                traffic[ks[0]] = (cars, pedestrian_stop(percept, pts, q, corridor=2.6))
-                continue
-            paths = [(begun[k][2], begun[k][3]) for k in ks]
-            cars = traffic_many(percept, [begun[k][0] for k in ks], paths, half_width=1.7)
-            peds = pedestrian_stop_many(percept, paths, corridor=2.6)
-            traffic.update({k: (c[0] + c[1], s_ped) for k, c, s_ped in zip(ks, cars, peds)})
-        ks = [k for ks in groups.values() for k in ks]
-        curves = curve_braking_many([begun[k][3] for k in ks], [drivers[k].plan.curvature(begun[k][3]) for k in ks],
+        ks = [k for ks in groups.values() for k in ks]  # every driver not braking hard
+        batch = PathBatch([(begun[k][2], begun[k][3]) for k in ks])
+        curves = curve_braking_many(batch, [drivers[k].plan.curvature(begun[k][3]) for k in ks],
                                     [drivers[k]._limits_along(begun[k][3]) for k in ks],
                                     [drivers[k].params.lat_accel for k in ks], [begun[k][1] for k in ks])
-        for k, b_max in zip(ks, curves):
-            traffic[k] += (b_max,)
+        traffic: dict[int, tuple] = {}
+        row = {k: n for n, k in enumerate(ks)}
+        for key, group in groups.items():
+            percept = percepts[key]
+            if len(group) == 1:  # one driver (e.g. a lagged human): the single-path queries cost less
+                me, _, pts, q, _, _ = begun[group[0]]
+                cars = cars_on_path(percept, me, pts, q, 1.7) + cars_converging(percept, me, pts, q, 1.7)
+                traffic[group[0]] = (cars, pedestrian_stop(percept, pts, q, corridor=2.6), curves[row[group[0]]])
+                continue
+            sub = batch.take([row[k] for k in group])
+            cars = traffic_many(percept, [begun[k][0] for k in group], sub, half_width=1.7)
+            peds = pedestrian_stop_many(percept, sub, corridor=2.6)
+            traffic.update({k: (c[0] + c[1], s_ped, curves[row[k]]) for k, c, s_ped in zip(group, cars, peds)})
         out = []
         for k, (d, o, (me, v, pts, q, steer, braking)) in enumerate(zip(drivers, observations, begun)):
             if braking:

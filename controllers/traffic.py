@@ -19,13 +19,37 @@ Path = tuple[np.ndarray, np.ndarray]  # points (M, 2) [m] and their arc lengths 
 Hits = list[tuple[float, float, AgentState]]  # (arc length [m], speed along the path [m/s], state) per car
 
 
-def _padded(paths: Sequence[Path]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Path x, y (D, M) padded with +inf (never nearest), arc lengths (D, M) padded with the last, lengths (D,)."""
-    m = max(len(q) for _, q in paths)
-    px, py, pq = np.full((len(paths), m), np.inf), np.full((len(paths), m), np.inf), np.empty((len(paths), m))
-    for k, (pts, q) in enumerate(paths):
-        px[k, : len(q)], py[k, : len(q)], pq[k, : len(q)], pq[k, len(q) :] = pts[:, 0], pts[:, 1], q, q[-1]
-    return px, py, pq
+class PathBatch:
+    """D paths padded to a common length M: x, y (D, M) [m] with +inf after each path's end (never nearest),
+    arc lengths q (D, M) [m] with each path's last value, `valid` (D, M) the real points, `last` (D,) [m]."""
+
+    def __init__(self, paths: Sequence[Path]) -> None:
+        self.paths = list(paths)
+        self.lens = np.array([len(q) for _, q in self.paths], int)
+        m = int(self.lens.max()) if len(self.paths) else 0
+        self.valid = np.arange(m)[None, :] < self.lens[:, None]
+        pts = np.concatenate([p for p, _ in self.paths]) if self.paths else np.zeros((0, 2))
+        qs = np.concatenate([q for _, q in self.paths]) if self.paths else np.zeros(0)
+        self.x, self.y = np.full(self.valid.shape, np.inf), np.full(self.valid.shape, np.inf)
+        self.x[self.valid], self.y[self.valid] = pts[:, 0], pts[:, 1]  # row-major fill: path after path
+        self.last = qs[np.cumsum(self.lens) - 1] if self.paths else np.zeros(0)
+        self.q = np.repeat(self.last[:, None], m, axis=1)
+        self.q[self.valid] = qs
+        self.rows = np.arange(len(self.paths))[:, None]
+
+    def __len__(self) -> int:
+        return len(self.paths)
+
+    def take(self, rows: Sequence[int]) -> PathBatch:
+        """The batch of the paths `rows` (in that order), padded as this one."""
+        if list(rows) == list(range(len(self.paths))):
+            return self
+        sub = object.__new__(PathBatch)
+        r = np.asarray(rows, int)
+        sub.paths, sub.lens, sub.valid = [self.paths[i] for i in r], self.lens[r], self.valid[r]
+        sub.x, sub.y, sub.q, sub.last = self.x[r], self.y[r], self.q[r], self.last[r]
+        sub.rows = np.arange(len(r))[:, None]
+        return sub
 
 
 def _along(speed: float, yaw: float, pts: np.ndarray, q: np.ndarray, s: float) -> float:
@@ -35,98 +59,95 @@ def _along(speed: float, yaw: float, pts: np.ndarray, q: np.ndarray, s: float) -
     return speed * (math.cos(yaw) * hx + math.sin(yaw) * hy) / max(math.hypot(hx, hy), 1e-9)
 
 
-def traffic_many(snapshot: Snapshot, mes: Sequence[AgentState], paths: Sequence[Path], half_width: float,
+def traffic_many(snapshot: Snapshot, mes: Sequence[AgentState], batch: PathBatch, half_width: float,
                  horizon: tuple[float, ...] = (1.0, 2.0)) -> list[tuple[Hits, Hits]]:
-    """(`cars_on_path`, `cars_converging`) of each driver `mes[k]` on its path `paths[k]`."""
+    """(`cars_on_path`, `cars_converging`) of each driver `mes[k]` on its path `batch.paths[k]`."""
     arr = snapshot_arrays(snapshot)
     out: list[tuple[Hits, Hits]] = [([], []) for _ in mes]
     if not len(mes) or not len(arr.cars):
         return out
-    px, py, pq = _padded(paths)
-    d2 = (px[:, None, :] - arr.car_x[None, :, None]) ** 2 + (py[:, None, :] - arr.car_y[None, :, None]) ** 2
-    j = np.argmin(d2, axis=2)  # (D, N) nearest path point of every car on every path
-    lat = np.sqrt(np.take_along_axis(d2, j[..., None], axis=2)[..., 0])
-    s_all = np.take_along_axis(pq, j, axis=1)
-    me_x, me_y = np.array([m.x for m in mes]), np.array([m.y for m in mes])
-    near2 = (arr.car_x[None, :] - me_x[:, None]) ** 2 + (arr.car_y[None, :] - me_y[:, None]) ** 2
-    other = arr.car_id[None, :] != np.array([m.agent_id for m in mes])[:, None]
-    reach = np.array([q[-1] for _, q in paths])
-    reach_on = reach + 5.0
-    on = other & (near2 <= (reach_on * reach_on)[:, None]) & (s_all > 0.5) & (lat <= half_width)
-    for k, i in zip(*np.nonzero(on)):
-        a, s = arr.cars[i], float(s_all[k, i])
-        pts, q = paths[k]
+    me = np.array([(m.x, m.y, m.agent_id) for m in mes])
+    near2 = (arr.car_x[None, :] - me[:, 0:1]) ** 2 + (arr.car_y[None, :] - me[:, 1:2]) ** 2  # (D, N)
+    reach_on = batch.last + 5.0
+    ks, cs = np.nonzero((arr.car_id[None, :] != me[:, 2:3]) & (near2 <= (reach_on * reach_on)[:, None]))
+    if not len(ks):
+        return out
+    # The (driver, car) pairs within reach, row-major: each driver's cars in snapshot order.
+    d2 = (batch.x[ks] - arr.car_x[cs, None]) ** 2 + (batch.y[ks] - arr.car_y[cs, None]) ** 2  # (P, M)
+    s_all = batch.q[ks, np.argmin(d2, axis=1)]  # arc length of each pair's nearest path point
+    lat = np.sqrt(d2.min(axis=1))  # the distance to it
+    for n in np.flatnonzero((s_all > 0.5) & (lat <= half_width)).tolist():
+        k, i = int(ks[n]), int(cs[n])
+        a, s = arr.cars[i], float(s_all[n])
+        pts, q = batch.paths[k]
         out[k][0].append((s, _along(a.speed, a.yaw, pts, q, s), a))
-    cand = other & (arr.car_speed >= 0.5)[None, :] & (near2 <= (reach * reach)[:, None]) & (lat > half_width)
-    ks, cs = np.nonzero(cand)
+    reach2 = batch.last * batch.last
+    cand = (arr.car_speed[cs] >= 0.5) & (near2[ks, cs] <= reach2[ks]) & (lat > half_width)
+    ks, cs = ks[cand], cs[cand]
     if not len(ks) or not horizon:
         return out
     # Constant-turn-rate predictions of the candidate cars (each car's own, whichever path it is tested on).
-    pred: dict[int, tuple[list[float], list[float], list[float]]] = {}
-    for i in sorted(set(cs.tolist())):
+    cars = sorted(set(cs.tolist()))
+    row = np.zeros(len(arr.cars), int)
+    row[cars] = np.arange(len(cars))
+    wx, wy, wyaw = [], [], []
+    for i in cars:
         a = arr.cars[i]
         yaws = [a.yaw + a.yaw_rate * t for t in horizon]
-        pred[i] = ([a.x + a.speed * t * math.cos(0.5 * (a.yaw + y)) for t, y in zip(horizon, yaws)],
-                   [a.y + a.speed * t * math.sin(0.5 * (a.yaw + y)) for t, y in zip(horizon, yaws)], yaws)
-    qx = np.array([pred[i][0] for i in cs.tolist()])  # (P, H) for the (driver, car) pairs
-    qy = np.array([pred[i][1] for i in cs.tolist()])
-    e2 = (px[ks][:, None, :] - qx[..., None]) ** 2 + (py[ks][:, None, :] - qy[..., None]) ** 2  # (P, H, M)
-    jp = np.argmin(e2, axis=2)
-    latp = np.sqrt(np.take_along_axis(e2, jp[..., None], axis=2)[..., 0])
-    sp = np.take_along_axis(pq[ks], jp, axis=1)
-    fits = ~((latp > half_width) | (sp <= 0.5) | (sp >= (reach[ks] - 0.5)[:, None]))
+        wx.append([a.x + a.speed * t * math.cos(0.5 * (a.yaw + y)) for t, y in zip(horizon, yaws)])
+        wy.append([a.y + a.speed * t * math.sin(0.5 * (a.yaw + y)) for t, y in zip(horizon, yaws)])
+        wyaw.append(yaws)
+    qx, qy = np.array(wx)[row[cs]], np.array(wy)[row[cs]]  # (P, H) for the (driver, car) pairs
+    e2 = (batch.x[ks][:, None, :] - qx[..., None]) ** 2 + (batch.y[ks][:, None, :] - qy[..., None]) ** 2  # (P, H, M)
+    sp = batch.q[ks[:, None], np.argmin(e2, axis=2)]
+    latp = np.sqrt(e2.min(axis=2))
+    fits = ~((latp > half_width) | (sp <= 0.5) | (sp >= (batch.last[ks] - 0.5)[:, None]))
     for n in np.flatnonzero(fits.any(axis=1)).tolist():
         k, i = int(ks[n]), int(cs[n])
         h = int(np.argmax(fits[n]))  # the first horizon at which the car is on the path decides
-        me, a, t, s = mes[k], arr.cars[i], horizon[h], float(sp[n, h])
-        v = max(me.speed, 0.0)
-        margin = -1.0 if a.agent_id < me.agent_id else 1.0
+        me_k, a, t, s = mes[k], arr.cars[i], horizon[h], float(sp[n, h])
+        v = max(me_k.speed, 0.0)
+        margin = -1.0 if a.agent_id < me_k.agent_id else 1.0
         if s - v * t > margin:
-            pts, q = paths[k]
-            along = _along(a.speed, pred[i][2][h], pts, q, s)
+            pts, q = batch.paths[k]
+            along = _along(a.speed, wyaw[row[i]][h], pts, q, s)
             out[k][1].append((s - v * t, max(along, 0.0), a))
     return out
 
 
-def pedestrian_stop_many(snapshot: Snapshot, paths: Sequence[Path], corridor: float) -> list[float]:
+def pedestrian_stop_many(snapshot: Snapshot, batch: PathBatch, corridor: float) -> list[float]:
     """`pedestrian_stop` (look-ahead 3 s) on each path: arc length [m] of the nearest blocking pedestrian, or inf."""
     peds = snapshot_arrays(snapshot).peds
-    if not len(peds) or not len(paths):
-        return [math.inf] * len(paths)
-    reach = np.array([q[-1] for _, q in paths]) + 3.0 * 2.0
-    x0, y0 = np.array([pts[0, 0] for pts, _ in paths]), np.array([pts[0, 1] for pts, _ in paths])
+    if not len(peds) or not len(batch):
+        return [math.inf] * len(batch)
+    reach = batch.last + 3.0 * 2.0
+    x0, y0 = batch.x[:, 0], batch.y[:, 0]
     close = (peds[None, :, 0] - x0[:, None]) ** 2 + (peds[None, :, 1] - y0[:, None]) ** 2 < (reach * reach)[:, None]
-    if not close.any():
-        return [math.inf] * len(paths)
     ks, ps = np.nonzero(close)  # the (path, pedestrian) pairs within reach
+    if not len(ks):
+        return [math.inf] * len(batch)
     t = _PED_T
     wx = peds[:, 0:1] + t[None] * (peds[:, 3:4] * np.cos(peds[:, 2:3]))  # (P, K) predicted positions
     wy = peds[:, 1:2] + t[None] * (peds[:, 3:4] * np.sin(peds[:, 2:3]))
-    px, py, pq = _padded(paths)
-    d2 = (wx[ps][..., None] - px[ks][:, None, :]) ** 2 + (wy[ps][..., None] - py[ks][:, None, :]) ** 2  # (n, K, M)
-    j = np.argmin(d2, axis=2)  # (n, K)
+    d2 = (wx[ps][..., None] - batch.x[ks][:, None, :]) ** 2 + (wy[ps][..., None] - batch.y[ks][:, None, :]) ** 2
+    sj = batch.q[ks[:, None], np.argmin(d2, axis=2)]  # (n, K) arc lengths of the nearest points
     c = np.where(peds[ps, 3:4] > 0.05, corridor, min(corridor, STANDING_CLEARANCE))  # (n, 1)
-    sj = np.take_along_axis(pq[ks], j, axis=1)  # arc lengths there
-    last = np.array([q[-1] for _, q in paths])[ks, None]
-    on = (np.take_along_axis(d2, j[..., None], axis=2)[..., 0] < c * c) & (sj > 0.0) & (sj < last - 1.0)
-    best = np.where(on, sj, np.inf).min(axis=1)  # per pair
-    out = np.full(len(paths), np.inf)
-    np.minimum.at(out, ks, best)
+    on = (d2.min(axis=2) < c * c) & (sj > 0.0) & (sj < batch.last[ks, None] - 1.0)
+    out = np.full(len(batch), np.inf)
+    np.minimum.at(out, ks, np.where(on, sj, np.inf).min(axis=1))
     return out.tolist()
 
 
-def curve_braking_many(qs: Sequence[np.ndarray], kappas: Sequence[np.ndarray], limits: Sequence[np.ndarray],
+def curve_braking_many(batch: PathBatch, kappas: Sequence[np.ndarray], limits: Sequence[np.ndarray],
                        lat_accels: Sequence[float], speeds: Sequence[float]) -> list[float]:
-    """The largest deceleration [m/s^2] b_req = (v^2 - v_ok^2) / (2 max(q, 2)) along each path (arc lengths q,
-    curvature kappa [1/m], speed limits [m/s]) to be at v_ok = min(sqrt(lat_accel / kappa), limit) there."""
-    if not len(qs):
+    """The largest deceleration [m/s^2] b_req = (v^2 - v_ok^2) / (2 max(q, 2)) along each path (curvature kappa
+    [1/m] and speed limits [m/s] at its arc lengths q) to be at v_ok = min(sqrt(lat_accel / kappa), limit) there."""
+    if not len(batch):
         return []
-    m = max(len(q) for q in qs)
-    q2, kap, lim = np.full((len(qs), m), 2.0), np.ones((len(qs), m)), np.full((len(qs), m), np.inf)
-    for k, (q, ka, li) in enumerate(zip(qs, kappas, limits)):
-        q2[k, : len(q)], kap[k, : len(q)], lim[k, : len(q)] = q, ka, li
+    kap, lim = np.ones(batch.valid.shape), np.full(batch.valid.shape, np.inf)
+    kap[batch.valid], lim[batch.valid] = np.concatenate(kappas), np.concatenate(limits)
     lat, v = np.array(lat_accels, float)[:, None], np.array(speeds, float)[:, None]
     v_ok = np.minimum(np.sqrt(lat / np.maximum(kap, 1e-6)), lim)
-    b_req = (v * v - v_ok**2) / (2.0 * np.maximum(q2, 2.0))
-    b_req[np.arange(m)[None, :] >= np.array([len(q) for q in qs])[:, None]] = -np.inf  # the padding
+    b_req = (v * v - v_ok**2) / (2.0 * np.maximum(batch.q, 2.0))
+    b_req[~batch.valid] = -np.inf  # the padding
     return b_req.max(axis=1).tolist()
