@@ -25,12 +25,13 @@ from controllers.base import (
     nearest_points,
     pedestrian_stop,
     pure_pursuit,
+    snapshot_arrays,
 )
 from controllers.traffic import PathBatch, curve_braking_many, pedestrian_stop_many, traffic_many
 from sim.driver_spec import AutopilotParams
 from sim.geometry import heading_gap
 from sim.lanemap import Lane, LaneMap, StopLine
-from sim.types import AgentKind, AgentState, BoundaryType, Command, LightPhase, Policy, Snapshot
+from sim.types import AgentState, BoundaryType, Command, LightPhase, Policy, Snapshot
 
 _LEADER_REAR = DEFAULT_CAR.rear_overhang  # [m] leader rear axle to its rear bumper
 DEFAULT_PARAMS = AutopilotParams()
@@ -413,11 +414,9 @@ class Autopilot:
         return None
 
     def _oncoming(self, percept: Snapshot, centre: np.ndarray, heading: float) -> bool:
-        for a in percept.agents:
-            if a.agent_id == self.agent_id or a.kind == AgentKind.PEDESTRIAN:
-                continue
-            if heading_gap(a.yaw, heading) < 2.4:
-                continue
+        arr = snapshot_arrays(percept)
+        for i in ((arr.car_id != self.agent_id) & (heading_gap(arr.car_yaw, heading) >= 2.4)).nonzero()[0].tolist():
+            a = arr.cars[i]  # another car heading against `heading`
             rx, ry = centre[0] - a.x, centre[1] - a.y
             dist = math.hypot(rx, ry)
             if dist < 9.0:

@@ -109,7 +109,7 @@ class _LaneGeom:
         t = np.minimum(np.maximum(rx * dx + ry * dy, 0.0), self.seg_len[a:b])
         ex, ey = rx - t * dx, ry - t * dy
         dist = ex * ex + ey * ey
-        j = int(np.argmin(dist))
+        j = int(dist.argmin())
         if s_hint is not None and dist[j] > 9.0 and (a, b) != (0, len(self.seg_len)):
             return self.project(x, y)
         cross = dx[j] * ey[j] - dy[j] * ex[j]
@@ -253,7 +253,7 @@ class LanePlan:
 def project_on_path(pts: np.ndarray, q: np.ndarray, x: float, y: float) -> tuple[float, float]:
     """Arc length [m] along a path (points `pts`, arc lengths `q`) and unsigned lateral distance [m] of (x, y)."""
     d2 = (pts[:, 0] - x) ** 2 + (pts[:, 1] - y) ** 2
-    j = int(np.argmin(d2))
+    j = int(d2.argmin())
     return float(q[j]), math.sqrt(float(d2[j]))
 
 
@@ -266,33 +266,38 @@ class _SnapshotArrays:
         self.car_x = np.array([a.x for a in self.cars], dtype=float)
         self.car_y = np.array([a.y for a in self.cars], dtype=float)
         self.car_speed = np.array([a.speed for a in self.cars], dtype=float)
+        self.car_yaw = np.array([a.yaw for a in self.cars], dtype=float)
         self.peds = np.array([(a.x, a.y, a.yaw, a.speed) for a in snapshot.agents if a.kind == AgentKind.PEDESTRIAN],
                              dtype=float).reshape(-1, 4)
 
 
-_LAST_SNAPSHOT: list = [None, None]  # (snapshot, its arrays): every driver of a frame reads the same snapshot
+_RECENT_SNAPSHOTS: dict[int, tuple[Snapshot, _SnapshotArrays]] = {}  # id -> (snapshot, arrays), oldest first
+_RECENT_MAX = 16  # every driver of a frame reads the same snapshot; a lagged human one of the last few
 
 
 def snapshot_arrays(snapshot: Snapshot) -> _SnapshotArrays:
-    """The arrays of `snapshot`, cached for the last snapshot asked for (held, so its id stays unique)."""
-    if _LAST_SNAPSHOT[0] is not snapshot:
-        _LAST_SNAPSHOT[:] = [snapshot, _SnapshotArrays(snapshot)]
-    return _LAST_SNAPSHOT[1]
+    """The arrays of `snapshot`, cached for the last few snapshots asked for (held, so their ids stay unique)."""
+    got = _RECENT_SNAPSHOTS.get(id(snapshot))
+    if got is None or got[0] is not snapshot:
+        got = _RECENT_SNAPSHOTS[id(snapshot)] = (snapshot, _SnapshotArrays(snapshot))
+        while len(_RECENT_SNAPSHOTS) > _RECENT_MAX:
+            del _RECENT_SNAPSHOTS[next(iter(_RECENT_SNAPSHOTS))]
+    return got[1]
 
 
 def nearest_points(pts: np.ndarray, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """`project_on_path` of many points at once: the index of the nearest path point (M, 2) to each point
     (x, y) (N,) and the squared distance [m^2] to it."""
     d2 = (pts[None, :, 0] - x[:, None]) ** 2 + (pts[None, :, 1] - y[:, None]) ** 2
-    j = np.argmin(d2, axis=1) if len(x) else np.zeros(0, int)
+    j = d2.argmin(axis=1) if len(x) else np.zeros(0, int)
     return j, d2[np.arange(len(x)), j]
 
 
 def _project_cars(arr: _SnapshotArrays, keep: np.ndarray, pts: np.ndarray, q: np.ndarray):
     """Indices (into arr.cars) of the kept cars with their `project_on_path` arc lengths and distances."""
-    idx = np.flatnonzero(keep)
+    idx = keep.nonzero()[0]
     d2 = (pts[None, :, 0] - arr.car_x[idx, None]) ** 2 + (pts[None, :, 1] - arr.car_y[idx, None]) ** 2
-    j = np.argmin(d2, axis=1) if len(idx) else np.zeros(0, int)
+    j = d2.argmin(axis=1) if len(idx) else np.zeros(0, int)
     return idx.tolist(), q[j].tolist(), np.sqrt(d2[np.arange(len(idx)), j]).tolist()
 
 
@@ -371,12 +376,12 @@ def pedestrian_stop(snapshot: Snapshot, pts: np.ndarray, q: np.ndarray, corridor
     px = st[:, 0:1] + t[None] * (st[:, 3:4] * np.cos(st[:, 2:3]))  # (P, K) predicted positions, walking straight
     py = st[:, 1:2] + t[None] * (st[:, 3:4] * np.sin(st[:, 2:3]))
     d2 = (px[..., None] - pts[:, 0]) ** 2 + (py[..., None] - pts[:, 1]) ** 2  # (P, K, M)
-    j = np.argmin(d2, axis=2)
+    j = d2.argmin(axis=2)
     # A walking pedestrian blocks within `corridor`; one standing still (e.g. waiting on the kerb at a
     # corner the path sweeps past) only when it is in the way of the car body itself.
     c = np.where(st[:, 3:4] > 0.05, corridor, min(corridor, STANDING_CLEARANCE))
-    on = (np.take_along_axis(d2, j[..., None], axis=2)[..., 0] < c * c) & (q[j] > 0.0) & (q[j] < q[-1] - 1.0)
-    return float(np.min(q[j][on])) if on.any() else math.inf
+    on = (d2.min(axis=2) < c * c) & (q[j] > 0.0) & (q[j] < q[-1] - 1.0)  # d2 at j
+    return float(q[j][on].min()) if on.any() else math.inf
 
 
 __all__ = ["Controller", "Observation", "dead_ends"]  # re-exported from sim (the interface lives there)

@@ -69,14 +69,14 @@ def traffic_many(snapshot: Snapshot, mes: Sequence[AgentState], batch: PathBatch
     me = np.array([(m.x, m.y, m.agent_id) for m in mes])
     near2 = (arr.car_x[None, :] - me[:, 0:1]) ** 2 + (arr.car_y[None, :] - me[:, 1:2]) ** 2  # (D, N)
     reach_on = batch.last + 5.0
-    ks, cs = np.nonzero((arr.car_id[None, :] != me[:, 2:3]) & (near2 <= (reach_on * reach_on)[:, None]))
+    ks, cs = ((arr.car_id[None, :] != me[:, 2:3]) & (near2 <= (reach_on * reach_on)[:, None])).nonzero()
     if not len(ks):
         return out
     # The (driver, car) pairs within reach, row-major: each driver's cars in snapshot order.
     d2 = (batch.x[ks] - arr.car_x[cs, None]) ** 2 + (batch.y[ks] - arr.car_y[cs, None]) ** 2  # (P, M)
-    s_all = batch.q[ks, np.argmin(d2, axis=1)]  # arc length of each pair's nearest path point
+    s_all = batch.q[ks, d2.argmin(axis=1)]  # arc length of each pair's nearest path point
     lat = np.sqrt(d2.min(axis=1))  # the distance to it
-    for n in np.flatnonzero((s_all > 0.5) & (lat <= half_width)).tolist():
+    for n in ((s_all > 0.5) & (lat <= half_width)).nonzero()[0].tolist():
         k, i = int(ks[n]), int(cs[n])
         a, s = arr.cars[i], float(s_all[n])
         pts, q = batch.paths[k]
@@ -99,12 +99,12 @@ def traffic_many(snapshot: Snapshot, mes: Sequence[AgentState], batch: PathBatch
         wyaw.append(yaws)
     qx, qy = np.array(wx)[row[cs]], np.array(wy)[row[cs]]  # (P, H) for the (driver, car) pairs
     e2 = (batch.x[ks][:, None, :] - qx[..., None]) ** 2 + (batch.y[ks][:, None, :] - qy[..., None]) ** 2  # (P, H, M)
-    sp = batch.q[ks[:, None], np.argmin(e2, axis=2)]
+    sp = batch.q[ks[:, None], e2.argmin(axis=2)]
     latp = np.sqrt(e2.min(axis=2))
     fits = ~((latp > half_width) | (sp <= 0.5) | (sp >= (batch.last[ks] - 0.5)[:, None]))
-    for n in np.flatnonzero(fits.any(axis=1)).tolist():
+    for n in fits.any(axis=1).nonzero()[0].tolist():
         k, i = int(ks[n]), int(cs[n])
-        h = int(np.argmax(fits[n]))  # the first horizon at which the car is on the path decides
+        h = int(fits[n].argmax())  # the first horizon at which the car is on the path decides
         me_k, a, t, s = mes[k], arr.cars[i], horizon[h], float(sp[n, h])
         v = max(me_k.speed, 0.0)
         margin = -1.0 if a.agent_id < me_k.agent_id else 1.0
@@ -123,14 +123,14 @@ def pedestrian_stop_many(snapshot: Snapshot, batch: PathBatch, corridor: float) 
     reach = batch.last + 3.0 * 2.0
     x0, y0 = batch.x[:, 0], batch.y[:, 0]
     close = (peds[None, :, 0] - x0[:, None]) ** 2 + (peds[None, :, 1] - y0[:, None]) ** 2 < (reach * reach)[:, None]
-    ks, ps = np.nonzero(close)  # the (path, pedestrian) pairs within reach
+    ks, ps = close.nonzero()  # the (path, pedestrian) pairs within reach
     if not len(ks):
         return [math.inf] * len(batch)
     t = _PED_T
     wx = peds[:, 0:1] + t[None] * (peds[:, 3:4] * np.cos(peds[:, 2:3]))  # (P, K) predicted positions
     wy = peds[:, 1:2] + t[None] * (peds[:, 3:4] * np.sin(peds[:, 2:3]))
     d2 = (wx[ps][..., None] - batch.x[ks][:, None, :]) ** 2 + (wy[ps][..., None] - batch.y[ks][:, None, :]) ** 2
-    sj = batch.q[ks[:, None], np.argmin(d2, axis=2)]  # (n, K) arc lengths of the nearest points
+    sj = batch.q[ks[:, None], d2.argmin(axis=2)]  # (n, K) arc lengths of the nearest points
     c = np.where(peds[ps, 3:4] > 0.05, corridor, min(corridor, STANDING_CLEARANCE))  # (n, 1)
     on = (d2.min(axis=2) < c * c) & (sj > 0.0) & (sj < batch.last[ks, None] - 1.0)
     out = np.full(len(batch), np.inf)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -68,9 +69,9 @@ class Lane:
                 f"{self.successor_policies} differ in length"
             )
 
-    @property
+    @cached_property
     def length(self) -> float:
-        """Centre-line length [m]."""
+        """Centre-line length [m] (computed on first use; the lane is frozen)."""
         return float(arc_length(self.centerline)[-1])
 
     @property
