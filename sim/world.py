@@ -9,6 +9,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import mujoco
 import numpy as np
@@ -89,7 +90,7 @@ class WorldLayout:
     observer_cameras: tuple[int, ...]  # camera ids on the OBSERVER cars, in car order
     chase_cameras: tuple[int, ...]  # camera ids behind the PLAYER cars (or the first car), in car order
 
-    @property
+    @cached_property
     def car_ids(self) -> tuple[int, ...]:
         """Agent ids of the cars, in spec order."""
         return tuple(c.agent_id for c in self.cars)

@@ -4,12 +4,13 @@ from __future__ import annotations
 
 import colorsys
 import math
+from bisect import bisect_right
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from sim.car import CarParams
-from sim.geometry import arc_length, box_corners, segment_of
+from sim.geometry import arc_length, box_corners
 from sim.types import FRAME_DT, AgentKind
 
 OBSTACLE_SIZE = {"cone": (0.2, 0.2, 0.36), "barrier": (1.0, 0.2, 0.5)}  # [m] half extents x, y, z
@@ -99,7 +100,7 @@ class PedestrianSpec:
         t = frame * frame_dt - self.start_time_s
         dist = min(max(t, 0.0) * self.speed, cum[-1])
         moving = 0.0 < t and dist < cum[-1]
-        k = int(segment_of(cum, dist))
+        k = min(max(bisect_right(self.__dict__["_cum_list"], dist) - 1, 0), len(cum) - 2)  # `segment_of`, scalar
         while seg_len[k] == 0 and k > 0:
             k -= 1
         u = (dist - cum[k]) / seg_len[k] if seg_len[k] > 0 else 0.0
@@ -109,13 +110,14 @@ class PedestrianSpec:
     def _geometry(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(points, segments, segment lengths, cumulative arc length) of the path, computed once (read-only)."""
         cached = self.__dict__.get("_geom")
-        if cached is None:
+        if cached is None or "_cum_list" not in self.__dict__:
             pts = np.array(self.path)
             seg = np.diff(pts, axis=0)
             cached = (pts, seg, np.linalg.norm(seg, axis=1), arc_length(pts))
             for a in cached:
                 a.setflags(write=False)
             object.__setattr__(self, "_geom", cached)  # a cache, not a field: eq, hash and repr ignore it
+            object.__setattr__(self, "_cum_list", cached[3].tolist())
         return cached
 
 
