@@ -293,6 +293,13 @@ def nearest_points(pts: np.ndarray, x: np.ndarray, y: np.ndarray) -> tuple[np.nd
     return j, d2[np.arange(len(x)), j]
 
 
+def along_path(speed: float, yaw: float, pts: np.ndarray, q: np.ndarray, s: float) -> float:
+    """Speed [m/s] along a path (points `pts`, arc lengths `q`) at arc length `s` of a car at `speed` heading `yaw`."""
+    j = min(int(round(s / max(q[1] - q[0], 1e-6))), len(pts) - 2)
+    hx, hy = pts[j + 1] - pts[j]
+    return speed * (math.cos(yaw) * hx + math.sin(yaw) * hy) / max(math.hypot(hx, hy), 1e-9)
+
+
 def _project_cars(arr: _SnapshotArrays, keep: np.ndarray, pts: np.ndarray, q: np.ndarray):
     """Indices (into arr.cars) of the kept cars with their `project_on_path` arc lengths and distances."""
     idx = keep.nonzero()[0]
@@ -313,10 +320,7 @@ def cars_on_path(
         if s <= 0.5 or lat > half_width:
             continue
         a = arr.cars[i]
-        j = min(int(round(s / max(q[1] - q[0], 1e-6))), len(pts) - 2)
-        hx, hy = pts[j + 1] - pts[j]
-        along = a.speed * (math.cos(a.yaw) * hx + math.sin(a.yaw) * hy) / max(math.hypot(hx, hy), 1e-9)
-        out.append((s, along, a))
+        out.append((s, along_path(a.speed, a.yaw, pts, q, s), a))
     return out
 
 
@@ -352,10 +356,7 @@ def cars_converging(
                 continue
             margin = -1.0 if a.agent_id < me.agent_id else 1.0
             if s - v * t > margin:
-                j = min(int(round(s / max(q[1] - q[0], 1e-6))), len(pts) - 2)
-                hx, hy = pts[j + 1] - pts[j]
-                along = a.speed * (math.cos(yaw) * hx + math.sin(yaw) * hy) / max(math.hypot(hx, hy), 1e-9)
-                out.append((s - v * t, max(along, 0.0), a))
+                out.append((s - v * t, max(along_path(a.speed, yaw, pts, q, s), 0.0), a))
             break
     return out
 

@@ -12,7 +12,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from controllers.base import _PED_T, STANDING_CLEARANCE, snapshot_arrays
+from controllers.base import _PED_T, STANDING_CLEARANCE, along_path, snapshot_arrays
 from sim.types import AgentState, Snapshot
 
 Path = tuple[np.ndarray, np.ndarray]  # points (M, 2) [m] and their arc lengths (M,) [m], as `LanePlan.path`
@@ -52,13 +52,6 @@ class PathBatch:
         return sub
 
 
-def _along(speed: float, yaw: float, pts: np.ndarray, q: np.ndarray, s: float) -> float:
-    """Speed [m/s] along the path at arc length `s` of a car driving at `speed` with heading `yaw`."""
-    j = min(int(round(s / max(q[1] - q[0], 1e-6))), len(pts) - 2)
-    hx, hy = pts[j + 1] - pts[j]
-    return speed * (math.cos(yaw) * hx + math.sin(yaw) * hy) / max(math.hypot(hx, hy), 1e-9)
-
-
 def traffic_many(snapshot: Snapshot, mes: Sequence[AgentState], batch: PathBatch, half_width: float,
                  horizon: tuple[float, ...] = (1.0, 2.0)) -> list[tuple[Hits, Hits]]:
     """(`cars_on_path`, `cars_converging`) of each driver `mes[k]` on its path `batch.paths[k]`."""
@@ -80,7 +73,7 @@ def traffic_many(snapshot: Snapshot, mes: Sequence[AgentState], batch: PathBatch
         k, i = int(ks[n]), int(cs[n])
         a, s = arr.cars[i], float(s_all[n])
         pts, q = batch.paths[k]
-        out[k][0].append((s, _along(a.speed, a.yaw, pts, q, s), a))
+        out[k][0].append((s, along_path(a.speed, a.yaw, pts, q, s), a))
     reach2 = batch.last * batch.last
     cand = (arr.car_speed[cs] >= 0.5) & (near2[ks, cs] <= reach2[ks]) & (lat > half_width)
     ks, cs = ks[cand], cs[cand]
@@ -110,7 +103,7 @@ def traffic_many(snapshot: Snapshot, mes: Sequence[AgentState], batch: PathBatch
         margin = -1.0 if a.agent_id < me_k.agent_id else 1.0
         if s - v * t > margin:
             pts, q = batch.paths[k]
-            along = _along(a.speed, wyaw[row[i]][h], pts, q, s)
+            along = along_path(a.speed, wyaw[row[i]][h], pts, q, s)
             out[k][1].append((s - v * t, max(along, 0.0), a))
     return out
 
