@@ -7,7 +7,6 @@ its hooks (`_choose`, `_perceive`, `_runs_red`, `_lateral_offset`, `_shape_steer
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
 
 import numpy as np
 
@@ -17,17 +16,13 @@ from controllers.base import (
     MAX_DECEL,
     LanePlan,
     Observation,
-    accel_pedal,
-    cars_converging,
-    cars_on_path,
     dead_ends,
     idm_accel,
     nearest_points,
-    pedestrian_stop,
     pure_pursuit,
     snapshot_arrays,
 )
-from controllers.traffic import PathBatch, curve_braking_many, pedestrian_stop_many, traffic_many
+from controllers.traffic import act_many
 from sim.driver_spec import AutopilotParams
 from sim.geometry import heading_gap
 from sim.lanemap import Lane, LaneMap, StopLine
@@ -149,49 +144,9 @@ class Autopilot:
 
     def act(self, obs: Observation) -> Command:
         """One frame of driving."""
-        return Autopilot.act_many([self], [obs])[0]
+        return act_many([self], [obs])[0]
 
-    @staticmethod
-    def act_many(drivers: Sequence[Autopilot], observations: Sequence[Observation]) -> list[Command]:
-        """`act` of many drivers of this family (any subclass) at once, each with its own observation.
-
-        Each driver plans and steers, then the traffic queries of all drivers that perceive the same
-        snapshot run in one batch (`controllers.traffic`), then each picks its acceleration: the same
-        commands as one `act` after another.
-        """
-        begun = [d._begin(o) for d, o in zip(drivers, observations)]
-        groups: dict[int, list[int]] = {}  # id of the perceived snapshot -> drivers (not braking hard)
-        percepts = {}
-        for k, (d, o, b) in enumerate(zip(drivers, observations, begun)):
-            if not b[5]:
-                percept = d._perceive(o.snapshot)
-                percepts[id(percept)] = percept
-                groups.setdefault(id(percept), []).append(k)
-        ks = [k for ks in groups.values() for k in ks]  # every driver not braking hard
-        batch = PathBatch([(begun[k][2], begun[k][3]) for k in ks])
-        curves = curve_braking_many(batch, [drivers[k].plan.curvature(begun[k][3]) for k in ks],
-                                    [drivers[k]._limits_along(begun[k][3]) for k in ks],
-                                    [drivers[k].params.lat_accel for k in ks], [begun[k][1] for k in ks])
-        traffic: dict[int, tuple] = {}
-        row = {k: n for n, k in enumerate(ks)}
-        for key, group in groups.items():
-            percept = percepts[key]
-            if len(group) == 1:  # one driver (e.g. a lagged human): the single-path queries cost less
-                me, _, pts, q, _, _ = begun[group[0]]
-                cars = cars_on_path(percept, me, pts, q, 1.7) + cars_converging(percept, me, pts, q, 1.7)
-                traffic[group[0]] = (cars, pedestrian_stop(percept, pts, q, corridor=2.6), curves[row[group[0]]])
-                continue
-            sub = batch.take([row[k] for k in group])
-            cars = traffic_many(percept, [begun[k][0] for k in group], sub, half_width=1.7)
-            peds = pedestrian_stop_many(percept, sub, corridor=2.6)
-            traffic.update({k: (c[0] + c[1], s_ped, curves[row[k]]) for k, c, s_ped in zip(group, cars, peds)})
-        out = []
-        for k, (d, o, (me, v, pts, q, steer, braking)) in enumerate(zip(drivers, observations, begun)):
-            if braking:
-                out.append(Command(steer=steer, pedal=-1.0))
-            else:
-                out.append(Command(steer=steer, pedal=accel_pedal(d._accel(o, me, pts, q, traffic[k]), v)))
-        return out
+    act_many = staticmethod(act_many)  # `act` of many drivers of this family at once (`controllers.traffic`)
 
     def _begin(self, obs: Observation) -> tuple[AgentState, float, np.ndarray, np.ndarray, float, bool]:
         """Plan and steer: (state, speed [m/s], path points, arc lengths, steer [rad], braking hard)."""

@@ -1,5 +1,6 @@
-"""The traffic queries of many drivers at once: cars on or converging onto each driver's path, and the
-nearest pedestrian stop, for all drivers that perceive the same snapshot in one array pass.
+"""The traffic queries of many drivers at once: cars on or converging onto each driver's path, the nearest
+pedestrian stop and the braking curves ask for, for all drivers that perceive the same snapshot in one array
+pass; and `act_many`, the autopilots' frame with them.
 
 Each driver's answer equals `controllers.base.cars_on_path`, `cars_converging` and `pedestrian_stop` on its
 own path (the same elementwise arithmetic; the paths are padded to a common length with far points).
@@ -12,8 +13,18 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from controllers.base import _PED_T, STANDING_CLEARANCE, along_path, snapshot_arrays
-from sim.types import AgentState, Snapshot
+from controllers.base import (
+    _PED_T,
+    STANDING_CLEARANCE,
+    Observation,
+    accel_pedal,
+    along_path,
+    cars_converging,
+    cars_on_path,
+    pedestrian_stop,
+    snapshot_arrays,
+)
+from sim.types import AgentState, Command, Snapshot
 
 Path = tuple[np.ndarray, np.ndarray]  # points (M, 2) [m] and their arc lengths (M,) [m], as `LanePlan.path`
 Hits = list[tuple[float, float, AgentState]]  # (arc length [m], speed along the path [m/s], state) per car
@@ -144,3 +155,45 @@ def curve_braking_many(batch: PathBatch, kappas: Sequence[np.ndarray], limits: S
     b_req = (v * v - v_ok**2) / (2.0 * np.maximum(batch.q, 2.0))
     b_req[~batch.valid] = -np.inf  # the padding
     return b_req.max(axis=1).tolist()
+
+
+def act_many(drivers: Sequence, observations: Sequence[Observation]) -> list[Command]:
+    """`Autopilot.act` of many autopilots (any subclass) at once, each with its own observation.
+
+    Each driver plans and steers, then the traffic queries of all drivers that perceive the same
+    snapshot run in one batch (`controllers.traffic`), then each picks its acceleration: the same
+    commands as one `act` after another.
+    """
+    begun = [d._begin(o) for d, o in zip(drivers, observations)]
+    groups: dict[int, list[int]] = {}  # id of the perceived snapshot -> drivers (not braking hard)
+    percepts = {}
+    for k, (d, o, b) in enumerate(zip(drivers, observations, begun)):
+        if not b[5]:
+            percept = d._perceive(o.snapshot)
+            percepts[id(percept)] = percept
+            groups.setdefault(id(percept), []).append(k)
+    ks = [k for ks in groups.values() for k in ks]  # every driver not braking hard
+    batch = PathBatch([(begun[k][2], begun[k][3]) for k in ks])
+    curves = curve_braking_many(batch, [drivers[k].plan.curvature(begun[k][3]) for k in ks],
+                                [drivers[k]._limits_along(begun[k][3]) for k in ks],
+                                [drivers[k].params.lat_accel for k in ks], [begun[k][1] for k in ks])
+    traffic: dict[int, tuple] = {}
+    row = {k: n for n, k in enumerate(ks)}
+    for key, group in groups.items():
+        percept = percepts[key]
+        if len(group) == 1:  # one driver (e.g. a lagged human): the single-path queries cost less
+            me, _, pts, q, _, _ = begun[group[0]]
+            cars = cars_on_path(percept, me, pts, q, 1.7) + cars_converging(percept, me, pts, q, 1.7)
+            traffic[group[0]] = (cars, pedestrian_stop(percept, pts, q, corridor=2.6), curves[row[group[0]]])
+            continue
+        sub = batch.take([row[k] for k in group])
+        cars = traffic_many(percept, [begun[k][0] for k in group], sub, half_width=1.7)
+        peds = pedestrian_stop_many(percept, sub, corridor=2.6)
+        traffic.update({k: (c[0] + c[1], s_ped, curves[row[k]]) for k, c, s_ped in zip(group, cars, peds)})
+    out = []
+    for k, (d, o, (me, v, pts, q, steer, braking)) in enumerate(zip(drivers, observations, begun)):
+        if braking:
+            out.append(Command(steer=steer, pedal=-1.0))
+        else:
+            out.append(Command(steer=steer, pedal=accel_pedal(d._accel(o, me, pts, q, traffic[k]), v)))
+    return out
