@@ -1,0 +1,44 @@
+"""fit-weights: the coordinate search never raises the objective; --start is checked."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from experiments.cli import main
+from experiments.fit_weights import collect_problems, fit, objective
+from predictor.longitudinal import DriverModel
+from predictor.ours import OursPredictor
+from predictor.registry import FITTED_PARAMS, build_predictors, load_fitted
+
+
+@pytest.fixture(scope="module")
+def problems_and_base():
+    net = build_predictors(["ours"], FITTED_PARAMS.parent / "policy_net.pt")[0].policy_net
+    base = OursPredictor.variant("ours_handset", policy_net=net)
+    problems = collect_problems([3], 9.0, base, stride=20)
+    return problems, base
+
+
+def test_the_search_only_keeps_steps_that_lower_the_objective(problems_and_base):
+    problems, base = problems_and_base
+    assert problems and all(fut.shape == (40, 2) for *_, fut in problems)
+    weights, driver, fields, j0, j1 = fit(problems, base, passes=1, log=lambda *_: None)
+    assert j1 <= j0 and j0 == pytest.approx(objective(base, problems))
+    DriverModel(**driver)  # a valid model
+    fitted = OursPredictor.variant("ours", policy_net=base.policy_net, driver=DriverModel(**driver), **fields)
+    assert fitted.policy_temperature > 0 and set(weights) == set(base.params.weights)
+
+
+def test_start_from_a_missing_file_is_one_line(tmp_path, capsys):
+    code = main(["fit-weights", "--start", str(tmp_path / "nope.json"), "--towns", "1", "--out", str(tmp_path / "o.json")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code != 0 and len(err) == 1 and "--start" in err[0] and "nope.json" in err[0]
+    assert not (tmp_path / "o.json").exists()
+
+
+def test_the_shipped_fit_loads_and_records_its_provenance():
+    data = json.loads(FITTED_PARAMS.read_text())
+    assert data["towns"][1] < 100_000 and data["objective_fitted_m2"] <= data.get("objective_start_m2", data.get("objective_handset_m2"))
+    assert set(load_fitted()) >= {"params", "driver", "policy_temperature"}
