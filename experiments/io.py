@@ -5,6 +5,7 @@ from __future__ import annotations
 import io
 import os
 import tempfile
+import zipfile
 from pathlib import Path
 
 import cv2
@@ -43,10 +44,23 @@ def atomic_write_text(path: str | os.PathLike, text: str) -> Path:
     return atomic_write_bytes(path, text.encode("utf-8"))
 
 
+NPZ_DATE_TIME = (1980, 1, 1, 0, 0, 0)  # every member's zip time stamp: the same arrays give the same bytes
+
+
 def atomic_savez(path: str | os.PathLike, **arrays: np.ndarray) -> Path:
-    """Save arrays as a compressed `.npz` at `path` atomically; returns the path."""
+    """Save arrays as a compressed `.npz` at `path` atomically; returns the path.
+
+    The layout of `np.savez_compressed` (one deflated `NAME.npy` per array, readable by `np.load`), but each
+    member carries the fixed time stamp NPZ_DATE_TIME instead of the write time, so the same arrays give a
+    byte-identical file on any machine and at any time. Object arrays are refused (nothing is pickled).
+    """
     buf = io.BytesIO()
-    np.savez_compressed(buf, **arrays)
+    with zipfile.ZipFile(buf, "w", compression=zipfile.ZIP_DEFLATED, allowZip64=True) as zf:
+        for name, arr in arrays.items():
+            info = zipfile.ZipInfo(f"{name}.npy", date_time=NPZ_DATE_TIME)
+            info.compress_type = zipfile.ZIP_DEFLATED
+            with zf.open(info, "w", force_zip64=True) as f:
+                np.lib.format.write_array(f, np.asanyarray(arr), allow_pickle=False)
     return atomic_write_bytes(path, buf.getvalue())
 
 

@@ -143,3 +143,17 @@ def test_atomic_writers_leave_no_partial_files(tmp_path):
     with pytest.raises(ValueError, match="frame shape"):
         with AtomicVideoWriter(tmp_path / "w.mp4", 10.0, (32, 24)) as w:
             w.write(np.zeros((10, 10, 3), np.uint8))
+
+
+def test_npz_files_do_not_depend_on_the_write_time(tmp_path, monkeypatch):
+    import time
+
+    arrays = {"a": np.arange(12, dtype=np.float32).reshape(3, 4), "b": np.array([1, 2], dtype=np.int64), "e": np.zeros(0)}
+    atomic_savez(tmp_path / "one.npz", **arrays)
+    monkeypatch.setattr(time, "time", lambda: 2.0e9)  # 2033: a different zip time stamp, if one were written
+    atomic_savez(tmp_path / "two.npz", **arrays)
+    assert (tmp_path / "one.npz").read_bytes() == (tmp_path / "two.npz").read_bytes()
+    with np.load(tmp_path / "two.npz", allow_pickle=False) as z:
+        assert sorted(z.files) == ["a", "b", "e"] and all(np.array_equal(z[k], v) and z[k].dtype == v.dtype for k, v in arrays.items())
+    with pytest.raises(ValueError):
+        atomic_savez(tmp_path / "obj.npz", o=np.array([{"x": 1}], dtype=object))  # nothing is pickled

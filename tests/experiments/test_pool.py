@@ -55,9 +55,8 @@ def test_collect_on_ray_writes_the_same_episodes_as_local_processes(local_ray, t
     assert a["labels"] == b["labels"] and b["ran_now"] == 3
     for i in range(3):
         x, y = _npz_arrays(episode_path(tmp_path / "local", i)), _npz_arrays(episode_path(tmp_path / "ray", i))
-        assert sorted(x) == sorted(y)
-        for k in x:  # bit for bit (the zip container holds write times, the arrays do not)
-            assert x[k].dtype == y[k].dtype and x[k].tobytes() == y[k].tobytes(), k
+        assert sorted(x) == sorted(y) and all(x[k].dtype == y[k].dtype and x[k].tobytes() == y[k].tobytes() for k in x)
+        assert episode_path(tmp_path / "local", i).read_bytes() == episode_path(tmp_path / "ray", i).read_bytes()
 
 
 def test_reproduce_on_ray_writes_the_same_predictions(local_ray, tmp_path):
