@@ -41,7 +41,7 @@ RANGES: dict[str, tuple[float, float, bool, str]] = {
     "val_fraction": (0.01, 0.99, False, "a fraction in [0.01, 0.99]"),
 }
 FILE_OUT_COMMANDS = ("train",)  # their --out is a file (a checkpoint); every other --out is a folder
-INPUT_FILES = ("commonroad", "policy_net", "rnn", "files")  # dests naming files to read
+INPUT_FILES = ("commonroad", "policy_net", "rnn", "files", "start")  # dests naming files to read
 
 
 def flag(dest: str) -> str:

@@ -160,7 +160,7 @@ def _run(args: argparse.Namespace) -> int:
         raise ValueError(f"--seed0 {args.seed0} with --towns {args.towns}: town seeds must stay below 100000 "
                          "(the evaluation towns)")
     net = build_predictors(["ours"], args.policy_net, None)[0].policy_net
-    start = {} if args.start is None else load_fitted(_existing_file(args.start, "--start"))
+    start = {} if args.start is None else load_fitted(args.start)
     base = OursPredictor.variant("ours_handset", policy_net=net, **start)
     problems = collect_problems(seeds, args.seconds, base)
     print(f"fit-weights: {len(problems)} prediction problems from training towns {seeds[0]}..{seeds[-1]}")
@@ -175,12 +175,6 @@ def _run(args: argparse.Namespace) -> int:
     print(f"fit-weights: J {j0:.3f} -> {j1:.3f} m^2 (RMSE-equivalent {math.sqrt(j0):.2f} -> {math.sqrt(j1):.2f} m); "
           f"wrote {args.out}")
     return 0
-
-
-def _existing_file(path: str, flag: str) -> str:
-    if not Path(path).is_file():
-        raise ValueError(f"{flag} {path!r}: no such file; expected the JSON of `trajpred fit-weights`")
-    return path
 
 
 def register(sub: argparse._SubParsersAction) -> None:

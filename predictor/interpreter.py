@@ -12,6 +12,7 @@ from predictor.longitudinal import (
     CAR_FRONT,
     CAR_REAR,
     DriverModel,
+    Leader,
     find_leader,
     idm_rollout,
     pedestrian_stop,
@@ -202,12 +203,17 @@ def limit_evidence(v0: float, a0: float, leader_gap: float, m: DriverModel) -> f
     return min(max(a0, 0.0) / m.limit_accel, 1.0) if m.limit_accel > 0 else 0.0
 
 
+def stop_reach(v0: float, m: DriverModel) -> float:
+    """[m] where a YIELD without a stop target stops: front bumper, standstill gap and braking at `m.yield_decel`."""
+    return CAR_FRONT + m.s0 + v0 * v0 / (2.0 * m.yield_decel)
+
+
 def yield_reach(v0: float, m: DriverModel) -> float:
     """[m] how far ahead a stop line or an obstacle can explain a YIELD: twice the comfortable stopping reach + 10 m."""
-    return 2.0 * (CAR_FRONT + m.s0 + v0 * v0 / (2.0 * m.yield_decel)) + 10.0
+    return 2.0 * stop_reach(v0, m) + 10.0
 
 
-def yield_has_reason(lanemap: LaneMap | None, reference: Reference, v0: float, a0: float, n: int, h: float,
+def yield_has_reason(lanemap: LaneMap | None, reference: Reference, v0: float, a0: float, h: float,
                      scene: Scene, leader=None) -> bool:
     """Whether the context explains a stop (YIELD) on `reference`: the car is standing or braking, or a stop line,
     a vehicle ahead (`leader`, from `find_leader`) or a pedestrian in its corridor lies within `yield_reach`."""
@@ -223,7 +229,7 @@ def yield_has_reason(lanemap: LaneMap | None, reference: Reference, v0: float, a
 
 
 def scene_speeds(lanemap: LaneMap | None, reference: Reference, policy: Policy, v0: float, a0: float, n: int,
-                 h: float, scene: Scene, speed_limit: bool = True, v_seen: float = 0.0, leader=False
+                 h: float, scene: Scene, leader: Leader | None, speed_limit: bool = True, v_seen: float = 0.0
                  ) -> tuple[np.ndarray, tuple[int, ...]]:
     """Speeds (n,) [m/s] along `reference` from the longitudinal model, and the stop ids of the lights it stops at.
 
@@ -234,13 +240,11 @@ def scene_speeds(lanemap: LaneMap | None, reference: Reference, policy: Policy, 
     by the limit (drivers exceed limits; a file's defaulted limit may be far too low), and the curve
     envelope (curvature smoothed over CURVE_SMOOTH_S of travel) caps it except for lane changes; stop
     targets are the RED/AMBER lines the vehicle is expected to stop at, pedestrians in its corridor, and
-    for YIELD the next stop line (else a comfortable stop); the vehicle ahead is followed.
+    for YIELD the next stop line (else a comfortable stop); the vehicle ahead (`leader`, from `find_leader`; None: none) is followed.
     """
     m = scene.model
     limit = reference.speed_limit if speed_limit and math.isfinite(reference.speed_limit) else math.nan
     own = max(v0 + max(a0, 0.0) * m.accel_tau_s, v_seen, 1.0)  # the vehicle's own pace
-    if leader is False:  # not given: find it (None is "no leader")
-        leader = find_leader(reference, scene.vehicles, n, h)
     gap = math.inf if leader is None or not math.isfinite(leader.s[0]) else float(leader.s[0]) - CAR_REAR - CAR_FRONT
     share = m.limit_weight * limit_evidence(v0, a0, gap, m)
     cruise = share * limit * m.cruise_factor + (1.0 - share) * own if math.isfinite(limit) else own
@@ -274,7 +278,7 @@ def scene_speeds(lanemap: LaneMap | None, reference: Reference, policy: Policy, 
         # about that stop outweighs a network that has learned "red light ahead -> stop".
         if policy == Policy.YIELD and not (runs and not targets):
             ahead = [s_line for s_line, _, _ in lines if s_line > CAR_FRONT + 0.5]
-            targets.append(ahead[0] if ahead and ahead[0] < yield_reach(v0, m) else CAR_FRONT + m.s0 + v0 * v0 / (2.0 * m.yield_decel))
+            targets.append(ahead[0] if ahead and ahead[0] < yield_reach(v0, m) else stop_reach(v0, m))
     s_ped = pedestrian_stop(reference, scene.pedestrians, h)
     if math.isfinite(s_ped):
         targets.append(s_ped - 1.0)
@@ -362,7 +366,7 @@ def interpret_modes(
 
     if YIELD_NEEDS_REASON and Policy.YIELD in feasible and probs[Policy.YIELD] > 0:
         ref = ref_of(Policy.YIELD) or ref_of(Policy.FORWARD) or straight_reference(pose, length)
-        if not yield_has_reason(lanemap, ref, v0, a0, n, h, scene, leader_of(ref)):
+        if not yield_has_reason(lanemap, ref, v0, a0, h, scene, leader_of(ref)):
             if Policy.FORWARD in feasible:  # the same lane at its pace; else renormalised over the others
                 probs = probs.copy()
                 probs[Policy.FORWARD] += probs[Policy.YIELD]
@@ -388,8 +392,8 @@ def interpret_modes(
         reference = ref_of(q)
         if reference is None:  # no lane at all: drive straight
             reference = straight_reference(pose, length)
-        speeds, stop_ids = scene_speeds(lanemap, reference, q, v0, a0, n, h, scene, speed_limit,
-                                        v_seen=float(np.max(hist[:, 3])), leader=leader_of(reference))
+        speeds, stop_ids = scene_speeds(lanemap, reference, q, v0, a0, n, h, scene, leader_of(reference), speed_limit,
+                                        v_seen=float(np.max(hist[:, 3])))
         guess, tangent = trajectory_along(reference, pose, speeds, v0, h)
         step = np.hypot(*np.diff(np.concatenate([pose[None, :2], guess]), axis=0).T) / h
         v_des = step[:, None] * tangent  # the guess's own finite-difference speed: f_v(guess) ~ 0
