@@ -36,7 +36,9 @@ DRIVER_STEPS = {  # trial values relative to the current one (multiplicative), p
     "headway_s": (0.6, 0.8, 1.25, 1.6),
     "s0": (0.5, 2.0),
     "accel_tau_s": (0.5, 2.0),
-    "run_decel": (0.8, 1.25),
+    "run_decel": (0.8, 1.25),  # the hard rule (run_prior 0)
+    "run_prior": (0.5, 2.0),
+    "run_sigma": (0.75, 1.33),
     "free_headway_s": (0.5, 2.0),
 }
 

@@ -17,7 +17,7 @@ from predictor.longitudinal import (
     idm_rollout,
     pedestrian_stop,
     stop_lines_ahead,
-    stops_at,
+    run_probability,
 )
 from sim.lanemap import LaneMap, Reference, arc_length
 from sim.types import FRAME_DT, LightPhase, Policy
@@ -45,6 +45,7 @@ FREE_GAP_MIN = 30.0  # [m] a vehicle ahead within this bumper gap (at least) put
 # stopping reach, or a car that is standing or braking. Without one its probability goes to FORWARD (a network's
 # unexplained stop is not a mode). Chosen on training towns (see ours_params.json's revisions).
 YIELD_NEEDS_REASON = True
+RUN_SPLIT_MIN = 0.05  # a RED-light branch less likely than this is dropped (the other one taken)
 BRAKING_ACCEL = -1.0  # [m/s^2] a measured acceleration at or below this is braking (a reason to yield)
 
 
@@ -229,9 +230,11 @@ def yield_has_reason(lanemap: LaneMap | None, reference: Reference, v0: float, a
 
 
 def scene_speeds(lanemap: LaneMap | None, reference: Reference, policy: Policy, v0: float, a0: float, n: int,
-                 h: float, scene: Scene, leader: Leader | None, speed_limit: bool = True, v_seen: float = 0.0
-                 ) -> tuple[np.ndarray, tuple[int, ...]]:
-    """Speeds (n,) [m/s] along `reference` from the longitudinal model, and the stop ids of the lights it stops at.
+                 h: float, scene: Scene, leader: Leader | None, speed_limit: bool = True, v_seen: float = 0.0,
+                 split: bool = False) -> list[tuple[float, np.ndarray, tuple[int, ...]]]:
+    """Branches (weight, speeds (n,) [m/s] along `reference` from the longitudinal model, the stop ids of the lights
+    it stops at); one branch, weight 1, unless `split` and the car may run a RED line ahead (not for YIELD): then a
+    stopping branch (weight 1 - p_run, `run_probability`) and a running one (p_run).
 
     The desired speed blends (`limit_weight` times `limit_evidence`: on a free road, or accelerating, or
     standing) the reference's limit times the model's cruise factor with the vehicle's own pace,
@@ -258,31 +261,38 @@ def scene_speeds(lanemap: LaneMap | None, reference: Reference, policy: Policy, 
 
         def v_free(s):
             return min(cruise, float(np.interp(s, cs, env)))
-    targets: list[float] = []
-    stop_ids: list[int] = []
+    # Light branches (weight, stop targets, stop ids): a RED line the car may run or stop at splits it in two.
+    branches: list[tuple[float, list[float], list[int]]] = [(1.0, [], [])]
     if lanemap is not None:
         lines = stop_lines_ahead(lanemap, reference)
         runs = False  # the kinematics say the car goes through a RED/AMBER line ahead
+        going = True  # the branch that has run every line so far is still open
         for s_line, sid, light in lines:
-            if 0 <= light < len(scene.light_phases):
-                phase = LightPhase(int(scene.light_phases[light]))
-                if phase in (LightPhase.RED, LightPhase.AMBER):
-                    if not stops_at(s_line - CAR_FRONT, v0, a0, phase, m):
-                        runs = True
-                        continue
-                    targets.append(s_line)
-                    stop_ids.append(sid)
-                    break
+            if not going or not 0 <= light < len(scene.light_phases):
+                continue
+            phase = LightPhase(int(scene.light_phases[light]))
+            if phase not in (LightPhase.RED, LightPhase.AMBER):
+                continue
+            p_run = run_probability(s_line - CAR_FRONT, v0, a0, phase, m)
+            w_go = branches[-1][0]
+            if split and policy != Policy.YIELD and len(branches) == 1 and RUN_SPLIT_MIN <= p_run <= 1 - RUN_SPLIT_MIN:
+                branches = [(w_go * (1.0 - p_run), [s_line], [sid]), (w_go * p_run, [], [])]
+                runs = True
+                continue
+            if p_run >= 0.5:
+                runs = True
+                continue
+            branches[-1] = (w_go, [s_line], [sid])
+            going = False
         # A YIELD guess from the network stops at the next line, unless the car is measured to be running the
         # light there (no braking although it would already need more than run_decel): the kinematic evidence
         # about that stop outweighs a network that has learned "red light ahead -> stop".
-        if policy == Policy.YIELD and not (runs and not targets):
+        if policy == Policy.YIELD and not (runs and not branches[0][1]):
             ahead = [s_line for s_line, _, _ in lines if s_line > CAR_FRONT + 0.5]
-            targets.append(ahead[0] if ahead and ahead[0] < yield_reach(v0, m) else stop_reach(v0, m))
+            branches[0][1].append(ahead[0] if ahead and ahead[0] < yield_reach(v0, m) else stop_reach(v0, m))
     s_ped = pedestrian_stop(reference, scene.pedestrians, h)
-    if math.isfinite(s_ped):
-        targets.append(s_ped - 1.0)
-    return idm_rollout(v0, a0, n, h, v_free, targets, leader, m), tuple(stop_ids)
+    return [(w, idm_rollout(v0, a0, n, h, v_free, targets + ([s_ped - 1.0] if math.isfinite(s_ped) else []), leader, m),
+             tuple(ids)) for w, targets, ids in branches]
 
 
 def interpret(
@@ -331,7 +341,8 @@ def interpret_modes(
     max_modes: int = 3,
     min_prob: float = 0.1,
 ) -> list[Interpretation]:
-    """One interpretation per likely feasible policy (the modes), most likely first.
+    """One interpretation per likely feasible policy (the modes), most likely first; without `gate`, a mode whose car
+    may run a RED line ahead comes as two, stopping (weight x (1 - p_run)) then running (weight x p_run).
 
     With `gate` the single most likely policy must clear MIN_POLICY_PROB (else FORWARD), as `interpret`;
     without it every feasible policy of at least `min_prob` (renormalised) becomes a mode, up to
@@ -392,12 +403,13 @@ def interpret_modes(
         reference = ref_of(q)
         if reference is None:  # no lane at all: drive straight
             reference = straight_reference(pose, length)
-        speeds, stop_ids = scene_speeds(lanemap, reference, q, v0, a0, n, h, scene, leader_of(reference), speed_limit,
-                                        v_seen=float(np.max(hist[:, 3])))
-        guess, tangent = trajectory_along(reference, pose, speeds, v0, h)
-        step = np.hypot(*np.diff(np.concatenate([pose[None, :2], guess]), axis=0).T) / h
-        v_des = step[:, None] * tangent  # the guess's own finite-difference speed: f_v(guess) ~ 0
-        out.append(Interpretation(policy=q, reference=reference, guess=guess, speeds=speeds, v_des=v_des,
-                                  v_trend=v_trend, candidates=candidates, stop_ids=stop_ids,
-                                  weight=weight.get(q, 1.0)))
+        branches = scene_speeds(lanemap, reference, q, v0, a0, n, h, scene, leader_of(reference), speed_limit,
+                                v_seen=float(np.max(hist[:, 3])), split=not gate)
+        for share, speeds, stop_ids in branches:
+            guess, tangent = trajectory_along(reference, pose, speeds, v0, h)
+            step = np.hypot(*np.diff(np.concatenate([pose[None, :2], guess]), axis=0).T) / h
+            v_des = step[:, None] * tangent  # the guess's own finite-difference speed: f_v(guess) ~ 0
+            out.append(Interpretation(policy=q, reference=reference, guess=guess, speeds=speeds, v_des=v_des,
+                                      v_trend=v_trend, candidates=candidates, stop_ids=stop_ids,
+                                      weight=weight.get(q, 1.0) * share))
     return out

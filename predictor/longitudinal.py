@@ -52,6 +52,8 @@ class DriverModel:
     s0: float = 2.0  # [m] standstill bumper gap
     accel_tau_s: float = 1.0  # [s] the measured acceleration fades with this time constant
     run_decel: float = 2.5  # [m/s^2] a car not yet braking that would need more than this to stop runs the light
+    run_prior: float = 0.0  # [-] prior chance that a car runs a RED light ahead (0: the hard `run_decel` rule)
+    run_sigma: float = 1.0  # [m/s^2] spread of the measured acceleration about each hypothesis (stop / run)
     stop_decel_max: float = 6.0  # [m/s^2] a red light needing more than this to stop is always run
     yield_decel: float = 2.5  # [m/s^2] YIELD without a stop target: decelerate at this rate
     max_decel: float = 8.0  # [m/s^2] the hardest braking predicted
@@ -61,8 +63,10 @@ class DriverModel:
 
     def __post_init__(self) -> None:
         for name, v in self.__dict__.items():
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and (v > 0 or (v == 0 and name in ("limit_accel", "free_headway_s")))):
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and (v > 0 or (v == 0 and name in ("limit_accel", "free_headway_s", "run_prior")))):
                 raise ValueError(f"DriverModel.{name} = {v!r}; expected a finite value > 0")
+        if self.run_prior >= 1:
+            raise ValueError(f"DriverModel.run_prior = {self.run_prior!r}; expected a probability in [0, 1)")
         if self.limit_weight > 1:
             raise ValueError(f"DriverModel.limit_weight = {self.limit_weight!r}; expected a share in (0, 1]")
 
@@ -132,21 +136,35 @@ def stop_lines_ahead(lanemap: LaneMap, reference: Reference) -> list[tuple[float
     return sorted(set(out))
 
 
-def stops_at(gap: float, v: float, accel: float, phase: LightPhase, m: DriverModel) -> bool:
-    """Whether a car `gap` [m] (front bumper) before a RED/AMBER line at speed `v`, accelerating at `accel`, stops.
+def run_probability(gap: float, v: float, accel: float, phase: LightPhase, m: DriverModel) -> float:
+    """Chance [0, 1] that a car `gap` [m] (front bumper) before a RED/AMBER line at speed `v`, accelerating at
+    `accel` [m/s^2], drives through it.
 
-    Velocity dependent: the deceleration needed, v^2 / (2 gap), decides. On AMBER a car stops only when it
-    can do so comfortably (b_comf); on RED unless stopping would need more than `stop_decel_max`, or the
-    car is not braking although it would already need more than `run_decel` (it is running the light).
+    Velocity dependent, as the paper's red-light term: the deceleration needed, need = v^2 / (2 gap), decides.
+    On AMBER a car stops only when it can do so comfortably (b_comf). On RED it runs when stopping would need
+    more than `stop_decel_max`. Otherwise, with `m.run_prior` 0 the hard rule: it runs when it is not braking
+    (accel > -need / 2) although it would already need more than `run_decel`. With a prior > 0, Bayes' rule on
+    the measured acceleration: a stopping car brakes at about -need, a running one at about 0, both with spread
+    `run_sigma`, so log odds(run) = logit(run_prior) + need (2 accel + need) / (2 run_sigma^2); far from the
+    line (need ~ 0) the prior stays, a car that should be braking hard but is not is running.
     """
     if v < 0.5:
-        return True
+        return 0.0
     need = v * v / (2.0 * max(gap - 0.5, 0.1))
     if phase == LightPhase.AMBER:
-        return need <= m.b_comf
+        return float(need > m.b_comf)
     if need > m.stop_decel_max:
-        return False
-    return not (need > m.run_decel and accel > -0.5 * need)
+        return 1.0
+    if m.run_prior <= 0.0:
+        return float(need > m.run_decel and accel > -0.5 * need)
+    z = math.log(m.run_prior / (1.0 - m.run_prior)) + need * (2.0 * accel + need) / (2.0 * m.run_sigma ** 2)
+    return 1.0 / (1.0 + math.exp(-min(max(z, -50.0), 50.0)))
+
+
+def stops_at(gap: float, v: float, accel: float, phase: LightPhase, m: DriverModel) -> bool:
+    """Whether a car `gap` [m] before a RED/AMBER line at speed `v`, accelerating at `accel`, is more likely to stop
+    there than to drive through (`run_probability` < 1/2)."""
+    return run_probability(gap, v, accel, phase, m) < 0.5
 
 
 def pedestrian_stop(reference: Reference, pedestrians: dict[int, np.ndarray], h: float) -> float:
@@ -217,5 +235,5 @@ def idm_rollout(v0: float, a0: float, n: int, h: float, v_free, targets: list[fl
 
 __all__ = [
     "CAR_FRONT", "CAR_REAR", "DriverModel", "Leader", "find_leader", "idm_rollout", "pedestrian_stop",
-    "project_track", "stop_lines_ahead", "stops_at",
+    "project_track", "run_probability", "stop_lines_ahead", "stops_at",
 ]

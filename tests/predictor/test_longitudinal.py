@@ -5,8 +5,8 @@ import math
 import numpy as np
 import pytest
 
-from predictor.interpreter import Scene, interpret
-from predictor.longitudinal import DriverModel, find_leader, idm_rollout, pedestrian_stop, stops_at
+from predictor.interpreter import Scene, interpret, interpret_modes
+from predictor.longitudinal import DriverModel, find_leader, idm_rollout, pedestrian_stop, run_probability, stops_at
 from predictor.ours import forward_only
 from sim.lanemap import Reference
 from sim.types import LightPhase, Policy
@@ -69,6 +69,40 @@ def test_a_car_that_does_not_brake_close_to_a_red_line_is_predicted_to_run_it():
     gap, v = 35.0, 14.0  # needs 2.8 m/s^2 > run_decel
     assert not stops_at(gap, v, 0.0, LightPhase.RED, m)
     assert stops_at(gap, v, -2.5, LightPhase.RED, m)
+
+
+def test_run_probability_weighs_the_measured_braking_against_the_prior():
+    m = DriverModel(run_prior=0.05, run_sigma=1.0)
+    far = run_probability(150.0, 10.0, 0.0, LightPhase.RED, m)  # needs 0.33 m/s^2: hardly any evidence
+    assert far == pytest.approx(0.05, abs=0.02)
+    gaps = [80.0, 60.0, 45.0, 35.0]  # closer and closer without braking: more and more likely to run
+    p = [run_probability(g, 14.0, 0.0, LightPhase.RED, m) for g in gaps]
+    assert all(a < b for a, b in zip(p, p[1:])) and p[-1] > 0.5
+    braking = [run_probability(45.0, 14.0, a, LightPhase.RED, m) for a in (0.0, -1.0, -2.0, -3.0)]
+    assert all(a > b for a, b in zip(braking, braking[1:])) and braking[-1] < 0.05
+    assert run_probability(3.0, 14.0, -3.0, LightPhase.RED, m) == 1.0  # beyond stop_decel_max: through
+    assert run_probability(20.0, 0.2, 0.0, LightPhase.RED, m) == 0.0  # standing: stays
+    assert run_probability(100.0, 10.0, 0.0, LightPhase.AMBER, m) == 0.0  # AMBER: the hard comfortable-stop rule
+    with pytest.raises(ValueError, match="DriverModel.run_prior"):
+        DriverModel(run_prior=1.0)
+
+
+def test_a_car_that_may_run_a_red_line_gets_a_stopping_and_a_running_mode():
+    lm = straight_road(red_at=90.0)
+    hist = history(14.0, x_end=45.0)  # 45 m before the line at 14 m/s, not braking
+    scene = Scene(light_phases=(LightPhase.RED,), model=DriverModel(run_prior=0.05, run_sigma=1.0))
+    p_run = run_probability(90.0 - 45.0 - 3.5, 14.0, 0.0, LightPhase.RED, scene.model)
+    assert 0.05 < p_run < 0.95
+    modes = interpret_modes(lm, hist, None, scene=scene, max_modes=1)
+    assert [m.policy for m in modes] == [Policy.FORWARD, Policy.FORWARD]
+    stop, run = modes
+    assert stop.stop_ids == (0,) and run.stop_ids == ()
+    assert stop.weight == pytest.approx(1.0 - p_run) and run.weight == pytest.approx(p_run)
+    assert stop.guess[-1, 0] + 3.5 <= 90.5 and run.guess[-1, 0] > 100.0
+    gated = interpret_modes(lm, hist, None, scene=scene, gate=True, max_modes=1)  # one mode: the likelier branch
+    assert len(gated) == 1 and gated[0].stop_ids == ((0,) if p_run < 0.5 else ())
+    hard = interpret_modes(lm, hist, None, scene=Scene(light_phases=(LightPhase.RED,)), max_modes=1)
+    assert len(hard) == 1  # run_prior 0: the hard rule, no split
 
 
 def test_interpreter_stops_at_a_red_line_and_drives_through_green():
