@@ -15,9 +15,10 @@ from predictor.longitudinal import (
     Leader,
     find_leader,
     idm_rollout,
+    pedestrian_go_probability,
     pedestrian_stop,
-    stop_lines_ahead,
     run_probability,
+    stop_lines_ahead,
 )
 from sim.lanemap import LaneMap, Reference, arc_length
 from sim.types import FRAME_DT, LightPhase, Policy
@@ -234,7 +235,9 @@ def scene_speeds(lanemap: LaneMap | None, reference: Reference, policy: Policy, 
                  split: bool = False) -> list[tuple[float, np.ndarray, tuple[int, ...]]]:
     """Branches (weight, speeds (n,) [m/s] along `reference` from the longitudinal model, the stop ids of the lights
     it stops at); one branch, weight 1, unless `split` and the car may run a RED line ahead (not for YIELD): then a
-    stopping branch (weight 1 - p_run, `run_probability`) and a running one (p_run).
+    stopping branch (weight 1 - p_run, `run_probability`) and a running one (p_run); likewise each branch splits
+    when a pedestrian is predicted on the path and the car may not stop for it (`pedestrian_go_probability`).
+    Without `split` every such choice goes to its likelier side.
 
     The desired speed blends (`limit_weight` times `limit_evidence`: on a free road, or accelerating, or
     standing) the reference's limit times the model's cruise factor with the vehicle's own pace,
@@ -291,8 +294,14 @@ def scene_speeds(lanemap: LaneMap | None, reference: Reference, policy: Policy, 
             ahead = [s_line for s_line, _, _ in lines if s_line > CAR_FRONT + 0.5]
             branches[0][1].append(ahead[0] if ahead and ahead[0] < yield_reach(v0, m) else stop_reach(v0, m))
     s_ped = pedestrian_stop(reference, scene.pedestrians, h)
-    return [(w, idm_rollout(v0, a0, n, h, v_free, targets + ([s_ped - 1.0] if math.isfinite(s_ped) else []), leader, m),
-             tuple(ids)) for w, targets, ids in branches]
+    if math.isfinite(s_ped):  # a pedestrian on the path: stop for it, or (weighed on the braking) drive on
+        p_go = 0.0 if policy == Policy.YIELD else pedestrian_go_probability(s_ped - 1.0 - CAR_FRONT, v0, a0, m)
+        stop = [(w, t + [s_ped - 1.0], ids) for w, t, ids in branches]
+        if split and RUN_SPLIT_MIN <= p_go <= 1 - RUN_SPLIT_MIN:
+            branches = [(w * (1.0 - p_go), t, ids) for w, t, ids in stop] + [(w * p_go, t, ids) for w, t, ids in branches]
+        elif p_go < 0.5:
+            branches = stop
+    return [(w, idm_rollout(v0, a0, n, h, v_free, targets, leader, m), tuple(ids)) for w, targets, ids in branches]
 
 
 def interpret(

@@ -52,7 +52,8 @@ class DriverModel:
     s0: float = 2.0  # [m] standstill bumper gap
     accel_tau_s: float = 1.0  # [s] the measured acceleration fades with this time constant
     run_decel: float = 2.5  # [m/s^2] a car not yet braking that would need more than this to stop runs the light
-    run_prior: float = 0.0  # [-] prior chance that a car runs a RED light ahead (0: the hard `run_decel` rule)
+    run_prior: float = 0.0  # [-] prior chance that a car drives through a RED line or past a pedestrian on its path
+    #                          (0: the hard `run_decel` rule at lights, always a stop for pedestrians)
     run_sigma: float = 1.0  # [m/s^2] spread of the measured acceleration about each hypothesis (stop / run)
     stop_decel_max: float = 6.0  # [m/s^2] a red light needing more than this to stop is always run
     yield_decel: float = 2.5  # [m/s^2] YIELD without a stop target: decelerate at this rate
@@ -157,8 +158,23 @@ def run_probability(gap: float, v: float, accel: float, phase: LightPhase, m: Dr
         return 1.0
     if m.run_prior <= 0.0:
         return float(need > m.run_decel and accel > -0.5 * need)
-    z = math.log(m.run_prior / (1.0 - m.run_prior)) + need * (2.0 * accel + need) / (2.0 * m.run_sigma ** 2)
+    return go_probability(need, accel, m.run_prior, m.run_sigma)
+
+
+def go_probability(need: float, accel: float, prior: float, sigma: float) -> float:
+    """Chance that a car does not stop at a target that needs `need` [m/s^2] of braking, measured accelerating at
+    `accel` [m/s^2]: Bayes' rule with `prior`, a stopping car braking at about -need and a going one at about 0,
+    both with spread `sigma`: log odds = logit(prior) + need (2 accel + need) / (2 sigma^2)."""
+    z = math.log(prior / (1.0 - prior)) + need * (2.0 * accel + need) / (2.0 * sigma ** 2)
     return 1.0 / (1.0 + math.exp(-min(max(z, -50.0), 50.0)))
+
+
+def pedestrian_go_probability(gap: float, v: float, accel: float, m: DriverModel) -> float:
+    """Chance that a car `gap` [m] (front bumper) before a pedestrian predicted on its path drives on instead of
+    stopping (`go_probability` with `m.run_prior` and `m.run_sigma`; prior 0: it stops)."""
+    if v < 0.5 or m.run_prior <= 0.0:
+        return 0.0
+    return go_probability(v * v / (2.0 * max(gap - 0.5, 0.1)), accel, m.run_prior, m.run_sigma)
 
 
 def stops_at(gap: float, v: float, accel: float, phase: LightPhase, m: DriverModel) -> bool:
@@ -235,5 +251,5 @@ def idm_rollout(v0: float, a0: float, n: int, h: float, v_free, targets: list[fl
 
 __all__ = [
     "CAR_FRONT", "CAR_REAR", "DriverModel", "Leader", "find_leader", "idm_rollout", "pedestrian_stop",
-    "project_track", "run_probability", "stop_lines_ahead", "stops_at",
+    "go_probability", "pedestrian_go_probability", "project_track", "run_probability", "stop_lines_ahead", "stops_at",
 ]

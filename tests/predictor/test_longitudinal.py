@@ -105,6 +105,20 @@ def test_a_car_that_may_run_a_red_line_gets_a_stopping_and_a_running_mode():
     assert len(hard) == 1  # run_prior 0: the hard rule, no split
 
 
+def test_a_car_not_braking_for_a_pedestrian_on_its_path_may_drive_on():
+    lm = straight_road()
+    ped = np.stack([np.full(N + 1, 40.0), 5.0 - 1.4 * H * np.arange(N + 1)], axis=1) + np.array([40.0, -1.75])
+    scene = Scene(pedestrians={100: ped}, model=DriverModel(run_prior=0.1, run_sigma=1.5))
+    cruising = interpret_modes(lm, history(10.0), None, scene=scene, max_modes=1)
+    assert len(cruising) == 2 and sum(m.weight for m in cruising) == pytest.approx(1.0)
+    stop, go = cruising
+    assert stop.speeds[-1] < 3.0 and go.speeds[-1] > 8.0 and 0.05 < go.weight < 0.95
+    braking = interpret_modes(lm, history(10.0, accel=-2.5), None, scene=scene, max_modes=1)
+    assert sum(m.weight for m in braking if m.speeds[-1] > 5.0) < go.weight  # braking is evidence of the stop
+    no_prior = interpret_modes(lm, history(10.0), None, scene=Scene(pedestrians={100: ped}), max_modes=1)
+    assert len(no_prior) == 1 and no_prior[0].speeds[-1] < 3.0  # run_prior 0: always stops
+
+
 def test_interpreter_stops_at_a_red_line_and_drives_through_green():
     lm = straight_road(red_at=90.0)
     hist = history(10.0, accel=-1.0)
