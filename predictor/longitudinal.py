@@ -38,6 +38,7 @@ PED_LOOK_S = 3.0  # [s] how far ahead a pedestrian's walk is checked against the
 FREE_DECEL = 4.0  # [m/s^2] the hardest braking towards a lower desired speed (a curve, a lower limit)
 ENVELOPE_TAU_S = 0.5  # [s] time constant with which a car above its desired speed comes down to it
 LEADER_HALF_WIDTH = 1.7  # [m] a vehicle this close to the reference, heading along it, is followed
+LEADER_EXTEND_M = 200.0  # [m] a leader's track is projected onto the reference extended straight this far past its end
 
 
 @dataclass(frozen=True)
@@ -95,10 +96,14 @@ def project_track(ref_points: np.ndarray, cs: np.ndarray, track: np.ndarray) -> 
 
 def find_leader(reference: Reference, tracks: dict[int, np.ndarray], n: int, h: float) -> Leader | None:
     """The nearest vehicle ahead whose predicted track (row k at t + (k+1) h) runs along the reference."""
-    pts = reference.points
-    if len(pts) < 2:
+    if len(reference.points) < 2:
         return None
-    cs = arc_length(pts)
+    cs = arc_length(reference.points)
+    # The reference extended straight beyond its end, so that a leader driving past the end keeps its speed (a
+    # projection clamped to the end point would make it stand there, a phantom stop for the follower).
+    tail = reference.points[-1] - reference.points[-2]
+    pts = np.vstack([reference.points, reference.points[-1] + LEADER_EXTEND_M * tail / max(float(np.hypot(*tail)), 1e-9)])
+    cs_ext = arc_length(pts)
     best = None
     cands = []
     for aid in sorted(tracks):
@@ -108,11 +113,11 @@ def find_leader(reference: Reference, tracks: dict[int, np.ndarray], n: int, h: 
         cands.append(tr[:n] if len(tr) >= n else np.concatenate([tr, np.repeat(tr[-1:], n - len(tr), 0)]))
     if not cands:
         return None
-    s0, lat0 = project_track(pts, cs, np.stack([tr[0] for tr in cands]))  # every first point in one call (rows independent)
+    s0, lat0 = project_track(pts, cs_ext, np.stack([tr[0] for tr in cands]))  # every first point in one call (rows independent)
     for tr, s_first, lat_first in zip(cands, s0, lat0):
         if not (lat_first < LEADER_HALF_WIDTH and 0.0 < s_first < cs[-1] - 1.0):
             continue
-        s_all, lat_all = project_track(pts, cs, tr)
+        s_all, lat_all = project_track(pts, cs_ext, tr)
         if s_all[-1] < s_all[0] - 1.0:  # moving against the reference: oncoming, not a leader
             continue
         if best is None or s_first < best[0]:

@@ -51,6 +51,14 @@ def test_leader_is_followed_with_a_bumper_gap():
     assert gap.min() > 0.5 and v[-1] < 10.0  # slows towards the leader's 8 m/s, never into it
 
 
+def test_a_leader_driving_past_the_end_of_the_reference_keeps_its_speed():
+    ref = straight_ref(length=50.0)
+    leader_track = np.stack([30.0 + 10.0 * H * np.arange(1, N + 1), np.zeros(N)], axis=1)  # reaches x = 70 m
+    lead = find_leader(ref, {7: leader_track}, N, H)
+    assert lead is not None and np.all(np.isfinite(lead.s))
+    assert lead.s[-1] == pytest.approx(70.0, abs=0.1) and np.allclose(lead.v, 10.0, atol=0.05)  # no phantom stop
+
+
 def test_oncoming_car_is_not_a_leader():
     ref = straight_ref()
     oncoming = np.stack([60.0 - 10.0 * H * np.arange(1, N + 1), np.zeros(N)], axis=1)
