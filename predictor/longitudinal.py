@@ -147,9 +147,9 @@ def run_probability(gap: float, v: float, accel: float, phase: LightPhase, m: Dr
     `accel` [m/s^2], drives through it.
 
     Velocity dependent, as the paper's red-light term: the deceleration needed, need = v^2 / (2 gap), decides.
-    On AMBER a car stops only when it can do so comfortably (b_comf). On RED it runs when stopping would need
-    more than `stop_decel_max`. Otherwise, with `m.run_prior` 0 the hard rule: it runs when it is not braking
-    (accel > -need / 2) although it would already need more than `run_decel`. With a prior > 0, Bayes' rule on
+    On AMBER a car that cannot stop comfortably (need > b_comf) goes through; on RED one that would need more
+    than `stop_decel_max`. Otherwise, with `m.run_prior` 0 the hard rules: AMBER stops, RED runs when it is not
+    braking (accel > -need / 2) although it would already need more than `run_decel`. With a prior > 0, Bayes' rule on
     the measured acceleration: a stopping car brakes at about -need, a running one at about 0, both with spread
     `run_sigma`, so log odds(run) = logit(run_prior) + need (2 accel + need) / (2 run_sigma^2); far from the
     line (need ~ 0) the prior stays, a car that should be braking hard but is not is running.
@@ -158,7 +158,9 @@ def run_probability(gap: float, v: float, accel: float, phase: LightPhase, m: Dr
         return 0.0
     need = v * v / (2.0 * max(gap - 0.5, 0.1))
     if phase == LightPhase.AMBER:
-        return float(need > m.b_comf)
+        if need > m.b_comf or m.run_prior <= 0.0:
+            return float(need > m.b_comf)
+        return go_probability(need, accel, m.run_prior, m.run_sigma)
     if need > m.stop_decel_max:
         return 1.0
     if m.run_prior <= 0.0:

@@ -90,7 +90,9 @@ def test_run_probability_weighs_the_measured_braking_against_the_prior():
     assert all(a > b for a, b in zip(braking, braking[1:])) and braking[-1] < 0.05
     assert run_probability(3.0, 14.0, -3.0, LightPhase.RED, m) == 1.0  # beyond stop_decel_max: through
     assert run_probability(20.0, 0.2, 0.0, LightPhase.RED, m) == 0.0  # standing: stays
-    assert run_probability(100.0, 10.0, 0.0, LightPhase.AMBER, m) == 0.0  # AMBER: the hard comfortable-stop rule
+    assert run_probability(10.0, 10.0, 0.0, LightPhase.AMBER, m) == 1.0  # AMBER, too close to stop comfortably
+    assert run_probability(150.0, 10.0, 0.0, LightPhase.AMBER, m) == pytest.approx(far)  # else weighed as on RED
+    assert run_probability(150.0, 10.0, 0.0, LightPhase.AMBER, DriverModel()) == 0.0  # prior 0: AMBER stops
     with pytest.raises(ValueError, match="DriverModel.run_prior"):
         DriverModel(run_prior=1.0)
 
