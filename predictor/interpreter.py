@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -376,13 +376,17 @@ def interpret_modes(
 
     def ref_of(q: Policy) -> Reference | None:
         if q not in refs:
-            refs[q] = straight_reference(pose, length) if lanemap is None else lanemap.reference_line(*pose, q, length, speed=v0)
+            same = {Policy.FORWARD: Policy.YIELD, Policy.YIELD: Policy.FORWARD}.get(q)  # one lane-following line
+            if same in refs and refs[same] is not None:
+                refs[q] = replace(refs[same], policy=q)
+            else:
+                refs[q] = straight_reference(pose, length) if lanemap is None else lanemap.reference_line(*pose, q, length, speed=v0)
         return refs[q]
 
     def leader_of(ref: Reference):
-        if id(ref) not in leaders:
-            leaders[id(ref)] = find_leader(ref, scene.vehicles, n, h)
-        return leaders[id(ref)]
+        if id(ref.points) not in leaders:  # keyed by the line itself: FORWARD and YIELD share it
+            leaders[id(ref.points)] = find_leader(ref, scene.vehicles, n, h)
+        return leaders[id(ref.points)]
 
     if YIELD_NEEDS_REASON and Policy.YIELD in feasible and probs[Policy.YIELD] > 0:
         ref = ref_of(Policy.YIELD) or ref_of(Policy.FORWARD) or straight_reference(pose, length)
