@@ -230,6 +230,14 @@ def yield_has_reason(lanemap: LaneMap | None, reference: Reference, v0: float, a
     return float(pedestrian_stop(reference, scene.pedestrians, h)) < reach
 
 
+def _shares(p_go: float, split: bool) -> tuple[float, float]:
+    """(stopping, going) shares of a stop target the car drives through with chance `p_go`: both when `split` and
+    neither is below RUN_SPLIT_MIN, else all to the likelier side."""
+    if split and RUN_SPLIT_MIN <= p_go <= 1 - RUN_SPLIT_MIN:
+        return 1.0 - p_go, p_go
+    return (0.0, 1.0) if p_go >= 0.5 else (1.0, 0.0)
+
+
 def scene_speeds(lanemap: LaneMap | None, reference: Reference, policy: Policy, v0: float, a0: float, n: int,
                  h: float, scene: Scene, leader: Leader | None, speed_limit: bool = True, v_seen: float = 0.0,
                  split: bool = False) -> list[tuple[float, np.ndarray, tuple[int, ...]]]:
@@ -276,17 +284,15 @@ def scene_speeds(lanemap: LaneMap | None, reference: Reference, policy: Policy, 
             phase = LightPhase(int(scene.light_phases[light]))
             if phase not in (LightPhase.RED, LightPhase.AMBER):
                 continue
-            p_run = run_probability(s_line - CAR_FRONT, v0, a0, phase, m)
             w_go = branches[-1][0]
-            if split and policy != Policy.YIELD and len(branches) == 1 and RUN_SPLIT_MIN <= p_run <= 1 - RUN_SPLIT_MIN:
-                branches = [(w_go * (1.0 - p_run), [s_line], [sid]), (w_go * p_run, [], [])]
-                runs = True
-                continue
-            if p_run >= 0.5:
-                runs = True
-                continue
-            branches[-1] = (w_go, [s_line], [sid])
-            going = False
+            p_stop, p_run = _shares(run_probability(s_line - CAR_FRONT, v0, a0, phase, m),
+                                    split and policy != Policy.YIELD and len(branches) == 1)
+            runs = runs or p_run > 0
+            if p_stop and p_run:
+                branches = [(w_go * p_stop, [s_line], [sid]), (w_go * p_run, [], [])]
+            elif p_stop:
+                branches[-1] = (w_go, [s_line], [sid])
+                going = False
         # A YIELD guess from the network stops at the next line, unless the car is measured to be running the
         # light there (no braking although it would already need more than run_decel): the kinematic evidence
         # about that stop outweighs a network that has learned "red light ahead -> stop".
@@ -295,12 +301,10 @@ def scene_speeds(lanemap: LaneMap | None, reference: Reference, policy: Policy, 
             branches[0][1].append(ahead[0] if ahead and ahead[0] < yield_reach(v0, m) else stop_reach(v0, m))
     s_ped = pedestrian_stop(reference, scene.pedestrians, h)
     if math.isfinite(s_ped):  # a pedestrian on the path: stop for it, or (weighed on the braking) drive on
-        p_go = 0.0 if policy == Policy.YIELD else pedestrian_go_probability(s_ped - 1.0 - CAR_FRONT, v0, a0, m)
-        stop = [(w, t + [s_ped - 1.0], ids) for w, t, ids in branches]
-        if split and RUN_SPLIT_MIN <= p_go <= 1 - RUN_SPLIT_MIN:
-            branches = [(w * (1.0 - p_go), t, ids) for w, t, ids in stop] + [(w * p_go, t, ids) for w, t, ids in branches]
-        elif p_go < 0.5:
-            branches = stop
+        p_stop, p_go = _shares(0.0 if policy == Policy.YIELD else
+                               pedestrian_go_probability(s_ped - 1.0 - CAR_FRONT, v0, a0, m), split)
+        branches = ([(w * p_stop, t + [s_ped - 1.0], ids) for w, t, ids in branches] if p_stop else []) + (
+            [(w * p_go, t, ids) for w, t, ids in branches] if p_go else [])
     return [(w, idm_rollout(v0, a0, n, h, v_free, targets, leader, m), tuple(ids)) for w, targets, ids in branches]
 
 

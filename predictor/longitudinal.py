@@ -156,7 +156,7 @@ def run_probability(gap: float, v: float, accel: float, phase: LightPhase, m: Dr
     """
     if v < 0.5:
         return 0.0
-    need = v * v / (2.0 * max(gap - 0.5, 0.1))
+    need = needed_decel(gap, v)
     if phase == LightPhase.AMBER:
         if need > m.b_comf or m.run_prior <= 0.0:
             return float(need > m.b_comf)
@@ -166,6 +166,11 @@ def run_probability(gap: float, v: float, accel: float, phase: LightPhase, m: Dr
     if m.run_prior <= 0.0:
         return float(need > m.run_decel and accel > -0.5 * need)
     return go_probability(need, accel, m.run_prior, m.run_sigma)
+
+
+def needed_decel(gap: float, v: float) -> float:
+    """[m/s^2] the constant deceleration that stops a car at speed `v` [m/s] within `gap` [m] (less a 0.5 m margin)."""
+    return v * v / (2.0 * max(gap - 0.5, 0.1))
 
 
 def go_probability(need: float, accel: float, prior: float, sigma: float) -> float:
@@ -181,7 +186,7 @@ def pedestrian_go_probability(gap: float, v: float, accel: float, m: DriverModel
     stopping (`go_probability` with `m.run_prior` and `m.run_sigma`; prior 0: it stops)."""
     if v < 0.5 or m.run_prior <= 0.0:
         return 0.0
-    return go_probability(v * v / (2.0 * max(gap - 0.5, 0.1)), accel, m.run_prior, m.run_sigma)
+    return go_probability(needed_decel(gap, v), accel, m.run_prior, m.run_sigma)
 
 
 def stops_at(gap: float, v: float, accel: float, phase: LightPhase, m: DriverModel) -> bool:
