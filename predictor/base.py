@@ -142,6 +142,9 @@ class PredictContext:
         others_pos: other agents' current positions {agent_id: (2,) [m] world}.
         pedestrians: detected pedestrians' predicted positions {id: (H + 1, 2) [m] world}, row 0 now.
         dt: the frame period [s].
+        light_ages: [s] per light id, how long its current stop phase (AMBER, then RED) has been observed; inf
+            where its start was not seen (empty: unknown).
+        pedestrian_ages: [s] per pedestrian id, how long its predicted walk has reached the road (missing: unknown).
     """
 
     lanemap: LaneMap | None = None
@@ -152,6 +155,8 @@ class PredictContext:
     others_pos: dict = field(default_factory=dict)
     pedestrians: dict = field(default_factory=dict)
     dt: float = FRAME_DT  # [s]
+    light_ages: tuple = ()
+    pedestrian_ages: dict = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         if not self.dt > 0:

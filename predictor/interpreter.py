@@ -16,6 +16,7 @@ from predictor.longitudinal import (
     find_leader,
     idm_rollout,
     pedestrian_go_probability,
+    pedestrian_hit,
     pedestrian_stop,
     run_probability,
     stop_lines_ahead,
@@ -59,12 +60,17 @@ class Scene:
         vehicles: other vehicles' predicted positions {id: (H, 2) [m]}, row k at t + (k + 1) h.
         pedestrians: pedestrians' predicted positions {id: (H + 1, 2) [m]}, row 0 now, row k at t + k h.
         model: the longitudinal driver model.
+        light_ages: [s] per light id, how long its current stop phase (AMBER then RED) has been seen; missing or
+            inf: not seen to begin (taken as old).
+        pedestrian_ages: [s] per pedestrian id, how long its predicted walk has reached the road; missing: old.
     """
 
     light_phases: tuple = ()
     vehicles: dict = field(default_factory=dict)
     pedestrians: dict = field(default_factory=dict)
     model: DriverModel = field(default_factory=DriverModel)
+    light_ages: tuple = ()
+    pedestrian_ages: dict = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -285,7 +291,8 @@ def scene_speeds(lanemap: LaneMap | None, reference: Reference, policy: Policy, 
             if phase not in (LightPhase.RED, LightPhase.AMBER):
                 continue
             w_go = branches[-1][0]
-            p_stop, p_run = _shares(run_probability(s_line - CAR_FRONT, v0, a0, phase, m),
+            age = scene.light_ages[light] if light < len(scene.light_ages) else math.inf
+            p_stop, p_run = _shares(run_probability(s_line - CAR_FRONT, v0, a0, phase, m, age),
                                     split and policy != Policy.YIELD and len(branches) == 1)
             runs = runs or p_run > 0
             if p_stop and p_run:
@@ -299,10 +306,11 @@ def scene_speeds(lanemap: LaneMap | None, reference: Reference, policy: Policy, 
         if policy == Policy.YIELD and not (runs and not branches[0][1]):
             ahead = [s_line for s_line, _, _ in lines if s_line > CAR_FRONT + 0.5]
             branches[0][1].append(ahead[0] if ahead and ahead[0] < yield_reach(v0, m) else stop_reach(v0, m))
-    s_ped = pedestrian_stop(reference, scene.pedestrians, h)
+    s_ped, who = pedestrian_hit(reference, scene.pedestrians, h)
     if math.isfinite(s_ped):  # a pedestrian on the path: stop for it, or (weighed on the braking) drive on
+        age = scene.pedestrian_ages.get(who, math.inf)
         p_stop, p_go = _shares(0.0 if policy == Policy.YIELD else
-                               pedestrian_go_probability(s_ped - 1.0 - CAR_FRONT, v0, a0, m), split)
+                               pedestrian_go_probability(s_ped - 1.0 - CAR_FRONT, v0, a0, m, age), split)
         branches = ([(w * p_stop, t + [s_ped - 1.0], ids) for w, t, ids in branches] if p_stop else []) + (
             [(w * p_go, t, ids) for w, t, ids in branches] if p_go else [])
     return [(w, idm_rollout(v0, a0, n, h, v_free, targets, leader, m), tuple(ids)) for w, targets, ids in branches]

@@ -62,10 +62,12 @@ class DriverModel:
     free_headway_s: float = 0.0  # [s] a leader farther than this headway leaves the road free (0: always free)
     limit_accel: float = 0.0  # [m/s^2] in traffic, measured acceleration at which the limit fully pulls (0: never)
     standing_speed: float = 2.0  # [m/s] below this the limit pulls regardless (no own pace is measured)
+    reaction_s: float = 0.0  # [s] a stop target (a light's stop phase, a pedestrian reaching the road) younger than
+    #                          this gives no evidence yet: the driver cannot have started braking (0: always evidence)
 
     def __post_init__(self) -> None:
         for name, v in self.__dict__.items():
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and (v > 0 or (v == 0 and name in ("limit_accel", "free_headway_s", "run_prior")))):
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and (v > 0 or (v == 0 and name in ("limit_accel", "free_headway_s", "run_prior", "reaction_s")))):
                 raise ValueError(f"DriverModel.{name} = {v!r}; expected a finite value > 0")
         if self.run_prior >= 1:
             raise ValueError(f"DriverModel.run_prior = {self.run_prior!r}; expected a probability in [0, 1)")
@@ -142,7 +144,8 @@ def stop_lines_ahead(lanemap: LaneMap, reference: Reference) -> list[tuple[float
     return sorted(set(out))
 
 
-def run_probability(gap: float, v: float, accel: float, phase: LightPhase, m: DriverModel) -> float:
+def run_probability(gap: float, v: float, accel: float, phase: LightPhase, m: DriverModel,
+                    age: float = math.inf) -> float:
     """Chance [0, 1] that a car `gap` [m] (front bumper) before a RED/AMBER line at speed `v`, accelerating at
     `accel` [m/s^2], drives through it.
 
@@ -152,7 +155,8 @@ def run_probability(gap: float, v: float, accel: float, phase: LightPhase, m: Dr
     braking (accel > -need / 2) although it would already need more than `run_decel`. With a prior > 0, Bayes' rule on
     the measured acceleration: a stopping car brakes at about -need, a running one at about 0, both with spread
     `run_sigma`, so log odds(run) = logit(run_prior) + need (2 accel + need) / (2 run_sigma^2); far from the
-    line (need ~ 0) the prior stays, a car that should be braking hard but is not is running.
+    line (need ~ 0) the prior stays, a car that should be braking hard but is not is running. A stop phase seen
+    for less than `m.reaction_s` (`age` [s], inf: unknown, taken as old) gives no evidence: the prior decides.
     """
     if v < 0.5:
         return 0.0
@@ -160,12 +164,12 @@ def run_probability(gap: float, v: float, accel: float, phase: LightPhase, m: Dr
     if phase == LightPhase.AMBER:
         if need > m.b_comf or m.run_prior <= 0.0:
             return float(need > m.b_comf)
-        return go_probability(need, accel, m.run_prior, m.run_sigma)
+        return go_probability(need, accel, m.run_prior, m.run_sigma, age >= m.reaction_s)
     if need > m.stop_decel_max:
         return 1.0
     if m.run_prior <= 0.0:
         return float(need > m.run_decel and accel > -0.5 * need)
-    return go_probability(need, accel, m.run_prior, m.run_sigma)
+    return go_probability(need, accel, m.run_prior, m.run_sigma, age >= m.reaction_s)
 
 
 def needed_decel(gap: float, v: float) -> float:
@@ -173,20 +177,22 @@ def needed_decel(gap: float, v: float) -> float:
     return v * v / (2.0 * max(gap - 0.5, 0.1))
 
 
-def go_probability(need: float, accel: float, prior: float, sigma: float) -> float:
+def go_probability(need: float, accel: float, prior: float, sigma: float, evidence: bool = True) -> float:
     """Chance that a car does not stop at a target that needs `need` [m/s^2] of braking, measured accelerating at
     `accel` [m/s^2]: Bayes' rule with `prior`, a stopping car braking at about -need and a going one at about 0,
-    both with spread `sigma`: log odds = logit(prior) + need (2 accel + need) / (2 sigma^2)."""
-    z = math.log(prior / (1.0 - prior)) + need * (2.0 * accel + need) / (2.0 * sigma ** 2)
+    both with spread `sigma`: log odds = logit(prior) + need (2 accel + need) / (2 sigma^2). Without `evidence`
+    (a target too new for the driver to have reacted) the prior alone."""
+    z = math.log(prior / (1.0 - prior)) + (need * (2.0 * accel + need) / (2.0 * sigma ** 2) if evidence else 0.0)
     return 1.0 / (1.0 + math.exp(-min(max(z, -50.0), 50.0)))
 
 
-def pedestrian_go_probability(gap: float, v: float, accel: float, m: DriverModel) -> float:
+def pedestrian_go_probability(gap: float, v: float, accel: float, m: DriverModel, age: float = math.inf) -> float:
     """Chance that a car `gap` [m] (front bumper) before a pedestrian predicted on its path drives on instead of
-    stopping (`go_probability` with `m.run_prior` and `m.run_sigma`; prior 0: it stops)."""
+    stopping (`go_probability` with `m.run_prior` and `m.run_sigma`, no evidence while the pedestrian has reached
+    the road for less than `m.reaction_s`, `age` [s]; prior 0: it stops)."""
     if v < 0.5 or m.run_prior <= 0.0:
         return 0.0
-    return go_probability(needed_decel(gap, v), accel, m.run_prior, m.run_sigma)
+    return go_probability(needed_decel(gap, v), accel, m.run_prior, m.run_sigma, age >= m.reaction_s)
 
 
 def stops_at(gap: float, v: float, accel: float, phase: LightPhase, m: DriverModel) -> bool:
@@ -200,12 +206,17 @@ def pedestrian_stop(reference: Reference, pedestrians: dict[int, np.ndarray], h:
 
     `pedestrians[j]` is pedestrian j's predicted positions (K, 2), row k at t + (k + 1) h, and row -1 now.
     """
+    return pedestrian_hit(reference, pedestrians, h)[0]
+
+
+def pedestrian_hit(reference: Reference, pedestrians: dict[int, np.ndarray], h: float) -> tuple[float, int]:
+    """(`pedestrian_stop`'s arc length [m], the id of that pedestrian); (inf, -1) if none."""
     pts = reference.points
+    best, who = math.inf, -1
     if not pedestrians or len(pts) < 2:
-        return math.inf
+        return best, who
     cs = arc_length(pts)
     k_look = max(1, int(round(PED_LOOK_S / h)))
-    best = math.inf
     for aid in sorted(pedestrians):
         tr = np.asarray(pedestrians[aid], dtype=float)
         if tr.ndim != 2 or tr.shape[1] != 2 or not np.isfinite(tr).all():
@@ -214,9 +225,9 @@ def pedestrian_stop(reference: Reference, pedestrians: dict[int, np.ndarray], h:
         walking = np.linalg.norm(tr[min(k_look, len(tr) - 1)] - tr[0]) > 0.3 * PED_LOOK_S
         corridor = PED_CORRIDOR if walking else PED_STANDING_CLEARANCE  # one waiting at the kerb blocks no one
         on = (lat < corridor) & (s > 0.0) & (s < cs[-1] - 1.0)
-        if on.any():
-            best = min(best, float(s[on].min()))
-    return best
+        if on.any() and float(s[on].min()) < best:
+            best, who = float(s[on].min()), int(aid)
+    return best, who
 
 
 def idm_rollout(v0: float, a0: float, n: int, h: float, v_free, targets: list[float], leader: Leader | None,
@@ -263,5 +274,5 @@ def idm_rollout(v0: float, a0: float, n: int, h: float, v_free, targets: list[fl
 
 __all__ = [
     "CAR_FRONT", "CAR_REAR", "DriverModel", "Leader", "find_leader", "idm_rollout", "pedestrian_stop",
-    "go_probability", "pedestrian_go_probability", "project_track", "run_probability", "stop_lines_ahead", "stops_at",
+    "go_probability", "pedestrian_go_probability", "pedestrian_hit", "project_track", "run_probability", "stop_lines_ahead", "stops_at",
 ]

@@ -10,6 +10,7 @@ import numpy as np
 
 from predictor.base import PredictContext, Prediction
 from predictor.interpreter import measured_accel
+from predictor.longitudinal import PED_LOOK_S
 from predictor.track_filter import KalmanTrack
 from predictor.tracking import SENSOR_NOISE, SensorNoise
 from sim.sensors import PEDESTRIAN
@@ -150,8 +151,11 @@ class OnlinePredictor:
     (of the first predictor), shifted one frame so row k is at t + (k + 1) dt; vehicles without one enter
     as constant-velocity extrapolations of their tracked state, the observer as its own plan
     (`update(..., ego_plan=...)`, else constant velocity). Pedestrians are predicted by `pedestrian_path`
-    and handed to the predictors in `PredictContext.pedestrians`. Deterministic for a given seed and
-    snapshot sequence.
+    and handed to the predictors in `PredictContext.pedestrians`. The context also carries how long each
+    light's stop phase (from AMBER on) and each pedestrian's walk onto the road (its PED_LOOK_S path reaches the
+    drivable area) have been observed (`light_ages`, `pedestrian_ages` [s]; inf when the start was not seen), so
+    that a driver is not expected to brake for a hazard younger than a reaction time. Deterministic for a given
+    seed and snapshot sequence.
 
     Args:
         lanemap: the road map (or None).
@@ -197,6 +201,8 @@ class OnlinePredictor:
         self.last_warnings: list[RedLightWarning] = []
         self.detections: list[Detection] = []
         self.perception = perception
+        self._light_since: dict[int, float] | None = None  # light id -> frame its stop phase began (-inf: unseen)
+        self._ped_since: dict[int, float | None] = {}  # pedestrian id -> frame its walk reached the road (None: off it)
 
     def detect(self, snapshot: Snapshot, observer_id: int) -> list[Detection]:
         """Detections of the visible vehicles and pedestrians (sorted by id, so the noise draws are deterministic).
@@ -292,10 +298,11 @@ class OnlinePredictor:
             pedestrians[aid] = pedestrian_path(x, y, v * math.cos(yaw), v * math.sin(yaw), self.horizon, dt,
                                                self.lanemap)
         others_all = self._others(f, hists, snapshot.agent(observer_id), ego_plan, dt)
+        light_ages, ped_ages = self._hazard_ages(f, snapshot.light_phases, pedestrians, dt)
         ctxs = [PredictContext(lanemap=self.lanemap, frame=f, light_phases=snapshot.light_phases,
                                obstacles=self.obstacles, others={k: v for k, v in others_all.items() if k != aid},
                                others_pos={k: h[-1, :2] for k, h in hists.items() if k != aid},
-                               pedestrians=pedestrians, dt=dt)
+                               pedestrians=pedestrians, dt=dt, light_ages=light_ages, pedestrian_ages=ped_ages)
                 for aid in ready]
         hist_list = [hists[aid] for aid in ready]
         out: dict[int, dict[str, Prediction]] = {aid: {} for aid in ready}
@@ -315,6 +322,30 @@ class OnlinePredictor:
                                                                   float(hists[aid][-1, 3]), rc.speed, name))
         self.warnings += self.last_warnings
         return out
+
+    def _hazard_ages(self, frame: int, phases, pedestrians: dict, dt: float) -> tuple[tuple, dict]:
+        """([s] per light, how long its stop phase has been seen; [s] per pedestrian, how long its walk has reached the
+        road): inf where the start happened before it was observed."""
+        first = self._light_since is None
+        since = {} if first else self._light_since
+        for i, ph in enumerate(phases):
+            if int(ph) == 0:  # GREEN
+                since[i] = None
+            elif since.get(i, -math.inf) is None:
+                since[i] = frame
+            else:
+                since.setdefault(i, -math.inf)
+        self._light_since = since
+        light_ages = tuple(math.inf if since[i] is None else (frame - since[i]) * dt for i in range(len(phases)))
+        ped_ages = {}
+        if self.lanemap is not None:
+            k = max(1, round(PED_LOOK_S / dt)) + 1
+            for aid in sorted(pedestrians):
+                on_road = bool(self.lanemap.inside_drivable(np.asarray(pedestrians[aid])[:k]).any())
+                prev = self._ped_since.get(aid, -math.inf)  # a pedestrian first seen on the road: unseen start
+                self._ped_since[aid] = (frame if prev is None else prev) if on_road else None
+                ped_ages[aid] = math.inf if self._ped_since[aid] is None else (frame - self._ped_since[aid]) * dt
+        return light_ages, ped_ages
 
     def _others(self, frame: int, hists: dict[int, np.ndarray], observer: AgentState, ego_plan, dt: float
                 ) -> dict[int, np.ndarray]:

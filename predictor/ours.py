@@ -278,7 +278,8 @@ class OursPredictor:
         clock = _Clock()
         scene = Scene(light_phases=tuple(ctx.light_phases) if self.use_context else (),
                       vehicles=ctx.others if self.use_moving else {},
-                      pedestrians=ctx.pedestrians if self.use_moving else {}, model=self.driver)
+                      pedestrians=ctx.pedestrians if self.use_moving else {}, model=self.driver,
+                      light_ages=tuple(ctx.light_ages), pedestrian_ages=ctx.pedestrian_ages)
         tempered = None if probs is None else np.asarray(probs, dtype=float) ** (1.0 / self.policy_temperature)
         modes = interpret_modes(ctx.lanemap, hist, tempered, n=n, h=ctx.dt, speed_limit=self.use_context, scene=scene,
                                 gate=not self.hedge, max_modes=self.max_modes if self.hedge else 1)

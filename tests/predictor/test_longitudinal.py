@@ -216,3 +216,21 @@ def replace_accel(model: DriverModel) -> DriverModel:
     import dataclasses
 
     return dataclasses.replace(model, limit_accel=1.0)
+
+
+def test_a_stop_target_younger_than_the_reaction_time_gives_no_evidence():
+    m = DriverModel(run_prior=0.1, run_sigma=1.5, reaction_s=1.0)
+    old = run_probability(35.0, 14.0, 0.0, LightPhase.RED, m)  # not braking although it should: likely to run
+    fresh = run_probability(35.0, 14.0, 0.0, LightPhase.RED, m, age=0.4)  # the light has just turned
+    assert old > 0.3 and fresh == pytest.approx(0.1)
+    assert run_probability(35.0, 14.0, 0.0, LightPhase.RED, m, age=1.0) == pytest.approx(old)
+    assert run_probability(3.0, 14.0, 0.0, LightPhase.RED, m, age=0.0) == 1.0  # too close to stop: through anyway
+    assert run_probability(35.0, 14.0, 0.0, LightPhase.RED, DriverModel(run_prior=0.1, run_sigma=1.5), age=0.0) == old
+    lm = straight_road()
+    ped = np.stack([np.full(N + 1, 40.0), 5.0 - 1.4 * H * np.arange(N + 1)], axis=1) + np.array([40.0, -1.75])
+    go_weight = {}
+    for age in (0.3, math.inf):
+        scene = Scene(pedestrians={100: ped}, model=m, pedestrian_ages={100: age})
+        modes = interpret_modes(lm, history(12.0, x_end=50.0), None, scene=scene, max_modes=1)
+        go_weight[age] = sum(x.weight for x in modes if x.speeds[-1] > 8.0)
+    assert go_weight[0.3] == pytest.approx(0.1) and go_weight[math.inf] > 0.3  # just stepped out: likely stops
