@@ -13,6 +13,7 @@ from predictor.longitudinal import (
     CAR_REAR,
     DriverModel,
     Leader,
+    accepted_headway,
     find_leader,
     idm_rollout,
     pedestrian_go_probability,
@@ -313,7 +314,8 @@ def scene_speeds(lanemap: LaneMap | None, reference: Reference, policy: Policy, 
                                pedestrian_go_probability(s_ped - 1.0 - CAR_FRONT, v0, a0, m, age), split)
         branches = ([(w * p_stop, t + [s_ped - 1.0], ids) for w, t, ids in branches] if p_stop else []) + (
             [(w * p_go, t, ids) for w, t, ids in branches] if p_go else [])
-    return [(w, idm_rollout(v0, a0, n, h, v_free, targets, leader, m), tuple(ids)) for w, targets, ids in branches]
+    t_gap = None if leader is None else accepted_headway(v0, a0, gap, v0 - float(leader.v[0]), v_free(0.0), m)
+    return [(w, idm_rollout(v0, a0, n, h, v_free, targets, leader, m, t_gap), tuple(ids)) for w, targets, ids in branches]
 
 
 def interpret(

@@ -62,12 +62,14 @@ class DriverModel:
     free_headway_s: float = 0.0  # [s] a leader farther than this headway leaves the road free (0: always free)
     limit_accel: float = 0.0  # [m/s^2] in traffic, measured acceleration at which the limit fully pulls (0: never)
     standing_speed: float = 2.0  # [m/s] below this the limit pulls regardless (no own pace is measured)
+    headway_min_s: float = 0.0  # [s] a steady follower's headway is calibrated down to what it is measured to accept,
+    #                             not below this (0: the fixed `headway_s`; see `accepted_headway`)
     reaction_s: float = 0.0  # [s] a stop target (a light's stop phase, a pedestrian reaching the road) younger than
     #                          this gives no evidence yet: the driver cannot have started braking (0: always evidence)
 
     def __post_init__(self) -> None:
         for name, v in self.__dict__.items():
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and (v > 0 or (v == 0 and name in ("limit_accel", "free_headway_s", "run_prior", "reaction_s")))):
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and (v > 0 or (v == 0 and name in ("limit_accel", "free_headway_s", "run_prior", "reaction_s", "headway_min_s")))):
                 raise ValueError(f"DriverModel.{name} = {v!r}; expected a finite value > 0")
         if self.run_prior >= 1:
             raise ValueError(f"DriverModel.run_prior = {self.run_prior!r}; expected a probability in [0, 1)")
@@ -230,8 +232,28 @@ def pedestrian_hit(reference: Reference, pedestrians: dict[int, np.ndarray], h: 
     return best, who
 
 
+CALIBRATE_DV = 1.5  # [m/s] a follower within this speed of its leader is steady: its gap is what it accepts
+
+
+def accepted_headway(v: float, accel: float, gap: float, dv: float, v_des: float, m: DriverModel) -> float:
+    """[s] the IDM time headway that reproduces a steady follower's measured acceleration at its current gap.
+
+    A car `gap` [m] (bumpers) behind its leader at speed `v` [m/s], `dv` [m/s] faster than it, accelerating at
+    `accel` [m/s^2], tells which gap it accepts: solving a = a_max [1 - (v / v_des)^4 - (s* / gap)^2] for the
+    headway in s* = s0 + v T + v dv / (2 sqrt(a_max b_comf)). Only ever shortens `m.headway_s` (a car seen keeping
+    a shorter gap accepts it), never below `m.headway_min_s`; `m.headway_s` when off (headway_min_s 0), when
+    the car is slow or closing in / falling back (|dv| > CALIBRATE_DV), or when there is no leader.
+    """
+    if m.headway_min_s <= 0 or v < 2.0 or abs(dv) > CALIBRATE_DV or not math.isfinite(gap) or gap <= 0:
+        return m.headway_s
+    free = 1.0 - (v / max(v_des, 0.1)) ** 4 - accel / m.a_max
+    s_star = gap * math.sqrt(max(free, 0.0))
+    t = (s_star - m.s0 - v * dv / (2.0 * math.sqrt(m.a_max * m.b_comf))) / v
+    return min(max(t, m.headway_min_s), m.headway_s)
+
+
 def idm_rollout(v0: float, a0: float, n: int, h: float, v_free, targets: list[float], leader: Leader | None,
-                m: DriverModel) -> np.ndarray:
+                m: DriverModel, leader_headway: float | None = None) -> np.ndarray:
     """Speeds (n,) [m/s] at t + h .. t + n h of the IDM along the reference.
 
     Args:
@@ -239,6 +261,7 @@ def idm_rollout(v0: float, a0: float, n: int, h: float, v_free, targets: list[fl
         v_free: callable arc length (array) -> desired speed [m/s].
         targets: arc lengths [m] of the vehicle's front-bumper stop targets (standing leaders).
         leader: the vehicle ahead, or None.
+        leader_headway: [s] the time headway kept to the leader (None: m.headway_s; stop targets always use it).
     """
     v, s = max(v0, 0.0), 0.0
     sq = 2.0 * math.sqrt(m.a_max * m.b_comf)
@@ -251,13 +274,14 @@ def idm_rollout(v0: float, a0: float, n: int, h: float, v_free, targets: list[fl
             a = max(min(a, (vd - v) / ENVELOPE_TAU_S), -FREE_DECEL)
         gaps = []
         if math.isfinite(stop):
-            gaps.append((stop - s - CAR_FRONT, v))
+            gaps.append((stop - s - CAR_FRONT, v, m.headway_s))
             if stop - s - CAR_FRONT < m.s0 + 1.5 and v < 2.0:  # a firm stop instead of IDM's slow creep
                 a = min(a, -2.0)
         if leader is not None and math.isfinite(leader.s[k]):
-            gaps.append((leader.s[k] - CAR_REAR - s - CAR_FRONT, v - leader.v[k]))
-        for gap, dv in gaps:
-            s_star = m.s0 + max(0.0, v * m.headway_s + v * dv / sq)
+            gaps.append((leader.s[k] - CAR_REAR - s - CAR_FRONT, v - leader.v[k],
+                         m.headway_s if leader_headway is None else leader_headway))
+        for gap, dv, t_gap in gaps:
+            s_star = m.s0 + max(0.0, v * t_gap + v * dv / sq)
             a = min(a, m.a_max * (1.0 - (v / vd) ** 4 - (s_star / max(gap, 0.1)) ** 2))
         w = math.exp(-k * h / m.accel_tau_s)
         a_model = a
@@ -273,6 +297,6 @@ def idm_rollout(v0: float, a0: float, n: int, h: float, v_free, targets: list[fl
 
 
 __all__ = [
-    "CAR_FRONT", "CAR_REAR", "DriverModel", "Leader", "find_leader", "idm_rollout", "pedestrian_stop",
+    "CAR_FRONT", "CAR_REAR", "DriverModel", "Leader", "accepted_headway", "find_leader", "idm_rollout", "pedestrian_stop",
     "go_probability", "pedestrian_go_probability", "pedestrian_hit", "project_track", "run_probability", "stop_lines_ahead", "stops_at",
 ]

@@ -6,7 +6,16 @@ import numpy as np
 import pytest
 
 from predictor.interpreter import Scene, interpret, interpret_modes
-from predictor.longitudinal import DriverModel, find_leader, idm_rollout, pedestrian_stop, run_probability, stops_at
+from predictor.longitudinal import (
+    DriverModel,
+    Leader,
+    accepted_headway,
+    find_leader,
+    idm_rollout,
+    pedestrian_stop,
+    run_probability,
+    stops_at,
+)
 from predictor.ours import forward_only
 from sim.lanemap import Reference
 from sim.types import LightPhase, Policy
@@ -234,3 +243,18 @@ def test_a_stop_target_younger_than_the_reaction_time_gives_no_evidence():
         modes = interpret_modes(lm, history(12.0, x_end=50.0), None, scene=scene, max_modes=1)
         go_weight[age] = sum(x.weight for x in modes if x.speeds[-1] > 8.0)
     assert go_weight[0.3] == pytest.approx(0.1) and go_weight[math.inf] > 0.3  # just stepped out: likely stops
+
+
+def test_a_steady_follower_keeps_the_gap_it_is_measured_to_accept():
+    m = DriverModel(a_max=2.4, b_comf=2.45, headway_s=1.5, s0=0.5, headway_min_s=0.3)
+    v, gap = 12.0, 9.0  # 0.75 s behind its leader, both at 12 m/s, not braking
+    t = accepted_headway(v, 0.0, gap, 0.0, 15.0, m)
+    assert 0.3 <= t < 1.5
+    leader = Leader(s=4.5 + gap + v * H * np.arange(1, N + 1), v=np.full(N, v))
+    calibrated = idm_rollout(v, 0.0, N, H, lambda s: 15.0, [], leader, m, t)
+    fixed = idm_rollout(v, 0.0, N, H, lambda s: 15.0, [], leader, m)
+    assert abs(calibrated[9] - v) < 0.5 < v - fixed[9]  # with the fixed 1.5 s it would fall back at once
+    assert accepted_headway(v, 0.0, gap, 3.0, 15.0, m) == 1.5  # closing in: no evidence of an accepted gap
+    assert accepted_headway(v, 0.0, gap, 0.0, 15.0, DriverModel(headway_s=1.5)) == 1.5  # off by default
+    assert accepted_headway(v, 0.0, 40.0, 0.0, 15.0, m) == 1.5  # a long gap never lengthens the headway
+    assert accepted_headway(v, 0.0, 1.0, 0.0, 15.0, m) == 0.3  # never below headway_min_s
