@@ -40,6 +40,8 @@ DRIVER_STEPS = {  # trial values relative to the current one (multiplicative), p
     "run_prior": (0.5, 2.0),
     "run_sigma": (0.75, 1.33),
     "free_headway_s": (0.5, 2.0),
+    "headway_min_s": (0.5, 2.0),
+    "pace_accel": (0.5, 2.0),
 }
 
 

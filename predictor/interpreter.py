@@ -268,6 +268,8 @@ def scene_speeds(lanemap: LaneMap | None, reference: Reference, policy: Policy, 
     own = max(v0 + max(a0, 0.0) * m.accel_tau_s, v_seen, 1.0)  # the vehicle's own pace
     gap = math.inf if leader is None or not math.isfinite(leader.s[0]) else float(leader.s[0]) - CAR_REAR - CAR_FRONT
     share = m.limit_weight * limit_evidence(v0, a0, gap, m)
+    if m.pace_accel > 0 and a0 > 0:  # a car still speeding up has not reached its pace: the limit is the better target
+        share += (1.0 - share) * min(a0 / m.pace_accel, 1.0)
     cruise = share * limit * m.cruise_factor + (1.0 - share) * own if math.isfinite(limit) else own
     if a0 > -0.5:  # a car at or above its limit target, not braking, is not pulled down by it (nor by an unknown limit)
         cruise = max(cruise, v0)

@@ -62,6 +62,8 @@ class DriverModel:
     free_headway_s: float = 0.0  # [s] a leader farther than this headway leaves the road free (0: always free)
     limit_accel: float = 0.0  # [m/s^2] in traffic, measured acceleration at which the limit fully pulls (0: never)
     standing_speed: float = 2.0  # [m/s] below this the limit pulls regardless (no own pace is measured)
+    pace_accel: float = 0.0  # [m/s^2] a car measured speeding up at this rate is below its own pace: the limit
+    #                          fully sets its desired speed (linear below; 0: the fitted blend regardless)
     headway_min_s: float = 0.0  # [s] a steady follower's headway is calibrated down to what it is measured to accept,
     #                             not below this (0: the fixed `headway_s`; see `accepted_headway`)
     reaction_s: float = 0.0  # [s] a stop target (a light's stop phase, a pedestrian reaching the road) younger than
@@ -69,7 +71,7 @@ class DriverModel:
 
     def __post_init__(self) -> None:
         for name, v in self.__dict__.items():
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and (v > 0 or (v == 0 and name in ("limit_accel", "free_headway_s", "run_prior", "reaction_s", "headway_min_s")))):
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and (v > 0 or (v == 0 and name in ("limit_accel", "free_headway_s", "run_prior", "reaction_s", "headway_min_s", "pace_accel")))):
                 raise ValueError(f"DriverModel.{name} = {v!r}; expected a finite value > 0")
         if self.run_prior >= 1:
             raise ValueError(f"DriverModel.run_prior = {self.run_prior!r}; expected a probability in [0, 1)")

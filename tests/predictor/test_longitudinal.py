@@ -1,6 +1,7 @@
 """Longitudinal context reasoning: IDM rollout, stop decisions at lights, leaders, pedestrians, no reversing."""
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -189,6 +190,19 @@ def test_desired_speed_blends_the_limit_with_the_vehicles_own_pace():
     own = interpret(lm, steady, None, scene=Scene(model=DriverModel(limit_weight=1e-6)))
     limit = interpret(lm, steady, None, scene=Scene(model=DriverModel(limit_weight=1.0)))
     assert np.allclose(own.speeds, 9.0, atol=0.05) and limit.speeds[-1] > 11.0
+
+
+
+def test_a_car_speeding_up_is_pulled_towards_the_limit_not_held_at_its_pace():
+    lm = straight_road()  # limit 13.9 m/s
+    rising = history(6.0, accel=2.0)
+    m = DriverModel(limit_weight=0.5, cruise_factor=1.0, a_max=2.0, accel_tau_s=0.25)
+    blend = interpret(lm, rising, None, scene=Scene(model=m)).speeds[-1]
+    pulled = interpret(lm, rising, None, scene=Scene(model=replace(m, pace_accel=2.0))).speeds[-1]
+    assert blend < 11.0 < pulled <= 13.9 + 1e-6  # the blend stops halfway between its pace and the limit
+    steady = history(9.0)
+    assert interpret(lm, steady, None, scene=Scene(model=replace(m, pace_accel=2.0))).speeds[-1] == pytest.approx(
+        interpret(lm, steady, None, scene=Scene(model=m)).speeds[-1])  # not speeding up: the blend as before
 
 
 def test_curve_envelope_of_a_short_finely_sampled_reference():
