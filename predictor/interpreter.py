@@ -16,6 +16,8 @@ from predictor.longitudinal import (
     accepted_headway,
     find_leader,
     idm_rollout,
+    left_turn_wait,
+    nearer_leader,
     pedestrian_go_probability,
     pedestrian_hit,
     pedestrian_stop,
@@ -317,6 +319,8 @@ def scene_speeds(lanemap: LaneMap | None, reference: Reference, policy: Policy, 
         branches = ([(w * p_stop, t + [s_ped - 1.0], ids) for w, t, ids in branches] if p_stop else []) + (
             [(w * p_go, t, ids) for w, t, ids in branches] if p_go else [])
     t_gap = None if leader is None else accepted_headway(v0, a0, gap, v0 - float(leader.v[0]), v_free(0.0), m)
+    if policy == Policy.TURN_LEFT:  # a left turn gives way to oncoming traffic
+        leader = nearer_leader(leader, left_turn_wait(lanemap, reference, scene.vehicles, n, h, m))
     return [(w, idm_rollout(v0, a0, n, h, v_free, targets, leader, m, t_gap), tuple(ids)) for w, targets, ids in branches]
 
 

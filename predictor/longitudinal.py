@@ -27,6 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from sim.geometry import heading_gap
 from sim.lanemap import LaneMap, Reference, arc_length
 from sim.types import LightPhase
 
@@ -64,6 +65,8 @@ class DriverModel:
     standing_speed: float = 2.0  # [m/s] below this the limit pulls regardless (no own pace is measured)
     pace_accel: float = 0.0  # [m/s^2] a car measured speeding up at this rate is below its own pace: the limit
     #                          fully sets its desired speed (linear below; 0: the fitted blend regardless)
+    gap_accept_s: float = 0.0  # [s] a left turn waits at the junction entry while oncoming traffic would reach the
+    #                            junction within this time (the critical gap; 0: left turns never wait)
     headway_min_s: float = 0.0  # [s] a steady follower's headway is calibrated down to what it is measured to accept,
     #                             not below this (0: the fixed `headway_s`; see `accepted_headway`)
     reaction_s: float = 0.0  # [s] a stop target (a light's stop phase, a pedestrian reaching the road) younger than
@@ -71,7 +74,7 @@ class DriverModel:
 
     def __post_init__(self) -> None:
         for name, v in self.__dict__.items():
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and (v > 0 or (v == 0 and name in ("limit_accel", "free_headway_s", "run_prior", "reaction_s", "headway_min_s", "pace_accel")))):
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and (v > 0 or (v == 0 and name in ("limit_accel", "free_headway_s", "run_prior", "reaction_s", "headway_min_s", "pace_accel", "gap_accept_s")))):
                 raise ValueError(f"DriverModel.{name} = {v!r}; expected a finite value > 0")
         if self.run_prior >= 1:
             raise ValueError(f"DriverModel.run_prior = {self.run_prior!r}; expected a probability in [0, 1)")
@@ -234,6 +237,72 @@ def pedestrian_hit(reference: Reference, pedestrians: dict[int, np.ndarray], h: 
     return best, who
 
 
+JUNCTION_NEAR_M = 9.0  # [m] an oncoming car this close to the junction centre blocks a left turn
+ONCOMING_RANGE_M = 60.0  # [m] oncoming cars farther from the junction centre are not considered
+ONCOMING_HEADING = 2.4  # [rad] a car heading at least this far from the approach's heading is oncoming
+LEFT_WAIT_REACH_M = 30.0  # [m] a junction entry farther ahead than this is not waited at yet
+
+
+def _junction_centres(lanemap: LaneMap) -> dict[int, np.ndarray]:
+    """Centre [m] (2,) of each junction: the mean of its connector lanes' centre-line points (kept by the map)."""
+    def build(lm: LaneMap) -> dict[int, np.ndarray]:
+        pts: dict[int, list] = {}
+        for ln in lm.lanes:
+            if ln.intersection_id != -1:
+                pts.setdefault(ln.intersection_id, []).append(ln.centerline)
+        return {k: np.concatenate(v).mean(axis=0) for k, v in pts.items()}
+    return lanemap.derived(("longitudinal", "junction_centres"), build)
+
+
+def left_turn_wait(lanemap: LaneMap | None, reference: Reference, vehicles: dict[int, np.ndarray], n: int, h: float,
+                   m: DriverModel) -> Leader | None:
+    """A standing virtual leader at the entry of the left-turn connector ahead for the steps while oncoming traffic
+    blocks the turn (gap acceptance): an oncoming car (heading at least ONCOMING_HEADING from the approach) within
+    JUNCTION_NEAR_M of the junction centre, or approaching it from within ONCOMING_RANGE_M and arriving in less than
+    `m.gap_accept_s`; its predicted track (row k at t + (k + 1) h) says when. None when the reference makes no left
+    turn within LEFT_WAIT_REACH_M, the car is already on the connector, the model's gap_accept_s is 0 or nothing
+    blocks the turn within the horizon."""
+    if lanemap is None or m.gap_accept_s <= 0 or not vehicles or len(reference.points) < 2:
+        return None
+    conn = next((lanemap.lane(i) for i in reference.lane_ids if lanemap.lane(i).intersection_id != -1), None)
+    if conn is None:
+        return None
+    cs = arc_length(reference.points)
+    k_in = int(np.argmin(np.linalg.norm(reference.points - conn.centerline[0], axis=1)))
+    s_entry = float(cs[k_in])
+    if not CAR_FRONT - 0.5 < s_entry < LEFT_WAIT_REACH_M + CAR_FRONT:
+        return None
+    d = reference.points[min(k_in, len(cs) - 1)] - reference.points[max(k_in - 2, 0)]
+    approach = math.atan2(d[1], d[0])
+    centre = _junction_centres(lanemap)[conn.intersection_id]
+    blocked = np.zeros(n, dtype=bool)
+    for aid in sorted(vehicles):
+        tr = np.asarray(vehicles[aid], dtype=float)[:n]
+        if tr.ndim != 2 or len(tr) < 2 or not np.isfinite(tr).all():
+            continue
+        vel = np.gradient(tr, h, axis=0)
+        speed = np.linalg.norm(vel, axis=1)
+        yaw = np.arctan2(vel[:, 1], vel[:, 0])
+        rel = centre - tr
+        dist = np.linalg.norm(rel, axis=1)
+        oncoming = (heading_gap(yaw, approach) >= ONCOMING_HEADING) & (speed > 0.5)
+        arriving = (dist < ONCOMING_RANGE_M) & (np.sum(rel * vel, axis=1) > 0) & (
+            (dist - JUNCTION_NEAR_M) / np.maximum(speed, 0.5) < m.gap_accept_s)
+        blocked[: len(tr)] |= oncoming & ((dist < JUNCTION_NEAR_M) | arriving)
+    if not blocked.any():
+        return None
+    s = np.where(blocked, s_entry + CAR_REAR, math.inf)
+    return Leader(s=s, v=np.zeros(n))
+
+
+def nearer_leader(a: Leader | None, b: Leader | None) -> Leader | None:
+    """Per step, the nearer of two leaders (either may be None; inf arc lengths are no leader at that step)."""
+    if a is None or b is None:
+        return a if b is None else b
+    near = b.s < a.s
+    return Leader(s=np.where(near, b.s, a.s), v=np.where(near, b.v, a.v))
+
+
 CALIBRATE_DV = 1.5  # [m/s] a follower within this speed of its leader is steady: its gap is what it accepts
 
 
@@ -299,6 +368,6 @@ def idm_rollout(v0: float, a0: float, n: int, h: float, v_free, targets: list[fl
 
 
 __all__ = [
-    "CAR_FRONT", "CAR_REAR", "DriverModel", "Leader", "accepted_headway", "find_leader", "idm_rollout", "pedestrian_stop",
+    "CAR_FRONT", "CAR_REAR", "DriverModel", "Leader", "accepted_headway", "left_turn_wait", "nearer_leader", "find_leader", "idm_rollout", "pedestrian_stop",
     "go_probability", "pedestrian_go_probability", "pedestrian_hit", "project_track", "run_probability", "stop_lines_ahead", "stops_at",
 ]

@@ -20,7 +20,8 @@ from predictor.longitudinal import (
 from predictor.ours import forward_only
 from sim.lanemap import Reference
 from sim.types import LightPhase, Policy
-from tests.predictor.test_interpreter import straight_road
+from tests.predictor.test_interpreter import history as approach
+from tests.predictor.test_interpreter import intersection, straight_road
 
 H, N = 0.1, 40
 
@@ -272,3 +273,21 @@ def test_a_steady_follower_keeps_the_gap_it_is_measured_to_accept():
     assert accepted_headway(v, 0.0, gap, 0.0, 15.0, DriverModel(headway_s=1.5)) == 1.5  # off by default
     assert accepted_headway(v, 0.0, 40.0, 0.0, 15.0, m) == 1.5  # a long gap never lengthens the headway
     assert accepted_headway(v, 0.0, 1.0, 0.0, 15.0, m) == 0.3  # never below headway_min_s
+
+
+def test_a_left_turn_waits_for_oncoming_traffic_then_goes():
+    lm = intersection()
+    hist = approach(-15.0, -1.75, 2.0, accel=-0.5)  # rolling up to the junction entry (x = -10)
+    left = np.zeros(6)
+    left[Policy.TURN_LEFT] = 1.0
+    m = DriverModel(gap_accept_s=5.0, a_max=2.5)
+    steps = np.arange(1, N + 1)[:, None] * H
+    oncoming = {7: np.array([20.0, 1.75]) + steps * np.array([-10.0, 0.0])}  # westbound, past the junction in 3 s
+    departing = {7: np.array([-15.0, 1.75]) + steps * np.array([-10.0, 0.0])}  # already past: heading away
+    waits = interpret(lm, hist, left, scene=Scene(vehicles=oncoming, model=m))
+    goes = interpret(lm, hist, left, scene=Scene(vehicles=departing, model=m))
+    off = interpret(lm, hist, left, scene=Scene(vehicles=oncoming, model=replace(m, gap_accept_s=0.0)))
+    assert waits.policy == goes.policy == Policy.TURN_LEFT
+    assert waits.speeds[19] < 1.0 < goes.speeds[19]  # still waiting after 2 s while the oncoming car passes
+    assert waits.speeds[-1] > 1.0  # then it turns
+    assert np.allclose(off.speeds, goes.speeds)  # gap_accept_s 0: left turns never wait
