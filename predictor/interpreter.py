@@ -50,6 +50,8 @@ FREE_GAP_MIN = 30.0  # [m] a vehicle ahead within this bumper gap (at least) put
 # stopping reach, or a car that is standing or braking. Without one its probability goes to FORWARD (a network's
 # unexplained stop is not a mode). Chosen on training towns (see ours_params.json's revisions).
 YIELD_NEEDS_REASON = True
+# On a junction connector the policy picks among the overlapping connectors the pose is on (`LaneMap.sibling_connector`).
+SIBLINGS = True
 RUN_SPLIT_MIN = 0.05  # a RED-light branch less likely than this is dropped (the other one taken)
 BRAKING_ACCEL = -1.0  # [m/s^2] a measured acceleration at or below this is braking (a reason to yield)
 
@@ -389,7 +391,7 @@ def interpret_modes(
     v0 = max(float(hist[-1, 3]), 0.0)
     a0 = measured_accel(hist, h)
     length = max(20.0, float(v_trend.max(initial=0.0)) * n * h + 15.0, v0 * n * h + 15.0)
-    feasible = [Policy.FORWARD] if lanemap is None else lanemap.feasible_policies(*pose)
+    feasible = [Policy.FORWARD] if lanemap is None else lanemap.feasible_policies(*pose, siblings=SIBLINGS)
     refs: dict[Policy, Reference | None] = {}
     leaders: dict[int, object] = {}
     scene = scene or Scene()
@@ -400,7 +402,8 @@ def interpret_modes(
             if same in refs and refs[same] is not None:
                 refs[q] = replace(refs[same], policy=q)
             else:
-                refs[q] = straight_reference(pose, length) if lanemap is None else lanemap.reference_line(*pose, q, length, speed=v0)
+                refs[q] = straight_reference(pose, length) if lanemap is None else lanemap.reference_line(
+                    *pose, q, length, speed=v0, siblings=SIBLINGS)
         return refs[q]
 
     def leader_of(ref: Reference):

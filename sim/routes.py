@@ -15,6 +15,8 @@ from sim.types import BoundaryType, Policy
 _LANE_CHANGE_MIN_M = 20.0  # [m] shortest lane-change reference
 LANE_CHANGE_S = 3.5  # [s] typical lane-change duration
 _TURN_SEARCH_M = 80.0  # [m] how far ahead a turn/lane option is looked for
+SIBLING_OFFSET_M = 1.5  # [m] a pose this close to a sibling connector (and heading along it) may be on it
+SIBLING_HEADING = 0.5  # [rad]
 
 
 class RouteQueries:
@@ -73,9 +75,31 @@ class RouteQueries:
             to_end += ln.length
         return None
 
+    def sibling_connector(self, lane_id: int, x: float, y: float, yaw: float, policy: Policy) -> tuple[int, float] | None:
+        """On a junction connector: the connector from the same approach lane that is entered by `policy` (FORWARD
+        and YIELD: the straight one) and that the pose also lies on (within SIBLING_OFFSET_M, heading within
+        SIBLING_HEADING), with the pose's arc length on it; None when `lane_id` is no connector, is that connector
+        already, or no such sibling exists. Where connectors overlap (at a junction entry) the pose alone cannot
+        tell them apart; the policy can."""
+        ln = self.lane(lane_id)
+        want = Policy.FORWARD if policy == Policy.YIELD else policy
+        if ln.intersection_id == -1 or want not in (Policy.FORWARD, Policy.TURN_LEFT, Policy.TURN_RIGHT) or \
+                self._entry_policy.get(lane_id) == want:
+            return None
+        for pred in sorted(self.predecessors(lane_id)):
+            p = self.lane(pred)
+            for sid, pol in zip(p.successors, p.successor_policies):
+                if pol != want or sid == lane_id or self.lane(sid).intersection_id == -1:
+                    continue
+                _, s_on, d_on = self.project(np.array([[x, y]]), lane_id=sid)
+                head = float(self.lane_heading(sid, s_on)[0])
+                if abs(d_on[0]) < SIBLING_OFFSET_M and abs((yaw - head + np.pi) % (2 * np.pi) - np.pi) < SIBLING_HEADING:
+                    return sid, float(s_on[0])
+        return None
+
     def reference_line(
         self, x: float, y: float, yaw: float, policy: Policy, length: float, step: float = 0.5,
-        speed: float = 0.0,
+        speed: float = 0.0, siblings: bool = False,
     ) -> Reference | None:
         """Reference polyline of `policy` from a pose, resampled every `step` m, or None when infeasible.
 
@@ -83,10 +107,14 @@ class RouteQueries:
         follow the lane to the next successor with that policy whose start lies within 80 m ahead of the
         pose, then its exit lane (a turn connector in progress continues itself); lane changes blend into
         the neighbour lane over max(20 m, length / 3, LANE_CHANGE_S * speed) (`speed` [m/s]: a lane change
-        takes about LANE_CHANGE_S seconds, so a fast one is long).
+        takes about LANE_CHANGE_S seconds, so a fast one is long). With `siblings`, a pose on a junction connector
+        follows the overlapping sibling connector that realises `policy` (`sibling_connector`), if any.
         """
         lid, s, d = self.project(np.array([[x, y]]), np.array([yaw]))
         lane_id, s0 = int(lid[0]), float(s[0])
+        sib = self.sibling_connector(lane_id, x, y, yaw, policy) if siblings else None
+        if sib is not None:
+            lane_id, s0 = sib
         ln = self.lane(lane_id)
 
         def forward(lane: Lane):
@@ -129,13 +157,15 @@ class RouteQueries:
         limit = min(self.lane(i).speed_limit for i in ids)
         return Reference(policy=policy, points=poly, lane_ids=tuple(ids), speed_limit=limit)
 
-    def feasible_policies(self, x: float, y: float, yaw: float) -> list[Policy]:
-        """Policies with a reference line from this pose (FORWARD and YIELD always)."""
+    def feasible_policies(self, x: float, y: float, yaw: float, siblings: bool = False) -> list[Policy]:
+        """Policies with a reference line from this pose (FORWARD and YIELD always); with `siblings` also the turns
+        of overlapping sibling connectors (see `reference_line`)."""
         lid, s, _ = self.project(np.array([[x, y]]), np.array([yaw]))
         ln = self.lane(int(lid[0]))
         out = [Policy.FORWARD, Policy.YIELD]
         for pol in (Policy.TURN_LEFT, Policy.TURN_RIGHT):
-            if self._turn_path(ln.lane_id, pol, _TURN_SEARCH_M, float(s[0])) is not None:
+            if self._turn_path(ln.lane_id, pol, _TURN_SEARCH_M, float(s[0])) is not None or (
+                    siblings and self.sibling_connector(ln.lane_id, x, y, yaw, pol) is not None):
                 out.append(pol)
         if ln.left_neighbor is not None and ln.left_type == BoundaryType.BROKEN:
             out.append(Policy.LANE_CHANGE_LEFT)

@@ -221,3 +221,20 @@ def test_a_yield_needs_a_reason_in_the_context():
     assert interpret(free, braking, p).policy == Policy.YIELD
     ahead = {7: np.stack([np.linspace(70.0, 75.0, 40), np.full(40, -W / 2)], axis=1)}  # a slow car 20 m ahead
     assert interpret(free, cruising, p, scene=Scene(vehicles=ahead)).policy == Policy.YIELD
+
+
+def test_on_overlapping_connectors_the_policy_picks_the_connector():
+    m = intersection()
+    x, y = -9.0, -W / 2  # 1 m into the junction, heading east: the three connectors still overlap
+    ends = {}
+    for q in (Policy.FORWARD, Policy.TURN_LEFT, Policy.TURN_RIGHT):
+        ref = m.reference_line(x, y, 0.0, q, 40.0, siblings=True)
+        assert ref is not None, q
+        ends[q] = ref.points[-1]
+    assert ends[Policy.TURN_LEFT][1] > 5.0 and ends[Policy.TURN_RIGHT][1] < -5.0 and abs(ends[Policy.FORWARD][1] + W / 2) < 0.5
+    assert {Policy.TURN_LEFT, Policy.TURN_RIGHT} <= set(m.feasible_policies(x, y, 0.0, siblings=True))
+    it = interpret(m, history(x, y, 6.0), probs(turn_left=0.9, forward=0.05))  # the network's turn is followed
+    assert it.policy == Policy.TURN_LEFT and it.guess[-1, 1] > 5.0
+    # well into the right turn (on connector 12, heading south-east) the left connector is no longer under the car
+    p = m.lane(12).centerline[len(m.lane(12).centerline) // 2]
+    assert m.sibling_connector(12, float(p[0]), float(p[1]), -np.pi / 4, Policy.TURN_LEFT) is None
