@@ -63,6 +63,11 @@ def red_crossings(lines: tuple[np.ndarray, np.ndarray, tuple[int, ...]], lanemap
     return out
 
 
+# The point forecast is projected onto the drivable area: the truth lies there, and moving a point onto a convex
+# set containing the truth never takes it farther from it (the road is locally convex).
+INTO_DRIVABLE = True
+
+
 def forward_only(points: np.ndarray, guess: np.ndarray, state: np.ndarray) -> tuple[np.ndarray, int]:
     """The trajectory with every backward step (against the guess's direction of travel) removed; and their count.
 
@@ -313,6 +318,8 @@ class OursPredictor:
         w = w / w.sum() if w.sum() > 0 else np.full(len(modes), 1.0 / len(modes))
         points = np.tensordot(w, np.stack(trajs), axes=1)  # the mean of the modes: the least-squares point forecast
         points = heading_anchor(points, hist[-1], ctx.dt, self.anchor_tau_s)
+        if ctx.lanemap is not None and INTO_DRIVABLE:  # the mean of a turning and a straight mode may cut a corner
+            points = ctx.lanemap.into_drivable(points)
         info["modes"] = [(m.policy.name, float(wk), t) for m, wk, t in zip(modes, w, trajs)]
         multi = multimodal_set([heading_anchor(t, hist[-1], ctx.dt, self.anchor_tau_s) for t in trajs], w,
                                tuple(m.policy.name for m in modes), hist[-1], ctx.dt, self.mode_spec)

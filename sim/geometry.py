@@ -21,6 +21,7 @@ import math
 
 import numpy as np
 import shapely
+import shapely.ops
 from scipy.spatial import ConvexHull
 
 HEADING_WEIGHT = 4.0  # [m/rad] heading difference in the segment score
@@ -342,6 +343,25 @@ class PolygonSet:
                 if cand.any():
                     hit[cand] = shapely.intersects_xy(self._shapes[k], p[cand, 0], p[cand, 1])
         return inside
+
+
+    def nearest_inside(self, points: np.ndarray, margin: float = 0.05, search: float = 20.0) -> np.ndarray:
+        """Points (N, 2) with each one outside every polygon moved to the nearest point of the polygons, `margin` [m]
+        further inside along the move; points inside, or farther than `search` [m] from every polygon, stay."""
+        pts = np.array(np.atleast_2d(points), dtype=float)
+        for i in np.flatnonzero(~self.contains_any(pts)):
+            p = pts[i]
+            best, near = search, None
+            for k in self.overlapping(p, p, search):
+                q = np.asarray(shapely.ops.nearest_points(self._shapes[k].exterior, shapely.Point(p))[0].coords[0])
+                d = float(np.hypot(*(q - p)))
+                if d < best:
+                    best, near = d, q
+            if near is not None:
+                step = (near - p) / max(best, 1e-9)
+                inner = near + margin * step
+                pts[i] = inner if self.contains_any(inner[None])[0] else near
+        return pts
 
 
 def convex_polygon_sdf(points: np.ndarray, polygons: list[np.ndarray], far: float = np.inf) -> np.ndarray:

@@ -235,6 +235,11 @@ class LaneMap(RouteQueries):
         """(N,) bool: the point lies inside (or on the edge of) some lane or junction polygon."""
         return self._polygon_set.contains_any(points)
 
+    def into_drivable(self, points: np.ndarray, margin: float = 0.05) -> np.ndarray:
+        """Points (N, 2) [m] with those outside every lane and junction polygon moved to the nearest drivable point
+        (`margin` [m] inside); the rest unchanged."""
+        return self._polygon_set.nearest_inside(points, margin)
+
     def _dist_to(self, pts: np.ndarray, bt: BoundaryType) -> np.ndarray:
         index = self._bounds[bt]
         return np.concatenate(

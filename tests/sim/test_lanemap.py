@@ -277,3 +277,19 @@ def test_generated_town_queries_run():
         ref = lm.reference_line(*pose, pol, 60.0)
         assert ref is not None and np.all(np.isfinite(ref.points)) and len(ref.points) > 10
         assert ref.speed_limit > 0
+
+
+def test_into_drivable_moves_only_outside_points_and_never_farther_from_an_inside_one():
+    lm = CROSS.lanemap
+    rng = np.random.default_rng(5)
+    lo, hi = lm.bounds_min, lm.bounds_max
+    pts = rng.uniform(lo - 5.0, hi + 5.0, size=(400, 2))
+    moved = lm.into_drivable(pts)
+    inside = lm.inside_drivable(pts)
+    assert np.array_equal(moved[inside], pts[inside])  # inside: untouched
+    d_out = np.linalg.norm(moved[~inside] - pts[~inside], axis=1)
+    edge = np.abs(lm.boundary_sdf(pts[~inside])[0])
+    near = edge < 19.0
+    assert near.sum() > 50 and lm.inside_drivable(moved[~inside][near]).all()  # outside, within the search: moved in
+    np.testing.assert_allclose(d_out[near], edge[near], atol=0.06)  # by the distance to the edge (+ the margin)
+    assert np.array_equal(moved[~inside][edge > 21.0], pts[~inside][edge > 21.0])  # far off the map: left alone
