@@ -272,7 +272,7 @@ def left_turn_wait(lanemap: LaneMap | None, reference: Reference, vehicles: dict
     s_entry = float(cs[k_in])
     if not CAR_FRONT - 0.5 < s_entry < LEFT_WAIT_REACH_M + CAR_FRONT:
         return None
-    d = reference.points[min(k_in, len(cs) - 1)] - reference.points[max(k_in - 2, 0)]
+    d = reference.points[k_in] - reference.points[max(k_in - 2, 0)]
     approach = math.atan2(d[1], d[0])
     centre = _junction_centres(lanemap)[conn.intersection_id]
     blocked = np.zeros(n, dtype=bool)
@@ -368,6 +368,7 @@ def idm_rollout(v0: float, a0: float, n: int, h: float, v_free, targets: list[fl
 
 
 __all__ = [
-    "CAR_FRONT", "CAR_REAR", "DriverModel", "Leader", "accepted_headway", "left_turn_wait", "nearer_leader", "find_leader", "idm_rollout", "pedestrian_stop",
-    "go_probability", "pedestrian_go_probability", "pedestrian_hit", "project_track", "run_probability", "stop_lines_ahead", "stops_at",
+    "CAR_FRONT", "CAR_REAR", "DriverModel", "Leader", "accepted_headway", "find_leader", "go_probability",
+    "idm_rollout", "left_turn_wait", "nearer_leader", "pedestrian_go_probability", "pedestrian_hit", "pedestrian_stop",
+    "project_track", "run_probability", "stop_lines_ahead", "stops_at",
 ]

@@ -14,7 +14,7 @@ from predictor.longitudinal import PED_LOOK_S
 from predictor.track_filter import KalmanTrack
 from predictor.tracking import SENSOR_NOISE, SensorNoise
 from sim.sensors import PEDESTRIAN
-from sim.types import FRAME_DT, AgentKind, AgentState, Snapshot
+from sim.types import FRAME_DT, AgentKind, AgentState, LightPhase, Snapshot
 
 REAR_OVERHANG = 1.0  # [m] rear axle to the rear bumper, to place a body rectangle around the reported pose
 
@@ -201,7 +201,7 @@ class OnlinePredictor:
         self.last_warnings: list[RedLightWarning] = []
         self.detections: list[Detection] = []
         self.perception = perception
-        self._light_since: dict[int, float] | None = None  # light id -> frame its stop phase began (-inf: unseen)
+        self._light_since: dict[int, float | None] = {}  # light id -> frame its stop phase began (-inf: unseen; None: GREEN)
         self._ped_since: dict[int, float | None] = {}  # pedestrian id -> frame its walk reached the road (None: off it)
 
     def detect(self, snapshot: Snapshot, observer_id: int) -> list[Detection]:
@@ -326,16 +326,14 @@ class OnlinePredictor:
     def _hazard_ages(self, frame: int, phases, pedestrians: dict, dt: float) -> tuple[tuple, dict]:
         """([s] per light, how long its stop phase has been seen; [s] per pedestrian, how long its walk has reached the
         road): inf where the start happened before it was observed."""
-        first = self._light_since is None
-        since = {} if first else self._light_since
+        since = self._light_since
         for i, ph in enumerate(phases):
-            if int(ph) == 0:  # GREEN
+            if LightPhase(int(ph)) == LightPhase.GREEN:
                 since[i] = None
-            elif since.get(i, -math.inf) is None:
+            elif since.get(i, -math.inf) is None:  # turned from GREEN while observed
                 since[i] = frame
             else:
-                since.setdefault(i, -math.inf)
-        self._light_since = since
+                since.setdefault(i, -math.inf)  # a stop phase already showing when first seen: unseen start
         light_ages = tuple(math.inf if since[i] is None else (frame - since[i]) * dt for i in range(len(phases)))
         ped_ages = {}
         if self.lanemap is not None:

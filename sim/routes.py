@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from sim.geometry import arc_length, drop_duplicates, resample
+from sim.geometry import arc_length, drop_duplicates, heading_gap, resample
 from sim.lanes import Lane, Reference, StopLine
 from sim.types import BoundaryType, Policy
 
@@ -93,7 +93,7 @@ class RouteQueries:
                     continue
                 _, s_on, d_on = self.project(np.array([[x, y]]), lane_id=sid)
                 head = float(self.lane_heading(sid, s_on)[0])
-                if abs(d_on[0]) < SIBLING_OFFSET_M and abs((yaw - head + np.pi) % (2 * np.pi) - np.pi) < SIBLING_HEADING:
+                if abs(d_on[0]) < SIBLING_OFFSET_M and heading_gap(yaw, head) < SIBLING_HEADING:
                     return sid, float(s_on[0])
         return None
 
