@@ -43,6 +43,7 @@ DRIVER_STEPS = {  # trial values relative to the current one (multiplicative), p
     "headway_min_s": (0.5, 2.0),
     "pace_accel": (0.5, 2.0),
     "gap_accept_s": (0.6, 1.5),
+    "approach_evidence": (0.5, 2.0),
 }
 
 

@@ -28,6 +28,7 @@ from sim.lanemap import LaneMap, Reference, arc_length
 from sim.types import FRAME_DT, LightPhase, Policy
 
 TREND_WINDOW = 10  # frames of speed history fitted for the velocity trend (1 s)
+APPROACH_LOOKBACK_S = 3  # [s] how far back the approach to a red light is evidence of running it (`approach_samples`)
 # A non-forward policy is taken only above this share of the feasible probability, else FORWARD: a wrong
 # maneuver costs far more than a late one. Chosen on training towns (seeds 0-7, `trajpred reproduce
 # --town-seed0 0 --seeds 8`), never on the evaluation seeds; YIELD (a predicted stop) needs the most.
@@ -202,6 +203,21 @@ def measured_accel(history: np.ndarray, h: float = FRAME_DT) -> float:
     return float(np.clip(tc @ (v - v.mean()) / (tc @ tc), *MEASURED_ACCEL_RANGE))
 
 
+def approach_samples(history: np.ndarray, h: float = FRAME_DT) -> tuple[tuple[float, float, float, float], ...]:
+    """The earlier moments of a history, one per whole second back up to APPROACH_LOOKBACK_S where the history
+    still has a full TREND_WINDOW before them: (seconds back, metres driven since, speed [m/s], acceleration
+    [m/s^2] measured then), the evidence `run_probability` adds for an approach to a red light."""
+    out = []
+    steps = np.hypot(*np.diff(history[:, :2], axis=0).T)
+    for back in range(1, APPROACH_LOOKBACK_S + 1):
+        k = int(round(back / h))
+        if len(history) < k + TREND_WINDOW:
+            break
+        out.append((float(back), float(steps[len(steps) - k:].sum()), max(float(history[-1 - k, 3]), 0.0),
+                    measured_accel(history[:-k], h)))
+    return tuple(out)
+
+
 def limit_evidence(v0: float, a0: float, leader_gap: float, m: DriverModel) -> float:
     """How far [0, 1] the speed limit is evidence of where a vehicle's speed is heading.
 
@@ -251,12 +267,13 @@ def _shares(p_go: float, split: bool) -> tuple[float, float]:
 
 def scene_speeds(lanemap: LaneMap | None, reference: Reference, policy: Policy, v0: float, a0: float, n: int,
                  h: float, scene: Scene, leader: Leader | None, speed_limit: bool = True, v_seen: float = 0.0,
-                 split: bool = False) -> list[tuple[float, np.ndarray, tuple[int, ...]]]:
+                 split: bool = False, past: tuple = ()) -> list[tuple[float, np.ndarray, tuple[int, ...]]]:
     """Branches (weight, speeds (n,) [m/s] along `reference` from the longitudinal model, the stop ids of the lights
     it stops at); one branch, weight 1, unless `split` and the car may run a RED line ahead (not for YIELD): then a
     stopping branch (weight 1 - p_run, `run_probability`) and a running one (p_run); likewise each branch splits
     when a pedestrian is predicted on the path and the car may not stop for it (`pedestrian_go_probability`).
-    Without `split` every such choice goes to its likelier side.
+    Without `split` every such choice goes to its likelier side. `past` (`approach_samples`) is the earlier
+    evidence of the approach to a RED/AMBER line.
 
     The desired speed blends (`limit_weight` times `limit_evidence`: on a free road, or accelerating, or
     standing) the reference's limit times the model's cruise factor with the vehicle's own pace,
@@ -299,7 +316,7 @@ def scene_speeds(lanemap: LaneMap | None, reference: Reference, policy: Policy, 
                 continue
             w_go = branches[-1][0]
             age = scene.light_ages[light] if light < len(scene.light_ages) else math.inf
-            p_stop, p_run = _shares(run_probability(s_line - CAR_FRONT, v0, a0, phase, m, age),
+            p_stop, p_run = _shares(run_probability(s_line - CAR_FRONT, v0, a0, phase, m, age, past),
                                     split and policy != Policy.YIELD and len(branches) == 1)
             runs = runs or p_run > 0
             if p_stop and p_run:
@@ -390,6 +407,7 @@ def interpret_modes(
     v_trend = velocity_trend(hist, n, h)
     v0 = max(float(hist[-1, 3]), 0.0)
     a0 = measured_accel(hist, h)
+    past = approach_samples(hist, h) if scene is not None and scene.model.approach_evidence > 0 else ()
     length = max(20.0, float(v_trend.max(initial=0.0)) * n * h + 15.0, v0 * n * h + 15.0)
     feasible = [Policy.FORWARD] if lanemap is None else lanemap.feasible_policies(*pose, siblings=SIBLINGS)
     refs: dict[Policy, Reference | None] = {}
@@ -440,7 +458,7 @@ def interpret_modes(
         if reference is None:  # no lane at all: drive straight
             reference = straight_reference(pose, length)
         branches = scene_speeds(lanemap, reference, q, v0, a0, n, h, scene, leader_of(reference), speed_limit,
-                                v_seen=float(np.max(hist[:, 3])), split=not gate)
+                                v_seen=float(np.max(hist[:, 3])), split=not gate, past=past)
         for share, speeds, stop_ids in branches:
             guess, tangent = trajectory_along(reference, pose, speeds, v0, h)
             step = np.hypot(*np.diff(np.concatenate([pose[None, :2], guess]), axis=0).T) / h

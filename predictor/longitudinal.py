@@ -71,10 +71,12 @@ class DriverModel:
     #                             not below this (0: the fixed `headway_s`; see `accepted_headway`)
     reaction_s: float = 0.0  # [s] a stop target (a light's stop phase, a pedestrian reaching the road) younger than
     #                          this gives no evidence yet: the driver cannot have started braking (0: always evidence)
+    approach_evidence: float = 0.0  # [-] weight of each earlier second of the approach to a RED/AMBER line in the
+    #                                 run-or-stop evidence (`run_probability`'s `past`; 0: the current braking alone)
 
     def __post_init__(self) -> None:
         for name, v in self.__dict__.items():
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and (v > 0 or (v == 0 and name in ("limit_accel", "free_headway_s", "run_prior", "reaction_s", "headway_min_s", "pace_accel", "gap_accept_s")))):
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and (v > 0 or (v == 0 and name in ("limit_accel", "free_headway_s", "run_prior", "reaction_s", "headway_min_s", "pace_accel", "gap_accept_s", "approach_evidence")))):
                 raise ValueError(f"DriverModel.{name} = {v!r}; expected a finite value > 0")
         if self.run_prior >= 1:
             raise ValueError(f"DriverModel.run_prior = {self.run_prior!r}; expected a probability in [0, 1)")
@@ -152,7 +154,7 @@ def stop_lines_ahead(lanemap: LaneMap, reference: Reference) -> list[tuple[float
 
 
 def run_probability(gap: float, v: float, accel: float, phase: LightPhase, m: DriverModel,
-                    age: float = math.inf) -> float:
+                    age: float = math.inf, past: tuple = ()) -> float:
     """Chance [0, 1] that a car `gap` [m] (front bumper) before a RED/AMBER line at speed `v`, accelerating at
     `accel` [m/s^2], drives through it.
 
@@ -164,6 +166,10 @@ def run_probability(gap: float, v: float, accel: float, phase: LightPhase, m: Dr
     `run_sigma`, so log odds(run) = logit(run_prior) + need (2 accel + need) / (2 run_sigma^2); far from the
     line (need ~ 0) the prior stays, a car that should be braking hard but is not is running. A stop phase seen
     for less than `m.reaction_s` (`age` [s], inf: unknown, taken as old) gives no evidence: the prior decides.
+    `past` (`approach_samples`: (seconds back, metres driven since, speed, acceleration) per earlier second) adds the
+    same log-likelihood ratio of each earlier moment of the approach at which the phase had already been seen for
+    the reaction time, weighted by `m.approach_evidence`: a car that has kept its speed all along the approach
+    to a red light is more surely running it than one measured once.
     """
     if v < 0.5:
         return 0.0
@@ -171,12 +177,27 @@ def run_probability(gap: float, v: float, accel: float, phase: LightPhase, m: Dr
     if phase == LightPhase.AMBER:
         if need > m.b_comf or m.run_prior <= 0.0:
             return float(need > m.b_comf)
-        return go_probability(need, accel, m.run_prior, m.run_sigma, age >= m.reaction_s)
+        return go_probability(need, accel, m.run_prior, m.run_sigma, age >= m.reaction_s,
+                              _approach_log_odds(gap, past, m, age))
     if need > m.stop_decel_max:
         return 1.0
     if m.run_prior <= 0.0:
         return float(need > m.run_decel and accel > -0.5 * need)
-    return go_probability(need, accel, m.run_prior, m.run_sigma, age >= m.reaction_s)
+    return go_probability(need, accel, m.run_prior, m.run_sigma, age >= m.reaction_s, _approach_log_odds(gap, past, m, age))
+
+
+def _approach_log_odds(gap: float, past: tuple, m: DriverModel, age: float) -> float:
+    """`m.approach_evidence` x the summed run-vs-stop log-likelihood ratios of the earlier moments of `past` at which
+    the stop phase had been seen for at least the reaction time (`run_probability`)."""
+    if m.approach_evidence <= 0.0 or not past:
+        return 0.0
+    total = 0.0
+    for back, driven, v, a in past:
+        if back + m.reaction_s > age or v < 0.5:
+            continue
+        need = needed_decel(gap + driven, v)
+        total += need * (2.0 * a + need) / (2.0 * m.run_sigma ** 2)
+    return m.approach_evidence * total
 
 
 def needed_decel(gap: float, v: float) -> float:
@@ -184,12 +205,13 @@ def needed_decel(gap: float, v: float) -> float:
     return v * v / (2.0 * max(gap - 0.5, 0.1))
 
 
-def go_probability(need: float, accel: float, prior: float, sigma: float, evidence: bool = True) -> float:
+def go_probability(need: float, accel: float, prior: float, sigma: float, evidence: bool = True,
+                   extra: float = 0.0) -> float:
     """Chance that a car does not stop at a target that needs `need` [m/s^2] of braking, measured accelerating at
     `accel` [m/s^2]: Bayes' rule with `prior`, a stopping car braking at about -need and a going one at about 0,
-    both with spread `sigma`: log odds = logit(prior) + need (2 accel + need) / (2 sigma^2). Without `evidence`
-    (a target too new for the driver to have reacted) the prior alone."""
-    z = math.log(prior / (1.0 - prior)) + (need * (2.0 * accel + need) / (2.0 * sigma ** 2) if evidence else 0.0)
+    both with spread `sigma`: log odds = logit(prior) + need (2 accel + need) / (2 sigma^2) (+ `extra`, earlier
+    evidence). Without `evidence` (a target too new for the driver to have reacted) the prior alone."""
+    z = math.log(prior / (1.0 - prior)) + (need * (2.0 * accel + need) / (2.0 * sigma ** 2) + extra if evidence else 0.0)
     return 1.0 / (1.0 + math.exp(-min(max(z, -50.0), 50.0)))
 
 

@@ -291,3 +291,24 @@ def test_a_left_turn_waits_for_oncoming_traffic_then_goes():
     assert waits.speeds[19] < 1.0 < goes.speeds[19]  # still waiting after 2 s while the oncoming car passes
     assert waits.speeds[-1] > 1.0  # then it turns
     assert np.allclose(off.speeds, goes.speeds)  # gap_accept_s 0: left turns never wait
+
+
+def test_a_whole_approach_without_braking_is_stronger_evidence_of_running_than_one_moment():
+    from predictor.interpreter import approach_samples
+
+    v = 10.0
+    hist = np.column_stack([v * 0.1 * np.arange(40), np.zeros(40), np.zeros(40), np.full(40, v)])
+    past = approach_samples(hist)
+    assert [p[0] for p in past] == [1.0, 2.0, 3.0]  # whole seconds back with a full trend window before them
+    assert [p[1] for p in past] == pytest.approx([10.0, 20.0, 30.0]) and all(p[3] == pytest.approx(0.0) for p in past)
+    m = DriverModel(run_prior=0.1, run_sigma=1.5, reaction_s=1.0, approach_evidence=1.0)
+    now = run_probability(40.0, v, 0.0, LightPhase.RED, replace(m, approach_evidence=0.0), past=past)
+    assert now == pytest.approx(run_probability(40.0, v, 0.0, LightPhase.RED, m))  # no past: the current evidence
+    kept = run_probability(40.0, v, 0.0, LightPhase.RED, m, past=past)
+    assert kept > now  # kept its speed for 3 s towards the red line
+    braked = tuple((b, d, vb, -v * v / (2 * (40.0 + d))) for b, d, vb, _ in past)
+    assert run_probability(40.0, v, 0.0, LightPhase.RED, m, past=braked) < now  # it was braking for the line before
+    # A light red for 2.5 s: only the moment 1 s back had seen it for the reaction time.
+    young = run_probability(40.0, v, 0.0, LightPhase.RED, m, age=2.5, past=past)
+    assert now < young < kept
+    assert young == pytest.approx(run_probability(40.0, v, 0.0, LightPhase.RED, m, past=past[:1]))
