@@ -54,6 +54,7 @@ YIELD_NEEDS_REASON = True
 # On a junction connector the policy picks among the overlapping connectors the pose is on (`LaneMap.sibling_connector`).
 SIBLINGS = True
 RUN_SPLIT_MIN = 0.05  # a RED-light branch less likely than this is dropped (the other one taken)
+BRAKE_FLOOR_S = 2.0  # [s] a car braking at a (< -0.5 m/s^2) keeps a desired speed >= v + (a + 0.5) x this
 BRAKING_ACCEL = -1.0  # [m/s^2] a measured acceleration at or below this is braking (a reason to yield)
 
 
@@ -292,8 +293,10 @@ def scene_speeds(lanemap: LaneMap | None, reference: Reference, policy: Policy, 
     if m.pace_accel > 0 and a0 > 0:  # a car still speeding up has not reached its pace: the limit is the better target
         share += (1.0 - share) * min(a0 / m.pace_accel, 1.0)
     cruise = share * limit * m.cruise_factor + (1.0 - share) * own if math.isfinite(limit) else own
-    if a0 > -0.5:  # a car at or above its limit target, not braking, is not pulled down by it (nor by an unknown limit)
-        cruise = max(cruise, v0)
+    # A car at or above its limit target is not pulled down by it (nor by an unknown limit) unless it is measured to
+    # brake: the floor comes down with the braking beyond 0.5 m/s^2 (continuously: a measured acceleration near
+    # -0.5 is often the tracker's noise at highway speeds, and a hard switch there dropped the target by 8 m/s).
+    cruise = max(cruise, v0 + min(a0 + 0.5, 0.0) * BRAKE_FLOOR_S)
     if policy in (Policy.LANE_CHANGE_LEFT, Policy.LANE_CHANGE_RIGHT):  # a blend's curvature is not a road's
         def v_free(s):
             return cruise

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from predictor.interpreter import Scene, interpret, velocity_trend
+from predictor.interpreter import BRAKE_FLOOR_S, Scene, interpret, velocity_trend
 from predictor.longitudinal import DriverModel
 from sim.lanemap import Lane, LaneMap, StopLine, TrafficLight
 from sim.types import BoundaryType, Policy
@@ -135,11 +135,16 @@ def test_guess_accelerates_towards_the_speed_limit_and_is_anchored():
 
 
 def test_braking_speeder_slows_to_the_limit_gradually_a_steady_one_keeps_its_speed():
-    it = interpret(straight_road(), history(50, -W / 2, 18.0, accel=-1.0), None, scene=LIMIT)
-    assert np.all(np.diff(it.speeds) <= 1e-3) and it.speeds[-1] == pytest.approx(13.9, abs=1.0)
+    it = interpret(straight_road(), history(50, -W / 2, 18.0, accel=-3.0), None, scene=LIMIT)
+    assert it.speeds[-1] == pytest.approx(13.9, abs=1.0) and it.speeds.min() > 12.5  # the carried braking fades
     assert np.all(np.diff(np.concatenate([[18.0], it.speeds])) >= -0.41)  # at most FREE_DECEL (4 m/s^2)
     steady = interpret(straight_road(), history(50, -W / 2, 18.0), None, scene=LIMIT)
     assert np.allclose(steady.speeds, 18.0, atol=0.05)  # drivers exceed limits; the limit alone does not slow it
+    # Gentle braking (-1 m/s^2, often the tracker's noise at speed) lowers the floor by (1 - 0.5) x BRAKE_FLOOR_S only.
+    gentle = interpret(straight_road(), history(50, -W / 2, 18.0, accel=-1.0), None, scene=LIMIT)
+    floor = 18.0 - 0.5 * BRAKE_FLOOR_S
+    assert gentle.speeds[-1] == pytest.approx(floor, abs=0.5) and gentle.speeds.max() <= 18.0
+    assert gentle.speeds[-1] > it.speeds[-1] + 1.0
 
 
 def test_yield_stops_at_the_stop_line():
