@@ -28,6 +28,7 @@ ASSETS = Path(__file__).resolve().parents[1] / "assets"
 TEMPERATURE_STEPS = (0.7, 1.5, 2.0, 3.0)  # multiplicative trial steps of the modes' policy temperature
 ANCHOR_STEPS = (0.5, 2.0)  # multiplicative trial steps of the heading anchor's time constant
 WEIGHT_STEPS = (0.25, 0.5, 2.0, 4.0)  # multiplicative trial steps of a term weight
+SCENARIOS = ("random_town", "random_highway")  # the seeded training scenes fit-weights can collect problems on
 DRIVER_STEPS = {  # trial values relative to the current one (multiplicative), per driver-model field
     "cruise_factor": (0.9, 0.95, 1.05, 1.1),
     "limit_weight": (0.25, 0.5, 1.5, 2.0),
@@ -47,8 +48,10 @@ DRIVER_STEPS = {  # trial values relative to the current one (multiplicative), p
 }
 
 
-def collect_problems(seeds: list[int], seconds: float, predictor, stride: int = 10) -> list[tuple]:
-    """(history, probs, ctx, true future (40, 2)) of every vehicle the observer predicts at scored frames."""
+def collect_problems(seeds: list[int], seconds: float, predictor, stride: int = 10,
+                     scenario: str = "random_town") -> list[tuple]:
+    """(history, probs, ctx, true future (40, 2)) of every vehicle the observer predicts at scored frames of the
+    seeded `scenario` ("random_town" or "random_highway") of each seed."""
     from controllers.build import run_episode
     from predictor.online import OnlinePredictor
     from sim.scenario import get_scenario
@@ -62,7 +65,7 @@ def collect_problems(seeds: list[int], seconds: float, predictor, stride: int = 
             if "obstacles" not in box:
                 box["obstacles"] = tuple(o.footprint() for o in world.spec.obstacles)
 
-        res = run_episode(get_scenario("random_town", seed), seconds=seconds, callbacks=(grab,))
+        res = run_episode(get_scenario(scenario, seed), seconds=seconds, callbacks=(grab,))
         truth: dict = {}
         for s in res.snapshots:
             for a in s.agents:
@@ -168,11 +171,11 @@ def _run(args: argparse.Namespace) -> int:
     net = build_predictors(["ours"], args.policy_net, None)[0].policy_net
     start = {} if args.start is None else load_fitted(args.start)
     base = OursPredictor.variant("ours_handset", policy_net=net, **start)
-    problems = collect_problems(seeds, args.seconds, base)
-    print(f"fit-weights: {len(problems)} prediction problems from training towns {seeds[0]}..{seeds[-1]}")
+    problems = collect_problems(seeds, args.seconds, base, scenario=args.scenario)
+    print(f"fit-weights: {len(problems)} prediction problems from {args.scenario} seeds {seeds[0]}..{seeds[-1]}")
     weights, driver, fields, j0, j1 = fit(problems, base, passes=args.passes)
     out = {"schema_version": 1, "method": "coordinate search on the mean squared error at 1-4 s through the solve",
-           "towns": [seeds[0], seeds[-1]], "seconds": args.seconds, "problems": len(problems),
+           "towns": [seeds[0], seeds[-1]], "scenario": args.scenario, "seconds": args.seconds, "problems": len(problems),
            "start": "hand-set" if args.start is None else Path(args.start).name,
            "objective_handset_m2" if args.start is None else "objective_start_m2": j0,
            "objective_fitted_m2": j1, "weights": weights, "driver": driver, **fields,
@@ -190,7 +193,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--towns", type=int, default=12, help="number of training towns")
     p.add_argument("--seed0", type=int, default=2000, help="first training town seed (< 100000)")
     p.add_argument("--seconds", type=float, default=30.0, help="episode length [s]")
-    p.add_argument("--passes", type=int, default=2, help="coordinate-search passes")
+    p.add_argument("--passes", type=int, default=2, help="coordinate-search passes (0: only the objective of --start)")
+    p.add_argument("--scenario", choices=SCENARIOS, default="random_town",
+                   help="the seeded training scenes: random towns, or random highways (80-120 km/h)")
     p.add_argument("--start", default=None, help="start from this fit's JSON (default: the hand-set values)")
     p.add_argument("--policy-net", default=str(ASSETS / "policy_net.pt"), help="policy network checkpoint")
     p.set_defaults(func=_run)

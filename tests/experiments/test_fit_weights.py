@@ -42,3 +42,12 @@ def test_the_shipped_fit_loads_and_records_its_provenance():
     data = json.loads(FITTED_PARAMS.read_text())
     assert data["towns"][1] < 100_000 and data["objective_fitted_m2"] <= data.get("objective_start_m2", data.get("objective_handset_m2"))
     assert set(load_fitted()) >= {"params", "driver", "policy_temperature"}
+
+
+def test_problems_can_come_from_highways(problems_and_base):
+    import numpy as np
+
+    _, base = problems_and_base
+    problems = collect_problems([3], 10.0, base, stride=20, scenario="random_highway")
+    assert problems and all(fut.shape == (40, 2) for *_, fut in problems)
+    assert float(np.median([hist[-1, 3] for hist, *_ in problems])) > 15.0  # 80-120 km/h scenes, not towns
