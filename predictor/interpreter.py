@@ -410,12 +410,12 @@ def interpret_modes(
     v_trend = velocity_trend(hist, n, h)
     v0 = max(float(hist[-1, 3]), 0.0)
     a0 = measured_accel(hist, h)
-    past = approach_samples(hist, h) if scene is not None and scene.model.approach_evidence > 0 else ()
     length = max(20.0, float(v_trend.max(initial=0.0)) * n * h + 15.0, v0 * n * h + 15.0)
     feasible = [Policy.FORWARD] if lanemap is None else lanemap.feasible_policies(*pose, siblings=SIBLINGS)
     refs: dict[Policy, Reference | None] = {}
     leaders: dict[int, object] = {}
     scene = scene or Scene()
+    past = approach_samples(hist, h) if scene.model.approach_evidence > 0 else ()
 
     def ref_of(q: Policy) -> Reference | None:
         if q not in refs:

@@ -195,8 +195,7 @@ def _approach_log_odds(gap: float, past: tuple, m: DriverModel, age: float) -> f
     for back, driven, v, a in past:
         if back + m.reaction_s > age or v < 0.5:
             continue
-        need = needed_decel(gap + driven, v)
-        total += need * (2.0 * a + need) / (2.0 * m.run_sigma ** 2)
+        total += _run_log_ratio(needed_decel(gap + driven, v), a, m.run_sigma)
     return m.approach_evidence * total
 
 
@@ -211,8 +210,13 @@ def go_probability(need: float, accel: float, prior: float, sigma: float, eviden
     `accel` [m/s^2]: Bayes' rule with `prior`, a stopping car braking at about -need and a going one at about 0,
     both with spread `sigma`: log odds = logit(prior) + need (2 accel + need) / (2 sigma^2) (+ `extra`, earlier
     evidence). Without `evidence` (a target too new for the driver to have reacted) the prior alone."""
-    z = math.log(prior / (1.0 - prior)) + (need * (2.0 * accel + need) / (2.0 * sigma ** 2) + extra if evidence else 0.0)
+    z = math.log(prior / (1.0 - prior)) + (_run_log_ratio(need, accel, sigma) + extra if evidence else 0.0)
     return 1.0 / (1.0 + math.exp(-min(max(z, -50.0), 50.0)))
+
+
+def _run_log_ratio(need: float, accel: float, sigma: float) -> float:
+    """log p(accel | going, ~0) - log p(accel | stopping, ~-need), both Gaussian with spread `sigma` [m/s^2]."""
+    return need * (2.0 * accel + need) / (2.0 * sigma ** 2)
 
 
 def pedestrian_go_probability(gap: float, v: float, accel: float, m: DriverModel, age: float = math.inf) -> float:
