@@ -10,10 +10,12 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from predictor.features import N_KIN, map_contexts, to_local, window_features
+from predictor.features import CONTEXT_FEATURES, N_KIN, map_contexts, to_local, window_features
 from predictor.track_filter import filter_track
 from predictor.tracking import SensorNoise, noisy_detections
 from sim.types import FRAME_DT, Policy
+
+LANE_D = CONTEXT_FEATURES.index("lane_d")  # column of the lateral lane offset in a map context row
 
 if TYPE_CHECKING:
     from sim.lanemap import LaneMap
@@ -139,6 +141,7 @@ def build_samples(
     sensor: SensorNoise | None = None,
     noise_seed: int = 0,
     sensor_periods: Sequence[int] = (1,),
+    lane_offset_sigma: float = 0.0,
 ) -> Samples:
     """Sliding windows of every vehicle track whose last frame is labelled and whose future is recorded.
 
@@ -154,12 +157,18 @@ def build_samples(
         sensor_periods: time-step augmentation (with `sensor`): each track is detected every k frames, k drawn
             from these (e.g. (1, 1, 2, 5): 0.1 s, or 0.2 s / 0.5 s as in real recordings), the filter predicting
             the frames between; the histories stay at 0.1 s, as the online predictor and evaluate-real give them.
+        lane_offset_sigma: [m] map-offset augmentation (with a map): each window's `lane_d` context gets a constant
+            offset drawn from N(0, sigma^2), seeded like the sensor noise. The scripted drivers hold the lane
+            centre within 0.1 m (median); real drivers keep their own line in the lane and real maps are
+            registered to the road within decimetres, so a steady offset must not read as a lane change.
 
     Returns:
         The samples, in episode/track/frame order.
     """
     if t_obs < 2 or stride < 1 or t_pred < 1:
         raise ValueError(f"t_obs = {t_obs}, t_pred = {t_pred}, stride = {stride}; expected t_obs >= 2, others >= 1")
+    if not (0.0 <= lane_offset_sigma < 2.0):
+        raise ValueError(f"lane_offset_sigma = {lane_offset_sigma!r}; expected a lateral offset in [0, 2) [m]")
     maps = [lanemap_fn(ep.meta) if lanemap_fn is not None else None for ep in episodes]
     use_ctx = len(episodes) > 0 and all(m is not None for m in maps)
     feats, labels, futs, epi, agent, frame, lane = [], [], [], [], [], [], []
@@ -184,6 +193,9 @@ def build_samples(
                 continue
             wins = np.stack([hist[i - t_obs + 1 : i + 1] for i in ends])
             ctx = map_contexts(maps[e], wins[:, -1, :3]) if use_ctx else None
+            if ctx is not None and lane_offset_sigma > 0:
+                off = np.random.default_rng([noise_seed, e, int(c["agent_id"][rows[0]]), int(c["frame"][rows[0]]), 1])
+                ctx[:, LANE_D] += off.normal(0.0, lane_offset_sigma, len(ctx))
             feats.append(window_features(wins, ctx))
             fut = np.stack([true_xy[i + 1 : i + 1 + t_pred] for i in ends])
             futs.append(np.stack([to_local(f, w[-1, :3]) for f, w in zip(fut, wins)]).astype(np.float32))

@@ -360,6 +360,10 @@ def fit_rnn(train: Samples, val: Samples, cfg: TrainConfig = TrainConfig(layers=
 # Time-step augmentation of the training windows: each track is detected every k frames (0.1 s, or 0.2 s /
 # 0.5 s as in real recordings, `predictor.dataset.build_samples`); validation keeps the online 0.1 s sensor.
 TRAIN_SENSOR_PERIODS = (1, 1, 2, 5)
+# Map-offset augmentation of the training windows' lane offset [m] (`build_samples(lane_offset_sigma=)`): the
+# scripted drivers hold the lane centre within 0.1 m; human drivers' lateral position varies by about 0.2-0.4 m
+# (the standard deviation of lane position of driving studies) and maps are off by decimetres.
+TRAIN_LANE_OFFSET_M = 0.3
 
 
 def _load_split(data_dir, obs_frames: int, seed: int, val_fraction: float, stride: int,
@@ -368,7 +372,7 @@ def _load_split(data_dir, obs_frames: int, seed: int, val_fraction: float, strid
     tr, va = split_episodes(eps, val_fraction, seed)
     noise = SENSOR_NOISE if sensor_noise else None
     return (build_samples(tr, obs_frames, stride=stride, lanemap_fn=lanemap_fn, sensor=noise, noise_seed=seed,
-                          sensor_periods=TRAIN_SENSOR_PERIODS),
+                          sensor_periods=TRAIN_SENSOR_PERIODS, lane_offset_sigma=TRAIN_LANE_OFFSET_M),
             build_samples(va, obs_frames, stride=1, lanemap_fn=lanemap_fn, sensor=noise, noise_seed=seed + 1))
 
 
