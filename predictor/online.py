@@ -105,6 +105,7 @@ def visible_agents(snapshot: Snapshot, observer_id: int, sensing_range_m: float,
 
 
 WARN_BRAKING = 0.5  # [m/s^2] no red-light warning for a car measured to brake at least this hard (it is stopping)
+WARN_PROBABILITY = 0.5  # a warning needs the modes that cross the RED line to be at least this likely together
 MAX_MISSED = 5  # [frames] a track survives this many frames without a detection (the tracker bridges them)
 PED_STANDING = 0.3  # [m/s] a pedestrian slower than this is predicted to stand
 
@@ -167,8 +168,9 @@ class OnlinePredictor:
         t_obs: history length [frames] before a vehicle is predicted.
         horizon: predicted points per vehicle.
         obstacles: static obstacle polygons (4, 2) [m] known to the observer.
-        warn_speed: a predicted RED crossing faster than this [m/s] raises a warning, unless the vehicle is
-            measured to brake harder than WARN_BRAKING (the offence warning is for cars that keep going).
+        warn_speed: a predicted RED crossing faster than this [m/s] by modes at least WARN_PROBABILITY likely
+            together raises a warning, unless the vehicle is measured to brake harder than WARN_BRAKING (the
+            offence warning is for cars that keep going).
         perception: a camera front end (`predictor.mot.CameraPerception`: rendered depth and segmentation,
             detector, multi-object tracker) used instead of the simulator's states; then the histories are
             the tracker's states keyed by its own track ids, and `sensor` and `sensing_range_m` are unused.
@@ -317,7 +319,7 @@ class OnlinePredictor:
             braking = measured_accel(hists[aid]) < -WARN_BRAKING  # a braking car is taken to be stopping
             for name, p in out[aid].items():
                 for rc in p.info.get("red_crossings", ()):
-                    if rc.speed > self.warn_speed and not braking:
+                    if rc.speed > self.warn_speed and rc.probability >= WARN_PROBABILITY and not braking:
                         self.last_warnings.append(RedLightWarning(aid, f, rc.stop_id, rc.distance,
                                                                   float(hists[aid][-1, 3]), rc.speed, name))
         self.warnings += self.last_warnings

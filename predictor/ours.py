@@ -43,6 +43,7 @@ class RedCrossing:
     step: int  # index of the first predicted point past the line
     speed: float  # [m/s] predicted speed at the crossing
     distance: float  # [m] current distance before the line
+    probability: float = 1.0  # the summed weight of the predicted modes that cross it (`mode_red_crossings`)
 
 
 def red_crossings(lines: tuple[np.ndarray, np.ndarray, tuple[int, ...]], lanemap, light_phases, state: np.ndarray,
@@ -60,6 +61,25 @@ def red_crossings(lines: tuple[np.ndarray, np.ndarray, tuple[int, ...]], lanemap
         if len(past) and d[0] > 0:
             k = int(past[0])
             out.append(RedCrossing(int(sid), k - 1, float(np.linalg.norm(pts[k] - pts[k - 1]) / h), float(d[0])))
+    return out
+
+
+def mode_red_crossings(lines, lanemap, light_phases, state: np.ndarray, trajs: list[np.ndarray], weights: np.ndarray,
+                       h: float) -> list[RedCrossing]:
+    """The RED stop lines that some of the weighted modes `trajs` (each (N, 2)) cross: per line, the most probable
+    crossing mode's crossing, with `probability` the summed weight of the modes that cross it and `speed` their
+    weighted mean crossing speed (a warning is a decision on the modes, not on their mean: the mean of a stop and a
+    run crosses the line when the run is far less likely than the stop)."""
+    by_line: dict[int, list[tuple[float, RedCrossing]]] = {}
+    for w, t in zip(weights, trajs):
+        for rc in red_crossings(lines, lanemap, light_phases, state, t, h):
+            by_line.setdefault(rc.stop_id, []).append((float(w), rc))
+    out = []
+    for sid, hits in by_line.items():
+        p = sum(w for w, _ in hits)
+        top = max(hits, key=lambda wr: wr[0])[1]
+        speed = sum(w * rc.speed for w, rc in hits) / p if p > 0 else top.speed
+        out.append(RedCrossing(sid, top.step, float(speed), top.distance, float(p)))
     return out
 
 
@@ -325,7 +345,7 @@ class OursPredictor:
                                tuple(m.policy.name for m in modes), hist[-1], ctx.dt, self.mode_spec)
         if ctx.lanemap is not None and self.use_optimization:
             lines = red_stop_lines(ctx.lanemap, it.reference, ctx.light_phases, self._params.cost, hist[-1, :2])
-            info["red_crossings"] = red_crossings(lines, ctx.lanemap, ctx.light_phases, hist[-1], points, ctx.dt)
+            info["red_crossings"] = mode_red_crossings(lines, ctx.lanemap, ctx.light_phases, hist[-1], trajs, w, ctx.dt)
         info["status"] = status
         clock.wall["network_ms"], clock.cpu["network_ms"] = net
         clock.lap(None)
@@ -344,4 +364,4 @@ def stage_times(pred: Prediction) -> dict[str, float]:
                                                        "optimization_ms", "total_ms")}
 
 
-__all__ = ["ABLATIONS", "OursPredictor", "RedCrossing", "red_crossings", "stage_times"]
+__all__ = ["ABLATIONS", "OursPredictor", "RedCrossing", "mode_red_crossings", "red_crossings", "stage_times"]

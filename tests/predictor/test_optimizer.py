@@ -4,10 +4,11 @@ import numpy as np
 import pytest
 
 from predictor.base import PredictContext
-from predictor.costmap import build_costmap
+from predictor.costmap import build_costmap, red_stop_lines
 from predictor.interpreter import interpret
+from predictor.online import WARN_PROBABILITY
 from predictor.optimizer import TERMS, OptimizerParams, optimize, trajectory_cost
-from predictor.ours import ABLATIONS, OursPredictor
+from predictor.ours import ABLATIONS, OursPredictor, mode_red_crossings, red_crossings
 from sim.types import LightPhase, Policy
 from tests.predictor.test_interpreter import W, history, intersection, straight_road
 
@@ -51,6 +52,24 @@ def test_slow_vehicle_stops_before_red_line_and_fast_one_runs_it():
     assert crossing.stop_id == 0 and crossing.speed > 10.0 and crossing.distance == pytest.approx(10.0)
     green = OURS.predict(history(80, -W / 2, 6.0), 40, PredictContext(lanemap=m, light_phases=(LightPhase.GREEN,)))
     assert green.points[-1, 0] > 100.0  # the same slow vehicle drives on at green
+
+
+def test_red_crossing_probability_is_the_weight_of_the_crossing_modes():
+    m = straight_road(red_at=100.0)
+    state = np.array([80.0, -W / 2, 0.0, 10.0])
+    t = np.arange(1, 41)[:, None] * 0.1
+    run = np.c_[80.0 + 10.0 * t[:, 0], np.full(40, -W / 2)]  # 10 m/s through the line
+    stop = np.c_[80.0 + 19.0 * (1 - np.exp(-t[:, 0])), np.full(40, -W / 2)]  # stops 1 m before it
+    ref = interpret(m, history(80, -W / 2, 10.0), None).reference
+    lines = red_stop_lines(m, ref, (LightPhase.RED,), OURS._params.cost, state[:2])
+    assert mode_red_crossings(lines, m, (LightPhase.RED,), state, [stop], np.array([1.0]), 0.1) == []
+    (rc,) = mode_red_crossings(lines, m, (LightPhase.RED,), state, [stop, run], np.array([0.7, 0.3]), 0.1)
+    assert rc.stop_id == 0 and rc.probability == pytest.approx(0.3) and rc.speed == pytest.approx(10.0, abs=0.1)
+    assert rc.distance == pytest.approx(20.0)
+    # the mean of the two crosses the line, though the stop is the likelier mode
+    mean = 0.7 * stop + 0.3 * run
+    assert red_crossings(lines, m, (LightPhase.RED,), state, mean, 0.1)
+    assert WARN_PROBABILITY > rc.probability
 
 
 def test_path_bends_around_a_construction_cone():
