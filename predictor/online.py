@@ -168,9 +168,9 @@ class OnlinePredictor:
         t_obs: history length [frames] before a vehicle is predicted.
         horizon: predicted points per vehicle.
         obstacles: static obstacle polygons (4, 2) [m] known to the observer.
-        warn_speed: a predicted RED crossing faster than this [m/s] by modes at least WARN_PROBABILITY likely
-            together raises a warning, unless the vehicle is measured to brake harder than WARN_BRAKING (the
-            offence warning is for cars that keep going).
+        warn_speed: a RED line crossed by modes that are together at least WARN_PROBABILITY likely, at a
+            weighted mean speed faster than this [m/s], raises a warning, unless the vehicle is measured to
+            brake harder than WARN_BRAKING (the offence warning is for cars that keep going).
         perception: a camera front end (`predictor.mot.CameraPerception`: rendered depth and segmentation,
             detector, multi-object tracker) used instead of the simulator's states; then the histories are
             the tracker's states keyed by its own track ids, and `sensor` and `sensing_range_m` are unused.
