@@ -22,6 +22,7 @@ from predictor.longitudinal import (
     pedestrian_hit,
     pedestrian_stop,
     run_probability,
+    standstill_gap,
     stop_lines_ahead,
 )
 from sim.lanemap import LaneMap, Reference, arc_length
@@ -341,9 +342,10 @@ def scene_speeds(lanemap: LaneMap | None, reference: Reference, policy: Policy, 
         branches = ([(w * p_stop, t + [s_ped - 1.0], ids) for w, t, ids in branches] if p_stop else []) + (
             [(w * p_go, t, ids) for w, t, ids in branches] if p_go else [])
     t_gap = None if leader is None else accepted_headway(v0, a0, gap, v0 - float(leader.v[0]), v_free(0.0), m)
+    s0_lead = None if leader is None else standstill_gap(v0, a0, gap, m)
     if policy == Policy.TURN_LEFT:  # a left turn gives way to oncoming traffic
         leader = nearer_leader(leader, left_turn_wait(lanemap, reference, scene.vehicles, n, h, m))
-    return [(w, idm_rollout(v0, a0, n, h, v_free, targets, leader, m, t_gap), tuple(ids)) for w, targets, ids in branches]
+    return [(w, idm_rollout(v0, a0, n, h, v_free, targets, leader, m, t_gap, s0_lead), tuple(ids)) for w, targets, ids in branches]
 
 
 def interpret(

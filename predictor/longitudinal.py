@@ -73,10 +73,12 @@ class DriverModel:
     #                          this gives no evidence yet: the driver cannot have started braking (0: always evidence)
     approach_evidence: float = 0.0  # [-] weight of each earlier second of the approach to a RED/AMBER line in the
     #                                 run-or-stop evidence (`run_probability`'s `past`; 0: the current braking alone)
+    stand_calibrate_speed: float = 0.0  # [m/s] a follower slower than this keeps the standstill gap it is measured to
+    #                                     stand at (`standstill_gap`; 0: never calibrated)
 
     def __post_init__(self) -> None:
         for name, v in self.__dict__.items():
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and (v > 0 or (v == 0 and name in ("limit_accel", "free_headway_s", "run_prior", "reaction_s", "headway_min_s", "pace_accel", "gap_accept_s", "approach_evidence")))):
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and (v > 0 or (v == 0 and name in ("limit_accel", "free_headway_s", "run_prior", "reaction_s", "headway_min_s", "pace_accel", "gap_accept_s", "approach_evidence", "stand_calibrate_speed")))):
                 raise ValueError(f"DriverModel.{name} = {v!r}; expected a finite value > 0")
         if self.run_prior >= 1:
             raise ValueError(f"DriverModel.run_prior = {self.run_prior!r}; expected a probability in [0, 1)")
@@ -330,6 +332,21 @@ def nearer_leader(a: Leader | None, b: Leader | None) -> Leader | None:
 
 
 CALIBRATE_DV = 1.5  # [m/s] a follower within this speed of its leader is steady: its gap is what it accepts
+STANDSTILL_GAP_MAX = 10.0  # [m] longest standstill gap calibrated (a queue's gaps, lengths of unknown vehicles included)
+
+
+def standstill_gap(v: float, accel: float, gap: float, m: DriverModel) -> float:
+    """[m] the IDM standstill gap a follower keeps to its leader: `m.s0`, or, for a follower slower than
+    `m.stand_calibrate_speed` at bumper gap `gap`, the one it is measured to accept.
+
+    A car standing (or creeping) behind its leader shows where it chose to stand: IDM at v = 0 gives
+    a = a_max [1 - (s0 / gap)^2], so the measured acceleration `accel` at `gap` gives s0 = gap sqrt(1 - a / a_max)
+    (the gap itself for a car at rest), at most STANDSTILL_GAP_MAX. Real queues stand at gaps of their own (and a
+    truck's length is unknown to a tracker's point); a fixed s0 predicts every standing car to close up to it.
+    """
+    if v >= m.stand_calibrate_speed or not math.isfinite(gap) or gap <= 0:
+        return m.s0
+    return min(gap * math.sqrt(max(1.0 - accel / m.a_max, 0.0)), STANDSTILL_GAP_MAX)
 
 
 def accepted_headway(v: float, accel: float, gap: float, dv: float, v_des: float, m: DriverModel) -> float:
@@ -337,7 +354,7 @@ def accepted_headway(v: float, accel: float, gap: float, dv: float, v_des: float
 
     A car `gap` [m] (bumpers) behind its leader at speed `v` [m/s], `dv` [m/s] faster than it, accelerating at
     `accel` [m/s^2], tells which gap it accepts: solving a = a_max [1 - (v / v_des)^4 - (s* / gap)^2] for the
-    headway in s* = s0 + v T + v dv / (2 sqrt(a_max b_comf)). Only ever shortens `m.headway_s` (a car seen keeping
+    headway in s* = s0 + v T + v dv / (2 sqrt(a_max b_comf)) (s0: `standstill_gap`). Only ever shortens `m.headway_s` (a car seen keeping
     a shorter gap accepts it), never below `m.headway_min_s`; `m.headway_s` when off (headway_min_s 0), when
     the car is slow or closing in / falling back (|dv| > CALIBRATE_DV), or when there is no leader.
     """
@@ -345,12 +362,12 @@ def accepted_headway(v: float, accel: float, gap: float, dv: float, v_des: float
         return m.headway_s
     free = 1.0 - (v / max(v_des, 0.1)) ** 4 - accel / m.a_max
     s_star = gap * math.sqrt(max(free, 0.0))
-    t = (s_star - m.s0 - v * dv / (2.0 * math.sqrt(m.a_max * m.b_comf))) / v
+    t = (s_star - standstill_gap(v, accel, gap, m) - v * dv / (2.0 * math.sqrt(m.a_max * m.b_comf))) / v
     return min(max(t, m.headway_min_s), m.headway_s)
 
 
 def idm_rollout(v0: float, a0: float, n: int, h: float, v_free, targets: list[float], leader: Leader | None,
-                m: DriverModel, leader_headway: float | None = None) -> np.ndarray:
+                m: DriverModel, leader_headway: float | None = None, leader_s0: float | None = None) -> np.ndarray:
     """Speeds (n,) [m/s] at t + h .. t + n h of the IDM along the reference.
 
     Args:
@@ -359,9 +376,11 @@ def idm_rollout(v0: float, a0: float, n: int, h: float, v_free, targets: list[fl
         targets: arc lengths [m] of the vehicle's front-bumper stop targets (standing leaders).
         leader: the vehicle ahead, or None.
         leader_headway: [s] the time headway kept to the leader (None: m.headway_s; stop targets always use it).
+        leader_s0: [m] the standstill bumper gap kept to the leader (None: `m.s0`, which stop targets always use).
     """
     v, s = max(v0, 0.0), 0.0
     sq = 2.0 * math.sqrt(m.a_max * m.b_comf)
+    s0_lead = m.s0 if leader_s0 is None else leader_s0
     stop = min(targets) if targets else math.inf
     out = np.empty(n)
     for k in range(n):
@@ -371,14 +390,14 @@ def idm_rollout(v0: float, a0: float, n: int, h: float, v_free, targets: list[fl
             a = max(min(a, (vd - v) / ENVELOPE_TAU_S), -FREE_DECEL)
         gaps = []
         if math.isfinite(stop):
-            gaps.append((stop - s - CAR_FRONT, v, m.headway_s))
+            gaps.append((stop - s - CAR_FRONT, v, m.headway_s, m.s0))
             if stop - s - CAR_FRONT < m.s0 + 1.5 and v < 2.0:  # a firm stop instead of IDM's slow creep
                 a = min(a, -2.0)
         if leader is not None and math.isfinite(leader.s[k]):
             gaps.append((leader.s[k] - CAR_REAR - s - CAR_FRONT, v - leader.v[k],
-                         m.headway_s if leader_headway is None else leader_headway))
-        for gap, dv, t_gap in gaps:
-            s_star = m.s0 + max(0.0, v * t_gap + v * dv / sq)
+                         m.headway_s if leader_headway is None else leader_headway, s0_lead))
+        for gap, dv, t_gap, s0 in gaps:
+            s_star = s0 + max(0.0, v * t_gap + v * dv / sq)
             a = min(a, m.a_max * (1.0 - (v / vd) ** 4 - (s_star / max(gap, 0.1)) ** 2))
         w = math.exp(-k * h / m.accel_tau_s)
         a_model = a
@@ -396,5 +415,5 @@ def idm_rollout(v0: float, a0: float, n: int, h: float, v_free, targets: list[fl
 __all__ = [
     "CAR_FRONT", "CAR_REAR", "DriverModel", "Leader", "accepted_headway", "find_leader", "go_probability",
     "idm_rollout", "left_turn_wait", "nearer_leader", "pedestrian_go_probability", "pedestrian_hit", "pedestrian_stop",
-    "project_track", "run_probability", "stop_lines_ahead", "stops_at",
+    "project_track", "run_probability", "standstill_gap", "stop_lines_ahead", "stops_at",
 ]

@@ -15,6 +15,7 @@ from predictor.longitudinal import (
     idm_rollout,
     pedestrian_stop,
     run_probability,
+    standstill_gap,
     stops_at,
 )
 from predictor.ours import forward_only
@@ -273,6 +274,27 @@ def test_a_steady_follower_keeps_the_gap_it_is_measured_to_accept():
     assert accepted_headway(v, 0.0, gap, 0.0, 15.0, DriverModel(headway_s=1.5)) == 1.5  # off by default
     assert accepted_headway(v, 0.0, 40.0, 0.0, 15.0, m) == 1.5  # a long gap never lengthens the headway
     assert accepted_headway(v, 0.0, 1.0, 0.0, 15.0, m) == 0.3  # never below headway_min_s
+
+
+def test_a_standing_follower_keeps_the_standstill_gap_it_stands_at():
+    m = DriverModel(s0=2.0, stand_calibrate_speed=1.0)
+    gap = 6.0  # [m] bumper gap behind a standing leader
+    leader = Leader(s=np.full(N, 4.5 + gap), v=np.zeros(N))
+
+    def travel(v0, s0):
+        v = idm_rollout(v0, 0.0, N, H, lambda s: 12.0, [], leader, m, leader_s0=s0)
+        return float(np.sum(0.5 * (np.concatenate([[v0], v[:-1]]) + v) * H))
+
+    assert standstill_gap(0.0, 0.0, gap, m) == pytest.approx(gap)  # at rest: the gap it chose
+    assert standstill_gap(0.0, 1.2, gap, m) < gap  # starting to move: accepts less
+    assert standstill_gap(0.0, 0.0, 30.0, m) == 10.0  # never more than a queue's gap
+    assert standstill_gap(5.0, 0.0, gap, m) == 2.0  # moving: the model's s0
+    assert standstill_gap(0.0, 0.0, gap, replace(m, stand_calibrate_speed=0.0)) == 2.0  # off: s0
+    assert travel(0.0, standstill_gap(0.0, 0.0, gap, m)) < 0.05  # stays where it stands
+    assert 2.5 < travel(0.0, None) <= gap - 2.0 + 0.1  # uncalibrated: closes up towards s0
+    moving_off = Leader(s=4.5 + gap + 0.5 * 1.5 * (H * np.arange(1, N + 1)) ** 2, v=1.5 * H * np.arange(1, N + 1))
+    v = idm_rollout(0.0, 0.0, N, H, lambda s: 12.0, [], moving_off, m, leader_s0=gap)
+    assert v[-1] > 1.0 and np.all(v >= 0)  # the queue moves off: so does the follower
 
 
 def test_a_left_turn_waits_for_oncoming_traffic_then_goes():
