@@ -73,12 +73,19 @@ class DriverModel:
     #                          this gives no evidence yet: the driver cannot have started braking (0: always evidence)
     approach_evidence: float = 0.0  # [-] weight of each earlier second of the approach to a RED/AMBER line in the
     #                                 run-or-stop evidence (`run_probability`'s `past`; 0: the current braking alone)
+    hard_brake: float = 0.0  # [m/s^2] a car faster than `hard_brake_speed` braking harder than this with no leader and
+    #                          no stop target in view keeps braking: its measured deceleration fades with
+    #                          `hard_brake_tau_s` instead of `accel_tau_s` (at speed, a hard brake answers something
+    #                          ahead out of view; a slow car braking hard is stopping or turning, which the modes
+    #                          and stop targets explain; 0: off)
+    hard_brake_tau_s: float = 2.0  # [s]
+    hard_brake_speed: float = 0.0  # [m/s]
     stand_calibrate_speed: float = 0.0  # [m/s] a follower slower than this keeps the standstill gap it is measured to
     #                                     stand at (`standstill_gap`; 0: never calibrated)
 
     def __post_init__(self) -> None:
         for name, v in self.__dict__.items():
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and (v > 0 or (v == 0 and name in ("limit_accel", "free_headway_s", "run_prior", "reaction_s", "headway_min_s", "pace_accel", "gap_accept_s", "approach_evidence", "stand_calibrate_speed")))):
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and (v > 0 or (v == 0 and name in ("limit_accel", "free_headway_s", "run_prior", "reaction_s", "headway_min_s", "pace_accel", "gap_accept_s", "approach_evidence", "stand_calibrate_speed", "hard_brake", "hard_brake_speed")))):
                 raise ValueError(f"DriverModel.{name} = {v!r}; expected a finite value > 0")
         if self.run_prior >= 1:
             raise ValueError(f"DriverModel.run_prior = {self.run_prior!r}; expected a probability in [0, 1)")
@@ -371,7 +378,8 @@ def idm_rollout(v0: float, a0: float, n: int, h: float, v_free, targets: list[fl
     """Speeds (n,) [m/s] at t + h .. t + n h of the IDM along the reference.
 
     Args:
-        v0: current speed [m/s]; a0: measured acceleration [m/s^2] (fades with m.accel_tau_s).
+        v0: current speed [m/s]; a0: measured acceleration [m/s^2] (fades with m.accel_tau_s; a hard brake at speed
+            with nothing in view to explain it with m.hard_brake_tau_s).
         v_free: callable arc length (array) -> desired speed [m/s].
         targets: arc lengths [m] of the vehicle's front-bumper stop targets (standing leaders).
         leader: the vehicle ahead, or None.
@@ -382,6 +390,8 @@ def idm_rollout(v0: float, a0: float, n: int, h: float, v_free, targets: list[fl
     sq = 2.0 * math.sqrt(m.a_max * m.b_comf)
     s0_lead = m.s0 if leader_s0 is None else leader_s0
     stop = min(targets) if targets else math.inf
+    hard = m.hard_brake > 0 and a0 < -m.hard_brake and v0 > m.hard_brake_speed and leader is None and not targets
+    tau = m.hard_brake_tau_s if hard else m.accel_tau_s
     out = np.empty(n)
     for k in range(n):
         vd = max(float(v_free(s)), 0.1)
@@ -399,7 +409,7 @@ def idm_rollout(v0: float, a0: float, n: int, h: float, v_free, targets: list[fl
         for gap, dv, t_gap, s0 in gaps:
             s_star = s0 + max(0.0, v * t_gap + v * dv / sq)
             a = min(a, m.a_max * (1.0 - (v / vd) ** 4 - (s_star / max(gap, 0.1)) ** 2))
-        w = math.exp(-k * h / m.accel_tau_s)
+        w = math.exp(-k * h / tau)
         a_model = a
         a = a if a < a0 - 2.0 else w * a0 + (1.0 - w) * a  # urgent braking is not delayed by the blend
         if a > a_model and v + a * h > vd:  # the carried-over acceleration never overshoots the desired speed

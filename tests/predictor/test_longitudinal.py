@@ -297,6 +297,22 @@ def test_a_standing_follower_keeps_the_standstill_gap_it_stands_at():
     assert v[-1] > 1.0 and np.all(v >= 0)  # the queue moves off: so does the follower
 
 
+def test_a_hard_brake_at_speed_with_nothing_in_view_is_carried_on():
+    m = DriverModel(accel_tau_s=0.25, hard_brake=3.0, hard_brake_tau_s=4.0, hard_brake_speed=10.0)
+    off = replace(m, hard_brake=0.0)
+    carried = idm_rollout(30.0, -5.0, N, H, lambda s: 30.0, [], None, m)
+    faded = idm_rollout(30.0, -5.0, N, H, lambda s: 30.0, [], None, off)
+    assert carried[19] < 30.0 - 5.0 < faded[19] and np.all(np.diff(carried[:10]) < 0)  # still braking after 1 s
+    assert np.all(carried >= 0.0)
+    slow = (idm_rollout(6.0, -5.0, N, H, lambda s: 10.0, [], None, m), idm_rollout(6.0, -5.0, N, H, lambda s: 10.0, [], None, off))
+    assert np.array_equal(*slow)  # a slow car braking hard: stopping or turning, left to the context
+    mild = (idm_rollout(30.0, -2.0, N, H, lambda s: 30.0, [], None, m), idm_rollout(30.0, -2.0, N, H, lambda s: 30.0, [], None, off))
+    assert np.array_equal(*mild)  # within the tracker's noise at speed: faded as before
+    leader = Leader(s=4.5 + 40.0 + 25.0 * H * np.arange(1, N + 1), v=np.full(N, 25.0))
+    assert np.array_equal(idm_rollout(30.0, -5.0, N, H, lambda s: 30.0, [], leader, m),
+                          idm_rollout(30.0, -5.0, N, H, lambda s: 30.0, [], leader, off))  # explained by the leader
+
+
 def test_a_left_turn_waits_for_oncoming_traffic_then_goes():
     lm = intersection()
     hist = approach(-15.0, -1.75, 2.0, accel=-0.5)  # rolling up to the junction entry (x = -10)
