@@ -45,7 +45,12 @@ TREND_TAU = 2.0  # [s] time constant with which the trend's acceleration fades
 ACCEL_RANGE = (-3.0, 2.0)  # [m/s^2] the trend's acceleration is clipped to a comfortable range
 A_LAT = 2.5  # [m/s^2] comfortable lateral acceleration in curves and turns (training towns 4000-4015: 2.5 < 3.0, 2.0)
 CURVE_DECEL = 2.5  # [m/s^2] braking ahead of a curve to its comfortable speed
-OFFSET_BLEND_S = 1.5  # [s] the lateral offset from the reference is blended out over this much travel
+# [s] the lateral offset from the reference is blended out over this much travel: drivers keep an offset of their own
+# for seconds (the simulated drivers' lateral wander has a 4 s correlation time). Chosen on simulated highways
+# (random_highway 4000-4023, 480 problems: J 46.06 / 45.54 / 44.36 / 43.10 m^2 at 1.5 / 3 / 6 / 12 s, RMSE at 1 s
+# 1.95 -> 1.71 m); flat on the training towns (J summed over 4000-7000, four sets of 16: 45.648 / 45.634 / 45.646 at
+# 1.5 / 6 / 12 s; 12 s better on two sets, worse on two).
+OFFSET_BLEND_S = 12.0
 CURVE_SMOOTH_S = 1.0  # [s] curvature is smoothed over the distance driven in this time (at least 4 m): a kink is no curve
 FREE_GAP_MIN = 30.0  # [m] a vehicle ahead within this bumper gap (at least) puts a car in traffic
 # YIELD (a predicted stop) needs a reason in the context: a stop line, a vehicle or a pedestrian within twice its
