@@ -264,6 +264,29 @@ def yield_has_reason(lanemap: LaneMap | None, reference: Reference, v0: float, a
     return float(pedestrian_stop(reference, scene.pedestrians, h)) < reach
 
 
+HOLD_ACCEL = 0.5  # [m/s^2] a slow car measured speeding up faster than this is starting up, not held (`hold_speed`)
+
+
+def _pace_explained(lanemap: LaneMap | None, reference: Reference, v0: float, h: float, scene: Scene) -> bool:
+    """Whether a stop line, a junction or a pedestrian in the car's corridor lies within `yield_reach` (a slow car's
+    pace has a reason in view: a light or junction it waits at, starts from or turns in, a pedestrian it lets pass)."""
+    reach = yield_reach(v0, scene.model)
+    if lanemap is not None:
+        if any(0.0 < s_line < reach for s_line, _, _ in stop_lines_ahead(lanemap, reference)):
+            return True
+        cs = None
+        for k, lid in enumerate(reference.lane_ids):
+            ln = lanemap.lane(lid)
+            if ln.intersection_id == -1:
+                continue
+            if k == 0:
+                return True
+            cs = arc_length(reference.points) if cs is None else cs
+            if cs[int(np.argmin(np.linalg.norm(reference.points - ln.centerline[0], axis=1)))] < reach:
+                return True
+    return float(pedestrian_stop(reference, scene.pedestrians, h)) < reach
+
+
 def _shares(p_go: float, split: bool) -> tuple[float, float]:
     """(stopping, going) shares of a stop target the car drives through with chance `p_go`: both when `split` and
     neither is below RUN_SPLIT_MIN, else all to the likelier side."""
@@ -303,6 +326,9 @@ def scene_speeds(lanemap: LaneMap | None, reference: Reference, policy: Policy, 
     # brake: the floor comes down with the braking beyond 0.5 m/s^2 (continuously: a measured acceleration near
     # -0.5 is often the tracker's noise at highway speeds, and a hard switch there dropped the target by 8 m/s).
     cruise = max(cruise, v0 + min(a0 + 0.5, 0.0) * BRAKE_FLOOR_S)
+    if m.hold_speed > 0 and v0 < m.hold_speed and a0 < HOLD_ACCEL and leader is None and policy != Policy.YIELD \
+            and not _pace_explained(lanemap, reference, v0, h, scene):
+        cruise = v0
     if policy in (Policy.LANE_CHANGE_LEFT, Policy.LANE_CHANGE_RIGHT):  # a blend's curvature is not a road's
         def v_free(s):
             return cruise

@@ -82,10 +82,13 @@ class DriverModel:
     hard_brake_speed: float = 0.0  # [m/s]
     stand_calibrate_speed: float = 0.0  # [m/s] a follower slower than this keeps the standstill gap it is measured to
     #                                     stand at (`standstill_gap`; 0: never calibrated)
+    hold_speed: float = 0.0  # [m/s] a car slower than this, not speeding up, with nothing in view that explains its
+    #                          pace (no leader, no stop line or pedestrian within `yield_reach`) keeps its speed:
+    #                          something out of view holds it (0: off; the limit pulls it up)
 
     def __post_init__(self) -> None:
         for name, v in self.__dict__.items():
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and (v > 0 or (v == 0 and name in ("limit_accel", "free_headway_s", "run_prior", "reaction_s", "headway_min_s", "pace_accel", "gap_accept_s", "approach_evidence", "stand_calibrate_speed", "hard_brake", "hard_brake_speed")))):
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and (v > 0 or (v == 0 and name in ("limit_accel", "free_headway_s", "run_prior", "reaction_s", "headway_min_s", "pace_accel", "gap_accept_s", "approach_evidence", "stand_calibrate_speed", "hard_brake", "hard_brake_speed", "hold_speed")))):
                 raise ValueError(f"DriverModel.{name} = {v!r}; expected a finite value > 0")
         if self.run_prior >= 1:
             raise ValueError(f"DriverModel.run_prior = {self.run_prior!r}; expected a probability in [0, 1)")

@@ -350,3 +350,23 @@ def test_a_whole_approach_without_braking_is_stronger_evidence_of_running_than_o
     young = run_probability(40.0, v, 0.0, LightPhase.RED, m, age=2.5, past=past)
     assert now < young < kept
     assert young == pytest.approx(run_probability(40.0, v, 0.0, LightPhase.RED, m, past=past[:1]))
+
+
+def test_a_slow_car_with_nothing_in_view_to_explain_its_pace_keeps_it():
+    lm = straight_road()
+    m = DriverModel(accel_tau_s=0.25, a_max=2.4, hold_speed=2.0)
+    off = replace(m, hold_speed=0.0)
+    creeping = history(1.0, x_end=100.0)
+    held = interpret(lm, creeping, None, scene=Scene(model=m))
+    pulled = interpret(lm, creeping, None, scene=Scene(model=off))
+    assert np.allclose(held.speeds, 1.0, atol=1e-6) and pulled.speeds[-1] > 5.0  # held at its pace, not the limit's
+    starting = history(1.0, accel=1.0, x_end=100.0)  # measured speeding up: a start-up, which the limit explains
+    assert np.array_equal(interpret(lm, starting, None, scene=Scene(model=m)).speeds,
+                          interpret(lm, starting, None, scene=Scene(model=off)).speeds)
+    red = straight_road(red_at=110.0)  # a stop line in reach explains it (waiting, or starting on green)
+    green = Scene(model=m, light_phases=(LightPhase.GREEN,))
+    assert np.array_equal(interpret(red, creeping, None, scene=green).speeds,
+                          interpret(red, creeping, None, scene=replace(green, model=off)).speeds)
+    fast = history(8.0, x_end=100.0)
+    assert np.array_equal(interpret(lm, fast, None, scene=Scene(model=m)).speeds,
+                          interpret(lm, fast, None, scene=Scene(model=off)).speeds)
