@@ -113,6 +113,25 @@ def forward_only(points: np.ndarray, guess: np.ndarray, state: np.ndarray) -> tu
     return out, fixed
 
 
+def no_reversal(points: np.ndarray, state: np.ndarray) -> np.ndarray:
+    """The point forecast with every step against the direction of travel before it reduced to its sideways part.
+
+    Each mode is already forward along its own guess (`forward_only`), but their mean (modes heading apart) and
+    its projection onto the drivable area (a road's end at the map's edge) can still step back. The first step,
+    whose direction is the tracked pose's, is left as it is.
+    """
+    out = np.array(points, dtype=float)
+    last, direction = np.asarray(state[:2], dtype=float), None
+    for i in range(len(out)):
+        step = out[i] - last
+        if direction is not None and (along := float(step @ direction)) < 0.0:
+            out[i] = last + step - along * direction  # the direction of travel stays the one before the reversal
+        elif (nrm := float(np.linalg.norm(step))) > 1e-6:
+            direction = step / nrm
+        last = out[i]
+    return out
+
+
 def heading_anchor(points: np.ndarray, state: np.ndarray, h: float, tau_s: float) -> np.ndarray:
     """Blend the start of a trajectory towards the current heading: p_k = (1 - w_k) p_k + w_k (x_0 + s_k u_0).
 
@@ -340,6 +359,7 @@ class OursPredictor:
         points = heading_anchor(points, hist[-1], ctx.dt, self.anchor_tau_s)
         if ctx.lanemap is not None and INTO_DRIVABLE:  # the mean of a turning and a straight mode may cut a corner
             points = ctx.lanemap.into_drivable(points)
+        points = no_reversal(points, hist[-1])
         info["modes"] = [(m.policy.name, float(wk), t) for m, wk, t in zip(modes, w, trajs)]
         multi = multimodal_set([heading_anchor(t, hist[-1], ctx.dt, self.anchor_tau_s) for t in trajs], w,
                                tuple(m.policy.name for m in modes), hist[-1], ctx.dt, self.mode_spec)
@@ -364,4 +384,4 @@ def stage_times(pred: Prediction) -> dict[str, float]:
                                                        "optimization_ms", "total_ms")}
 
 
-__all__ = ["ABLATIONS", "OursPredictor", "RedCrossing", "mode_red_crossings", "red_crossings", "stage_times"]
+__all__ = ["ABLATIONS", "OursPredictor", "RedCrossing", "mode_red_crossings", "no_reversal", "red_crossings", "stage_times"]

@@ -18,7 +18,7 @@ from predictor.longitudinal import (
     standstill_gap,
     stops_at,
 )
-from predictor.ours import forward_only
+from predictor.ours import forward_only, no_reversal
 from sim.lanemap import Reference
 from sim.types import LightPhase, Policy
 from tests.predictor.test_interpreter import history as approach
@@ -168,6 +168,20 @@ def test_forward_only_removes_backward_steps():
     pts[5, 0] = pts[3, 0] - 1.0  # a step back
     out, fixed = forward_only(pts, guess, np.array([0.0, 0.0, 0.0, 10.0]))
     assert fixed == 1 and np.all(np.diff(np.concatenate([[0.0], out[:, 0]])) >= -1e-12)
+
+
+def test_the_point_forecast_never_steps_back_against_its_own_previous_step():
+    t = np.linspace(0.1, 4.0, 40)
+    pts = np.stack([8.0 * t - 0.5 * np.maximum(t - 2.0, 0.0) ** 2 * 8.0, np.zeros(40)], axis=1)  # east, slowing
+    pts[30:] = pts[29] + np.array([-0.1, 0.02]) * np.arange(1, 11)[:, None]  # the mean of modes drifting back
+    state = np.array([0.0, 0.0, math.pi, 8.0])  # the first step is not judged (the tracked heading may be off)
+    out = no_reversal(pts, state)
+    steps = np.diff(out, axis=0)
+    unit = steps[:-1] / np.maximum(np.linalg.norm(steps[:-1], axis=1, keepdims=True), 1e-9)
+    assert np.all(np.sum(steps[1:] * unit, axis=1) >= -1e-9)
+    assert np.array_equal(out[:30], pts[:30]) and np.allclose(out[30:, 0], pts[29, 0], atol=1e-3)  # sideways kept
+    assert np.allclose(out[-1, 1] - out[29, 1], 0.2)
+    assert np.array_equal(no_reversal(pts[:30], state), pts[:30])  # a forward forecast is left as it is
 
 
 def test_driver_model_rejects_bad_values():
