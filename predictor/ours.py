@@ -121,6 +121,9 @@ def no_reversal(points: np.ndarray, state: np.ndarray) -> np.ndarray:
     whose direction is the tracked pose's, is left as it is.
     """
     out = np.array(points, dtype=float)
+    steps = np.diff(np.concatenate([np.asarray(state[None, :2], dtype=float), out]), axis=0)
+    if np.all(np.einsum("ij,ij->i", steps[1:], steps[:-1]) >= 0.0) and np.all(np.hypot(*steps.T) > 1e-6):
+        return out  # every step moves, none against the one before: nothing to do (the common case, vectorized)
     last, direction = np.asarray(state[:2], dtype=float), None
     for i in range(len(out)):
         step = out[i] - last
