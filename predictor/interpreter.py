@@ -257,9 +257,16 @@ def yield_has_reason(lanemap: LaneMap | None, reference: Reference, v0: float, a
     if v0 < m.standing_speed or a0 <= BRAKING_ACCEL:
         return True
     reach = yield_reach(v0, m)
-    if lanemap is not None and any(0.5 + CAR_FRONT < s_line < reach for s_line, _, _ in stop_lines_ahead(lanemap, reference)):
-        return True
     if leader is not None and math.isfinite(leader.s[0]) and float(leader.s[0]) - CAR_REAR - CAR_FRONT < reach:
+        return True
+    return _line_or_pedestrian_within(lanemap, reference, 0.5 + CAR_FRONT, reach, h, scene)
+
+
+def _line_or_pedestrian_within(lanemap: LaneMap | None, reference: Reference, near: float, reach: float, h: float,
+                               scene: Scene) -> bool:
+    """Whether a stop line lies between `near` and `reach` [m] along `reference`, or a pedestrian in its corridor
+    within `reach`."""
+    if lanemap is not None and any(near < s_line < reach for s_line, _, _ in stop_lines_ahead(lanemap, reference)):
         return True
     return float(pedestrian_stop(reference, scene.pedestrians, h)) < reach
 
@@ -272,8 +279,6 @@ def _pace_explained(lanemap: LaneMap | None, reference: Reference, v0: float, h:
     pace has a reason in view: a light or junction it waits at, starts from or turns in, a pedestrian it lets pass)."""
     reach = yield_reach(v0, scene.model)
     if lanemap is not None:
-        if any(0.0 < s_line < reach for s_line, _, _ in stop_lines_ahead(lanemap, reference)):
-            return True
         cs = None
         for k, lid in enumerate(reference.lane_ids):
             ln = lanemap.lane(lid)
@@ -284,7 +289,7 @@ def _pace_explained(lanemap: LaneMap | None, reference: Reference, v0: float, h:
             cs = arc_length(reference.points) if cs is None else cs
             if cs[int(np.argmin(np.linalg.norm(reference.points - ln.centerline[0], axis=1)))] < reach:
                 return True
-    return float(pedestrian_stop(reference, scene.pedestrians, h)) < reach
+    return _line_or_pedestrian_within(lanemap, reference, 0.0, reach, h, scene)
 
 
 def _shares(p_go: float, split: bool) -> tuple[float, float]:

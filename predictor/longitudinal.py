@@ -83,7 +83,7 @@ class DriverModel:
     stand_calibrate_speed: float = 0.0  # [m/s] a follower slower than this keeps the standstill gap it is measured to
     #                                     stand at (`standstill_gap`; 0: never calibrated)
     hold_speed: float = 0.0  # [m/s] a car slower than this, not speeding up, with nothing in view that explains its
-    #                          pace (no leader, no stop line or pedestrian within `yield_reach`) keeps its speed:
+    #                          pace (no leader; no stop line, junction or pedestrian within `yield_reach`) keeps it:
     #                          something out of view holds it (0: off; the limit pulls it up)
 
     def __post_init__(self) -> None:
