@@ -204,6 +204,8 @@ class CostMap:
         pose: (3,) the vehicle's (x [m], y [m], yaw [rad]).
         params: the cost parameters the map was built with.
         frame: "local" (heading-aligned grid, world coordinates for every point parameter).
+        stop_until: [s] per row of stop_points, the time from now after which that line no longer repels (its
+            light turns GREEN, `Interpretation.stop_release`); () or inf: over the whole horizon.
     """
 
     grid: Grid
@@ -218,6 +220,7 @@ class CostMap:
     pose: np.ndarray
     params: CostParams = field(default_factory=CostParams)
     frame: str = "local"
+    stop_until: tuple[float, ...] = ()
 
     @property
     def origin(self) -> tuple[float, float]:
@@ -522,6 +525,7 @@ def build_costmap(
     resolution: float | None = None,
     max_agents: int = 6,
     stop_ids: tuple[int, ...] | None = None,
+    stop_release: dict[int, float] | None = None,
 ) -> CostMap:
     """Build the four layers for one vehicle.
 
@@ -540,6 +544,7 @@ def build_costmap(
         max_agents: the most other agents kept (the nearest).
         stop_ids: only these repelling stop lines enter the context layer (the ones the interpreter predicts
             a stop at; a car predicted to go through is not pushed back), or None for all of them.
+        stop_release: {stop_id: [s]} when a line stops repelling (its light turns GREEN); missing: never.
     """
     p = params or CostParams()
     pose = np.asarray(pose, dtype=float)
@@ -554,7 +559,8 @@ def build_costmap(
         sp, sd, ids = sp[keep].reshape(-1, 2), sd[keep].reshape(-1, 2), tuple(ids[k] for k in keep)
     return CostMap(grid=grid, fields=fields, obstacles=obs, obstacle_dirs=dirs, obstacle_follow=follow,
                    stop_points=sp, stop_dirs=sd, stop_ids=ids, v_des=np.asarray(v_des, dtype=float),
-                   pose=pose[:3].copy(), params=p)
+                   pose=pose[:3].copy(), params=p,
+                   stop_until=tuple(float((stop_release or {}).get(i, math.inf)) for i in ids))
 
 
 def render_layers(costmap: CostMap) -> dict[str, np.ndarray]:

@@ -76,6 +76,8 @@ class Scene:
         light_ages: [s] per light id, how long its current stop phase (AMBER then RED) has been seen; missing or
             inf: not seen to begin (taken as old).
         pedestrian_ages: [s] per pedestrian id, how long its predicted walk has reached the road; missing: old.
+        green_in: [s] per light id, the time until it turns GREEN (the signal timing, SPaT); missing or inf: unknown
+            (a RED line then holds over the whole horizon).
     """
 
     light_phases: tuple = ()
@@ -84,6 +86,7 @@ class Scene:
     model: DriverModel = field(default_factory=DriverModel)
     light_ages: tuple = ()
     pedestrian_ages: dict = field(default_factory=dict)
+    green_in: tuple = ()
 
 
 @dataclass(frozen=True)
@@ -110,6 +113,8 @@ class Interpretation:
         v_trend: (N,) [m/s] the velocity trend extrapolated from the history.
         candidates: every feasible policy, most likely first.
         stop_ids: the RED/AMBER stop lines the vehicle is predicted to stop at (their cost-map term repels).
+        stop_release: [s] per stop id, when that line stops holding (its light turned GREEN and the driver reacted;
+            inf: over the whole horizon).
         weight: the policy's probability renormalised over the feasible policies (a mode's weight).
     """
 
@@ -122,6 +127,7 @@ class Interpretation:
     candidates: tuple[InterpretedPolicy, ...]
     stop_ids: tuple[int, ...] = ()
     weight: float = 1.0
+    stop_release: tuple[float, ...] = ()
 
 
 def velocity_trend(history: np.ndarray, n: int, h: float = FRAME_DT, dt: float = FRAME_DT) -> np.ndarray:
@@ -302,11 +308,14 @@ def _shares(p_go: float, split: bool) -> tuple[float, float]:
 
 def scene_speeds(lanemap: LaneMap | None, reference: Reference, policy: Policy, v0: float, a0: float, n: int,
                  h: float, scene: Scene, leader: Leader | None, speed_limit: bool = True, v_seen: float = 0.0,
-                 split: bool = False, past: tuple = ()) -> list[tuple[float, np.ndarray, tuple[int, ...]]]:
+                 split: bool = False, past: tuple = ()
+                 ) -> list[tuple[float, np.ndarray, tuple[int, ...], tuple[float, ...]]]:
     """Branches (weight, speeds (n,) [m/s] along `reference` from the longitudinal model, the stop ids of the lights
-    it stops at); one branch, weight 1, unless `split` and the car may run a RED line ahead (not for YIELD): then a
-    stopping branch (weight 1 - p_run, `run_probability`) and a running one (p_run); likewise each branch splits
-    when a pedestrian is predicted on the path and the car may not stop for it (`pedestrian_go_probability`).
+    it stops at, [s] when each of them stops holding: its light turns GREEN (`scene.green_in`) and `green_start_s`
+    later the car sets off; inf without the signal timing); one branch, weight 1, unless `split` and the car may
+    run a RED line ahead (not for YIELD): then a stopping branch (weight 1 - p_run, `run_probability`) and a running
+    one (p_run); likewise each branch splits when a pedestrian is predicted on the path and the car may not stop for
+    it (`pedestrian_go_probability`).
     Without `split` every such choice goes to its likelier side. `past` (`approach_samples`) is the earlier
     evidence of the approach to a RED/AMBER line.
 
@@ -343,7 +352,7 @@ def scene_speeds(lanemap: LaneMap | None, reference: Reference, policy: Policy, 
         def v_free(s):
             return min(cruise, float(np.interp(s, cs, env)))
     # Light branches (weight, stop targets, stop ids): a RED line the car may run or stop at splits it in two.
-    branches: list[tuple[float, list[float], list[int]]] = [(1.0, [], [])]
+    branches: list[tuple[float, list[float], list[int], list[float]]] = [(1.0, [], [], [])]
     if lanemap is not None:
         lines = stop_lines_ahead(lanemap, reference)
         runs = False  # the kinematics say the car goes through a RED/AMBER line ahead
@@ -359,10 +368,12 @@ def scene_speeds(lanemap: LaneMap | None, reference: Reference, policy: Policy, 
             p_stop, p_run = _shares(run_probability(s_line - CAR_FRONT, v0, a0, phase, m, age, past),
                                     split and policy != Policy.YIELD and len(branches) == 1)
             runs = runs or p_run > 0
+            green = scene.green_in[light] if light < len(scene.green_in) else math.inf
+            release = green + m.green_start_s if math.isfinite(green) else math.inf  # SPaT: it turns GREEN then
             if p_stop and p_run:
-                branches = [(w_go * p_stop, [s_line], [sid]), (w_go * p_run, [], [])]
+                branches = [(w_go * p_stop, [s_line], [sid], [release]), (w_go * p_run, [], [], [])]
             elif p_stop:
-                branches[-1] = (w_go, [s_line], [sid])
+                branches[-1] = (w_go, [s_line], [sid], [release])
                 going = False
         # A YIELD guess from the network stops at the next line, unless the car is measured to be running the
         # light there (no braking although it would already need more than run_decel): the kinematic evidence
@@ -370,18 +381,22 @@ def scene_speeds(lanemap: LaneMap | None, reference: Reference, policy: Policy, 
         if policy == Policy.YIELD and not (runs and not branches[0][1]):
             ahead = [s_line for s_line, _, _ in lines if s_line > CAR_FRONT + 0.5]
             branches[0][1].append(ahead[0] if ahead and ahead[0] < yield_reach(v0, m) else stop_reach(v0, m))
+            branches[0][3].append(math.inf)
     s_ped, who = pedestrian_hit(reference, scene.pedestrians, h)
     if math.isfinite(s_ped):  # a pedestrian on the path: stop for it, or (weighed on the braking) drive on
         age = scene.pedestrian_ages.get(who, math.inf)
         p_stop, p_go = _shares(0.0 if policy == Policy.YIELD else
                                pedestrian_go_probability(s_ped - 1.0 - CAR_FRONT, v0, a0, m, age), split)
-        branches = ([(w * p_stop, t + [s_ped - 1.0], ids) for w, t, ids in branches] if p_stop else []) + (
-            [(w * p_go, t, ids) for w, t, ids in branches] if p_go else [])
+        branches = ([(w * p_stop, t + [s_ped - 1.0], ids, r + [math.inf]) for w, t, ids, r in branches] if p_stop
+                    else []) + ([(w * p_go, t, ids, r) for w, t, ids, r in branches] if p_go else [])
     t_gap = None if leader is None else accepted_headway(v0, a0, gap, v0 - float(leader.v[0]), v_free(0.0), m)
     s0_lead = None if leader is None else standstill_gap(v0, a0, gap, m)
     if policy == Policy.TURN_LEFT:  # a left turn gives way to oncoming traffic
         leader = nearer_leader(leader, left_turn_wait(lanemap, reference, scene.vehicles, n, h, m))
-    return [(w, idm_rollout(v0, a0, n, h, v_free, targets, leader, m, t_gap, s0_lead), tuple(ids)) for w, targets, ids in branches]
+    return [(w, idm_rollout(v0, a0, n, h, v_free, targets, leader, m, t_gap, s0_lead,
+                            rel if any(math.isfinite(x) for x in rel) else None), tuple(ids),
+             tuple(rel[:len(ids)]))
+            for w, targets, ids, rel in branches]
 
 
 def interpret(
@@ -500,11 +515,11 @@ def interpret_modes(
             reference = straight_reference(pose, length)
         branches = scene_speeds(lanemap, reference, q, v0, a0, n, h, scene, leader_of(reference), speed_limit,
                                 v_seen=float(np.max(hist[:, 3])), split=not gate, past=past)
-        for share, speeds, stop_ids in branches:
+        for share, speeds, stop_ids, stop_release in branches:
             guess, tangent = trajectory_along(reference, pose, speeds, v0, h)
             step = np.hypot(*np.diff(np.concatenate([pose[None, :2], guess]), axis=0).T) / h
             v_des = step[:, None] * tangent  # the guess's own finite-difference speed: f_v(guess) ~ 0
             out.append(Interpretation(policy=q, reference=reference, guess=guess, speeds=speeds, v_des=v_des,
                                       v_trend=v_trend, candidates=candidates, stop_ids=stop_ids,
-                                      weight=weight.get(q, 1.0) * share))
+                                      weight=weight.get(q, 1.0) * share, stop_release=stop_release))
     return out

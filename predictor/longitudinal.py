@@ -85,6 +85,8 @@ class DriverModel:
     hold_speed: float = 0.0  # [m/s] a car slower than this, not speeding up, with nothing in view that explains its
     #                          pace (no leader; no stop line, junction or pedestrian within `yield_reach`) keeps it:
     #                          something out of view holds it (0: off; the limit pulls it up)
+    green_start_s: float = 0.5  # [s] a car held at a RED line sets off this long after its light turns GREEN (with the
+    #                             signal timing, `Scene.green_in`; a driver's reaction to the green)
 
     def __post_init__(self) -> None:
         for name, v in self.__dict__.items():
@@ -377,7 +379,8 @@ def accepted_headway(v: float, accel: float, gap: float, dv: float, v_des: float
 
 
 def idm_rollout(v0: float, a0: float, n: int, h: float, v_free, targets: list[float], leader: Leader | None,
-                m: DriverModel, leader_headway: float | None = None, leader_s0: float | None = None) -> np.ndarray:
+                m: DriverModel, leader_headway: float | None = None, leader_s0: float | None = None,
+                releases: list[float] | None = None) -> np.ndarray:
     """Speeds (n,) [m/s] at t + h .. t + n h of the IDM along the reference.
 
     Args:
@@ -388,15 +391,20 @@ def idm_rollout(v0: float, a0: float, n: int, h: float, v_free, targets: list[fl
         leader: the vehicle ahead, or None.
         leader_headway: [s] the time headway kept to the leader (None: m.headway_s; stop targets always use it).
         leader_s0: [m] the standstill bumper gap kept to the leader (None: `m.s0`, which stop targets always use).
+        releases: [s] per target, the time from now after which it no longer holds (a RED light's stop line once the
+            light has turned green and the driver has reacted); None or inf: it holds all along.
     """
     v, s = max(v0, 0.0), 0.0
     sq = 2.0 * math.sqrt(m.a_max * m.b_comf)
     s0_lead = m.s0 if leader_s0 is None else leader_s0
+    held = list(zip(targets, releases if releases is not None else [math.inf] * len(targets)))
     stop = min(targets) if targets else math.inf
     hard = m.hard_brake > 0 and a0 < -m.hard_brake and v0 > m.hard_brake_speed and leader is None and not targets
     tau = m.hard_brake_tau_s if hard else m.accel_tau_s
     out = np.empty(n)
     for k in range(n):
+        if releases is not None:
+            stop = min((t for t, r in held if k * h < r), default=math.inf)
         vd = max(float(v_free(s)), 0.1)
         a = m.a_max * (1.0 - (v / vd) ** 4)
         if v > vd:  # above the desired speed (the curve envelope already brakes ahead): track it from above

@@ -106,6 +106,10 @@ def visible_agents(snapshot: Snapshot, observer_id: int, sensing_range_m: float,
 
 WARN_BRAKING = 0.5  # [m/s^2] no red-light warning for a car measured to brake at least this hard (it is stopping)
 WARN_PROBABILITY = 0.5  # a warning needs the modes that cross the RED line to be at least this likely together
+# A warning needs its condition in this many consecutive prediction rounds (0.3 s at 10 Hz): a one-round flicker of the
+# crossing modes is no warning. Chosen on training towns 3000-3059: 1 / 0 / 0 false warnings of 22 normal red stops at
+# 1 / 3 / 5 rounds, 4 of 11 offences warned at each, the first warning 0.2 s later at 3 rounds.
+WARN_ROUNDS = 3
 MAX_MISSED = 5  # [frames] a track survives this many frames without a detection (the tracker bridges them)
 PED_STANDING = 0.3  # [m/s] a pedestrian slower than this is predicted to stand
 
@@ -170,7 +174,8 @@ class OnlinePredictor:
         obstacles: static obstacle polygons (4, 2) [m] known to the observer.
         warn_speed: a RED line crossed by modes that are together at least WARN_PROBABILITY likely, at a
             weighted mean speed faster than this [m/s], raises a warning, unless the vehicle is measured to
-            brake harder than WARN_BRAKING (the offence warning is for cars that keep going).
+            brake harder than WARN_BRAKING (the offence warning is for cars that keep going), once that holds in
+            WARN_ROUNDS consecutive rounds.
         perception: a camera front end (`predictor.mot.CameraPerception`: rendered depth and segmentation,
             detector, multi-object tracker) used instead of the simulator's states; then the histories are
             the tracker's states keyed by its own track ids, and `sensor` and `sensing_range_m` are unused.
@@ -201,6 +206,8 @@ class OnlinePredictor:
         self._prev: dict[int, tuple[int, np.ndarray]] = {}
         self.warnings: list[RedLightWarning] = []
         self.last_warnings: list[RedLightWarning] = []
+        self._warn_run: dict[tuple[int, int, str], tuple[int, int]] = {}  # (agent, stop, method) -> (frame, rounds)
+        self._round_frame: int | None = None  # the previous prediction round's frame
         self.detections: list[Detection] = []
         self.perception = perception
         self._light_since: dict[int, float | None] = {}  # light id -> frame its stop phase began (-inf: unseen; None: GREEN)
@@ -315,13 +322,20 @@ class OnlinePredictor:
         first = self.predictors[0].name
         self._prev = {aid: (f, out[aid][first].points) for aid in ready if first in out[aid]}
         self.last_warnings = []
+        prev_round, self._round_frame = self._round_frame, f
+        runs: dict[tuple[int, int, str], tuple[int, int]] = {}
         for aid in ready:
             braking = measured_accel(hists[aid]) < -WARN_BRAKING  # a braking car is taken to be stopping
             for name, p in out[aid].items():
                 for rc in p.info.get("red_crossings", ()):
                     if rc.speed > self.warn_speed and rc.probability >= WARN_PROBABILITY and not braking:
-                        self.last_warnings.append(RedLightWarning(aid, f, rc.stop_id, rc.distance,
-                                                                  float(hists[aid][-1, 3]), rc.speed, name))
+                        last, count = self._warn_run.get((aid, rc.stop_id, name), (None, 0))
+                        count = count + 1 if last is not None and last == prev_round else 1
+                        runs[(aid, rc.stop_id, name)] = (f, count)
+                        if count >= WARN_ROUNDS:
+                            self.last_warnings.append(RedLightWarning(aid, f, rc.stop_id, rc.distance,
+                                                                      float(hists[aid][-1, 3]), rc.speed, name))
+        self._warn_run = runs
         self.warnings += self.last_warnings
         return out
 

@@ -15,7 +15,8 @@ and the cost is the paper's Eq. (7),
     f_g = alpha_g,solid (tau_b - d_solid)^2 1[d_solid <= tau_b] + alpha_g,broken (tau_b - d_broken)^2 1[...]
     f_s = alpha_s (tau_s - d_s)^2 1[d_s <= tau_s]                   (d < 0 beyond a line / inside an obstacle)
     f_d^j = alpha_d (d_o(x_i, j) - tau_o)^2 1[d_o < tau_o]          (x_pred,i^j from the previous round)
-    f_r = alpha_r (d_r - tau_r)^2 ||xdot_i . r_hat||^2 for 0 < d_r <= tau_r (continued past the line)
+    f_r = alpha_r (d_r - tau_r)^2 ||xdot_i . r_hat||^2 for 0 < d_r <= tau_r (continued past the line), at the
+          steps before the line's release (its light turning GREEN, when the signal timing is known)
     f_v = ||xdot_i - v_des,i||^2,   |v_des| = min(v_max, v_trend) along the lane
     f_k = alpha_k (|kappa_i| - kappa_max)^2 1[|kappa_i| > kappa_max]
     f_a = alpha_a (||xddot_i|| - a_max)^2 1[||xddot_i|| > a_max]
@@ -137,7 +138,7 @@ def _soft_relu(z, eps: float):
 def _layout(n: int, m: int, s: int) -> dict[str, tuple[int, int]]:
     sizes = {
         "anchor": 4, "grid": 6, "patch": _PATCH * n, "obs": 2 * n * m, "odir": 2 * n * m, "omask": n * m,
-        "follow": m, "stop": 4 * s, "smask": s, "vdes": 2 * n, "scale": len(_SCALES), "scalar": len(_SCALARS),
+        "follow": m, "stop": 4 * s, "smask": n * s, "vdes": 2 * n, "scale": len(_SCALES), "scalar": len(_SCALARS),
     }
     out, off = {}, 0
     for k, v in sizes.items():
@@ -202,6 +203,7 @@ class _Problem:
         res["d"] = sc["d"] * omask * (fol * r_fol + (1 - fol) * r_barrier(d_ell, q["tau_o"])).T
         # red lights
         stop = ca.reshape(par("stop"), 4, s) if s else None
+        smask = ca.reshape(par("smask"), n, s) if s else None  # 1 at the steps at which line k repels
         rr = []
         for k in range(s):
             sp, sd = stop[0:2, k], stop[2:4, k]
@@ -209,7 +211,7 @@ class _Problem:
             d_r = -(dxs[0, :] * sd[0] + dxs[1, :] * sd[1])
             lat_r = sd[0] * dxs[1, :] - sd[1] * dxs[0, :]
             v_along = -(vel[0, :] * sd[0] + vel[1, :] * sd[1])
-            gate = ca.if_else(ca.fabs(lat_r) < q["stop_half_width"], 1.0, 0.0) * par("smask")[k]
+            gate = ca.if_else(ca.fabs(lat_r) < q["stop_half_width"], 1.0, 0.0) * smask[:, k].T  # per step
             rr.append(sc["r"] * (gate * r_red(d_r, v_along, q["tau_r"], q["tau_pass"])).T)
         res["r"] = ca.vertcat(*rr) if rr else ca.MX(0, 1)
         res["v"] = sc["v"] * ca.vec(vel - ca.reshape(par("vdes"), 2, n))
@@ -381,11 +383,12 @@ def _setup(costmap: CostMap, guess: np.ndarray, state: np.ndarray, p: OptimizerP
     prob.put(pp, "follow", follow)
     ks = min(s, len(costmap.stop_points))
     stop = np.zeros((4, s))
-    smask = np.zeros(s)
+    smask = np.zeros((n, s))
     if ks:
         stop[:2, :ks] = costmap.stop_points[:ks].T
         stop[2:, :ks] = costmap.stop_dirs[:ks].T
-        smask[:ks] = 1.0
+        until = np.array(costmap.stop_until[:ks] if len(costmap.stop_until) >= ks else [math.inf] * ks, dtype=float)
+        smask[:, :ks] = h * np.arange(1, n + 1)[:, None] < until[None, :]  # point k is at t + k h
     prob.put(pp, "stop", stop)
     prob.put(pp, "smask", smask)
     prob.put(pp, "vdes", costmap.v_des.T)

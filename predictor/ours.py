@@ -15,7 +15,7 @@ from predictor.interpreter import Interpretation, Scene, interpret_modes
 from predictor.longitudinal import DriverModel
 from predictor.modes import ModeSpec, multimodal_set
 from predictor.optimizer import OptimizerParams, optimize_many
-from sim.types import LightPhase, Policy
+from sim.types import FRAME_DT, LightPhase, Policy
 
 ABLATIONS = {
     "ours": {},
@@ -25,6 +25,7 @@ ABLATIONS = {
     "ours_no_moving": {"use_moving": False},
     "ours_no_context": {"use_context": False},
     "ours_no_nonholonomic": {"use_nonholonomic": False},
+    "ours_no_spat": {"use_spat": False},  # the lights' current phases only, not their timing
     "ours_handset": {"label": "ours_handset"},  # ours with the hand-set weights and driver model (not fitted)
 }
 
@@ -47,8 +48,10 @@ class RedCrossing:
 
 
 def red_crossings(lines: tuple[np.ndarray, np.ndarray, tuple[int, ...]], lanemap, light_phases, state: np.ndarray,
-                  points: np.ndarray, h: float) -> list[RedCrossing]:
-    """Stop lines (points (S, 2), dirs (S, 2), ids) whose light is RED and that the predicted `points` (N, 2) cross."""
+                  points: np.ndarray, h: float, green_in: tuple = ()) -> list[RedCrossing]:
+    """Stop lines (points (S, 2), dirs (S, 2), ids) whose light is RED and that the predicted `points` (N, 2) cross
+    while it is (with the signal timing `green_in` [s] per light id: before it turns GREEN)."""
+    light_of = {sl.stop_id: sl.light_id for sl in lanemap.stop_lines}
     phase_of = {sl.stop_id: (light_phases[sl.light_id] if 0 <= sl.light_id < len(light_phases) else None)
                 for sl in lanemap.stop_lines}
     out = []
@@ -60,19 +63,22 @@ def red_crossings(lines: tuple[np.ndarray, np.ndarray, tuple[int, ...]], lanemap
         past = np.nonzero((d <= 0) & gate)[0]
         if len(past) and d[0] > 0:
             k = int(past[0])
+            green = green_in[light_of[sid]] if 0 <= light_of.get(sid, -1) < len(green_in) else math.inf
+            if k * h >= green:  # crosses once the light is GREEN again: no offence
+                continue
             out.append(RedCrossing(int(sid), k - 1, float(np.linalg.norm(pts[k] - pts[k - 1]) / h), float(d[0])))
     return out
 
 
 def mode_red_crossings(lines, lanemap, light_phases, state: np.ndarray, trajs: list[np.ndarray], weights: np.ndarray,
-                       h: float) -> list[RedCrossing]:
+                       h: float, green_in: tuple = ()) -> list[RedCrossing]:
     """The RED stop lines that some of the weighted modes `trajs` (each (N, 2)) cross: per line, the most probable
     crossing mode's crossing, with `probability` the summed weight of the modes that cross it and `speed` their
     weighted mean crossing speed (a warning is a decision on the modes, not on their mean: the mean of a stop and a
     run crosses the line when the run is far less likely than the stop)."""
     by_line: dict[int, list[tuple[float, RedCrossing]]] = {}
     for w, t in zip(weights, trajs):
-        for rc in red_crossings(lines, lanemap, light_phases, state, t, h):
+        for rc in red_crossings(lines, lanemap, light_phases, state, t, h, green_in):
             by_line.setdefault(rc.stop_id, []).append((float(w), rc))
     out = []
     for sid, hits in by_line.items():
@@ -151,6 +157,19 @@ def heading_anchor(points: np.ndarray, state: np.ndarray, h: float, tau_s: float
     return (1.0 - w) * points + w * (x0 + s[:, None] * u)
 
 
+def green_times(ctx: PredictContext) -> tuple[float, ...]:
+    """[s] per light id, the time until the light turns GREEN at `ctx.frame` (0 while GREEN): the signal timing (SPaT)
+    of the map's lights, as connected vehicles receive it (`TrafficLight.time_to_green`); () without a map. A light
+    whose cycle does not give the phase observed in `ctx.light_phases` (a light held or switched by other means)
+    has no usable timing: inf."""
+    if ctx.lanemap is None:
+        return ()
+    seen = tuple(ctx.light_phases)
+    return tuple(lt.time_to_green(ctx.frame, FRAME_DT)
+                 if i < len(seen) and LightPhase(int(seen[i])) == lt.phase(ctx.frame, FRAME_DT) else math.inf
+                 for i, lt in enumerate(ctx.lanemap.lights))
+
+
 class _Clock:
     """Wall-clock and thread-CPU laps [ms] of the stages of one prediction."""
 
@@ -175,7 +194,9 @@ class OursPredictor:
     stage times network_ms, interpreter_ms, cost_map_ms, optimization_ms, total_ms (wall clock; thread
     CPU time of the same stages under info["cpu"]), the optimizer's status, iterations, cost per term,
     and the predicted RED stop-line crossings ("red_crossings"). The flags switch parts off
-    for the ablations in `ABLATIONS`; `name` follows them. `ctx.others[j][k]` is taken as agent j's
+    for the ablations in `ABLATIONS`; `name` follows them. With `use_spat` (and `use_context`) the lights' signal
+    timing enters too (`green_times`: a RED line holds only until its light turns GREEN); off: the current phases
+    alone, as if they held over the horizon. `ctx.others[j][k]` is taken as agent j's
     position at t + (k + 1) dt (the online predictor aligns the previous round's predictions so).
 
     Attributes:
@@ -207,6 +228,7 @@ class OursPredictor:
     use_moving: bool = True
     use_context: bool = True
     use_nonholonomic: bool = True
+    use_spat: bool = True
     grid_shape: tuple[int, int] = (40, 40)
     resolution: float | None = None
     keep_costmap: bool = False
@@ -243,7 +265,7 @@ class OursPredictor:
         if self.label:
             return self.label
         flags = {k: getattr(self, k) for k in ("use_policy", "use_optimization", "use_static", "use_moving",
-                                               "use_context", "use_nonholonomic")}
+                                               "use_context", "use_nonholonomic", "use_spat")}
         off = [k for k, v in flags.items() if not v]
         if not off:
             return "ours"
@@ -326,7 +348,8 @@ class OursPredictor:
         scene = Scene(light_phases=tuple(ctx.light_phases) if self.use_context else (),
                       vehicles=ctx.others if self.use_moving else {},
                       pedestrians=ctx.pedestrians if self.use_moving else {}, model=self.driver,
-                      light_ages=tuple(ctx.light_ages), pedestrian_ages=ctx.pedestrian_ages)
+                      light_ages=tuple(ctx.light_ages), pedestrian_ages=ctx.pedestrian_ages,
+                      green_in=green_times(ctx) if self.use_context and self.use_spat else ())
         tempered = None if probs is None else np.asarray(probs, dtype=float) ** (1.0 / self.policy_temperature)
         modes = interpret_modes(ctx.lanemap, hist, tempered, n=n, h=ctx.dt, speed_limit=self.use_context, scene=scene,
                                 gate=not self.hedge, max_modes=self.max_modes if self.hedge else 1)
@@ -339,7 +362,8 @@ class OursPredictor:
                                  light_phases=ctx.light_phases, obstacles=ctx.obstacles,
                                  others=ctx.others if self.use_moving else None, params=self._params.cost,
                                  shape=self.grid_shape, resolution=self.resolution,
-                                 max_agents=self._params.max_agents, stop_ids=mode.stop_ids) for mode in modes]
+                                 max_agents=self._params.max_agents, stop_ids=mode.stop_ids,
+                                 stop_release=dict(zip(mode.stop_ids, mode.stop_release))) for mode in modes]
             clock.lap("cost_map_ms")
             results, share = yield ctx.dt, [(cm, mode.guess, hist[-1]) for cm, mode in zip(cms, modes)]
             clock.lap(None)  # the round's solve ran meanwhile: this vehicle's share of it is `share`
@@ -368,7 +392,8 @@ class OursPredictor:
                                tuple(m.policy.name for m in modes), hist[-1], ctx.dt, self.mode_spec)
         if ctx.lanemap is not None and self.use_optimization:
             lines = red_stop_lines(ctx.lanemap, it.reference, ctx.light_phases, self._params.cost, hist[-1, :2])
-            info["red_crossings"] = mode_red_crossings(lines, ctx.lanemap, ctx.light_phases, hist[-1], trajs, w, ctx.dt)
+            info["red_crossings"] = mode_red_crossings(lines, ctx.lanemap, ctx.light_phases, hist[-1], trajs, w, ctx.dt,
+                                                       scene.green_in)
         info["status"] = status
         clock.wall["network_ms"], clock.cpu["network_ms"] = net
         clock.lap(None)

@@ -110,6 +110,14 @@ class TrafficLight:
         """Cycle length [s]."""
         return self.green_s + self.amber_s + self.red_s
 
+    def time_to_green(self, step: int, dt: float = 0.1) -> float:
+        """[s] from frame `step` until the light next turns GREEN (0 while GREEN; inf without a green phase): the
+        signal timing (SPaT) that a light broadcasts to connected vehicles."""
+        if self.green_s <= 0:
+            return math.inf
+        t = round((step * dt + self.offset_s) % self.cycle_s, 9)
+        return 0.0 if t < self.green_s else round(self.cycle_s - t, 9)
+
     def phase(self, step: int, dt: float = 0.1) -> LightPhase:
         """Phase at integer frame `step` with frame period `dt` [s]."""
         t = (step * dt + self.offset_s) % self.cycle_s

@@ -18,7 +18,7 @@ from predictor.longitudinal import (
     standstill_gap,
     stops_at,
 )
-from predictor.ours import forward_only, no_reversal
+from predictor.ours import forward_only, no_reversal, red_crossings
 from sim.lanemap import Reference
 from sim.types import LightPhase, Policy
 from tests.predictor.test_interpreter import history as approach
@@ -384,3 +384,45 @@ def test_a_slow_car_with_nothing_in_view_to_explain_its_pace_keeps_it():
     fast = history(8.0, x_end=100.0)
     assert np.array_equal(interpret(lm, fast, None, scene=Scene(model=m)).speeds,
                           interpret(lm, fast, None, scene=Scene(model=off)).speeds)
+
+
+# ------------------------------------------------------------------------------------------ signal timing (SPaT)
+def test_time_to_green_agrees_with_the_phase_sequence():
+    from sim.lanes import TrafficLight
+
+    for lt in (TrafficLight(0, (0.0, 0.0)), TrafficLight(1, (0.0, 0.0), green_s=7.5, amber_s=2.0, red_s=11.3, offset_s=4.2)):
+        for step in range(0, 400, 7):
+            t = lt.time_to_green(step)
+            k = round(t / 0.1)
+            assert t >= 0 and abs(t - 0.1 * k) < 1e-6 and (t == 0) == (lt.phase(step) == LightPhase.GREEN)
+            assert lt.phase(step + k) == LightPhase.GREEN and all(lt.phase(step + j) != LightPhase.GREEN for j in range(k))
+    assert math.isinf(TrafficLight(2, (0.0, 0.0), green_s=0.0).time_to_green(5))
+
+
+def test_a_stop_target_released_at_green_holds_until_then_and_the_car_sets_off_after():
+    m = DriverModel()
+    held = idm_rollout(0.0, 0.0, N, H, lambda s: 12.0, [6.0], None, m)
+    released = idm_rollout(0.0, 0.0, N, H, lambda s: 12.0, [6.0], None, m, releases=[2.0])
+    assert held.max() < 0.5  # standing 2.5 m behind the line: it stays
+    assert np.all(released[:20] == held[:20]) and released[-1] > 2.0  # the same until 2 s, then it pulls away
+
+
+def test_with_the_signal_timing_a_car_at_a_red_line_sets_off_when_it_turns_green():
+    from predictor.base import PredictContext
+    from predictor.ours import OursPredictor
+
+    lm = straight_road(red_at=90.0)  # light 0: green 12 s, amber 3 s, red 15 s
+    hist = history(0.0, x_end=86.0)  # standing 0.5 m behind the line (front bumper)
+    frame = 285  # 28.5 s into the cycle: RED, GREEN in 1.5 s
+    assert lm.lights[0].phase(frame) == LightPhase.RED and lm.lights[0].time_to_green(frame) == pytest.approx(1.5)
+    ctx = PredictContext(lanemap=lm, frame=frame, light_phases=(LightPhase.RED,))
+    driver = DriverModel(a_max=3.0)
+    spat = OursPredictor(driver=driver).predict(hist, N, ctx)
+    phases_only = OursPredictor(driver=driver, use_spat=False).predict(hist, N, ctx)
+    assert OursPredictor(use_spat=False).name == "ours_no_spat"
+    assert np.abs(phases_only.points[:, 0] - 86.0).max() < 0.6  # held at the line all along
+    go = np.hypot(*(spat.points - hist[-1, :2]).T)
+    assert go[14] < 0.6 and spat.points[-1, 0] > 91.0  # still at 1.5 s (green) + reaction; past the line at 4 s
+    assert spat.info["red_crossings"] == []  # it crosses on green: no red-light warning
+    lines = (np.array([[90.0, -1.75]]), np.array([[1.0, 0.0]]), (0,))
+    assert red_crossings(lines, lm, (LightPhase.RED,), hist[-1], spat.points, H)  # without the timing it would be one

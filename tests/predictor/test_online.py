@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from predictor.baselines import ConstantVelocity
-from predictor.online import OnlinePredictor, pedestrian_path, visible_agents
+from predictor.online import WARN_ROUNDS, OnlinePredictor, pedestrian_path, visible_agents
 from predictor.ours import OursPredictor
 from predictor.tracking import SensorNoise
 from sim.types import AgentKind, AgentState, LightPhase, Snapshot
@@ -61,13 +61,14 @@ def test_red_light_offence_warning():
     starts = {1: (20.0, W / 2, 8.0, AgentKind.OBSERVER), 2: (40.0, -W / 2, 14.0, AgentKind.AGENT),
               4: (40.0, W / 2, 6.0, AgentKind.AGENT)}
     online = OnlinePredictor(m, [OursPredictor()], t_obs=40, sensor=None)
-    for f in range(40):
+    for f in range(39 + WARN_ROUNDS):  # predictions from frame 39 on: the condition holds in every round
         online.update(_scene(f, starts, LightPhase.RED), 1)
+        assert bool(online.warnings) == (f >= 39 + WARN_ROUNDS - 1)  # warned once it held WARN_ROUNDS rounds
     assert online.warnings, "a vehicle at 14 m/s 5 m before a red line must raise a warning"
     w = online.warnings[0]
     assert w.agent_id == 2 and w.stop_id == 0 and w.method == "ours" and w.speed > 13.0 and 0 < w.distance < 10
     calm = OnlinePredictor(m, [OursPredictor()], t_obs=40, sensor=None)
-    for f in range(40):
+    for f in range(39 + WARN_ROUNDS):
         calm.update(_scene(f, starts, LightPhase.GREEN), 1)
     assert calm.warnings == []
 

@@ -54,6 +54,22 @@ def test_slow_vehicle_stops_before_red_line_and_fast_one_runs_it():
     assert green.points[-1, 0] > 100.0  # the same slow vehicle drives on at green
 
 
+def test_a_red_line_repels_only_until_its_release():
+    m = straight_road(red_at=100.0)
+    h = history(90, -W / 2, 6.0)
+    it = interpret(m, h, None)
+    t = np.arange(1, 41) * 0.1
+    guess = np.c_[90.0 + 6.0 * t, np.full(40, -W / 2)]  # through the line at 6 m/s (crossing at about 1.7 s)
+    v_des = np.tile([6.0, 0.0], (40, 1))
+    costs = {}
+    for until in (np.inf, 1.0, 0.0):
+        cm = build_costmap(m, h[-1, :3], guess, it.reference, v_des, light_phases=(LightPhase.RED,), stop_ids=(0,),
+                           stop_release={0: until})
+        assert cm.stop_ids == (0,) and cm.stop_until == (until,)
+        costs[until] = trajectory_cost(cm, guess, h[-1])["r"]
+    assert costs[np.inf] > 1.0 and costs[1.0] < 0.05 * costs[np.inf]  # only the first second's approach counts
+    assert costs[0.0] == 0.0  # released now: no red-light cost at all
+
 def test_red_crossing_probability_is_the_weight_of_the_crossing_modes():
     m = straight_road(red_at=100.0)
     state = np.array([80.0, -W / 2, 0.0, 10.0])
