@@ -52,8 +52,7 @@ def red_crossings(lines: tuple[np.ndarray, np.ndarray, tuple[int, ...]], lanemap
     """Stop lines (points (S, 2), dirs (S, 2), ids) whose light is RED and that the predicted `points` (N, 2) cross
     while it is (with the signal timing `green_in` [s] per light id: before it turns GREEN)."""
     light_of = {sl.stop_id: sl.light_id for sl in lanemap.stop_lines}
-    phase_of = {sl.stop_id: (light_phases[sl.light_id] if 0 <= sl.light_id < len(light_phases) else None)
-                for sl in lanemap.stop_lines}
+    phase_of = {sid: (light_phases[li] if 0 <= li < len(light_phases) else None) for sid, li in light_of.items()}
     out = []
     pts = np.concatenate([np.asarray(state[None, :2], dtype=float), points])
     for sp, sd, sid in zip(*lines):
