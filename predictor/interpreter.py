@@ -335,6 +335,8 @@ def scene_speeds(lanemap: LaneMap | None, reference: Reference, policy: Policy, 
     share = m.limit_weight * limit_evidence(v0, a0, gap, m)
     if m.pace_accel > 0 and a0 > 0:  # a car still speeding up has not reached its pace: the limit is the better target
         share += (1.0 - share) * min(a0 / m.pace_accel, 1.0)
+    if max(v0, v_seen) < m.pace_min_speed:  # no own pace measured yet: the limit is the only evidence
+        share = 1.0
     cruise = share * limit * m.cruise_factor + (1.0 - share) * own if math.isfinite(limit) else own
     # A car at or above its limit target is not pulled down by it (nor by an unknown limit) unless it is measured to
     # brake: the floor comes down with the braking beyond 0.5 m/s^2 (continuously: a measured acceleration near

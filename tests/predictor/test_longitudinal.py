@@ -221,6 +221,21 @@ def test_a_car_speeding_up_is_pulled_towards_the_limit_not_held_at_its_pace():
         interpret(lm, steady, None, scene=Scene(model=m)).speeds[-1])  # not speeding up: the blend as before
 
 
+def test_a_car_that_has_only_waited_takes_the_limit_as_its_pace():
+    lm = straight_road()  # limit 13.9 m/s
+    m = DriverModel(limit_weight=0.5, cruise_factor=1.0, a_max=2.0, accel_tau_s=0.25)
+    on = replace(m, pace_min_speed=2.0)
+    waiting = history(0.0, x_end=100.0)  # stood for its whole history: no pace of its own measured
+    blend = interpret(lm, waiting, None, n=80, scene=Scene(model=m)).speeds
+    limit = interpret(lm, waiting, None, n=80, scene=Scene(model=on)).speeds
+    # The blend with the "own pace" of a standing car (1 m/s) halves the target (7.45 m/s); with the limit as the
+    # target the car keeps accelerating past it.
+    assert blend.max() <= 7.45 + 1e-6 < limit[-1] <= 13.9 + 1e-6 and np.all(limit >= blend - 1e-9)
+    steady = history(9.0)  # has a measured pace: unchanged
+    assert np.array_equal(interpret(lm, steady, None, scene=Scene(model=on)).speeds,
+                          interpret(lm, steady, None, scene=Scene(model=m)).speeds)
+
+
 def test_curve_envelope_of_a_short_finely_sampled_reference():
     from predictor.interpreter import curve_envelope
 
