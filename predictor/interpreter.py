@@ -321,7 +321,8 @@ def scene_speeds(lanemap: LaneMap | None, reference: Reference, policy: Policy, 
 
     The desired speed blends (`limit_weight` times `limit_evidence`: on a free road, or accelerating, or
     standing) the reference's limit times the model's cruise factor with the vehicle's own pace,
-    max(v0 + max(a0, 0) accel_tau_s, `v_seen` the fastest speed of its history) (without a limit, or with
+    max(v0 + max(a0, 0) accel_tau_s, `v_seen` the fastest speed of its history, and for a car speeding up the desired
+    speed its acceleration shows by the IDM, v0 / (1 - min(a0 / a_max, idm_pace))^(1/4)) (without a limit, or with
     `speed_limit` off: the own pace alone); a car that is not braking is never pulled below its current speed
     by the limit (drivers exceed limits; a file's defaulted limit may be far too low), and the curve
     envelope (curvature smoothed over CURVE_SMOOTH_S of travel) caps it except for lane changes; stop
@@ -331,6 +332,8 @@ def scene_speeds(lanemap: LaneMap | None, reference: Reference, policy: Policy, 
     m = scene.model
     limit = reference.speed_limit if speed_limit and math.isfinite(reference.speed_limit) else math.nan
     own = max(v0 + max(a0, 0.0) * m.accel_tau_s, v_seen, 1.0)  # the vehicle's own pace
+    if m.idm_pace > 0 and a0 > 0:  # a car speeding up is below its desired speed: invert the IDM's free-road law
+        own = max(own, v0 / (1.0 - min(a0 / m.a_max, m.idm_pace)) ** 0.25)
     gap = math.inf if leader is None or not math.isfinite(leader.s[0]) else float(leader.s[0]) - CAR_REAR - CAR_FRONT
     share = m.limit_weight * limit_evidence(v0, a0, gap, m)
     if m.pace_accel > 0 and a0 > 0:  # a car still speeding up has not reached its pace: the limit is the better target

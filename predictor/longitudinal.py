@@ -87,15 +87,20 @@ class DriverModel:
     #                          something out of view holds it (0: off; the limit pulls it up)
     pace_min_speed: float = 0.0  # [m/s] a car that has not been this fast in its whole history (a car waiting or
     #                              starting up) shows no pace of its own: the limit alone sets its desired speed (0: off)
+    idm_pace: float = 0.0  # [-] a car speeding up shows its desired speed through the IDM's free-road law: a measured
+    #                        a0 > 0 at speed v gives v / (1 - a0 / a_max)^(1/4), with a0 / a_max taken up to this
+    #                        ratio (0: off; see `scene_speeds`)
     green_start_s: float = 0.5  # [s] a car held at a RED line sets off this long after its light turns GREEN (with the
     #                             signal timing, `Scene.green_in`; a driver's reaction to the green)
 
     def __post_init__(self) -> None:
         for name, v in self.__dict__.items():
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and (v > 0 or (v == 0 and name in ("limit_accel", "free_headway_s", "run_prior", "reaction_s", "headway_min_s", "pace_accel", "gap_accept_s", "approach_evidence", "stand_calibrate_speed", "hard_brake", "hard_brake_speed", "hold_speed", "pace_min_speed")))):
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and (v > 0 or (v == 0 and name in ("limit_accel", "free_headway_s", "run_prior", "reaction_s", "headway_min_s", "pace_accel", "gap_accept_s", "approach_evidence", "stand_calibrate_speed", "hard_brake", "hard_brake_speed", "hold_speed", "pace_min_speed", "idm_pace")))):
                 raise ValueError(f"DriverModel.{name} = {v!r}; expected a finite value > 0")
         if self.run_prior >= 1:
             raise ValueError(f"DriverModel.run_prior = {self.run_prior!r}; expected a probability in [0, 1)")
+        if self.idm_pace >= 1:
+            raise ValueError(f"DriverModel.idm_pace = {self.idm_pace!r}; expected a ratio in [0, 1)")
         if self.limit_weight > 1:
             raise ValueError(f"DriverModel.limit_weight = {self.limit_weight!r}; expected a share in (0, 1]")
 

@@ -236,6 +236,25 @@ def test_a_car_that_has_only_waited_takes_the_limit_as_its_pace():
                           interpret(lm, steady, None, scene=Scene(model=m)).speeds)
 
 
+def test_a_car_speeding_up_shows_its_desired_speed_through_the_idm():
+    lm = straight_road()  # limit 13.9 m/s
+    m = DriverModel(limit_weight=0.5, cruise_factor=0.73, a_max=2.4, accel_tau_s=0.25)  # limit target 10.1 m/s
+    on = replace(m, idm_pace=0.9)
+    rising = history(11.0, accel=1.8)  # already above the limit target and still speeding up
+    off_v = interpret(lm, rising, None, n=60, scene=Scene(model=m)).speeds
+    on_v = interpret(lm, rising, None, n=60, scene=Scene(model=on)).speeds
+    # Without the inversion the blend holds it at about its speed; 1.8 of 2.4 m/s^2 says its own pace is
+    # 11 / 0.25^(1/4) = 15.6 m/s, and the blend with the limit target (about 12.9 m/s) is approached from below.
+    assert off_v[-1] < 11.6 < 12.5 < on_v[-1] <= 11.0 / 0.25 ** 0.25 + 1e-6 and np.all(on_v >= off_v - 1e-9)
+    assert np.array_equal(interpret(lm, history(9.0), None, scene=Scene(model=on)).speeds,
+                          interpret(lm, history(9.0), None, scene=Scene(model=m)).speeds)  # steady: unchanged
+    braking = history(9.0, accel=-1.0)
+    assert np.array_equal(interpret(lm, braking, None, scene=Scene(model=on)).speeds,
+                          interpret(lm, braking, None, scene=Scene(model=m)).speeds)
+    with pytest.raises(ValueError, match="idm_pace"):
+        DriverModel(idm_pace=1.0)
+
+
 def test_curve_envelope_of_a_short_finely_sampled_reference():
     from predictor.interpreter import curve_envelope
 
