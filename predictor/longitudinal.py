@@ -39,6 +39,7 @@ PED_LOOK_S = 3.0  # [s] how far ahead a pedestrian's walk is checked against the
 FREE_DECEL = 4.0  # [m/s^2] the hardest braking towards a lower desired speed (a curve, a lower limit)
 ENVELOPE_TAU_S = 0.5  # [s] time constant with which a car above its desired speed comes down to it
 LEADER_HALF_WIDTH = 1.7  # [m] a vehicle this close to the reference, heading along it, is followed
+OVERLAP_M = 0.5  # [m] a vehicle overlapping the ego along the reference by more than this is beside it, not ahead
 LEADER_EXTEND_M = 200.0  # [m] a leader's track is projected onto the reference extended straight this far past its end
 
 
@@ -148,6 +149,8 @@ def find_leader(reference: Reference, tracks: dict[int, np.ndarray], n: int, h: 
     s0, lat0 = project_track(pts, cs_ext, np.stack([tr[0] for tr in cands]))  # every first point in one call (rows independent)
     for tr, s_first, lat_first in zip(cands, s0, lat0):
         if not (lat_first < LEADER_HALF_WIDTH and 0.0 < s_first < cs[-1] - 1.0):
+            continue
+        if s_first - CAR_REAR - CAR_FRONT < -OVERLAP_M:  # overlapping along the path: beside the ego, not ahead of it
             continue
         s_all, lat_all = project_track(pts, cs_ext, tr)
         if s_all[-1] < s_all[0] - 1.0:  # moving against the reference: oncoming, not a leader

@@ -71,6 +71,16 @@ def test_a_leader_driving_past_the_end_of_the_reference_keeps_its_speed():
     assert lead.s[-1] == pytest.approx(70.0, abs=0.1) and np.allclose(lead.v, 10.0, atol=0.05)  # no phantom stop
 
 
+def test_a_car_overlapping_the_ego_along_the_path_is_beside_it_not_a_leader():
+    ref = straight_ref()  # the ego's rear axle at s = 0: its front bumper at 3.5 m
+    t = 8.0 * H * np.arange(N)  # row k at t + (k + 1) h
+    beside = np.stack([3.6 + t, np.full(N, 1.4)], axis=1)  # rear bumper at 2.6 m: overlaps the ego by 0.9 m
+    assert find_leader(ref, {4: beside}, N, H) is None
+    close = np.stack([5.0 + t, np.zeros(N)], axis=1)  # a queue's bumper gap of 0.5 m: followed
+    lead = find_leader(ref, {4: beside, 5: close}, N, H)
+    assert lead is not None and lead.s[0] == pytest.approx(5.0, abs=0.1)
+
+
 def test_oncoming_car_is_not_a_leader():
     ref = straight_ref()
     oncoming = np.stack([60.0 - 10.0 * H * np.arange(1, N + 1), np.zeros(N)], axis=1)
