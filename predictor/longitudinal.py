@@ -148,9 +148,8 @@ def find_leader(reference: Reference, tracks: dict[int, np.ndarray], n: int, h: 
         return None
     s0, lat0 = project_track(pts, cs_ext, np.stack([tr[0] for tr in cands]))  # every first point in one call (rows independent)
     for tr, s_first, lat_first in zip(cands, s0, lat0):
-        if not (lat_first < LEADER_HALF_WIDTH and 0.0 < s_first < cs[-1] - 1.0):
-            continue
-        if s_first - CAR_REAR - CAR_FRONT < -OVERLAP_M:  # overlapping along the path: beside the ego, not ahead of it
+        # ahead of the ego and not overlapping it along the path (an overlapping car is beside it, in the next lane)
+        if not (lat_first < LEADER_HALF_WIDTH and CAR_REAR + CAR_FRONT - OVERLAP_M <= s_first < cs[-1] - 1.0):
             continue
         s_all, lat_all = project_track(pts, cs_ext, tr)
         if s_all[-1] < s_all[0] - 1.0:  # moving against the reference: oncoming, not a leader
