@@ -177,7 +177,7 @@ def bench_predictor(rounds: int = 500, town_seed: int = 3, policy_net=None) -> d
     ours = OursPredictor(policy_net=policy_net if policy_net is not None else _policy_net())
     ctxs = [[PredictContext(lanemap=lanemap, frame=r, light_phases=phases, others=o)
              for o in _others(lanemap, h)] for r, h in enumerate(variants)]
-    keys = ("network_ms", "interpreter_ms", "cost_map_ms", "optimization_ms", "total_ms")
+    keys = ("network_ms", "interpreter_ms", "cost_map_ms", "optimization_ms", "forecast_ms", "total_ms")
     stages = {k: [] for k in keys}
     cpu = {k: [] for k in keys}
     iters, second, round_ms, round_cpu, round_net = [], [], [], [], []
@@ -211,6 +211,7 @@ def bench_predictor(rounds: int = 500, town_seed: int = 3, policy_net=None) -> d
         "interpreter_ms": med["interpreter_ms"],
         "cost_map_ms": med["cost_map_ms"],
         "optimization_ms": med["optimization_ms"],
+        "forecast_ms": med["forecast_ms"],
         "total_ms_per_vehicle": med["total_ms"],
         "round_10_vehicles_ms": float(np.median(round_ms)),
         "round_10_over_single": float(np.median(round_ms)) / med["total_ms"],

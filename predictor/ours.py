@@ -395,7 +395,7 @@ class OursPredictor:
                                                        scene.green_in)
         info["status"] = status
         clock.wall["network_ms"], clock.cpu["network_ms"] = net
-        clock.lap(None)
+        clock.lap("forecast_ms")  # the modes' mean, its anchor and projections, the multimodal set, red crossings
         for d in (clock.wall, clock.cpu):
             d["total_ms"] = sum(d.values())
         info.update(clock.wall)
@@ -408,7 +408,7 @@ class OursPredictor:
 def stage_times(pred: Prediction) -> dict[str, float]:
     """The per-stage timings [ms] recorded in a prediction's info (missing stages read 0)."""
     return {k: float(pred.info.get(k, 0.0)) for k in ("network_ms", "interpreter_ms", "cost_map_ms",
-                                                       "optimization_ms", "total_ms")}
+                                                       "optimization_ms", "forecast_ms", "total_ms")}
 
 
 __all__ = ["ABLATIONS", "OursPredictor", "RedCrossing", "mode_red_crossings", "no_reversal", "red_crossings", "stage_times"]
