@@ -169,7 +169,9 @@ def test_ours_variants_names_and_stage_timings():
         assert p.method == name and p.points.shape == (40, 2) and np.all(np.isfinite(p.points))
     p = OURS.predict(h, 40, ctx)
     assert p.policy == Policy.FORWARD and p.policy_probs is None
-    assert {"network_ms", "cost_map_ms", "optimization_ms", "total_ms"} <= set(p.info)
+    stages = ("network_ms", "interpreter_ms", "cost_map_ms", "optimization_ms", "forecast_ms")
+    assert set(stages) | {"total_ms"} <= set(p.info) and p.info["forecast_ms"] > 0
+    assert p.info["total_ms"] == pytest.approx(sum(p.info[k] for k in stages))  # every stage counted, the forecast too
     guess_only = OursPredictor.variant("ours_no_opt").predict(h, 40, ctx)
     assert "optimization_ms" not in guess_only.info
     with pytest.raises(ValueError, match="unknown ours variant"):
