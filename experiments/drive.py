@@ -30,6 +30,7 @@ def drive(
     commonroad: str | Path | None = None,
     follow_id: int | None = None,
     export_commonroad: bool = False,
+    export_dt: float = FRAME_DT,
     width: int = 640,
     height: int = 480,
     methods: tuple[str, ...] = DEFAULT_METHODS,
@@ -63,6 +64,8 @@ def drive(
             vehicles kinematic, the observer following `follow_id`, default the longest-recorded vehicle).
         follow_id: the CommonRoad obstacle id the observer follows.
         export_commonroad: also write the episode as CommonRoad XML.
+        export_dt: [s] the time step of that file, a multiple of the 0.1 s frame step (0.2 or 0.5 s, as real
+            datasets record; every k-th frame is kept).
         width, height: image size [px].
         methods: the predictors run live (names of `predictor.registry`; "ours" is run first); () for none.
         script: a drive script file (timeline or wheel recording) put on the player.
@@ -82,6 +85,7 @@ def drive(
     from experiments.scenario_args import load_script, resolve_scenario, with_script
 
     methods = _method_list(methods)
+    export_every = export_stride(export_dt)
     out = Path(out_dir)
     if video is None:
         video = scenario_name is None and commonroad is None
@@ -140,7 +144,7 @@ def drive(
         files.append(atomic_write_text(out / "predictions_multi.csv",  # every mode, beside the top-1 rows
                                        multi_csv_text((), header=True) + multi_csv_rows(log, methods)))
         predict = _prediction_summary(log, methods, live, report)
-    return _write_outputs(out, rec, files, export_commonroad, predict)
+    return _write_outputs(out, rec, files, export_commonroad, predict, export_every)
 
 
 def shipped_predictors(methods: tuple[str, ...]) -> list:
@@ -207,7 +211,8 @@ def _meta(res):
     return EpisodeMeta(scenario=sc.name, seed=sc.seed, town_seed=sc.town_seed, map=res.lanemap.name or sc.map)
 
 
-def _write_outputs(out: Path, res, files: list[Path], export_commonroad: bool, predict: dict | None = None) -> dict:
+def _write_outputs(out: Path, res, files: list[Path], export_commonroad: bool, predict: dict | None = None,
+                   export_every: int = 1) -> dict:
     from sim.recording import episode_arrays, tracks_csv
 
     snaps, meta = res.snapshots, _meta(res)
@@ -217,7 +222,7 @@ def _write_outputs(out: Path, res, files: list[Path], export_commonroad: bool, p
     if export_commonroad:
         files.append(
             atomic_write_bytes(
-                out / "episode.xml", episode_commonroad_xml(arrays, res.lanemap, meta.scenario)
+                out / "episode.xml", episode_commonroad_xml(arrays, res.lanemap, meta.scenario, export_every)
             )
         )
     kinds = {a.agent_id: AgentKind(a.kind).value for s in snaps for a in s.agents}
@@ -238,21 +243,31 @@ def _write_outputs(out: Path, res, files: list[Path], export_commonroad: bool, p
     return summary
 
 
-def episode_commonroad_xml(arrays: dict[str, np.ndarray], lanemap, name: str) -> bytes:
-    """A recorded episode's cars as CommonRoad 2020a XML with its lanelet map (centre of each car's box)."""
+def export_stride(dt: float) -> int:
+    """Frames per time step of an exported CommonRoad file at `dt` [s]; ValueError names --export-dt."""
+    k = round(float(dt) / FRAME_DT) if math.isfinite(float(dt)) else 0
+    if k < 1 or abs(k * FRAME_DT - float(dt)) > 1e-9:
+        raise ValueError(f"--export-dt {dt!r}: expected a positive multiple of the {FRAME_DT} s frame step "
+                         "(e.g. 0.1, 0.2, 0.5)")
+    return k
+
+
+def episode_commonroad_xml(arrays: dict[str, np.ndarray], lanemap, name: str, every: int = 1) -> bytes:
+    """A recorded episode's cars as CommonRoad 2020a XML with its lanelet map (centre of each car's box), every
+    `every`-th frame (time step `every` x 0.1 s)."""
     from sim.car import CarParams
     from sim.commonroad import commonroad_xml, tracks_from_arrays
 
-    cars = arrays["kind"] != 3
+    cars = (arrays["kind"] != 3) & (arrays["frame"] % every == 0)
     half_wb = CarParams().wheelbase / 2  # the box centre is half a wheelbase ahead of the rear axle
     yaw = arrays["yaw"][cars]
     x = arrays["x"][cars] + half_wb * np.cos(yaw)
     y = arrays["y"][cars] + half_wb * np.sin(yaw)
     tracks = tracks_from_arrays(
-        arrays["agent_id"][cars], arrays["frame"][cars], x, y, yaw, arrays["speed"][cars], FRAME_DT
+        arrays["agent_id"][cars], arrays["frame"][cars] // every, x, y, yaw, arrays["speed"][cars], every * FRAME_DT
     )
     safe = "".join(c if c.isalnum() else "" for c in name.title()) or "Episode"
-    return commonroad_xml(lanemap, tracks, FRAME_DT, f"ZAM_{safe}-1_1_T-1")
+    return commonroad_xml(lanemap, tracks, every * FRAME_DT, f"ZAM_{safe}-1_1_T-1")
 
 
 def _cmd(args: argparse.Namespace) -> int:
@@ -268,6 +283,7 @@ def _cmd(args: argparse.Namespace) -> int:
         commonroad=args.commonroad,
         follow_id=args.follow,
         export_commonroad=args.export_commonroad,
+        export_dt=args.export_dt,
         width=args.width,
         height=args.height,
         methods=methods,
@@ -317,6 +333,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--commonroad", default=None, help="replay a CommonRoad XML file instead of a scenario")
     p.add_argument("--follow", type=int, default=None, help="CommonRoad obstacle id the observer follows")
     p.add_argument("--export-commonroad", action="store_true", help="also write episode.xml (CommonRoad 2020a)")
+    p.add_argument("--export-dt", type=float, default=FRAME_DT,
+                   help="[s] time step of episode.xml: a multiple of the 0.1 s frame step (default 0.1; 0.2 or 0.5 "
+                        "as real datasets record)")
     p.add_argument("--width", type=int, default=640, help="image width [px]")
     p.add_argument("--height", type=int, default=480, help="image height [px]")
     p.add_argument("--methods", default=",".join(DEFAULT_METHODS),

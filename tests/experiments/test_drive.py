@@ -129,6 +129,24 @@ def test_commonroad_replay_follows_a_recorded_vehicle_and_exports(tmp_path):
     assert len(back.tracks) == len(s["agents"]) and len(back.lanemap.lanes) == len(cr.lanemap.lanes)
 
 
+def test_a_drive_exports_at_a_real_dataset_time_step_and_a_bad_step_is_one_line(tmp_path, capsys):
+    from sim.commonroad import load_commonroad
+
+    args = ["drive", "random_highway", "--seed", "3", "--seconds", "2.4", "--no-predict", "--export-commonroad"]
+    assert main([*args, "--out", str(tmp_path / "a")]) == 0
+    assert main([*args, "--export-dt", "0.5", "--out", str(tmp_path / "b")]) == 0
+    fine, coarse = (load_commonroad(tmp_path / d / "episode.xml") for d in ("a", "b"))
+    assert coarse.dt == pytest.approx(0.5) and fine.dt == pytest.approx(0.1)
+    for tr in coarse.tracks:  # every 5th frame of the same drive, at time step frame / 5
+        ref = next(t for t in fine.tracks if t.obstacle_id == tr.obstacle_id)
+        at = {int(k): i for i, k in enumerate(ref.time_steps)}
+        rows = [at[5 * int(k)] for k in tr.time_steps]
+        assert np.allclose(tr.xy, ref.xy[rows], atol=1e-6) and len(tr.time_steps) >= 4
+    assert main([*args, "--export-dt", "0.25", "--out", str(tmp_path / "c")]) != 0
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--export-dt" in err[0] and "0.25" in err[0]
+
+
 def test_atomic_writers_leave_no_partial_files(tmp_path):
     atomic_write_text(tmp_path / "a.txt", "hello")
     atomic_savez(tmp_path / "b.npz", x=np.arange(3))
