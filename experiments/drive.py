@@ -222,7 +222,8 @@ def _write_outputs(out: Path, res, files: list[Path], export_commonroad: bool, p
     if export_commonroad:
         files.append(
             atomic_write_bytes(
-                out / "episode.xml", episode_commonroad_xml(arrays, res.lanemap, meta.scenario, export_every)
+                out / "episode.xml", episode_commonroad_xml(arrays, res.lanemap, meta.scenario, export_every,
+                                                            _map_number(meta), max(int(meta.seed), 0) + 1)
             )
         )
     kinds = {a.agent_id: AgentKind(a.kind).value for s in snaps for a in s.agents}
@@ -252,9 +253,17 @@ def export_stride(dt: float) -> int:
     return k
 
 
-def episode_commonroad_xml(arrays: dict[str, np.ndarray], lanemap, name: str, every: int = 1) -> bytes:
+def _map_number(meta) -> int:
+    """The benchmark id's map number of an episode: its town (or highway) seed, else 1."""
+    n = meta.town_seed if meta.town_seed is not None else meta.seed
+    return int(n) if n is not None and int(n) >= 1 else 1
+
+
+def episode_commonroad_xml(arrays: dict[str, np.ndarray], lanemap, name: str, every: int = 1, map_number: int = 1,
+                           config: int = 1) -> bytes:
     """A recorded episode's cars as CommonRoad 2020a XML with its lanelet map (centre of each car's box), every
-    `every`-th frame (time step `every` x 0.1 s)."""
+    `every`-th frame (time step `every` x 0.1 s); benchmark id ZAM_<Name>-<map_number>_<config>_T-1 (the town and
+    scenario seeds of an episode, so that the exports of different towns are different recordings)."""
     from sim.car import CarParams
     from sim.commonroad import commonroad_xml, tracks_from_arrays
 
@@ -267,7 +276,7 @@ def episode_commonroad_xml(arrays: dict[str, np.ndarray], lanemap, name: str, ev
         arrays["agent_id"][cars], arrays["frame"][cars] // every, x, y, yaw, arrays["speed"][cars], every * FRAME_DT
     )
     safe = "".join(c if c.isalnum() else "" for c in name.title()) or "Episode"
-    return commonroad_xml(lanemap, tracks, every * FRAME_DT, f"ZAM_{safe}-1_1_T-1")
+    return commonroad_xml(lanemap, tracks, every * FRAME_DT, f"ZAM_{safe}-{map_number}_{config}_T-1")
 
 
 def _cmd(args: argparse.Namespace) -> int:

@@ -142,6 +142,10 @@ def test_a_drive_exports_at_a_real_dataset_time_step_and_a_bad_step_is_one_line(
         at = {int(k): i for i, k in enumerate(ref.time_steps)}
         rows = [at[5 * int(k)] for k in tr.time_steps]
         assert np.allclose(tr.xy, ref.xy[rows], atol=1e-6) and len(tr.time_steps) >= 4
+    other = [a if a != "3" else "4" for a in args]
+    assert main([*other, "--out", str(tmp_path / "d")]) == 0  # another highway: another recording
+    ids = {load_commonroad(tmp_path / d / "episode.xml").benchmark_id for d in ("a", "d")}
+    assert len(ids) == 2, ids
     assert main([*args, "--export-dt", "0.25", "--out", str(tmp_path / "c")]) != 0
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "--export-dt" in err[0] and "0.25" in err[0]
