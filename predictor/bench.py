@@ -11,7 +11,7 @@ import numpy as np
 
 from predictor.base import PredictContext
 from predictor.interpreter import interpret
-from predictor.ours import OursPredictor
+from predictor.ours import STAGE_KEYS, OursPredictor
 from sim.types import LightPhase
 
 N_VEHICLES = 10
@@ -177,7 +177,7 @@ def bench_predictor(rounds: int = 500, town_seed: int = 3, policy_net=None) -> d
     ours = OursPredictor(policy_net=policy_net if policy_net is not None else _policy_net())
     ctxs = [[PredictContext(lanemap=lanemap, frame=r, light_phases=phases, others=o)
              for o in _others(lanemap, h)] for r, h in enumerate(variants)]
-    keys = ("network_ms", "interpreter_ms", "cost_map_ms", "optimization_ms", "forecast_ms", "total_ms")
+    keys = STAGE_KEYS
     stages = {k: [] for k in keys}
     cpu = {k: [] for k in keys}
     iters, second, round_ms, round_cpu, round_net = [], [], [], [], []

@@ -405,10 +405,12 @@ class OursPredictor:
                           modes=multi)
 
 
+STAGE_KEYS = ("network_ms", "interpreter_ms", "cost_map_ms", "optimization_ms", "forecast_ms", "total_ms")  # info[...]
+
+
 def stage_times(pred: Prediction) -> dict[str, float]:
     """The per-stage timings [ms] recorded in a prediction's info (missing stages read 0)."""
-    return {k: float(pred.info.get(k, 0.0)) for k in ("network_ms", "interpreter_ms", "cost_map_ms",
-                                                       "optimization_ms", "forecast_ms", "total_ms")}
+    return {k: float(pred.info.get(k, 0.0)) for k in STAGE_KEYS}
 
 
-__all__ = ["ABLATIONS", "OursPredictor", "RedCrossing", "mode_red_crossings", "no_reversal", "red_crossings", "stage_times"]
+__all__ = ["ABLATIONS", "STAGE_KEYS", "OursPredictor", "RedCrossing", "mode_red_crossings", "no_reversal", "red_crossings", "stage_times"]
