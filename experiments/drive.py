@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -14,6 +15,8 @@ from experiments.io import atomic_savez, atomic_write_bytes, atomic_write_text
 from experiments.perception import add_perception_flag, perception_callback
 from predictor.evaluation import EpisodeLog, csv_rows, csv_text, multi_csv_rows, multi_csv_text
 from sim.types import FRAME_DT, AgentKind
+
+PEDESTRIAN_SIZE_M = 0.5  # [m] a pedestrian's square footprint in an exported CommonRoad file
 
 DEFAULT_METHODS = ("ours",)
 
@@ -261,13 +264,17 @@ def _map_number(meta) -> int:
 
 def episode_commonroad_xml(arrays: dict[str, np.ndarray], lanemap, name: str, every: int = 1, map_number: int = 1,
                            config: int = 1) -> bytes:
-    """A recorded episode's cars as CommonRoad 2020a XML with its lanelet map (centre of each car's box), every
+    """A recorded episode's cars (centre of each car's box) and pedestrians (type "pedestrian") as CommonRoad 2020a
+    XML with its lanelet map, every
     `every`-th frame (time step `every` x 0.1 s); benchmark id ZAM_<Name>-<map_number>_<config>_T-1 (the town and
     scenario seeds of an episode, so that the exports of different towns are different recordings)."""
     from sim.car import CarParams
     from sim.commonroad import commonroad_xml, tracks_from_arrays
+    from sim.recording import KIND_CODES
 
-    cars = (arrays["kind"] != 3) & (arrays["frame"] % every == 0)
+    on_step = arrays["frame"] % every == 0
+    walker = arrays["kind"] == KIND_CODES[AgentKind.PEDESTRIAN]
+    cars, peds = ~walker & on_step, walker & on_step
     half_wb = CarParams().wheelbase / 2  # the box centre is half a wheelbase ahead of the rear axle
     yaw = arrays["yaw"][cars]
     x = arrays["x"][cars] + half_wb * np.cos(yaw)
@@ -275,6 +282,9 @@ def episode_commonroad_xml(arrays: dict[str, np.ndarray], lanemap, name: str, ev
     tracks = tracks_from_arrays(
         arrays["agent_id"][cars], arrays["frame"][cars] // every, x, y, yaw, arrays["speed"][cars], every * FRAME_DT
     )
+    tracks += tuple(replace(tr, kind="pedestrian") for tr in tracks_from_arrays(  # walkers: CommonRoad pedestrians
+        arrays["agent_id"][peds], arrays["frame"][peds] // every, arrays["x"][peds], arrays["y"][peds],
+        arrays["yaw"][peds], arrays["speed"][peds], every * FRAME_DT, PEDESTRIAN_SIZE_M, PEDESTRIAN_SIZE_M))
     safe = "".join(c if c.isalnum() else "" for c in name.title()) or "Episode"
     return commonroad_xml(lanemap, tracks, every * FRAME_DT, f"ZAM_{safe}-{map_number}_{config}_T-1")
 

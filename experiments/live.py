@@ -174,10 +174,14 @@ class LiveRun:
         return None if self.scoring is None else self.scoring.online
 
     def finish(self) -> EpisodeLog:
-        """The log with the red-light events and trajectory sanity counts added (after the run)."""
+        """The log with the red-light events, trajectory sanity counts and the light check's report added (after
+        the run)."""
         if self.lanemap is not None:
             self.log.media["red_light"] = red_light_events(self.log, self.lanemap)
             self.log.media["sanity"] = trajectory_sanity(self.log, self.lanemap)
+        check = None if self.online is None else self.online.light_check
+        if check is not None:  # lights whose phases the observed traffic contradicted (predictor.lights)
+            self.log.media["light_check"] = check.report()
         return self.log
 
 

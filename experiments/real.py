@@ -108,7 +108,7 @@ def evaluate_real(files: Sequence[str | os.PathLike], out_dir: str | os.PathLike
                   horizon_s: float = 4.0, predictors: Sequence[Predictor] | None = None, progress: bool = False,
                   agents: Mapping[str, Collection[int]] | None = None, finetune: Mapping | None = None,
                   tracker: str = "kalman", workers: int = 1, backend: str = "local",
-                  address: str | None = None) -> dict:
+                  address: str | None = None, check_lights: bool = True) -> dict:
     """Evaluate predictors on CommonRoad files and write predictions.csv, results.json, results.md, figures.
 
     Args:
@@ -125,6 +125,8 @@ def evaluate_real(files: Sequence[str | os.PathLike], out_dir: str | os.PathLike
             the file's own position noise) or "none".
         workers, backend, address: the files in `workers` local processes or on Ray (`experiments.pool`), one
             job per file; one local worker: here, in order. The results do not depend on them.
+        check_lights: check each light's phases against the recorded stop-line crossings and pass a light they
+            contradict on as GREEN (`predictor.lights.LightCheck`; results["files"][id]["light_check"]).
 
     Returns:
         The results dictionary written to results.json.
@@ -153,7 +155,7 @@ def evaluate_real(files: Sequence[str | os.PathLike], out_dir: str | os.PathLike
         import torch
 
         jobs = [(sc.benchmark_id, sc, predictors, obs_s, horizon_s, None if agents is None else
-                 agents.get(sc.benchmark_id, ()), tracker, torch.get_num_threads()) for sc in scenarios]
+                 agents.get(sc.benchmark_id, ()), tracker, torch.get_num_threads(), check_lights) for sc in scenarios]
         remote = run_jobs(jobs, _file_job, workers, progress, "evaluate-real", "file", backend, address)
     elif progress:
         from tqdm import tqdm
@@ -170,7 +172,8 @@ def evaluate_real(files: Sequence[str | os.PathLike], out_dir: str | os.PathLike
         if bar is not None:
             bar.total += len(track_windows(sc, obs_s, horizon_s, sel)) * len(predictors)
             bar.refresh()
-        res, unmatched = remote.get(sc.benchmark_id) or _windows(sc, predictors, obs_s, horizon_s, sel, tracker, bar)
+        res, unmatched = remote.get(sc.benchmark_id) or _windows(sc, predictors, obs_s, horizon_s, sel, tracker, bar,
+                                                                 check_lights)
         parts.append(csv_text(res["rows"]))
         multi_parts.append(multi_csv_text(res["multi_rows"]))
         fig_name = f"birdseye_{sc.benchmark_id}.png"
@@ -179,7 +182,7 @@ def evaluate_real(files: Sequence[str | os.PathLike], out_dir: str | os.PathLike
             "source": sc.source, "dt": sc.dt, "n_tracks": len(sc.tracks), "n_windows": res["n_windows"],
             "figure": fig_name, "agents": "all" if sel is None else sorted(int(i) for i in sel),
             "warning_counts": sc.warning_counts, "warnings": warning_lines(sc),
-            "untracked_windows": unmatched,
+            "untracked_windows": unmatched, "light_check": res["lights"],
             "tracker_pos_sigma_m": file_pos_sigma(sc) if tracker == "kalman-auto" else None,
             "methods": {m: summarize_windows(res["errors"][m], res["steps"][m], horizon, res["probs"][m], res["chosen"][m],
                                              res["modes"][m]) for m in names},
@@ -200,18 +203,19 @@ def evaluate_real(files: Sequence[str | os.PathLike], out_dir: str | os.PathLike
     return results
 
 
-def _windows(sc: CommonRoadScenario, predictors, obs_s: float, horizon_s: float, sel, tracker: str, bar=None):
+def _windows(sc: CommonRoadScenario, predictors, obs_s: float, horizon_s: float, sel, tracker: str, bar=None,
+             check_lights: bool = True):
     """`run_windows` of one file through the tracking front end; and the count of windows it could not track."""
     preds, scene = tracked(predictors, sc, obs_s, tracker)
-    res = run_windows(sc, preds, obs_s, horizon_s, progress=bar, agents=sel)
+    res = run_windows(sc, preds, obs_s, horizon_s, progress=bar, agents=sel, check_lights=check_lights)
     return res, 0 if scene is None else scene.unmatched
 
 
 def _file_job(job: tuple) -> tuple:
     """One file as a pool job (torch threads as in the calling process): `_windows` of it."""
-    _, sc, predictors, obs_s, horizon_s, sel, tracker, threads = job
+    _, sc, predictors, obs_s, horizon_s, sel, tracker, threads, check_lights = job
     torch_threads(threads)
-    return _windows(sc, predictors, obs_s, horizon_s, sel, tracker)
+    return _windows(sc, predictors, obs_s, horizon_s, sel, tracker, check_lights=check_lights)
 
 
 def files_markdown(results: dict) -> str:
@@ -228,6 +232,10 @@ def files_markdown(results: dict) -> str:
         lines.append(f"- {block['source']} ({bid}): read" + (f" (position noise {sigma:.4f} m, estimated)" if sigma else "") + (
             "; " + ", ".join(f"{n} x {k}" for k, n in counts.items()) + " (skipped or defaulted, see results.json)"
             if counts else ", nothing skipped"))
+        for light, frame in ((block.get("light_check") or {}).get("dropped") or {}).items():
+            ok, late = block["light_check"]["crossings"].get(light, (0, 0))
+            lines.append(f"  - traffic light {light}: phases dropped at frame {frame} (taken as GREEN from then on); "
+                         f"its own stop-line crossings: {late} late in RED, {ok} agreeing")
         lines += [f"  - {w}" for w in block.get("warnings", [])[:10]]
         if len(block.get("warnings", [])) > 10:
             lines.append(f"  - ... {len(block['warnings']) - 10} more in results.json")
@@ -315,7 +323,8 @@ def _run(args: argparse.Namespace) -> int:
     keep = [m.strip() for m in args.methods.split(",") if m.strip()]
     preds = default_predictors(args.rnn, args.policy_net, args.ours, keep)
     res = evaluate_real(files, args.out, args.obs_s, args.horizon_s, preds, progress=not args.quiet,
-                        tracker=args.tracker, workers=args.workers, backend=args.backend, address=args.address)
+                        tracker=args.tracker, workers=args.workers, backend=args.backend, address=args.address,
+                        check_lights=args.light_check == "on")
     _print(res, args.out)
     return 0
 
@@ -365,6 +374,9 @@ def register(subparsers) -> None:
                    help="histories of every method: kalman (filter + smoother of the recorded positions with the "
                         "simulated sensor's noise, default), kalman-auto (the same with each file's own position "
                         "noise, estimated from its tracks) or none (the recorded states)")
+    p.add_argument("--light-check", default="on", choices=("on", "off"),
+                   help="on (default): a traffic light whose phases the recorded vehicles contradict (late RED "
+                        "crossings, `predictor.lights`) is taken as GREEN from then on; off: the file's cycles as given")
     p.add_argument("--finetune", action="store_true",
                    help="split each file's vehicles; add ours_finetuned (the --policy-net fine-tuned on one side) and "
                         "evaluate every row on the other side only")

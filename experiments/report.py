@@ -339,6 +339,11 @@ def render_markdown(results: dict) -> str:
                 f"Of {sa['predictions']} scored predictions of ours: {sa['reversing']} reverse (a step of more than "
                 f"5 cm backwards), {sa['off_drivable']} leave the drivable area (a point outside every lane and "
                 "junction polygon).", ""]
+    if "lights_dropped" in results:
+        dropped = results["lights_dropped"]
+        out += ["## Light check", "", "Lights whose phases the observed stop-line crossings contradicted (`predictor.lights`; "
+                "passed on to ours as GREEN from then on): " + ("; ".join(f"{case}: {len(d)} (light {', '.join(map(str, d))})"
+                                                                      for case, d in dropped.items()) or "none") + ".", ""]
     if results.get("perception"):
         out += perception_markdown(results)
     if results.get("red_light"):

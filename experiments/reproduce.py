@@ -302,6 +302,8 @@ def reproduce(
         "ours_sanity": {k: sum(lg.media.get("sanity", {}).get(k, 0) for lg in ordered)
                         for k in ("predictions", "reversing", "off_drivable")},
         "red_light": red_light_summary(ordered),
+        "lights_dropped": {lg.case: lg.media["light_check"]["dropped"] for lg in ordered
+                           if (lg.media.get("light_check") or {}).get("dropped")},
         "predictions_csv_rows": n_rows,
         "predictions_multi_csv_rows": n_multi,
         "multimodal_pooled": summarize_logs_modes(ordered, cfg.methods),

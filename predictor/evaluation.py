@@ -23,6 +23,9 @@ import numpy as np
 
 from predictor import metrics
 from predictor.base import Modes, PredictContext, Prediction, Predictor
+from predictor.hazards import HazardAges
+from predictor.lights import LightCheck
+from predictor.online import pedestrian_path
 from sim.types import FIRST_PEDESTRIAN_ID, FRAME_DT, OBSERVER_ID, PLAYER_ID, LightPhase, Policy
 
 HORIZON = 40  # [frames] T_pred of the simulation episodes
@@ -433,6 +436,16 @@ def red_light_summary(logs: list[EpisodeLog], offence_case: str = "red_light_off
 
 
 # ---------------------------------------------------------------------------------- recorded tracks
+def on_frame_grid(time_step: int, dt: float) -> bool:
+    """Whether a recording's `time_step` (of `dt` [s]) starts a window: every step at dt >= 0.1 s; finer steps only
+    the one nearest each 0.1 s frame (0.04 s: about every 2.5th step), as the predictor runs at 10 Hz and one
+    window per frame keeps the frame numbers unique."""
+    if dt >= FRAME_DT - _EPS:
+        return True
+    frame = round(time_step * dt / FRAME_DT)
+    return time_step == math.floor(frame * FRAME_DT / dt + 0.5)
+
+
 def track_windows(sc, obs_s: float = 2.0, horizon_s: float = 4.0, agents: Collection[int] | None = None) -> list[dict]:
     """Every evaluation window of every vehicle track of a `sim.commonroad.CommonRoadScenario`, sorted by
     (time step, obstacle id).
@@ -440,6 +453,7 @@ def track_windows(sc, obs_s: float = 2.0, horizon_s: float = 4.0, agents: Collec
     The history is the last round(obs_s / 0.1) states at 0.1 s (linearly interpolated where the file's dt
     is not 0.1 s; yaw unwrapped first), oldest first; the truth is the recording at the recorded times up
     to `horizon_s` ahead that fall on the 0.1 s grid, so windows near a track's end have shorter horizons.
+    A file finer than 0.1 s starts windows only at the step nearest each 0.1 s frame (`on_frame_grid`).
 
     Args:
         sc: the scenario.
@@ -463,6 +477,8 @@ def track_windows(sc, obs_s: float = 2.0, horizon_s: float = 4.0, agents: Collec
         t = tr.time_steps * sc.dt
         yaw = np.unwrap(tr.yaw)
         for k in range(len(t) - 1):
+            if not on_frame_grid(int(tr.time_steps[k]), sc.dt):
+                continue
             hist_t = t[k] - FRAME_DT * np.arange(n_obs - 1, -1, -1)
             if hist_t[0] < t[0] - _EPS:
                 continue
@@ -512,20 +528,29 @@ def _realign(points: np.ndarray, shift: int, horizon: int) -> np.ndarray:
 
 
 def run_windows(sc, predictors: Sequence[Predictor], obs_s: float = 2.0, horizon_s: float = 4.0, progress=None,
-                agents: Collection[int] | None = None) -> dict:
+                agents: Collection[int] | None = None, check_lights: bool = True) -> dict:
     """Run every predictor on every window of one recorded scenario (of the vehicles `agents`, default all).
 
     Frames run in time order, as online: the other vehicles are moving obstacles, given as this method's
     prediction for them from the previous round (re-aligned to t + k * 0.1 s), or, for a vehicle not
     predicted then, a constant-velocity extrapolation of its recorded state; their current positions are
-    `others_pos`. Light phases come from the file's cycles. `frame` is t in 0.1 s frames.
+    `others_pos`. Pedestrian tracks (CommonRoad type "pedestrian") are not vehicles there: they enter as
+    `pedestrians`, each walking on at its recorded velocity (`predictor.online.pedestrian_path`, crosswalk-aware),
+    as the online predictor hands them on; `light_ages` and `pedestrian_ages` come from the same clock
+    (`predictor.hazards.HazardAges`). Light phases come from the file's cycles; with `check_lights` a light whose phases the
+    recorded vehicles' stop-line crossings contradict is passed on as GREEN from then on
+    (`predictor.lights.LightCheck`, fed every recorded position at the frames with a window). `frame` is t in
+    0.1 s frames.
 
     Returns:
         {"rows": CSV rows, "errors": {method: [per-window (K,) errors]}, "steps": {method: [(K,) steps]},
          "probs": {method: [(6,) arrays]}, "chosen": {method: [Policy]}, "first": {method: [(H, 2)]}
          (each track's first window, for the figure), "modes": {method: [`mode_errors` items]},
-         "multi_rows": predictions_multi.csv rows of the methods with modes, "n_windows": int}.
+         "multi_rows": predictions_multi.csv rows of the methods with modes, "n_windows": int,
+         "lights": the light check's report (None without it)}.
     """
+    from sim.commonroad import VEHICLE_TYPES
+
     horizon = round(horizon_s / FRAME_DT)
     windows = track_windows(sc, obs_s, horizon_s, agents)
     lm, ratio = sc.lanemap, sc.dt / FRAME_DT
@@ -539,14 +564,23 @@ def run_windows(sc, predictors: Sequence[Predictor], obs_s: float = 2.0, horizon
     by_step: dict[int, list[dict]] = {}
     for w in windows:
         by_step.setdefault(w["time_step"], []).append(w)
+    check = LightCheck(lm) if check_lights else None  # fed the motor vehicles (a cyclist's red is not the cars')
+    motor = {tr.obstacle_id for tr in sc.tracks if tr.kind in VEHICLE_TYPES}
+    hazards = HazardAges(lm)
     for ts in sorted(by_step):
         frame = round(ts * ratio)
-        present = {}
+        present, walkers = {}, {}
         for tr in sc.tracks:
             k = tr.index_of(ts)
             if k is not None:
-                present[tr.obstacle_id] = (tr.xy[k], float(tr.yaw[k]), float(tr.v[k]))
+                (walkers if tr.kind == "pedestrian" else present)[tr.obstacle_id] = (tr.xy[k], float(tr.yaw[k]),
+                                                                                    float(tr.v[k]))
+        pedestrians = {o: pedestrian_path(xy[0], xy[1], v * math.cos(yaw), v * math.sin(yaw), horizon, FRAME_DT, lm)
+                       for o, (xy, yaw, v) in walkers.items()}
         phases = tuple(lt.phase(frame, FRAME_DT) for lt in lm.lights)
+        if check is not None:  # a light whose phases the recorded traffic contradicts is passed on as GREEN
+            phases = check.update(frame, FRAME_DT, {o: s[0] for o, s in present.items() if o in motor}, phases)
+        light_ages, ped_ages = hazards.update(frame, phases, pedestrians, FRAME_DT)
         for pred in predictors:
             m, new = pred.name, {}
             for w in by_step[ts]:
@@ -561,7 +595,8 @@ def run_windows(sc, predictors: Sequence[Predictor], obs_s: float = 2.0, horizon
                     else:
                         others[oid] = _cv(xy, yaw, v, horizon)
                 ctx = PredictContext(lanemap=lm, frame=frame, light_phases=phases, obstacles=obstacles, others=others,
-                                     others_pos={o: s[0].copy() for o, s in present.items() if o != aid}, dt=FRAME_DT)
+                                     others_pos={o: s[0].copy() for o, s in present.items() if o != aid}, dt=FRAME_DT,
+                                     pedestrians=pedestrians, light_ages=light_ages, pedestrian_ages=ped_ages)
                 p = pred.predict(w["history"], horizon, ctx)
                 pts = np.asarray(p.points, dtype=float)
                 if pts.shape != (horizon, 2):
@@ -586,6 +621,7 @@ def run_windows(sc, predictors: Sequence[Predictor], obs_s: float = 2.0, horizon
                 if progress is not None:
                     progress.update(1)
             prev[m] = new
+    res["lights"] = check.report() if check is not None else None
     return res
 
 

@@ -9,12 +9,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from predictor.base import PredictContext, Prediction
+from predictor.hazards import HazardAges
 from predictor.interpreter import measured_accel
-from predictor.longitudinal import PED_LOOK_S
+from predictor.lights import LightCheck
 from predictor.track_filter import KalmanTrack
 from predictor.tracking import SENSOR_NOISE, SensorNoise
 from sim.sensors import PEDESTRIAN
-from sim.types import FRAME_DT, AgentKind, AgentState, LightPhase, Snapshot
+from sim.types import FRAME_DT, AgentKind, AgentState, Snapshot
 
 REAR_OVERHANG = 1.0  # [m] rear axle to the rear bumper, to place a body rectangle around the reported pose
 
@@ -179,11 +180,15 @@ class OnlinePredictor:
         perception: a camera front end (`predictor.mot.CameraPerception`: rendered depth and segmentation,
             detector, multi-object tracker) used instead of the simulator's states; then the histories are
             the tracker's states keyed by its own track ids, and `sensor` and `sensing_range_m` are unused.
+        check_lights: check each light's phases against the tracked vehicles' stop-line crossings
+            (`predictor.lights.LightCheck`; `light_check.report()` says what it saw) and pass a light they
+            contradict on as GREEN; off: the phases as the snapshot gives them.
     """
 
     def __init__(self, lanemap, predictors: list, sensing_range_m: float = 60.0, fov_deg: float = 90.0,
                  sensor: SensorNoise | None = SENSOR_NOISE, seed: int = 0, t_obs: int = 40,
-                 horizon: int = 40, obstacles: tuple = (), warn_speed: float = 3.0, perception=None):
+                 horizon: int = 40, obstacles: tuple = (), warn_speed: float = 3.0, perception=None,
+                 check_lights: bool = True):
         if not predictors:
             raise ValueError("OnlinePredictor.predictors is empty; expected at least one predictor")
         if not (sensing_range_m > 0):
@@ -210,8 +215,8 @@ class OnlinePredictor:
         self._round_frame: int | None = None  # the previous prediction round's frame
         self.detections: list[Detection] = []
         self.perception = perception
-        self._light_since: dict[int, float | None] = {}  # light id -> frame its stop phase began (-inf: unseen; None: GREEN)
-        self._ped_since: dict[int, float | None] = {}  # pedestrian id -> frame its walk reached the road (None: off it)
+        self._hazards = HazardAges(lanemap)  # how long each light's stop phase and pedestrian's walk have been seen
+        self.light_check = LightCheck(lanemap) if lanemap is not None and check_lights else None
 
     def detect(self, snapshot: Snapshot, observer_id: int) -> list[Detection]:
         """Detections of the visible vehicles and pedestrians (sorted by id, so the noise draws are deterministic).
@@ -307,8 +312,11 @@ class OnlinePredictor:
             pedestrians[aid] = pedestrian_path(x, y, v * math.cos(yaw), v * math.sin(yaw), self.horizon, dt,
                                                self.lanemap)
         others_all = self._others(f, hists, snapshot.agent(observer_id), ego_plan, dt)
-        light_ages, ped_ages = self._hazard_ages(f, snapshot.light_phases, pedestrians, dt)
-        ctxs = [PredictContext(lanemap=self.lanemap, frame=f, light_phases=snapshot.light_phases,
+        phases = snapshot.light_phases
+        if self.light_check is not None:  # a light whose phases the observed traffic contradicts is passed on as GREEN
+            phases = self.light_check.update(f, dt, {aid: h[-1, :2] for aid, h in hists.items()}, phases)
+        light_ages, ped_ages = self._hazards.update(f, phases, pedestrians, dt)
+        ctxs = [PredictContext(lanemap=self.lanemap, frame=f, light_phases=phases,
                                obstacles=self.obstacles, others={k: v for k, v in others_all.items() if k != aid},
                                others_pos={k: h[-1, :2] for k, h in hists.items() if k != aid},
                                pedestrians=pedestrians, dt=dt, light_ages=light_ages, pedestrian_ages=ped_ages)
@@ -338,28 +346,6 @@ class OnlinePredictor:
         self._warn_run = runs
         self.warnings += self.last_warnings
         return out
-
-    def _hazard_ages(self, frame: int, phases, pedestrians: dict, dt: float) -> tuple[tuple, dict]:
-        """([s] per light, how long its stop phase has been seen; [s] per pedestrian, how long its walk has reached the
-        road): inf where the start happened before it was observed."""
-        since = self._light_since
-        for i, ph in enumerate(phases):
-            if LightPhase(int(ph)) == LightPhase.GREEN:
-                since[i] = None
-            elif since.get(i, -math.inf) is None:  # turned from GREEN while observed
-                since[i] = frame
-            else:
-                since.setdefault(i, -math.inf)  # a stop phase already showing when first seen: unseen start
-        light_ages = tuple(math.inf if since[i] is None else (frame - since[i]) * dt for i in range(len(phases)))
-        ped_ages = {}
-        if self.lanemap is not None:
-            k = max(1, round(PED_LOOK_S / dt)) + 1
-            for aid in sorted(pedestrians):
-                on_road = bool(self.lanemap.inside_drivable(np.asarray(pedestrians[aid])[:k]).any())
-                prev = self._ped_since.get(aid, -math.inf)  # a pedestrian first seen on the road: unseen start
-                self._ped_since[aid] = (frame if prev is None else prev) if on_road else None
-                ped_ages[aid] = math.inf if self._ped_since[aid] is None else (frame - self._ped_since[aid]) * dt
-        return light_ages, ped_ages
 
     def _others(self, frame: int, hists: dict[int, np.ndarray], observer: AgentState, ego_plan, dt: float
                 ) -> dict[int, np.ndarray]:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import csv
 from pathlib import Path
 
 import cv2
@@ -149,6 +150,22 @@ def test_a_drive_exports_at_a_real_dataset_time_step_and_a_bad_step_is_one_line(
     assert main([*args, "--export-dt", "0.25", "--out", str(tmp_path / "c")]) != 0
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "--export-dt" in err[0] and "0.25" in err[0]
+
+
+def test_an_exported_drive_keeps_its_pedestrians_as_commonroad_pedestrians(tmp_path):
+    from sim.commonroad import load_commonroad
+
+    args = ["drive", "pedestrian_crossing", "--seconds", "1.0", "--no-predict", "--no-video", "--export-commonroad"]
+    assert main([*args, "--out", str(tmp_path / "p")]) == 0
+    sc = load_commonroad(tmp_path / "p" / "episode.xml")
+    kinds = {t.obstacle_id: t.kind for t in sc.tracks}
+    assert "pedestrian" in kinds.values() and "car" in kinds.values()
+    rows = list(csv.DictReader(open(tmp_path / "p" / "tracks.csv")))
+    walker = next(r for r in rows if r["kind"] == "pedestrian")  # written where it walked, not shifted as a car
+    tr = next(t for t in sc.tracks if t.obstacle_id == int(walker["agent_id"]))
+    assert tr.kind == "pedestrian" and tr.length == pytest.approx(0.5)
+    k = tr.index_of(int(walker["frame"]))
+    assert np.allclose(tr.xy[k], [float(walker["x"]), float(walker["y"])], atol=1e-6)
 
 
 def test_atomic_writers_leave_no_partial_files(tmp_path):

@@ -282,10 +282,42 @@ def test_every_method_gets_the_same_tracked_history(tmp_path):
         np.testing.assert_allclose(ha[:, 3], hr[:, 3], atol=0.1)  # speed from the positions
 
 
-@pytest.mark.parametrize("dt", [0.1, 0.2, 0.25, 0.5])
+def test_recorded_pedestrians_enter_as_pedestrians_not_vehicles(tmp_path):
+    n = 60
+    steps = np.arange(n)
+    walker = Track(50, steps, np.stack([np.full(n, 60.0), -6.0 + 1.4 * 0.1 * steps], axis=1), np.full(n, math.pi / 2),
+                   np.full(n, 1.4), 0.5, 0.5, "pedestrian")  # walks north across the road at x = 60
+    path = tmp_path / "ZAM_Walk-1_1_T-1.xml"
+    write_commonroad(path, _road(), [*_straight_tracks(0.1, n), walker], 0.1, "ZAM_Walk-1_1_T-1")
+    sc = load_commonroad(path)
+    assert {t.obstacle_id: t.kind for t in sc.tracks}[50] == "pedestrian"
+    spy = Spy()
+    run_windows(sc, [spy], obs_s=2.0, horizon_s=1.0)
+    assert spy.calls and all(50 not in ctx.others and 50 not in ctx.others_pos for _, _, ctx in spy.calls)
+    seen = [(horizon, ctx) for _, horizon, ctx in spy.calls if ctx.frame < n]  # the walker's steps
+    assert len(seen) > 40 and all(not ctx.pedestrians for _, _, ctx in spy.calls if ctx.frame >= n)
+    for horizon, ctx in seen:
+        ped = ctx.pedestrians[50]
+        f = ctx.frame
+        assert ped.shape == (horizon + 1, 2)
+        np.testing.assert_allclose(ped[0], walker.xy[f], atol=1e-9)  # row 0 now, then walking on north
+        np.testing.assert_allclose(ped[1] - ped[0], [0.0, 0.14], atol=1e-6)
+        assert 50 in ctx.pedestrian_ages
+    on_road = [ctx.pedestrian_ages[50] for _, ctx in seen if np.isfinite(ctx.pedestrian_ages[50])]
+    assert on_road and max(on_road) > 0  # its walk reached the road while observed: the clock runs
+    assert 50 not in {w["agent_id"] for w in track_windows(sc)}  # not evaluated as a vehicle
+
+
+@pytest.mark.parametrize("dt", [0.04, 0.05, 0.1, 0.2, 0.25, 0.5])
 def test_any_time_step_that_divides_the_horizon(tmp_path, dt):
     n = round(8.0 / dt) + 1  # 8 s of constant-speed driving
     res = evaluate_real([_file(tmp_path, dt, n, name="ZAM_Step-1_1_T-1")], tmp_path / "out", predictors=[LocalCV()])
+    rows = _read_csv(tmp_path / "out" / "predictions.csv")
+    starts = {(r["frame"], r["agent_id"]) for r in rows}
+    assert len({(r["frame"], r["agent_id"], r["step"]) for r in rows}) == len(rows)  # one window per 0.1 s frame
+    assert len(starts) == res["all"]["methods"]["cv_local"]["n_windows"]
+    if dt < 0.1:  # about one window per frame and vehicle, not one per recorded step
+        assert len({f for f, _ in starts}) == pytest.approx((8.0 - 2.0) / 0.1, abs=3)
     s = res["all"]["methods"]["cv_local"]
     recorded = {f"{t:.1f}" for t in (0.5, 1.0, 2.0, 3.0, 4.0) if abs(t / dt - round(t / dt)) < 1e-9}
     assert recorded <= set(s["rmse_by_t"]) and "4.0" in recorded
