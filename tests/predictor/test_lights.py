@@ -128,3 +128,26 @@ def test_evaluate_real_front_end_hands_ours_the_checked_phases(tmp_path):
     assert all(on.seen[f] == off.seen[f] for f in on.seen if f < dropped[0])
     assert all(on.seen[f] == (LightPhase.GREEN,) for f in on.seen if f > dropped[0])
     assert any(off.seen[f] == (LightPhase.RED,) for f in off.seen if f > dropped[0])
+
+
+def test_shift_light_cycles_moves_every_light_and_keeps_the_rest(tmp_path, capsys):
+    from experiments.commonroad_files import main, shift_light_cycles
+
+    c = np.array([[0.0, 0.0], [300.0, 0.0]])
+    lm = LaneMap([Lane(0, c, c + [0, 1.75], c - [0, 1.75])],
+                 stop_lines=[StopLine(0, 0, 100.0, (100.0, 1.75), (100.0, -1.75), light_id=0)],
+                 lights=[TrafficLight(0, (100.0, 3.0), green_s=10.0, amber_s=3.0, red_s=17.0, offset_s=4.0)], name="l")
+    steps = np.arange(50)
+    walker = Track(7, steps, np.stack([np.full(50, 50.0), -5.0 + 0.1 * steps], axis=1), np.full(50, np.pi / 2),
+                   np.full(50, 1.0), 0.5, 0.5, "pedestrian")
+    src, dst = tmp_path / "a.xml", tmp_path / "b.xml"
+    write_commonroad(src, lm, [walker], FRAME_DT, "ZAM_Lights-1_1_T-1")
+    assert shift_light_cycles(src, dst, 0.5) == "ZAM_LightsShifted-1_1_T-1"
+    a, b = load_commonroad(src), load_commonroad(dst)
+    for f in range(0, 700, 7):  # half a 30 s cycle later
+        assert b.lanemap.lights[0].phase(f, FRAME_DT) == a.lanemap.lights[0].phase(f + 150, FRAME_DT)
+    assert [(t.obstacle_id, t.kind) for t in b.tracks] == [(7, "pedestrian")]
+    np.testing.assert_allclose(b.tracks[0].xy, a.tracks[0].xy)
+    assert main(["shift-lights", str(src), str(tmp_path / "c.xml"), "--fraction", "1.5"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--fraction" in err[0] and "1.5" in err[0]
