@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import pickle
 import zipfile
 from pathlib import Path
@@ -157,12 +158,18 @@ def policy_net_from_checkpoint(ckpt: dict, source: str = "<dict>") -> PolicyNet:
     except ValueError as exc:
         raise ValueError(f"checkpoint {source}: config {exc}") from None
     load_state(net, ckpt["state_dict"], source)
-    if "max_speed" in cfg:  # the fastest speed of its training windows (checkpoints from highway-speed data)
+    read_max_speed(cfg, net, source)
+    return net.eval()
+
+
+def read_max_speed(cfg: dict, net: nn.Module, source: str) -> None:
+    """Copy a checkpoint's optional `max_speed` (the fastest speed of its training windows [m/s], written by
+    `trajpred train` since highway-speed data) into `net.config`; ValueError names the source if it is bad."""
+    if "max_speed" in cfg:
         v = cfg["max_speed"]
-        if not (isinstance(v, float) and v > 0):
+        if not (isinstance(v, float) and math.isfinite(v) and v > 0):
             raise ValueError(f"checkpoint {source}: config field 'max_speed' = {v!r}; expected a float > 0 [m/s]")
         net.config["max_speed"] = v
-    return net.eval()
 
 
 def load_policy_net(path: str | Path) -> PolicyNet:

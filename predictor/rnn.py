@@ -15,7 +15,7 @@ from torch import nn
 
 from predictor.base import Modes, PredictContext, Prediction, SequentialPredictMany, check_horizon, validate_history
 from predictor.features import KINEMATIC_FEATURES, N_KIN, to_world, window_features
-from predictor.network import check_config, load_state, make_checkpoint, read_checkpoint
+from predictor.network import check_config, load_state, make_checkpoint, read_checkpoint, read_max_speed
 
 RNN_KIND = "trajpred.rnn_encdec"
 
@@ -93,6 +93,7 @@ def rnn_from_checkpoint(ckpt: dict, source: str = "<dict>") -> RNNEncoderDecoder
     except ValueError as exc:
         raise ValueError(f"checkpoint {source}: config {exc}") from None
     load_state(net, ckpt["state_dict"], source)
+    read_max_speed(cfg, net, source)
     return net.eval()
 
 
@@ -101,7 +102,7 @@ def load_rnn(path: str | Path) -> RNNEncoderDecoder:
     return rnn_from_checkpoint(read_checkpoint(path), str(path))
 
 
-SPEED_REF = 16.0  # [m/s] about the fastest speeds of the simulated training towns
+SPEED_REF = 16.0  # [m/s] about the fastest speeds of the simulated training towns (checkpoints without `max_speed`)
 
 
 class RNNPredictor(SequentialPredictMany):
@@ -111,7 +112,8 @@ class RNNPredictor(SequentialPredictMany):
     faster than the training speeds (above SPEED_REF) is shrunk about its last pose by k = SPEED_REF / v_max
     before the network and the prediction grown back by 1 / k: at the same time stamps this scales speeds
     and accelerations by k and curvature by 1 / k (kinematic similarity), so a 35 m/s highway car is
-    predicted as a 16 m/s town car on a wider road, not extrapolated outside the trained range.
+    predicted as a 16 m/s town car on a wider road, not extrapolated outside the trained range. A checkpoint
+    that states its training range (`config["max_speed"]`, from `trajpred train rnn`) uses that instead.
     """
 
     name = "rnn"
@@ -123,12 +125,13 @@ class RNNPredictor(SequentialPredictMany):
             self.net = rnn_from_checkpoint(checkpoint)
         else:
             self.net = load_rnn(checkpoint)
+        self.speed_ref = float(self.net.config.get("max_speed", SPEED_REF))  # [m/s] faster histories are shrunk
 
     def predict(self, history: np.ndarray, horizon: int, ctx: PredictContext) -> Prediction:
         """Predict `horizon` world points from a (T_obs, 4) history."""
         horizon = check_horizon(horizon)
         h = validate_history(history)[-self.net.config["t_obs"] :]
-        k = min(1.0, SPEED_REF / max(float(np.max(h[:, 3])), 1e-6))
+        k = min(1.0, self.speed_ref / max(float(np.max(h[:, 3])), 1e-6))
         hs = h.copy()
         hs[:, :2] = h[-1, :2] + k * (h[:, :2] - h[-1, :2])
         hs[:, 3] *= k

@@ -406,8 +406,13 @@ def train_policy(data_dir: str | Path, epochs: int = 30, seed: int = 0, obs_fram
         raise ValueError("use_context = True but some episode has no map (lanemap_fn returned None)")
     net, report = fit_policy(tr, va, TrainConfig(epochs=epochs, seed=seed, **{**POLICY_DEFAULTS, **cfg}), on_epoch)
     ckpt = net.checkpoint({"report": report.to_dict()})
-    ckpt["config"]["max_speed"] = float(np.max(tr.features[:, :, KINEMATIC_FEATURES.index("v")]))  # [m/s] trained range
+    ckpt["config"]["max_speed"] = max_speed(tr)
     return ckpt, report
+
+
+def max_speed(data) -> float:
+    """The fastest speed [m/s] in a training set's windows: the network's trained range (`config["max_speed"]`)."""
+    return float(np.max(data.features[:, :, KINEMATIC_FEATURES.index("v")]))
 
 
 def train_rnn(data_dir: str | Path, epochs: int = 30, seed: int = 0, obs_frames: int = 40,
@@ -417,4 +422,6 @@ def train_rnn(data_dir: str | Path, epochs: int = 30, seed: int = 0, obs_frames:
     6 modes by default)."""
     tr, va = _load_split(data_dir, obs_frames, seed, val_fraction, stride, None, sensor_noise)
     net, report = fit_rnn(tr, va, TrainConfig(epochs=epochs, seed=seed, **{"layers": 1, "modes": 6, **cfg}), on_epoch)
-    return net.checkpoint({"report": report.to_dict()}), report
+    ckpt = net.checkpoint({"report": report.to_dict()})
+    ckpt["config"]["max_speed"] = max_speed(tr)
+    return ckpt, report

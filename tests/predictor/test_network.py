@@ -8,7 +8,7 @@ from experiments.checkpoints import save_checkpoint as atomic_torch_save
 from predictor.base import PredictContext, Predictor
 from predictor.features import N_CONTEXT, N_KIN, to_local, window_features
 from predictor.network import PolicyNet, load_policy_net, policy_net_from_checkpoint
-from predictor.rnn import RNNEncoderDecoder, RNNPredictor, load_rnn
+from predictor.rnn import RNNEncoderDecoder, RNNPredictor, load_rnn, rnn_from_checkpoint
 
 
 def _histories(b: int = 3, t: int = 40) -> np.ndarray:
@@ -128,3 +128,31 @@ def test_rnn_predictor_world_frame_and_round_trip(tmp_path):
     bad[0, 3] = np.nan
     with pytest.raises(ValueError, match="NaN"):
         pred.predict(bad, 40, PredictContext())
+
+
+def test_rnn_shrinks_only_histories_faster_than_its_checkpoints_max_speed(tmp_path):
+    """A checkpoint without `max_speed` shrinks above SPEED_REF; one that states it shrinks above that speed, so a
+    25 m/s history is the network's own input for a net trained to 30 m/s; a bad value is refused by name."""
+    from predictor.rnn import SPEED_REF
+
+    torch.manual_seed(0)
+    net = RNNEncoderDecoder(hidden=8).eval()
+    h = _histories(1)[0].copy()
+    h[:, 3] = 25.0
+    h[:, 0] = h[-1, 0] + 2.5 * (np.arange(len(h)) - len(h) + 1)
+    h[:, 1] = h[-1, 1]
+    h[:, 2] = 0.0
+    ck = net.checkpoint()
+    atomic_torch_save(ck, tmp_path / "old.pt")
+    old = RNNPredictor(tmp_path / "old.pt")
+    assert old.speed_ref == SPEED_REF
+    ck["config"]["max_speed"] = 30.0
+    atomic_torch_save(ck, tmp_path / "fast.pt")
+    fast = RNNPredictor(tmp_path / "fast.pt")
+    assert fast.speed_ref == 30.0
+    local = net(torch.from_numpy(window_features(h)[None]))[0].detach().numpy()
+    np.testing.assert_allclose(to_local(fast.predict(h, 40, PredictContext()).points, h[-1, :3]), local, atol=1e-4)
+    assert np.abs(to_local(old.predict(h, 40, PredictContext()).points, h[-1, :3]) - local).max() > 0.1
+    ck["config"]["max_speed"] = -1.0
+    with pytest.raises(ValueError, match="max_speed"):
+        rnn_from_checkpoint(ck, "bad.pt")

@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from predictor.baselines import ConstantVelocity
+from predictor.hazards import HazardAges
 from predictor.online import WARN_ROUNDS, OnlinePredictor, pedestrian_path, visible_agents
 from predictor.ours import OursPredictor
 from predictor.tracking import SensorNoise
@@ -112,16 +113,17 @@ def test_history_restarts_after_a_missed_frame_and_input_is_validated():
 
 
 def test_hazard_ages_count_from_an_observed_start_only():
-    online = OnlinePredictor(straight_road(red_at=200.0), [ConstantVelocity()], sensor=None, t_obs=5)
+    clock = HazardAges(straight_road(red_at=200.0))
     seen = []
     for f in range(20):
         phase = LightPhase.RED if f < 3 else LightPhase.GREEN if f < 8 else LightPhase.AMBER if f < 12 else LightPhase.RED
         # a pedestrian standing 6 m left of the road's centre until frame 10, then walking towards it at 1.4 m/s
         y = 6.0 - 1.4 * 0.1 * max(f - 10, 0)
         path = pedestrian_path(45.0, y, 0.0, -1.4 if f >= 10 else 0.0, 40, 0.1)
-        seen.append(online._hazard_ages(f, (phase,), {100: path}, 0.1))
+        seen.append(clock.update(f, (phase,), {100: path}, 0.1))
     assert seen[0][0] == (np.inf,)  # RED when first seen: its start is unknown
     assert seen[9][0] == pytest.approx((0.1,)) and seen[15][0] == pytest.approx((0.7,))  # AMBER at 8, RED on from it
     assert seen[9][1][100] == np.inf and seen[10][1][100] == 0.0 and seen[19][1][100] == pytest.approx(0.9)
-    first_on_road = OnlinePredictor(straight_road(), [ConstantVelocity()], sensor=None)
-    assert first_on_road._hazard_ages(0, (), {7: path}, 0.1)[1] == {7: np.inf}  # already on the road when first seen
+    assert HazardAges(straight_road()).update(0, (), {7: path}, 0.1)[1] == {7: np.inf}  # on the road when first seen
+    # the online predictor keeps one such clock per run
+    assert isinstance(OnlinePredictor(straight_road(), [ConstantVelocity()], sensor=None)._hazards, HazardAges)

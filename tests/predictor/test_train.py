@@ -143,6 +143,9 @@ def test_rnn_baseline_learns_better_than_zero(data_dir, tmp_path):
     assert rep.val_ade < 6.0  # predicting standing still would be ~ 16 m mean error at 8 m/s
     pred = RNNPredictor(tmp_path / "r.pt")
     assert pred.net.config["t_pred"] == 40
+    # the checkpoint states its trained speed range, and the predictor shrinks only histories faster than it
+    assert 2.0 < ckpt["config"]["max_speed"] < 40.0
+    assert pred.speed_ref == pytest.approx(ckpt["config"]["max_speed"])
 
 
 def _umask() -> int:
