@@ -94,13 +94,28 @@ def collect_problems(seeds: list[int], seconds: float, predictor, stride: int = 
     return out
 
 
+SCORED_ROWS = (9, 19, 29, 39)  # future rows scored by `objective`: 1, 2, 3 and 4 s ahead
+
+
 def objective(predictor, problems: list[tuple]) -> float:
-    """Mean squared displacement error [m^2] at 1, 2, 3 and 4 s of `predictor` on the problems."""
+    """Mean squared displacement error [m^2] at 1, 2, 3 and 4 s of `predictor` on the problems.
+
+    A problem's true future (H, 2) may be shorter than 4 s or have NaN rows (a recording without a position at that
+    step, `experiments.real.real_problems`): the mean is then over the scored rows it has."""
     err = []
     for hist, probs, ctx, fut in problems:
-        p = predictor._low_level(hist, probs, 40, ctx, (0.0, 0.0)).points
-        err.append(np.sum((p[[9, 19, 29, 39]] - fut[[9, 19, 29, 39]]) ** 2, axis=1))
-    return float(np.mean(err))
+        rows = [k for k in SCORED_ROWS if k < len(fut)]
+        p = predictor._low_level(hist, probs, len(fut), ctx, (0.0, 0.0)).points
+        err.append(np.sum((p[rows] - fut[rows]) ** 2, axis=1))
+    if all(len(e) == len(SCORED_ROWS) for e in err):
+        e = np.array(err)
+        if np.all(np.isfinite(e)):
+            return float(np.mean(e))
+    flat = np.concatenate(err) if err else np.zeros(0)
+    flat = flat[np.isfinite(flat)]
+    if not len(flat):
+        raise ValueError("objective: no problem has a true position 1, 2, 3 or 4 s ahead; expected at least one")
+    return float(np.mean(flat))
 
 
 def fit(problems: list[tuple], base, passes: int = 2, log=print) -> tuple[dict, dict, dict, float, float]:

@@ -244,11 +244,97 @@ def files_markdown(results: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
+def real_problems(sc: CommonRoadScenario, ours, agents: Collection[int], obs_s: float = 2.0, horizon_s: float = 4.0,
+                  tracker: str = "kalman", check_lights: bool = True) -> list[tuple]:
+    """The prediction problems of `trajpred fit-weights` from a recording: (history, network probabilities, context,
+    true future (H, 2), NaN rows where the recording has no position) of every window of the vehicles `agents`,
+    exactly as `ours` (an `OursPredictor`) meets them in `evaluate_real` (the tracked history, the light check,
+    its own previous predictions of the other vehicles)."""
+    seen: list[tuple] = []
+    orig = ours._low_level
+
+    def spy(hist, probs, n, ctx, net):
+        seen.append((hist, probs, ctx))
+        return orig(hist, probs, n, ctx, net)
+
+    ours._low_level = spy
+    try:
+        _windows(sc, [ours], obs_s, horizon_s, agents, tracker, check_lights=check_lights)
+    finally:
+        del ours._low_level
+    windows = track_windows(sc, obs_s, horizon_s, agents)
+    if len(windows) != len(seen):  # run_windows predicts the windows in this order, one call each
+        raise RuntimeError(f"real_problems: {len(seen)} predictions for {len(windows)} windows of {sc.benchmark_id}")
+    horizon = round(horizon_s / FRAME_DT)
+    out = []
+    for (hist, probs, ctx), w in zip(seen, windows):
+        fut = np.full((horizon, 2), np.nan)
+        fut[w["steps"] - 1] = w["truth"]
+        out.append((hist, probs, ctx, fut))
+    return out
+
+
+def real_rnn_windows(sc: CommonRoadScenario, rnn, agents: Collection[int], obs_s: float = 2.0, horizon_s: float = 4.0,
+                     tracker: str = "kalman") -> tuple[np.ndarray, np.ndarray]:
+    """Fine-tuning windows of the RNN baseline from a recording: its inputs (N, T, 7) (`RNNPredictor.inputs` of the
+    history `evaluate_real` hands it, through the same tracker) and the recorded futures (N, t_pred, 2) in the
+    latest pose's frame, times the inputs' shrink, NaN rows where the recording has no position."""
+    from predictor.features import to_local
+
+    _, scene = tracked([], sc, obs_s, tracker)
+    t_pred, ratio = rnn.net.config["t_pred"], sc.dt / FRAME_DT
+    feats, futs = [], []
+    for w in track_windows(sc, obs_s, horizon_s, agents):
+        hist = w["history"] if scene is None else scene.history(w["history"], round(w["time_step"] * ratio))
+        x, k = rnn.inputs(hist[-rnn.net.config["t_obs"]:])
+        fut = np.full((t_pred, 2), np.nan)
+        keep = w["steps"] <= t_pred
+        fut[w["steps"][keep] - 1] = k * to_local(w["truth"][keep], hist[-1, :3])
+        feats.append(x)
+        futs.append(fut)
+    if not feats:
+        return np.zeros((0, round(obs_s / FRAME_DT), 7), np.float32), np.zeros((0, t_pred, 2))
+    return np.stack(feats), np.stack(futs)
+
+
+def calibrate_ours(scenarios: Sequence[CommonRoadScenario], ours, agents: Mapping[str, Collection[int]],
+                   obs_s: float = 2.0, horizon_s: float = 4.0, tracker: str = "kalman", passes: int = 1,
+                   log=None) -> tuple[object, dict]:
+    """Ours with its cost weights, driver model, policy temperature and heading anchor refitted on recorded
+    vehicles: the coordinate search of `trajpred fit-weights` (`experiments.fit_weights.fit`, the mean squared
+    error at 1-4 s through the solve) from `ours`'s values, on the problems of the vehicles `agents` of each file
+    (`real_problems`; the fine-tune side of `vehicle_split`, so the test vehicles never enter the fit).
+
+    Returns:
+        (the calibrated predictor, named "ours_calibrated"; the fit as the JSON of `trajpred fit-weights`).
+    """
+    from dataclasses import replace
+
+    from experiments.fit_weights import fit
+    from predictor.longitudinal import DriverModel
+
+    problems = []
+    for sc in scenarios:
+        problems += real_problems(sc, ours, agents.get(sc.benchmark_id, ()), obs_s, horizon_s, tracker)
+    if not problems:
+        raise ValueError("calibrate_ours: no window on the fine-tune vehicles; expected tracks of at least "
+                         f"{obs_s} s + 0.1 s")
+    weights, driver, fields, j0, j1 = fit(problems, ours, passes=passes, log=log or (lambda _msg: None))
+    tuned = replace(ours, params=replace(ours.params, weights=weights), driver=DriverModel(**driver), label="ours_calibrated",
+                    **fields)
+    report = {"schema_version": 1, "method": "coordinate search on the mean squared error at 1-4 s through the solve "
+              "(trajpred fit-weights), on the fine-tune vehicles of real recordings",
+              "files": [sc.benchmark_id for sc in scenarios], "problems": len(problems), "passes": passes,
+              "objective_start_m2": j0, "objective_fitted_m2": j1, "weights": weights, "driver": driver, **fields}
+    return tuned, report
+
+
 def evaluate_real_finetuned(files: Sequence[str | os.PathLike], out_dir: str | os.PathLike,
                             policy_net: str | os.PathLike, rnn_checkpoint: str | os.PathLike | None = None,
                             test_fraction: float = FINETUNE_TEST_FRACTION, seed: int = 0, cfg=None,
                             obs_s: float = 2.0, horizon_s: float = 4.0, progress: bool = False,
-                            methods: Collection[str] | None = None, tracker: str = "kalman") -> dict:
+                            methods: Collection[str] | None = None, tracker: str = "kalman",
+                            calibrate_passes: int = 1) -> dict:
     """Sim-to-real and fine-tuned rows side by side, on held-out vehicles.
 
     Each file's vehicles are split with `vehicle_split(sc, test_fraction, seed)`. The fine-tune vehicles' tracks
@@ -258,6 +344,9 @@ def evaluate_real_finetuned(files: Sequence[str | os.PathLike], out_dir: str | o
     fine-tuned on the windows of all files pooled (`predictor.finetune.finetune_policy`) and written to
     `out_dir/policy_net_finetuned.pt`. Then cv, ctrv, poly, rnn (with a checkpoint), "ours" (the network as is)
     and "ours_finetuned" run on the test vehicles only (the fine-tune vehicles stay in the scene as obstacles).
+    With `calibrate_passes` > 0 also "ours_calibrated": ours (the shipped network) whose weights and driver model
+    were refitted on the fine-tune vehicles (`calibrate_ours`, that many coordinate-search passes; the fit is written
+    to `out_dir/ours_params_calibrated.json`).
 
     Args:
         methods: keep only these rows (default all).
@@ -275,9 +364,10 @@ def evaluate_real_finetuned(files: Sequence[str | os.PathLike], out_dir: str | o
         raise ValueError("evaluate_real_finetuned: no files given; expected at least one CommonRoad XML file")
     cfg = cfg if cfg is not None else FinetuneConfig(seed=seed)
     net = load_policy_net(policy_net)
-    hists, labels, maps, test, train_ids = [], [], [], {}, {}
+    hists, labels, maps, test, train_ids, scenarios = [], [], [], {}, {}, []
     for f in files:
         sc = load_commonroad(f)
+        scenarios.append(sc)
         tr, te = vehicle_split(sc, test_fraction, seed)
         test[sc.benchmark_id], train_ids[sc.benchmark_id] = te, sorted(tr)
         h, lab, _ = real_policy_windows(sc, tr, round(obs_s / FRAME_DT))
@@ -294,13 +384,40 @@ def evaluate_real_finetuned(files: Sequence[str | os.PathLike], out_dir: str | o
                     out / "policy_net_finetuned.pt")
     preds = default_predictors(rnn_checkpoint, policy_net)
     preds.append(Renamed(OursPredictor(policy_net=tuned), "ours_finetuned"))
+    rnn = next((p for p in preds if p.name == "rnn"), None)
+    rnn_report = None
+    if rnn is not None and (not methods or "rnn_finetuned" in methods):
+        from predictor.finetune import finetune_rnn
+        from predictor.rnn import RNNPredictor
+
+        parts = [real_rnn_windows(sc, rnn, train_ids[sc.benchmark_id], obs_s, horizon_s, tracker) for sc in scenarios]
+        x = np.concatenate([p[0] for p in parts])
+        if len(x):
+            tuned_rnn, rnn_report = finetune_rnn(rnn.net, x, np.concatenate([p[1] for p in parts]), cfg)
+            save_checkpoint(tuned_rnn.checkpoint({"finetune": {k: v for k, v in rnn_report.items() if k != "history"}}),
+                            out / "rnn_finetuned.pt")
+            preds.append(Renamed(RNNPredictor(tuned_rnn), "rnn_finetuned"))
+    calibration = None
+    if calibrate_passes > 0 and (not methods or "ours_calibrated" in methods):
+        ours = next(p for p in preds if p.name == "ours")
+        calibrated, calibration = calibrate_ours(scenarios, ours, {k: set(v) for k, v in train_ids.items()}, obs_s,
+                                                 horizon_s, tracker, calibrate_passes,
+                                                 log=(lambda msg: print(f"calibrate: {msg}", file=sys.stderr))
+                                                 if progress else None)
+        atomic_write_text(out / "ours_params_calibrated.json", json.dumps(calibration, indent=2) + "\n")
+        preds.append(calibrated)
     if methods:
         unknown = sorted(set(methods) - {p.name for p in preds})
         if unknown:
             raise ValueError(f"methods: unknown {unknown}; available {[p.name for p in preds]}")
         preds = [p for p in preds if p.name in methods]
     facts = {**report, "test_fraction": test_fraction, "split_seed": seed, "checkpoint": "policy_net_finetuned.pt",
-             "source_checkpoint": str(policy_net), "finetune_vehicles": train_ids}
+             "source_checkpoint": str(policy_net), "finetune_vehicles": train_ids,
+             "rnn_finetune": None if rnn_report is None else {
+                 "checkpoint": "rnn_finetuned.pt", **{k: v for k, v in rnn_report.items() if k != "history"}},
+             "calibration": None if calibration is None else {
+                 "file": "ours_params_calibrated.json",
+                 **{k: calibration[k] for k in ("problems", "passes", "objective_start_m2", "objective_fitted_m2")}}}
     return evaluate_real(files, out, obs_s, horizon_s, preds, progress, agents=test, finetune=facts, tracker=tracker)
 
 
@@ -311,13 +428,16 @@ def _run(args: argparse.Namespace) -> int:
     if args.finetune:
         if args.policy_net is None:
             raise ValueError("--finetune needs --policy-net (the network to fine-tune)")
+        if isinstance(args.calibrate_passes, bool) or args.calibrate_passes < 0:
+            raise ValueError(f"--calibrate-passes = {args.calibrate_passes!r}; expected an integer >= 0")
         from predictor.finetune import FinetuneConfig
 
         keep = [m.strip() for m in args.methods.split(",") if m.strip()] or None
         res = evaluate_real_finetuned(files, args.out, args.policy_net, args.rnn, args.finetune_test_fraction,
                                       args.seed, FinetuneConfig(args.finetune_epochs, args.finetune_lr, args.seed,
                                                                 threads=args.threads),
-                                      args.obs_s, args.horizon_s, not args.quiet, keep, args.tracker)
+                                      args.obs_s, args.horizon_s, not args.quiet, keep, args.tracker,
+                                      args.calibrate_passes)
         _print(res, args.out)
         return 0
     keep = [m.strip() for m in args.methods.split(",") if m.strip()]
@@ -384,6 +504,9 @@ def register(subparsers) -> None:
                    help=f"share of each file's vehicles held out for testing (default {FINETUNE_TEST_FRACTION})")
     p.add_argument("--finetune-epochs", type=int, default=5, help="fine-tuning epochs (default 5)")
     p.add_argument("--finetune-lr", type=float, default=1e-4, help="fine-tuning learning rate (default 1e-4)")
+    p.add_argument("--calibrate-passes", type=int, default=1,
+                   help="with --finetune: coordinate-search passes of ours_calibrated, ours with its weights and driver "
+                        "model refitted on the fine-tune vehicles (default 1; 0: no ours_calibrated row)")
     p.add_argument("--seed", type=int, default=0, help="seed of the vehicle split and the fine-tuning (default 0)")
     p.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")

@@ -25,6 +25,17 @@ def real_markdown(results: dict) -> str:
             f"{ft['lr']:g}; accuracy on them {ft['accuracy_before']:.2f} -> {ft['accuracy_after']:.2f}). "
             "Every row is evaluated on the held-out test vehicles only.", "",
         ]
+        rf = ft.get("rnn_finetune")
+        if rf:
+            lines += [f"`rnn_finetuned` = the RNN baseline fine-tuned the same way on {rf['n_windows']} windows of the "
+                      f"fine-tune vehicles (recorded future rows only, {rf['epochs']} epochs at lr {rf['lr']:g}; ADE on "
+                      f"them {rf['ade_before']:.2f} -> {rf['ade_after']:.2f} m).", ""]
+        cal = ft.get("calibration")
+        if cal:
+            lines += [f"`ours_calibrated` = ours (the simulation-trained network) with its cost weights and driver model "
+                      f"refitted on {cal['problems']} prediction problems of the fine-tune vehicles (the coordinate search "
+                      f"of `trajpred fit-weights`, {cal['passes']} pass(es); mean squared error at 1-4 s on them "
+                      f"{cal['objective_start_m2']:.3f} -> {cal['objective_fitted_m2']:.3f} m^2; `{cal['file']}`).", ""]
     for case, block in list(results["files"].items()) + [("all", results["all"])]:
         lines += [f"## {case}", ""]
         if case != "all":

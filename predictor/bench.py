@@ -108,6 +108,7 @@ def _round_times(ours, hists: np.ndarray, ctxs: list, rounds: int) -> tuple[list
     round's predictions."""
     wall, cpu, preds = [], [], []
     for _ in range(rounds):
+        ctxs[0].lanemap.clear_query_memo()  # every round's poses are new to the map, as on the road
         t0, c0 = time.perf_counter(), time.thread_time()
         preds = ours.predict_many(list(hists), HORIZON, ctxs)
         wall.append((time.perf_counter() - t0) * 1e3)
@@ -122,12 +123,18 @@ def bench_busy_intersection(ours, lanemap, rounds: int = 5) -> dict:
     ctxs = [PredictContext(lanemap=lanemap, light_phases=phases, others=o) for o in _others(lanemap, hists)]
     ours.predict_many(list(hists), HORIZON, ctxs)  # warm-up
     wall, cpu, _ = _round_times(ours, hists, ctxs, rounds)
-    alone = [ours.predict(h, HORIZON, c).info for h, c in zip(hists, ctxs)]
+    alone = [_fresh(ours, h, c).info for h, c in zip(hists, ctxs)]
     single, single_cpu = float(np.median([i["total_ms"] for i in alone])), float(np.median([i["cpu"]["total_ms"]
                                                                                           for i in alone]))
     return {"round_100_vehicles_ms": float(np.median(wall)), "cpu_round_100_vehicles_ms": float(np.median(cpu)),
             "single_ms_busy_intersection": single, "round_100_over_single": float(np.median(wall)) / single,
             "cpu_round_100_over_single": float(np.median(cpu)) / single_cpu, "busy_vehicles": len(hists)}
+
+
+def _fresh(ours, hist: np.ndarray, ctx: PredictContext):
+    """`ours.predict` of a vehicle whose pose the map has not been queried at (`LaneMap.clear_query_memo` first)."""
+    ctx.lanemap.clear_query_memo()
+    return ours.predict(hist, HORIZON, ctx)
 
 
 def _others(lanemap, hists: np.ndarray) -> list[dict[int, np.ndarray]]:
@@ -187,7 +194,7 @@ def bench_predictor(rounds: int = 500, town_seed: int = 3, policy_net=None) -> d
         for r in range(rounds):
             hists, cs = variants[r % len(variants)], ctxs[r % len(variants)]
             for i in range(N_VEHICLES):
-                p = ours.predict(hists[i], HORIZON, cs[i])
+                p = _fresh(ours, hists[i], cs[i])
                 for k in keys:
                     stages[k].append(p.info.get(k, 0.0))
                     cpu[k].append(p.info["cpu"].get(k, 0.0))
@@ -198,7 +205,7 @@ def bench_predictor(rounds: int = 500, town_seed: int = 3, policy_net=None) -> d
             round_cpu += c
             round_net += [p.info["network_ms"] for p in preds]
         single = replace(ours, hedge=False)  # one policy mode, one optimization: the single-mode time
-        one = [single.predict(variants[r % len(variants)][i], HORIZON, ctxs[r % len(variants)][i]).info
+        one = [_fresh(single, variants[r % len(variants)][i], ctxs[r % len(variants)][i]).info
                for r in range(min(rounds, 50)) for i in range(N_VEHICLES)]
         busy = bench_busy_intersection(ours, lanemap, rounds=max(1, min(rounds, 5)))
     single_ms, single_cpu = [i["total_ms"] for i in one], [i["cpu"]["total_ms"] for i in one]

@@ -12,6 +12,7 @@ import torch
 from predictor.base import N_POLICIES
 from predictor.features import map_contexts
 from predictor.network import PolicyNet
+from predictor.rnn import RNNEncoderDecoder
 from predictor.train import TrainConfig, _class_weights, _fit
 from sim.commonroad import VEHICLE_TYPES, CommonRoadScenario
 from sim.labels import label_agent
@@ -89,6 +90,61 @@ def network_inputs(net: PolicyNet, histories: np.ndarray, lanemaps: list) -> np.
     return net.features(histories, contexts)
 
 
+def _tune(model, loss_fn, metric_fn, x, y, cfg: FinetuneConfig, label: str, select):
+    """`predictor.train`'s loop on (x, y) at `cfg`'s settings, selected on the same windows (no held-out real set):
+    (the model, its metric before, after, the history)."""
+    model.eval()
+    with torch.no_grad():
+        before = metric_fn(model(x), y)
+    torch.manual_seed(cfg.seed)
+    tc = TrainConfig(epochs=cfg.epochs, seed=cfg.seed, batch_size=cfg.batch_size, lr=cfg.lr, patience=cfg.epochs,
+                     progress=False, threads=cfg.threads)
+    model, hist, _best, _run = _fit(model, loss_fn, metric_fn, x, y, x, y, tc, label, select)
+    with torch.no_grad():
+        after = metric_fn(model(x), y)
+    return model, before, after, hist
+
+
+def finetune_rnn(net: RNNEncoderDecoder, features: np.ndarray, futures: np.ndarray,
+                 cfg: FinetuneConfig = FinetuneConfig()) -> tuple[RNNEncoderDecoder, dict]:
+    """A fine-tuned copy of the RNN baseline on recorded windows (the original is untouched); pure, seeded.
+
+    Args:
+        net: the trained RNN encoder-decoder.
+        features: (N, T, 7) its inputs (`predictor.rnn.RNNPredictor.inputs` of each window's history).
+        futures: (N, t_pred, 2) [m] the recorded future in the latest pose's frame (times the inputs' shrink k),
+            NaN rows where the recording has no position: those rows are left out of the loss.
+
+    The loss is the mean squared error of the recorded rows, the training loop that of `predictor.train` (Adam,
+    gradient clipping), the input normalisation the simulator-fitted one, the selection on the fine-tune windows'
+    loss (at most `cfg.epochs` epochs; there is no held-out real set). Only the point forecast (the regression
+    head and the trunk) learns: a multi-mode head is kept as trained and no longer matches the trunk.
+
+    Returns:
+        (the fine-tuned network in eval mode, {"n_windows", "epochs", "lr", "seed", "ade_before", "ade_after",
+         "history"}).
+    """
+    if len(features) == 0 or len(features) != len(futures):
+        raise ValueError(f"{len(features)} feature windows and {len(futures)} futures; expected the same number > 0")
+    if futures.shape[1:] != (net.config["t_pred"], 2):
+        raise ValueError(f"futures of shape {futures.shape}; expected (N, {net.config['t_pred']}, 2)")
+    model = copy.deepcopy(net)
+    x = torch.from_numpy(np.ascontiguousarray(features, dtype=np.float32))
+    y = torch.from_numpy(np.ascontiguousarray(futures, dtype=np.float32))
+
+    def loss(out, yy):
+        seen = torch.isfinite(yy)
+        return torch.mean((out[seen] - yy[seen]) ** 2)
+
+    def ade(out, yy):
+        seen = torch.isfinite(yy[..., 0])
+        return float(torch.linalg.norm(out - torch.nan_to_num(yy), dim=-1)[seen].mean())
+
+    model, before, after, hist = _tune(model, loss, ade, x, y, cfg, "rnn finetune", lambda v, _a: v)
+    return model, {"n_windows": int(len(features)), "epochs": cfg.epochs, "lr": cfg.lr, "seed": cfg.seed,
+                   "ade_before": before, "ade_after": after, "history": hist}
+
+
 def finetune_policy(net: PolicyNet, features: np.ndarray, labels: np.ndarray,
                     cfg: FinetuneConfig = FinetuneConfig()) -> tuple[PolicyNet, dict]:
     """A fine-tuned copy of `net` (the original is untouched); pure, seeded, no file I/O.
@@ -110,15 +166,7 @@ def finetune_policy(net: PolicyNet, features: np.ndarray, labels: np.ndarray,
     def acc(out, yy):
         return float((out.argmax(1) == yy).float().mean())
 
-    model.eval()
-    with torch.no_grad():
-        before = acc(model(x), y)
-    torch.manual_seed(cfg.seed)
-    tc = TrainConfig(epochs=cfg.epochs, seed=cfg.seed, batch_size=cfg.batch_size, lr=cfg.lr, patience=cfg.epochs,
-                     progress=False, threads=cfg.threads)
-    model, hist, _best, _run = _fit(model, nll, acc, x, y, x, y, tc, "finetune", lambda loss, a: -a)
-    with torch.no_grad():
-        after = acc(model(x), y)
+    model, before, after, hist = _tune(model, nll, acc, x, y, cfg, "finetune", lambda loss, a: -a)
     return model, {"n_windows": int(len(labels)),
                    "label_counts": np.bincount(labels, minlength=N_POLICIES).tolist(), "epochs": cfg.epochs,
                    "lr": cfg.lr, "seed": cfg.seed, "accuracy_before": before, "accuracy_after": after,

@@ -127,15 +127,22 @@ class RNNPredictor(SequentialPredictMany):
             self.net = load_rnn(checkpoint)
         self.speed_ref = float(self.net.config.get("max_speed", SPEED_REF))  # [m/s] faster histories are shrunk
 
-    def predict(self, history: np.ndarray, horizon: int, ctx: PredictContext) -> Prediction:
-        """Predict `horizon` world points from a (T_obs, 4) history."""
-        horizon = check_horizon(horizon)
-        h = validate_history(history)[-self.net.config["t_obs"] :]
+    def inputs(self, history: np.ndarray) -> tuple[np.ndarray, float]:
+        """The network's features (T, 7) of a (T, 4) history and the shrink k (<= 1) they were made with: a history
+        faster than `speed_ref` is shrunk about its last pose, and the network's local output is grown by 1 / k."""
+        h = np.asarray(history, dtype=float)
         k = min(1.0, self.speed_ref / max(float(np.max(h[:, 3])), 1e-6))
         hs = h.copy()
         hs[:, :2] = h[-1, :2] + k * (h[:, :2] - h[-1, :2])
         hs[:, 3] *= k
-        x = torch.from_numpy(window_features(hs)[None])
+        return window_features(hs), k
+
+    def predict(self, history: np.ndarray, horizon: int, ctx: PredictContext) -> Prediction:
+        """Predict `horizon` world points from a (T_obs, 4) history."""
+        horizon = check_horizon(horizon)
+        h = validate_history(history)[-self.net.config["t_obs"] :]
+        feats, k = self.inputs(h)
+        x = torch.from_numpy(feats[None])
         modes = None
         with torch.inference_mode():
             if self.net.config.get("modes", 0):

@@ -35,6 +35,7 @@ __all__ = [
 
 _LOCATE_CELL_M = 6.0  # [m] grid cell of `locate_many` (>= its max_offset)
 _QUERY_BATCH = 256  # points per vectorised nearest-segment query (bounds memory, keeps candidates local)
+QUERY_MEMO = 4096  # exact single-pose queries kept per map (`LaneMap.query_memo`)
 T = TypeVar("T")
 
 
@@ -156,6 +157,12 @@ class LaneMap(RouteQueries):
         if pts.shape[-1] != 2 or not np.all(np.isfinite(pts)):
             raise ValueError(f"project: points must be a finite (N, 2) array [m], got shape {pts.shape}")
         hd = None if headings is None else np.broadcast_to(np.asarray(headings, dtype=float), (len(pts),))
+        key, memo = None, None
+        if len(pts) == 1:  # a pose is projected by several queries in a row (policies, references, features, methods)
+            key = ("project", pts.tobytes(), None if hd is None else hd.tobytes(), lane_id)
+            memo = self.query_memo()
+            if key in memo:
+                return tuple(a.copy() for a in memo[key])
         mask = None if lane_id is None else (self._seg_lane == lane_id)
         if mask is not None and not mask.any():
             raise KeyError(f"lane_id {lane_id} not in map {self.name!r}")
@@ -165,7 +172,10 @@ class LaneMap(RouteQueries):
             out_l.append(self._seg_lane[j])
             out_s.append(self._seg_s0[j] + t)
             out_d.append(d)
-        return np.concatenate(out_l), np.concatenate(out_s), np.concatenate(out_d)
+        out = np.concatenate(out_l), np.concatenate(out_s), np.concatenate(out_d)
+        if memo is not None:
+            memo[key] = tuple(a.copy() for a in out)
+        return out
 
     def frenet_to_xy(self, lane_id: int, s: np.ndarray, d: np.ndarray) -> np.ndarray:
         """World points (N, 2) [m] at arc length s and lateral offset d (left positive) on `lane_id`."""
@@ -193,6 +203,19 @@ class LaneMap(RouteQueries):
         state = self.__dict__.copy()
         state["_derived"] = {}
         return state
+
+    def query_memo(self) -> dict:
+        """The memo of exact single-pose queries (`project` of one point, `reference_line`): the same pose is queried
+        by every policy, reference and feature of a vehicle, and by every method predicting it in a round. Results
+        are the ones a fresh call gives (keys are the arguments' exact bytes); at QUERY_MEMO entries it starts over."""
+        memo = self.derived(("lanemap.query_memo",), lambda _: {})
+        if len(memo) >= QUERY_MEMO:
+            memo.clear()
+        return memo
+
+    def clear_query_memo(self) -> None:
+        """Forget every memoised query (a benchmark timing a vehicle's first prediction calls this)."""
+        self.query_memo().clear()
 
     def derived(self, key: Hashable, build: Callable[[LaneMap], T]) -> T:
         """`build(self)`, computed on the first call with `key` and kept for the life of this map object.

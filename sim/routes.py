@@ -27,7 +27,7 @@ class RouteQueries:
         pts, ids = [], [lane_id]
         ln = self.lane(lane_id)
         c = ln.centerline
-        cs = arc_length(c)
+        cs = self._arc[lane_id]
         start = self.frenet_to_xy(lane_id, np.array([min(s0, cs[-1])]), np.array([0.0]))[0]
         pts.append(start[None])
         pts.append(c[cs > s0])
@@ -110,6 +110,17 @@ class RouteQueries:
         takes about LANE_CHANGE_S seconds, so a fast one is long). With `siblings`, a pose on a junction connector
         follows the overlapping sibling connector that realises `policy` (`sibling_connector`), if any.
         """
+        key = ("reference_line", np.array([x, y, yaw, length, step, speed], dtype=float).tobytes(), Policy(policy),
+               bool(siblings))
+        memo = self.query_memo()
+        if key not in memo:
+            ref = memo[key] = self._reference_line(x, y, yaw, policy, length, step, speed, siblings)
+            if ref is not None:
+                ref.points.flags.writeable = False  # shared by every caller with these arguments
+        return memo[key]
+
+    def _reference_line(self, x: float, y: float, yaw: float, policy: Policy, length: float, step: float,
+                        speed: float, siblings: bool) -> Reference | None:
         lid, s, d = self.project(np.array([[x, y]]), np.array([yaw]))
         lane_id, s0 = int(lid[0]), float(s[0])
         sib = self.sibling_connector(lane_id, x, y, yaw, policy) if siblings else None

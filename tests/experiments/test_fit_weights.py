@@ -51,3 +51,23 @@ def test_problems_can_come_from_highways(problems_and_base):
     problems = collect_problems([3], 10.0, base, stride=20, scenario="random_highway")
     assert problems and all(fut.shape == (40, 2) for *_, fut in problems)
     assert float(np.median([hist[-1, 3] for hist, *_ in problems])) > 15.0  # 80-120 km/h scenes, not towns
+
+
+def test_objective_scores_only_the_rows_a_recording_has():
+    import numpy as np
+
+    from predictor.base import Prediction
+
+    class Fixed:
+        def _low_level(self, hist, probs, n, ctx, net):
+            return Prediction("fixed", np.zeros((n, 2)))
+
+    full = np.ones((40, 2))  # squared error 2 on every scored row
+    partial = np.full((40, 2), np.nan)
+    partial[9] = [3.0, 0.0]  # only 1 s ahead recorded: squared error 9
+    short = np.full((25, 2), 2.0)  # a 2.5 s window: 1 and 2 s scored, squared error 8 each
+    assert objective(Fixed(), [(None, None, None, full)]) == pytest.approx(2.0)
+    assert objective(Fixed(), [(None, None, None, full), (None, None, None, partial), (None, None, None, short)]) == \
+        pytest.approx((4 * 2.0 + 9.0 + 2 * 8.0) / 7)
+    with pytest.raises(ValueError, match="no problem"):
+        objective(Fixed(), [(None, None, None, np.full((40, 2), np.nan))])

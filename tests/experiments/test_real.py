@@ -375,3 +375,47 @@ def test_defaults_run_every_method_from_the_shipped_checkpoints(tmp_path):
     assert main(["evaluate-real", str(src), "--out", str(auto), "--quiet", "--tracker", "kalman-auto", "--methods", "cv"]) == 0
     block = next(iter(json.loads((auto / "results.json").read_text())["files"].values()))
     assert 0 < block["tracker_pos_sigma_m"] <= 0.01 and "estimated" in (auto / "results.md").read_text()
+
+
+# ------------------------------------------------------------------------ fine-tuning and calibration on a split
+def test_real_problems_are_what_evaluate_real_scores(tmp_path):
+    from experiments.fit_weights import objective
+    from experiments.real import real_problems
+    from predictor.registry import build_predictors
+
+    src = _file(tmp_path, 0.1, 70, speeds=(10.0, 6.0, 8.0), start_steps=(0, 5, 12))
+    sc = load_commonroad(src)
+    ours = build_predictors(["ours"], SHIPPED_POLICY_NET)[0]
+    problems = real_problems(sc, ours, {11, 12})
+    windows = track_windows(sc, agents={11, 12})
+    assert len(problems) == len(windows) > 0 and all(fut.shape == (40, 2) for *_, fut in problems)
+    evaluate_real([src], tmp_path / "out", predictors=[ours], agents={sc.benchmark_id: {11, 12}})
+    err = [(float(r["x_pred"]) - float(r["x_true"])) ** 2 + (float(r["y_pred"]) - float(r["y_true"])) ** 2
+           for r in _read_csv(tmp_path / "out" / "predictions.csv") if int(r["step"]) in (10, 20, 30, 40)]
+    assert objective(ours, problems) == pytest.approx(float(np.mean(err)), rel=1e-9)
+
+
+def test_cli_finetune_calibrates_ours_and_finetunes_the_rnn(tmp_path):
+    from predictor.rnn import load_rnn
+
+    src = _file(tmp_path, 0.1, 80, speeds=(10.0, 6.0, 8.0, 9.0), start_steps=(0, 5, 12, 3))
+    out = tmp_path / "ft"
+    assert main(["evaluate-real", str(src), "--out", str(out), "--finetune", "--finetune-epochs", "2",
+                 "--methods", "cv,ours,ours_calibrated,rnn,rnn_finetuned", "--quiet"]) == 0
+    js = json.loads((out / "results.json").read_text())
+    cal = json.loads((out / "ours_params_calibrated.json").read_text())
+    assert cal["problems"] == js["finetune"]["calibration"]["problems"] > 0
+    assert cal["objective_fitted_m2"] <= cal["objective_start_m2"]
+    tuned, orig = load_rnn(out / "rnn_finetuned.pt"), load_rnn(SHIPPED_RNN)  # weights_only loads
+    assert any(not np.array_equal(v.numpy(), orig.state_dict()[k].numpy()) for k, v in tuned.state_dict().items())
+    assert js["finetune"]["rnn_finetune"]["n_windows"] > 0
+    sc = load_commonroad(src)
+    train, test = vehicle_split(sc, 0.5, 0)
+    m = js["all"]["methods"]
+    assert {m[k]["n_windows"] for k in ("cv", "ours", "ours_calibrated", "rnn", "rnn_finetuned")} == {
+        js["files"][sc.benchmark_id]["n_windows"]}
+    assert {int(r["agent_id"]) for r in _read_csv(out / "predictions.csv")} <= test
+    md = (out / "results.md").read_text()
+    assert "`ours_calibrated`" in md and "`rnn_finetuned`" in md and "| ours_calibrated |" in md
+    assert main(["evaluate-real", str(src), "--out", str(out), "--finetune", "--calibrate-passes", "-1",
+                 "--quiet"]) == 2
