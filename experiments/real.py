@@ -334,7 +334,7 @@ def evaluate_real_finetuned(files: Sequence[str | os.PathLike], out_dir: str | o
                             test_fraction: float = FINETUNE_TEST_FRACTION, seed: int = 0, cfg=None,
                             obs_s: float = 2.0, horizon_s: float = 4.0, progress: bool = False,
                             methods: Collection[str] | None = None, tracker: str = "kalman",
-                            calibrate_passes: int = 1) -> dict:
+                            calibrate_passes: int = 1, fold: int = 0) -> dict:
     """Sim-to-real and fine-tuned rows side by side, on held-out vehicles.
 
     Each file's vehicles are split with `vehicle_split(sc, test_fraction, seed)`. The fine-tune vehicles' tracks
@@ -346,7 +346,8 @@ def evaluate_real_finetuned(files: Sequence[str | os.PathLike], out_dir: str | o
     and "ours_finetuned" run on the test vehicles only (the fine-tune vehicles stay in the scene as obstacles).
     With `calibrate_passes` > 0 also "ours_calibrated": ours (the shipped network) whose weights and driver model
     were refitted on the fine-tune vehicles (`calibrate_ours`, that many coordinate-search passes; the fit is written
-    to `out_dir/ours_params_calibrated.json`).
+    to `out_dir/ours_params_calibrated.json`). `fold` 1 swaps the two sides of the split, so that folds 0 and 1
+    together evaluate every vehicle once, each by rows fitted without it (2-fold cross-fitting).
 
     Args:
         methods: keep only these rows (default all).
@@ -362,6 +363,8 @@ def evaluate_real_finetuned(files: Sequence[str | os.PathLike], out_dir: str | o
 
     if not files:
         raise ValueError("evaluate_real_finetuned: no files given; expected at least one CommonRoad XML file")
+    if fold not in (0, 1):
+        raise ValueError(f"--finetune-fold = {fold!r}; expected 0 or 1")
     cfg = cfg if cfg is not None else FinetuneConfig(seed=seed)
     net = load_policy_net(policy_net)
     hists, labels, maps, test, train_ids, scenarios = [], [], [], {}, {}, []
@@ -369,6 +372,8 @@ def evaluate_real_finetuned(files: Sequence[str | os.PathLike], out_dir: str | o
         sc = load_commonroad(f)
         scenarios.append(sc)
         tr, te = vehicle_split(sc, test_fraction, seed)
+        if fold == 1:  # the other side: fine-tune on the test vehicles of fold 0, test on its fine-tune vehicles
+            tr, te = te, tr
         test[sc.benchmark_id], train_ids[sc.benchmark_id] = te, sorted(tr)
         h, lab, _ = real_policy_windows(sc, tr, round(obs_s / FRAME_DT))
         hists.append(h)
@@ -411,7 +416,8 @@ def evaluate_real_finetuned(files: Sequence[str | os.PathLike], out_dir: str | o
         if unknown:
             raise ValueError(f"methods: unknown {unknown}; available {[p.name for p in preds]}")
         preds = [p for p in preds if p.name in methods]
-    facts = {**report, "test_fraction": test_fraction, "split_seed": seed, "checkpoint": "policy_net_finetuned.pt",
+    facts = {**report, "test_fraction": test_fraction, "split_seed": seed, "fold": fold,
+             "checkpoint": "policy_net_finetuned.pt",
              "source_checkpoint": str(policy_net), "finetune_vehicles": train_ids,
              "rnn_finetune": None if rnn_report is None else {
                  "checkpoint": "rnn_finetuned.pt", **{k: v for k, v in rnn_report.items() if k != "history"}},
@@ -437,7 +443,7 @@ def _run(args: argparse.Namespace) -> int:
                                       args.seed, FinetuneConfig(args.finetune_epochs, args.finetune_lr, args.seed,
                                                                 threads=args.threads),
                                       args.obs_s, args.horizon_s, not args.quiet, keep, args.tracker,
-                                      args.calibrate_passes)
+                                      args.calibrate_passes, args.finetune_fold)
         _print(res, args.out)
         return 0
     keep = [m.strip() for m in args.methods.split(",") if m.strip()]
@@ -504,6 +510,9 @@ def register(subparsers) -> None:
                    help=f"share of each file's vehicles held out for testing (default {FINETUNE_TEST_FRACTION})")
     p.add_argument("--finetune-epochs", type=int, default=5, help="fine-tuning epochs (default 5)")
     p.add_argument("--finetune-lr", type=float, default=1e-4, help="fine-tuning learning rate (default 1e-4)")
+    p.add_argument("--finetune-fold", type=int, default=0,
+                   help="0 (default): fine-tune on one side of the split and test on the other; 1: the sides swapped "
+                        "(folds 0 and 1 together test every vehicle once)")
     p.add_argument("--calibrate-passes", type=int, default=1,
                    help="with --finetune: coordinate-search passes of ours_calibrated, ours with its weights and driver "
                         "model refitted on the fine-tune vehicles (default 1; 0: no ours_calibrated row)")

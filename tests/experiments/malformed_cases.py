@@ -202,6 +202,11 @@ CASES: list[Case] = [
       ("--town-seed0", "-5")),
     C("flag", "bench soak --minutes 1e308", lambda t: ["bench", "soak", "--minutes", "1e308"], ("--minutes", "1e+308")),
     C("flag", "bench soak --cars 1000", lambda t: ["bench", "soak", "--cars", "1000"], ("--cars", "1000")),
+    C("flag", "evaluate-real --finetune --calibrate-passes -1",
+      lambda t: ["evaluate-real", str(CR_FILE), "--out", "o", "--finetune", "--calibrate-passes", "-1"],
+      ("--calibrate-passes", "-1")),
+    C("flag", "evaluate-real --finetune --finetune-fold 2",
+      lambda t: ["evaluate-real", str(CR_FILE), "--out", "o", "--finetune", "--finetune-fold", "2"], ("--finetune-fold", "2")),
     C("flag", "trajpred fly (unknown command)", lambda t: ["fly"], ("invalid choice", "'fly'")),
     # ---- paths
     C("path", "drive --out an existing file", lambda t: ["drive", "--out", _file(t)], ("--out", "afile", "existing file")),

@@ -419,3 +419,30 @@ def test_cli_finetune_calibrates_ours_and_finetunes_the_rnn(tmp_path):
     assert "`ours_calibrated`" in md and "`rnn_finetuned`" in md and "| ours_calibrated |" in md
     assert main(["evaluate-real", str(src), "--out", str(out), "--finetune", "--calibrate-passes", "-1",
                  "--quiet"]) == 2
+
+
+def test_fold_1_tests_the_other_side_and_folds_pool(tmp_path, capsys):
+    from experiments.real_report import main as report_main
+    from experiments.real_report import pool_folds
+
+    src = _file(tmp_path, 0.1, 80, speeds=(10.0, 6.0, 8.0, 9.0), start_steps=(0, 5, 12, 3))
+    sc = load_commonroad(src)
+    train, test = vehicle_split(sc, 0.5, 0)
+    for fold, side in ((0, test), (1, train)):
+        assert main(["evaluate-real", str(src), "--out", str(tmp_path / f"f{fold}"), "--finetune", "--finetune-fold",
+                     str(fold), "--finetune-epochs", "1", "--methods", "cv", "--calibrate-passes", "0", "--quiet"]) == 0
+        js = json.loads((tmp_path / f"f{fold}" / "results.json").read_text())
+        assert js["files"][sc.benchmark_id]["agents"] == sorted(side) and js["finetune"]["fold"] == fold
+    a, b = (json.loads((tmp_path / f"f{k}" / "results.json").read_text()) for k in (0, 1))
+    pooled = pool_folds([a, b])["cv"]
+    whole = evaluate_real([src], tmp_path / "whole", predictors=[ConstantVelocity()])["all"]["methods"]["cv"]
+    assert pooled["count_by_t"] == whole["count_by_t"]  # the folds test every vehicle once
+    for t, r in whole["rmse_by_t"].items():
+        assert pooled["rmse_by_t"][t] == pytest.approx(r, rel=1e-9)
+    capsys.readouterr()
+    assert report_main(["pool", str(tmp_path / "f0"), str(tmp_path / "f1")]) == 0 and "| cv |" in capsys.readouterr().out
+    assert report_main(["pool", str(tmp_path / "nope")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "nope" in err[0] and "results.json" in err[0]
+    assert main(["evaluate-real", str(src), "--out", str(tmp_path / "x"), "--finetune", "--finetune-fold", "2",
+                 "--quiet"]) == 2
