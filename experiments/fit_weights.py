@@ -49,9 +49,11 @@ DRIVER_STEPS = {  # trial values relative to the current one (multiplicative), p
 
 
 def collect_problems(seeds: list[int], seconds: float, predictor, stride: int = 10,
-                     scenario: str = "random_town") -> list[tuple]:
+                     scenario: str = "random_town", others: str = "predicted") -> list[tuple]:
     """(history, probs, ctx, true future (40, 2)) of every vehicle the observer predicts at scored frames of the
-    seeded `scenario` ("random_town" or "random_highway") of each seed."""
+    seeded `scenario` ("random_town" or "random_highway") of each seed. `others` "cv" replaces the moving obstacles
+    of the vehicles predicted in the same round (the online predictor's previous-round predictions of them) by
+    constant-velocity tracks of their tracked states (the comparison in the README's calibration section)."""
     from controllers.build import run_episode
     from predictor.online import OnlinePredictor
     from sim.scenario import get_scenario
@@ -85,8 +87,17 @@ def collect_problems(seeds: list[int], seconds: float, predictor, stride: int = 
                 preds = online.update(s, OBSERVER_ID)
                 if s.frame % stride:
                     continue
+                hists = {aid: hist for (hist, _, _), aid in zip(seen, sorted(preds))}
                 for (hist, probs, ctx), aid in zip(seen, sorted(preds)):
                     fut = [truth[aid].get(s.frame + k) for k in range(1, 41)]
+                    if others == "cv":
+                        cv = dict(ctx.others)
+                        for oid, h in hists.items():
+                            if oid != aid:
+                                x, y, yaw, v = h[-1]
+                                cv[oid] = np.array([x, y]) + v * 0.1 * np.arange(1, 41)[:, None] * np.array(
+                                    [math.cos(yaw), math.sin(yaw)])
+                        ctx = replace(ctx, others=cv)
                     if all(f is not None for f in fut):
                         out.append((hist, probs, ctx, np.array(fut)))
         finally:
@@ -186,7 +197,7 @@ def _run(args: argparse.Namespace) -> int:
     net = build_predictors(["ours"], args.policy_net, None)[0].policy_net
     start = {} if args.start is None else load_fitted(args.start)
     base = OursPredictor.variant("ours_handset", policy_net=net, **start)
-    problems = collect_problems(seeds, args.seconds, base, scenario=args.scenario)
+    problems = collect_problems(seeds, args.seconds, base, scenario=args.scenario, others=args.others)
     print(f"fit-weights: {len(problems)} prediction problems from {args.scenario} seeds {seeds[0]}..{seeds[-1]}")
     weights, driver, fields, j0, j1 = fit(problems, base, passes=args.passes)
     out = {"schema_version": 1, "method": "coordinate search on the mean squared error at 1-4 s through the solve",
@@ -212,5 +223,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--scenario", choices=SCENARIOS, default="random_town",
                    help="the seeded training scenes: random towns, or random highways (80-120 km/h)")
     p.add_argument("--start", default=None, help="start from this fit's JSON (default: the hand-set values)")
+    p.add_argument("--others", choices=("predicted", "cv"), default="predicted",
+                   help="moving obstacles of the problems: the online predictor's previous-round predictions (default) "
+                        "or constant-velocity tracks of the other predicted vehicles' tracked states")
     p.add_argument("--policy-net", default=str(ASSETS / "policy_net.pt"), help="policy network checkpoint")
     p.set_defaults(func=_run)

@@ -71,3 +71,22 @@ def test_objective_scores_only_the_rows_a_recording_has():
         pytest.approx((4 * 2.0 + 9.0 + 2 * 8.0) / 7)
     with pytest.raises(ValueError, match="no problem"):
         objective(Fixed(), [(None, None, None, np.full((40, 2), np.nan))])
+
+
+def test_cv_others_replace_only_the_predicted_vehicles_tracks(problems_and_base):
+    import numpy as np
+
+    _, base = problems_and_base
+    problems = collect_problems([4000], 16.0, base, stride=10)  # a training town with several cars in view
+    cv = collect_problems([4000], 16.0, base, stride=10, others="cv")
+    assert len(cv) == len(problems) > 0
+    changed = 0
+    for (h0, p0, c0, f0), (h1, p1, c1, f1) in zip(problems, cv):
+        assert np.array_equal(h0, h1) and np.array_equal(f0, f1) and set(c0.others) == set(c1.others)
+        assert (p0 is None and p1 is None) or np.array_equal(p0, p1)
+        for oid, track in c1.others.items():
+            step = np.diff(track, axis=0)
+            if not np.array_equal(track, c0.others[oid]):
+                changed += 1
+                assert np.allclose(step, step[0], atol=1e-9)  # a constant-velocity track
+    assert changed > 0
