@@ -19,6 +19,10 @@ at all is listed as skipped with its reason and the others are evaluated; only w
 is it an error. Without FILES the three NGSIM files shipped in assets/data/commonroad are used; ours and rnn
 run from the shipped checkpoints assets/policy_net.pt and assets/rnn.pt.
 
+With `--finetune` each file's vehicles are split in two (`vehicle_split`); the fine-tuned and calibrated rows
+(`evaluate_real_finetuned`, `calibrate_ours`) are fitted on one side and every row is evaluated on the other;
+`--finetune-fold 1` swaps the sides (`python -m experiments.real_report pool` joins the two folds).
+
 Metrics per method and file, and pooled ("all"): `predictor.evaluation.summarize_windows`.
 """
 
@@ -504,8 +508,9 @@ def register(subparsers) -> None:
                    help="on (default): a traffic light whose phases the recorded vehicles contradict (late RED "
                         "crossings, `predictor.lights`) is taken as GREEN from then on; off: the file's cycles as given")
     p.add_argument("--finetune", action="store_true",
-                   help="split each file's vehicles; add ours_finetuned (the --policy-net fine-tuned on one side) and "
-                        "evaluate every row on the other side only")
+                   help="split each file's vehicles; add ours_finetuned (the --policy-net fine-tuned on one side), "
+                        "rnn_finetuned (the --rnn fine-tuned there) and ours_calibrated (ours' weights and driver model "
+                        "refitted there; about 20 min on the shipped files) and evaluate every row on the other side only")
     p.add_argument("--finetune-test-fraction", type=float, default=FINETUNE_TEST_FRACTION,
                    help=f"share of each file's vehicles held out for testing (default {FINETUNE_TEST_FRACTION})")
     p.add_argument("--finetune-epochs", type=int, default=5, help="fine-tuning epochs (default 5)")
