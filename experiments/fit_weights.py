@@ -55,6 +55,7 @@ def collect_problems(seeds: list[int], seconds: float, predictor, stride: int = 
     of the vehicles predicted in the same round (the online predictor's previous-round predictions of them) by
     constant-velocity tracks of their tracked states (the comparison in the README's calibration section)."""
     from controllers.build import run_episode
+    from predictor.evaluation import cv_track
     from predictor.online import OnlinePredictor
     from sim.scenario import get_scenario
     from sim.types import OBSERVER_ID
@@ -87,17 +88,12 @@ def collect_problems(seeds: list[int], seconds: float, predictor, stride: int = 
                 preds = online.update(s, OBSERVER_ID)
                 if s.frame % stride:
                     continue
-                hists = {aid: hist for (hist, _, _), aid in zip(seen, sorted(preds))}
+                cv = {aid: cv_track(hist[-1, :2], hist[-1, 2], hist[-1, 3], 40)
+                      for (hist, _, _), aid in zip(seen, sorted(preds))} if others == "cv" else {}
                 for (hist, probs, ctx), aid in zip(seen, sorted(preds)):
                     fut = [truth[aid].get(s.frame + k) for k in range(1, 41)]
-                    if others == "cv":
-                        cv = dict(ctx.others)
-                        for oid, h in hists.items():
-                            if oid != aid:
-                                x, y, yaw, v = h[-1]
-                                cv[oid] = np.array([x, y]) + v * 0.1 * np.arange(1, 41)[:, None] * np.array(
-                                    [math.cos(yaw), math.sin(yaw)])
-                        ctx = replace(ctx, others=cv)
+                    if cv:
+                        ctx = replace(ctx, others={**ctx.others, **{o: t for o, t in cv.items() if o != aid}})
                     if all(f is not None for f in fut):
                         out.append((hist, probs, ctx, np.array(fut)))
         finally:
@@ -118,10 +114,6 @@ def objective(predictor, problems: list[tuple]) -> float:
         rows = [k for k in SCORED_ROWS if k < len(fut)]
         p = predictor._low_level(hist, probs, len(fut), ctx, (0.0, 0.0)).points
         err.append(np.sum((p[rows] - fut[rows]) ** 2, axis=1))
-    if all(len(e) == len(SCORED_ROWS) for e in err):
-        e = np.array(err)
-        if np.all(np.isfinite(e)):
-            return float(np.mean(e))
     flat = np.concatenate(err) if err else np.zeros(0)
     flat = flat[np.isfinite(flat)]
     if not len(flat):

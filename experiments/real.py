@@ -283,7 +283,7 @@ def real_rnn_windows(sc: CommonRoadScenario, rnn, agents: Collection[int], obs_s
     """Fine-tuning windows of the RNN baseline from a recording: its inputs (N, T, 7) (`RNNPredictor.inputs` of the
     history `evaluate_real` hands it, through the same tracker) and the recorded futures (N, t_pred, 2) in the
     latest pose's frame, times the inputs' shrink, NaN rows where the recording has no position."""
-    from predictor.features import to_local
+    from predictor.features import N_KIN, to_local
 
     _, scene = tracked([], sc, obs_s, tracker)
     t_pred, ratio = rnn.net.config["t_pred"], sc.dt / FRAME_DT
@@ -297,7 +297,7 @@ def real_rnn_windows(sc: CommonRoadScenario, rnn, agents: Collection[int], obs_s
         feats.append(x)
         futs.append(fut)
     if not feats:
-        return np.zeros((0, round(obs_s / FRAME_DT), 7), np.float32), np.zeros((0, t_pred, 2))
+        return np.zeros((0, round(obs_s / FRAME_DT), N_KIN), np.float32), np.zeros((0, t_pred, 2))
     return np.stack(feats), np.stack(futs)
 
 

@@ -512,7 +512,9 @@ def vehicle_split(sc, test_fraction: float = 0.5, seed: int = 0) -> tuple[set[in
     return set(ids) - test, test
 
 
-def _cv(xy: np.ndarray, yaw: float, v: float, horizon: int) -> np.ndarray:
+def cv_track(xy: np.ndarray, yaw: float, v: float, horizon: int) -> np.ndarray:
+    """(horizon, 2) [m] positions at t + k 0.1 s, k = 1..horizon, of a vehicle at `xy` driving on at speed `v` along `yaw`
+    (a moving obstacle with no prediction of its own)."""
     t = FRAME_DT * np.arange(1, horizon + 1)
     return xy + v * t[:, None] * np.array([math.cos(yaw), math.sin(yaw)])
 
@@ -593,7 +595,7 @@ def run_windows(sc, predictors: Sequence[Predictor], obs_s: float = 2.0, horizon
                         pts, f_prev = prev[m][oid]
                         others[oid] = _realign(pts, frame - f_prev, horizon)
                     else:
-                        others[oid] = _cv(xy, yaw, v, horizon)
+                        others[oid] = cv_track(xy, yaw, v, horizon)
                 ctx = PredictContext(lanemap=lm, frame=frame, light_phases=phases, obstacles=obstacles, others=others,
                                      others_pos={o: s[0].copy() for o, s in present.items() if o != aid}, dt=FRAME_DT,
                                      pedestrians=pedestrians, light_ages=light_ages, pedestrian_ages=ped_ages)
