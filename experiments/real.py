@@ -45,7 +45,15 @@ from experiments.real_report import real_markdown
 from experiments.real_tracking import TRACKERS, file_pos_sigma, tracked
 from experiments.report import real_multimodal_markdown
 from predictor.base import Predictor
-from predictor.evaluation import csv_text, multi_csv_text, run_windows, summarize_windows, track_windows, vehicle_split
+from predictor.evaluation import (
+    OTHERS,
+    csv_text,
+    multi_csv_text,
+    run_windows,
+    summarize_windows,
+    track_windows,
+    vehicle_split,
+)
 from predictor.registry import Renamed, available_methods, build_predictors
 from sim.commonroad import CommonRoadScenario, load_commonroad, warning_lines
 from sim.types import FRAME_DT
@@ -112,7 +120,7 @@ def evaluate_real(files: Sequence[str | os.PathLike], out_dir: str | os.PathLike
                   horizon_s: float = 4.0, predictors: Sequence[Predictor] | None = None, progress: bool = False,
                   agents: Mapping[str, Collection[int]] | None = None, finetune: Mapping | None = None,
                   tracker: str = "kalman", workers: int = 1, backend: str = "local",
-                  address: str | None = None, check_lights: bool = True) -> dict:
+                  address: str | None = None, check_lights: bool = True, others: str = "predicted") -> dict:
     """Evaluate predictors on CommonRoad files and write predictions.csv, results.json, results.md, figures.
 
     Args:
@@ -131,6 +139,9 @@ def evaluate_real(files: Sequence[str | os.PathLike], out_dir: str | os.PathLike
             job per file; one local worker: here, in order. The results do not depend on them.
         check_lights: check each light's phases against the recorded stop-line crossings and pass a light they
             contradict on as GREEN (`predictor.lights.LightCheck`; results["files"][id]["light_check"]).
+        others: the other vehicles' moving obstacles, "predicted" (each method's own previous predictions of them)
+            or "cv" (constant-velocity tracks of their tracked states, as the tracker smooths their own windows; of
+            the recorded state for a vehicle seen less than `obs_s`); `predictor.evaluation.run_windows`.
 
     Returns:
         The results dictionary written to results.json.
@@ -159,13 +170,13 @@ def evaluate_real(files: Sequence[str | os.PathLike], out_dir: str | os.PathLike
         import torch
 
         jobs = [(sc.benchmark_id, sc, predictors, obs_s, horizon_s, None if agents is None else
-                 agents.get(sc.benchmark_id, ()), tracker, torch.get_num_threads(), check_lights) for sc in scenarios]
+                 agents.get(sc.benchmark_id, ()), tracker, torch.get_num_threads(), check_lights, others) for sc in scenarios]
         remote = run_jobs(jobs, _file_job, workers, progress, "evaluate-real", "file", backend, address)
     elif progress:
         from tqdm import tqdm
 
         bar = tqdm(total=0, desc="evaluate-real", unit="pred")
-    results = {"obs_s": obs_s, "horizon_s": horizon_s, "methods": names, "tracker": tracker, "files": {},
+    results = {"obs_s": obs_s, "horizon_s": horizon_s, "methods": names, "tracker": tracker, "others": others, "files": {},
                "skipped": skipped, "all": {"methods": {}}}
     if finetune is not None:
         results["finetune"] = dict(finetune)
@@ -177,7 +188,7 @@ def evaluate_real(files: Sequence[str | os.PathLike], out_dir: str | os.PathLike
             bar.total += len(track_windows(sc, obs_s, horizon_s, sel)) * len(predictors)
             bar.refresh()
         res, unmatched = remote.get(sc.benchmark_id) or _windows(sc, predictors, obs_s, horizon_s, sel, tracker, bar,
-                                                                 check_lights)
+                                                                 check_lights, others)
         parts.append(csv_text(res["rows"]))
         multi_parts.append(multi_csv_text(res["multi_rows"]))
         fig_name = f"birdseye_{sc.benchmark_id}.png"
@@ -208,18 +219,20 @@ def evaluate_real(files: Sequence[str | os.PathLike], out_dir: str | os.PathLike
 
 
 def _windows(sc: CommonRoadScenario, predictors, obs_s: float, horizon_s: float, sel, tracker: str, bar=None,
-             check_lights: bool = True):
+             check_lights: bool = True, others: str = "predicted"):
     """`run_windows` of one file through the tracking front end; and the count of windows it could not track."""
     preds, scene = tracked(predictors, sc, obs_s, tracker)
-    res = run_windows(sc, preds, obs_s, horizon_s, progress=bar, agents=sel, check_lights=check_lights)
+    state = None if scene is None else (lambda hist, frame: scene.history(hist, frame)[-1])
+    res = run_windows(sc, preds, obs_s, horizon_s, progress=bar, agents=sel, check_lights=check_lights, others=others,
+                      tracked_state=state)
     return res, 0 if scene is None else scene.unmatched
 
 
 def _file_job(job: tuple) -> tuple:
     """One file as a pool job (torch threads as in the calling process): `_windows` of it."""
-    _, sc, predictors, obs_s, horizon_s, sel, tracker, threads, check_lights = job
+    _, sc, predictors, obs_s, horizon_s, sel, tracker, threads, check_lights, others = job
     torch_threads(threads)
-    return _windows(sc, predictors, obs_s, horizon_s, sel, tracker, check_lights=check_lights)
+    return _windows(sc, predictors, obs_s, horizon_s, sel, tracker, check_lights=check_lights, others=others)
 
 
 def files_markdown(results: dict) -> str:
@@ -249,11 +262,11 @@ def files_markdown(results: dict) -> str:
 
 
 def real_problems(sc: CommonRoadScenario, ours, agents: Collection[int], obs_s: float = 2.0, horizon_s: float = 4.0,
-                  tracker: str = "kalman", check_lights: bool = True) -> list[tuple]:
+                  tracker: str = "kalman", check_lights: bool = True, others: str = "predicted") -> list[tuple]:
     """The prediction problems of `trajpred fit-weights` from a recording: (history, network probabilities, context,
     true future (H, 2), NaN rows where the recording has no position) of every window of the vehicles `agents`,
     exactly as `ours` (an `OursPredictor`) meets them in `evaluate_real` (the tracked history, the light check,
-    its own previous predictions of the other vehicles)."""
+    its own previous predictions of the other vehicles, or with `others` "cv" their constant-velocity tracks)."""
     seen: list[tuple] = []
     orig = ours._low_level
 
@@ -263,7 +276,7 @@ def real_problems(sc: CommonRoadScenario, ours, agents: Collection[int], obs_s: 
 
     ours._low_level = spy
     try:
-        _windows(sc, [ours], obs_s, horizon_s, agents, tracker, check_lights=check_lights)
+        _windows(sc, [ours], obs_s, horizon_s, agents, tracker, check_lights=check_lights, others=others)
     finally:
         del ours._low_level
     windows = track_windows(sc, obs_s, horizon_s, agents)
@@ -303,7 +316,7 @@ def real_rnn_windows(sc: CommonRoadScenario, rnn, agents: Collection[int], obs_s
 
 def calibrate_ours(scenarios: Sequence[CommonRoadScenario], ours, agents: Mapping[str, Collection[int]],
                    obs_s: float = 2.0, horizon_s: float = 4.0, tracker: str = "kalman", passes: int = 1,
-                   log=None) -> tuple[object, dict]:
+                   log=None, others: str = "predicted") -> tuple[object, dict]:
     """Ours with its cost weights, driver model, policy temperature and heading anchor refitted on recorded
     vehicles: the coordinate search of `trajpred fit-weights` (`experiments.fit_weights.fit`, the mean squared
     error at 1-4 s through the solve) from `ours`'s values, on the problems of the vehicles `agents` of each file
@@ -319,7 +332,7 @@ def calibrate_ours(scenarios: Sequence[CommonRoadScenario], ours, agents: Mappin
 
     problems = []
     for sc in scenarios:
-        problems += real_problems(sc, ours, agents.get(sc.benchmark_id, ()), obs_s, horizon_s, tracker)
+        problems += real_problems(sc, ours, agents.get(sc.benchmark_id, ()), obs_s, horizon_s, tracker, others=others)
     if not problems:
         raise ValueError("calibrate_ours: no window on the fine-tune vehicles; expected tracks of at least "
                          f"{obs_s} s + 0.1 s")
@@ -338,7 +351,7 @@ def evaluate_real_finetuned(files: Sequence[str | os.PathLike], out_dir: str | o
                             test_fraction: float = FINETUNE_TEST_FRACTION, seed: int = 0, cfg=None,
                             obs_s: float = 2.0, horizon_s: float = 4.0, progress: bool = False,
                             methods: Collection[str] | None = None, tracker: str = "kalman",
-                            calibrate_passes: int = 1, fold: int = 0) -> dict:
+                            calibrate_passes: int = 1, fold: int = 0, others: str = "predicted") -> dict:
     """Sim-to-real and fine-tuned rows side by side, on held-out vehicles.
 
     Each file's vehicles are split with `vehicle_split(sc, test_fraction, seed)`. The fine-tune vehicles' tracks
@@ -355,6 +368,7 @@ def evaluate_real_finetuned(files: Sequence[str | os.PathLike], out_dir: str | o
 
     Args:
         methods: keep only these rows (default all).
+        others: the other vehicles' moving obstacles, in the evaluation and the calibration (`evaluate_real`).
         cfg: a `predictor.finetune.FinetuneConfig` (default its defaults with `seed`).
 
     Returns:
@@ -412,7 +426,7 @@ def evaluate_real_finetuned(files: Sequence[str | os.PathLike], out_dir: str | o
         calibrated, calibration = calibrate_ours(scenarios, ours, {k: set(v) for k, v in train_ids.items()}, obs_s,
                                                  horizon_s, tracker, calibrate_passes,
                                                  log=(lambda msg: print(f"calibrate: {msg}", file=sys.stderr))
-                                                 if progress else None)
+                                                 if progress else None, others=others)
         atomic_write_text(out / "ours_params_calibrated.json", json.dumps(calibration, indent=2) + "\n")
         preds.append(calibrated)
     if methods:
@@ -428,7 +442,8 @@ def evaluate_real_finetuned(files: Sequence[str | os.PathLike], out_dir: str | o
              "calibration": None if calibration is None else {
                  "file": "ours_params_calibrated.json",
                  **{k: calibration[k] for k in ("problems", "passes", "objective_start_m2", "objective_fitted_m2")}}}
-    return evaluate_real(files, out, obs_s, horizon_s, preds, progress, agents=test, finetune=facts, tracker=tracker)
+    return evaluate_real(files, out, obs_s, horizon_s, preds, progress, agents=test, finetune=facts, tracker=tracker,
+                         others=others)
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -447,14 +462,14 @@ def _run(args: argparse.Namespace) -> int:
                                       args.seed, FinetuneConfig(args.finetune_epochs, args.finetune_lr, args.seed,
                                                                 threads=args.threads),
                                       args.obs_s, args.horizon_s, not args.quiet, keep, args.tracker,
-                                      args.calibrate_passes, args.finetune_fold)
+                                      args.calibrate_passes, args.finetune_fold, args.others)
         _print(res, args.out)
         return 0
     keep = [m.strip() for m in args.methods.split(",") if m.strip()]
     preds = default_predictors(args.rnn, args.policy_net, args.ours, keep)
     res = evaluate_real(files, args.out, args.obs_s, args.horizon_s, preds, progress=not args.quiet,
                         tracker=args.tracker, workers=args.workers, backend=args.backend, address=args.address,
-                        check_lights=args.light_check == "on")
+                        check_lights=args.light_check == "on", others=args.others)
     _print(res, args.out)
     return 0
 
@@ -507,6 +522,9 @@ def register(subparsers) -> None:
     p.add_argument("--light-check", default="on", choices=("on", "off"),
                    help="on (default): a traffic light whose phases the recorded vehicles contradict (late RED "
                         "crossings, `predictor.lights`) is taken as GREEN from then on; off: the file's cycles as given")
+    p.add_argument("--others", default="predicted", choices=OTHERS,
+                   help="the other vehicles as moving obstacles: predicted (each method's own previous predictions of "
+                        "them, default) or cv (constant-velocity tracks of their tracked states)")
     p.add_argument("--finetune", action="store_true",
                    help="split each file's vehicles; add ours_finetuned (the --policy-net fine-tuned on one side), "
                         "rnn_finetuned (the --rnn fine-tuned there) and ours_calibrated (ours' weights and driver model "

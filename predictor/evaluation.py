@@ -512,6 +512,9 @@ def vehicle_split(sc, test_fraction: float = 0.5, seed: int = 0) -> tuple[set[in
     return set(ids) - test, test
 
 
+OTHERS = ("predicted", "cv")  # the other vehicles' moving obstacles in `run_windows`
+
+
 def cv_track(xy: np.ndarray, yaw: float, v: float, horizon: int) -> np.ndarray:
     """(horizon, 2) [m] positions at t + k 0.1 s, k = 1..horizon, of a vehicle at `xy` driving on at speed `v` along `yaw`
     (a moving obstacle with no prediction of its own)."""
@@ -530,12 +533,16 @@ def _realign(points: np.ndarray, shift: int, horizon: int) -> np.ndarray:
 
 
 def run_windows(sc, predictors: Sequence[Predictor], obs_s: float = 2.0, horizon_s: float = 4.0, progress=None,
-                agents: Collection[int] | None = None, check_lights: bool = True) -> dict:
+                agents: Collection[int] | None = None, check_lights: bool = True, others: str = "predicted",
+                tracked_state=None) -> dict:
     """Run every predictor on every window of one recorded scenario (of the vehicles `agents`, default all).
 
-    Frames run in time order, as online: the other vehicles are moving obstacles, given as this method's
-    prediction for them from the previous round (re-aligned to t + k * 0.1 s), or, for a vehicle not
-    predicted then, a constant-velocity extrapolation of its recorded state; their current positions are
+    Frames run in time order, as online: the other vehicles are moving obstacles, given (`others` "predicted")
+    as this method's prediction for them from the previous round (re-aligned to t + k * 0.1 s), or, for a vehicle
+    not predicted then, a constant-velocity extrapolation of its recorded state (`others` "cv": always a
+    constant-velocity track, from the state `tracked_state(history, frame)` (x, y, yaw, v) of the vehicle's own
+    observation window at this step where it has one and `tracked_state` is given, as an online tracker would
+    hand it on, else from the recorded state); their current positions are
     `others_pos`. Pedestrian tracks (CommonRoad type "pedestrian") are not vehicles there: they enter as
     `pedestrians`, each walking on at its recorded velocity (`predictor.online.pedestrian_path`, crosswalk-aware),
     as the online predictor hands them on; `light_ages` and `pedestrian_ages` come from the same clock
@@ -553,9 +560,14 @@ def run_windows(sc, predictors: Sequence[Predictor], obs_s: float = 2.0, horizon
     """
     from sim.commonroad import VEHICLE_TYPES
 
+    if others not in OTHERS:
+        raise ValueError(f"--others = {others!r}; expected one of {OTHERS}")
     horizon = round(horizon_s / FRAME_DT)
     windows = track_windows(sc, obs_s, horizon_s, agents)
     lm, ratio = sc.lanemap, sc.dt / FRAME_DT
+    own = {}  # (time step, vehicle) -> its observation window, for the tracked states of `others` "cv"
+    if others == "cv" and tracked_state is not None:
+        own = {(w["time_step"], w["agent_id"]): w["history"] for w in track_windows(sc, obs_s, horizon_s)}
     obstacles = tuple(p if p.shape == (4, 2) else np.array([p.min(0), [p[:, 0].max(), p[:, 1].min()], p.max(0),
                       [p[:, 0].min(), p[:, 1].max()]]) for p in sc.static_obstacles)
     names = [p.name for p in predictors]
@@ -587,16 +599,19 @@ def run_windows(sc, predictors: Sequence[Predictor], obs_s: float = 2.0, horizon
             m, new = pred.name, {}
             for w in by_step[ts]:
                 aid = w["agent_id"]
-                others = {}
+                moving = {}
                 for oid, (xy, yaw, v) in present.items():
                     if oid == aid:
                         continue
-                    if oid in prev[m]:
+                    if oid in prev[m] and others == "predicted":
                         pts, f_prev = prev[m][oid]
-                        others[oid] = _realign(pts, frame - f_prev, horizon)
+                        moving[oid] = _realign(pts, frame - f_prev, horizon)
+                    elif (ts, oid) in own:
+                        x, y, yaw_t, v_t = tracked_state(own[(ts, oid)], frame)
+                        moving[oid] = cv_track(np.array([x, y]), yaw_t, v_t, horizon)
                     else:
-                        others[oid] = cv_track(xy, yaw, v, horizon)
-                ctx = PredictContext(lanemap=lm, frame=frame, light_phases=phases, obstacles=obstacles, others=others,
+                        moving[oid] = cv_track(xy, yaw, v, horizon)
+                ctx = PredictContext(lanemap=lm, frame=frame, light_phases=phases, obstacles=obstacles, others=moving,
                                      others_pos={o: s[0].copy() for o, s in present.items() if o != aid}, dt=FRAME_DT,
                                      pedestrians=pedestrians, light_ages=light_ages, pedestrian_ages=ped_ages)
                 p = pred.predict(w["history"], horizon, ctx)

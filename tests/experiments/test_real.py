@@ -149,6 +149,36 @@ def test_other_vehicles_are_previous_round_predictions_realigned(tmp_path):
     assert set(only[1].others) == {11} and only[1].others[11].shape == (40, 2)
 
 
+class StandStill(Spy):
+    """A Spy that predicts every vehicle to stop where it is (a prediction no constant-velocity track equals)."""
+
+    name = "stand"
+
+    def predict(self, history, horizon, ctx):
+        self.calls.append((np.array(history), horizon, ctx))
+        return Prediction(self.name, np.repeat(np.asarray(history)[-1:, :2], horizon, axis=0))
+
+
+@pytest.mark.parametrize("others", ["predicted", "cv"])
+def test_other_vehicles_as_predictions_or_as_cv_of_their_tracked_states(tmp_path, others):
+    stand = StandStill()
+    evaluate_real([_file(tmp_path, 0.1, 50)], tmp_path / "out", predictors=[stand], others=others)
+    by = {}
+    for hist, _, ctx in stand.calls:  # per frame in the order of the windows: vehicle 10, then 11
+        by.setdefault(ctx.frame, []).append((hist, ctx))
+    (h0, c0), (h1, _) = by[30]
+    (_, _), (p1, _) = by[29]
+    if others == "predicted":  # the previous round's stand-still prediction of 11, from its position then
+        np.testing.assert_allclose(c0.others[11], np.repeat(p1[-1:, :2], 40, axis=0), atol=1e-9)
+    else:  # driving on from the tracked state that 11's own window hands its predictors now
+        x, y, yaw, v = h1[-1]
+        np.testing.assert_allclose(c0.others[11], np.array([x, y]) + v * np.outer(0.1 * np.arange(1, 41),
+                                                                                  [math.cos(yaw), math.sin(yaw)]))
+        assert v == pytest.approx(6.0, abs=0.1) and not np.allclose(c0.others[11], c0.others[11][0])
+    with pytest.raises(ValueError, match="--others = 'bogus'"):
+        run_windows(load_commonroad(_file(tmp_path, 0.1, 50)), [LocalCV()], others="bogus")
+
+
 def test_peachtree_context_has_light_phases_and_policy_summary(tmp_path):
     spy = Spy()
     res = evaluate_real([PEACH], tmp_path / "out", predictors=[spy])
