@@ -179,6 +179,22 @@ def test_other_vehicles_as_predictions_or_as_cv_of_their_tracked_states(tmp_path
         run_windows(load_commonroad(_file(tmp_path, 0.1, 50)), [LocalCV()], others="bogus")
 
 
+def test_with_cv_others_a_vehicle_is_predicted_alike_whichever_others_are_evaluated(tmp_path):
+    src, bid = _file(tmp_path, 0.1, 50), "ZAM_Straight-1_1_T-1"
+    seen = {}
+    for others in ("predicted", "cv"):
+        for agents in (None, {bid: {10}}):  # every vehicle, or vehicle 10 only (11 stays in the scene)
+            stand = StandStill()
+            evaluate_real([src], tmp_path / f"{others}{agents is None}", predictors=[stand], agents=agents,
+                          others=others)
+            seen[(others, agents is None)] = {c.frame: c.others[11] for _, _, c in stand.calls if 11 in c.others}
+    for others in ("predicted", "cv"):
+        alone, every = seen[(others, False)], seen[(others, True)]
+        assert sorted(alone) == sorted(every) and len(alone) > 20
+        same = all(np.array_equal(alone[f], every[f]) for f in alone)
+        assert same == (others == "cv")  # predicted: 11's own (stand-still) prediction only when 11 is evaluated
+
+
 def test_peachtree_context_has_light_phases_and_policy_summary(tmp_path):
     spy = Spy()
     res = evaluate_real([PEACH], tmp_path / "out", predictors=[spy])
