@@ -567,7 +567,8 @@ def run_windows(sc, predictors: Sequence[Predictor], obs_s: float = 2.0, horizon
     lm, ratio = sc.lanemap, sc.dt / FRAME_DT
     own = {}  # (time step, vehicle) -> its observation window, for the tracked states of `others` "cv"
     if others == "cv" and tracked_state is not None:
-        own = {(w["time_step"], w["agent_id"]): w["history"] for w in track_windows(sc, obs_s, horizon_s)}
+        every = windows if agents is None else track_windows(sc, obs_s, horizon_s)
+        own = {(w["time_step"], w["agent_id"]): w["history"] for w in every}
     obstacles = tuple(p if p.shape == (4, 2) else np.array([p.min(0), [p[:, 0].max(), p[:, 1].min()], p.max(0),
                       [p[:, 0].min(), p[:, 1].max()]]) for p in sc.static_obstacles)
     names = [p.name for p in predictors]
@@ -595,22 +596,19 @@ def run_windows(sc, predictors: Sequence[Predictor], obs_s: float = 2.0, horizon
         if check is not None:  # a light whose phases the recorded traffic contradicts is passed on as GREEN
             phases = check.update(frame, FRAME_DT, {o: s[0] for o, s in present.items() if o in motor}, phases)
         light_ages, ped_ages = hazards.update(frame, phases, pedestrians, FRAME_DT)
+        tracks = {}  # each present vehicle driving on at constant velocity (tracked state where there is one)
+        for oid, (xy, yaw, v) in present.items():
+            if (ts, oid) in own:
+                x, y, yaw, v = tracked_state(own[(ts, oid)], frame)
+                xy = np.array([x, y])
+            tracks[oid] = cv_track(xy, yaw, v, horizon)
         for pred in predictors:
             m, new = pred.name, {}
             for w in by_step[ts]:
                 aid = w["agent_id"]
-                moving = {}
-                for oid, (xy, yaw, v) in present.items():
-                    if oid == aid:
-                        continue
-                    if oid in prev[m] and others == "predicted":
-                        pts, f_prev = prev[m][oid]
-                        moving[oid] = _realign(pts, frame - f_prev, horizon)
-                    elif (ts, oid) in own:
-                        x, y, yaw_t, v_t = tracked_state(own[(ts, oid)], frame)
-                        moving[oid] = cv_track(np.array([x, y]), yaw_t, v_t, horizon)
-                    else:
-                        moving[oid] = cv_track(xy, yaw, v, horizon)
+                moving = {oid: _realign(prev[m][oid][0], frame - prev[m][oid][1], horizon)
+                          if others == "predicted" and oid in prev[m] else track
+                          for oid, track in tracks.items() if oid != aid}
                 ctx = PredictContext(lanemap=lm, frame=frame, light_phases=phases, obstacles=obstacles, others=moving,
                                      others_pos={o: s[0].copy() for o, s in present.items() if o != aid}, dt=FRAME_DT,
                                      pedestrians=pedestrians, light_ages=light_ages, pedestrian_ages=ped_ages)
