@@ -378,6 +378,7 @@ def evaluate_real_finetuned(files: Sequence[str | os.PathLike], out_dir: str | o
     from predictor.finetune import FinetuneConfig, finetune_policy, network_inputs, real_policy_windows
     from predictor.network import load_policy_net
     from predictor.ours import OursPredictor
+    from predictor.residual import ResidualCorrected
 
     if not files:
         raise ValueError("evaluate_real_finetuned: no files given; expected at least one CommonRoad XML file")
@@ -406,7 +407,7 @@ def evaluate_real_finetuned(files: Sequence[str | os.PathLike], out_dir: str | o
     save_checkpoint(tuned.checkpoint({"finetune": {k: v for k, v in report.items() if k != "history"}}),
                     out / "policy_net_finetuned.pt")
     preds = default_predictors(rnn_checkpoint, policy_net)
-    preds.append(Renamed(OursPredictor(policy_net=tuned), "ours_finetuned"))
+    preds.append(ResidualCorrected(Renamed(OursPredictor(policy_net=tuned), "ours_finetuned")))
     rnn = next((p for p in preds if p.name == "rnn"), None)
     rnn_report = None
     if rnn is not None and (not methods or "rnn_finetuned" in methods):
@@ -422,13 +423,13 @@ def evaluate_real_finetuned(files: Sequence[str | os.PathLike], out_dir: str | o
             preds.append(Renamed(RNNPredictor(tuned_rnn), "rnn_finetuned"))
     calibration = None
     if calibrate_passes > 0 and (not methods or "ours_calibrated" in methods):
-        ours = next(p for p in preds if p.name == "ours")
+        ours = next(p for p in preds if p.name == "ours").inner  # the fit runs through the solve, uncorrected
         calibrated, calibration = calibrate_ours(scenarios, ours, {k: set(v) for k, v in train_ids.items()}, obs_s,
                                                  horizon_s, tracker, calibrate_passes,
                                                  log=(lambda msg: print(f"calibrate: {msg}", file=sys.stderr))
                                                  if progress else None, others=others)
         atomic_write_text(out / "ours_params_calibrated.json", json.dumps(calibration, indent=2) + "\n")
-        preds.append(calibrated)
+        preds.append(ResidualCorrected(calibrated))
     if methods:
         unknown = sorted(set(methods) - {p.name for p in preds})
         if unknown:

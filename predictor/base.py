@@ -145,6 +145,8 @@ class PredictContext:
         light_ages: [s] per light id, how long its current stop phase (AMBER, then RED) has been observed; inf
             where its start was not seen (empty: unknown).
         pedestrian_ages: [s] per pedestrian id, how long its predicted walk has reached the road (missing: unknown).
+        agent_id: the predicted vehicle's id (its track id), None where unknown (an online residual correction,
+            `predictor.residual`, learns only from identified vehicles).
     """
 
     lanemap: LaneMap | None = None
@@ -157,6 +159,7 @@ class PredictContext:
     dt: float = FRAME_DT  # [s]
     light_ages: tuple = ()
     pedestrian_ages: dict = field(default_factory=dict)
+    agent_id: int | None = None
 
     def __post_init__(self) -> None:
         if not self.dt > 0:

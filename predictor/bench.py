@@ -131,6 +131,21 @@ def bench_busy_intersection(ours, lanemap, rounds: int = 5) -> dict:
             "cpu_round_100_over_single": float(np.median(cpu)) / single_cpu, "busy_vehicles": len(hists)}
 
 
+def bench_residual(ours, variants: list, ctxs: list, frames: int = 60) -> float:
+    """[ms] per vehicle, median over the last 20 of `frames` consecutive rounds: the online along-path residual correction's
+    own time (`predictor.residual.ResidualCorrected`: scoring the earlier predictions, the per-step solve, the shift
+    of the point forecast and of every mode) once a horizon of predictions per vehicle is pending."""
+    from predictor.residual import ResidualCorrected
+
+    cal, times = ResidualCorrected(ours), []
+    for f in range(frames):
+        hists, cs = variants[f % len(variants)], ctxs[f % len(variants)]
+        preds = cal.predict_many(list(hists), HORIZON, [replace(c, frame=f, agent_id=i) for i, c in enumerate(cs)])
+        if f >= frames - 20:
+            times += [p.info["residual_ms"] for p in preds]
+    return float(np.median(times))
+
+
 def _fresh(ours, hist: np.ndarray, ctx: PredictContext):
     """`ours.predict` of a vehicle whose pose the map has not been queried at (`LaneMap.clear_query_memo` first)."""
     ctx.lanemap.clear_query_memo()
@@ -208,6 +223,7 @@ def bench_predictor(rounds: int = 500, town_seed: int = 3, policy_net=None) -> d
         one = [_fresh(single, variants[r % len(variants)][i], ctxs[r % len(variants)][i]).info
                for r in range(min(rounds, 50)) for i in range(N_VEHICLES)]
         busy = bench_busy_intersection(ours, lanemap, rounds=max(1, min(rounds, 5)))
+        residual = bench_residual(ours, variants, ctxs)
     single_ms, single_cpu = [i["total_ms"] for i in one], [i["cpu"]["total_ms"] for i in one]
     med = {k: float(np.median(v)) for k, v in stages.items()}
     out = {f"cpu_{k.removesuffix('_ms')}_ms": float(np.median(v)) for k, v in cpu.items()}
@@ -228,6 +244,7 @@ def bench_predictor(rounds: int = 500, town_seed: int = 3, policy_net=None) -> d
         "single_mode_total_ms_per_vehicle": float(np.median(single_ms)),  # all modes (above) vs one mode
         "cpu_single_mode_total_ms": float(np.median(single_cpu)),
         "all_modes_over_single_mode_cpu": out["cpu_total_ms"] / max(float(np.median(single_cpu)), 1e-9),
+        "residual_ms": residual,  # the online along-path residual correction, per vehicle (on top of total_ms)
         "mean_iterations": float(np.mean(iters)),
         "second_start_share": float(np.mean(second)),
         "rounds": int(rounds),

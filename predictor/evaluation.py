@@ -611,7 +611,8 @@ def run_windows(sc, predictors: Sequence[Predictor], obs_s: float = 2.0, horizon
                           for oid, track in tracks.items() if oid != aid}
                 ctx = PredictContext(lanemap=lm, frame=frame, light_phases=phases, obstacles=obstacles, others=moving,
                                      others_pos={o: s[0].copy() for o, s in present.items() if o != aid}, dt=FRAME_DT,
-                                     pedestrians=pedestrians, light_ages=light_ages, pedestrian_ages=ped_ages)
+                                     pedestrians=pedestrians, light_ages=light_ages, pedestrian_ages=ped_ages,
+                                     agent_id=aid)
                 p = pred.predict(w["history"], horizon, ctx)
                 pts = np.asarray(p.points, dtype=float)
                 if pts.shape != (horizon, 2):

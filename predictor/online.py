@@ -319,7 +319,8 @@ class OnlinePredictor:
         ctxs = [PredictContext(lanemap=self.lanemap, frame=f, light_phases=phases,
                                obstacles=self.obstacles, others={k: v for k, v in others_all.items() if k != aid},
                                others_pos={k: h[-1, :2] for k, h in hists.items() if k != aid},
-                               pedestrians=pedestrians, dt=dt, light_ages=light_ages, pedestrian_ages=ped_ages)
+                               pedestrians=pedestrians, dt=dt, light_ages=light_ages, pedestrian_ages=ped_ages,
+                               agent_id=aid)
                 for aid in ready]
         hist_list = [hists[aid] for aid in ready]
         out: dict[int, dict[str, Prediction]] = {aid: {} for aid in ready}

@@ -13,14 +13,15 @@ import os
 from collections.abc import Sequence
 from pathlib import Path
 
-from predictor.base import PredictContext, Prediction, Predictor, SequentialPredictMany
+from predictor.base import PredictContext, Prediction, Predictor
 from predictor.ours import ABLATIONS
 
 MAIN_METHODS = ("ours", "poly", "rnn", "cv", "ctrv", "lane_cv")  # the paper's three and three extra baselines
-ABLATION_METHODS = tuple(m for m in ABLATIONS if m != "ours")  # ours with one part switched off
+NO_RESIDUAL = "ours_no_residual"  # ours without its online along-path residual correction (`predictor.residual`)
+ABLATION_METHODS = tuple(m for m in ABLATIONS if m != "ours") + (NO_RESIDUAL,)  # ours with one part switched off
 BASELINE_METHODS = ("cv", "ctrv", "poly", "lane_cv")  # model-free: no checkpoint
 METHODS = MAIN_METHODS + ABLATION_METHODS
-_NEEDS_NET = tuple(m for m in ABLATIONS if m != "ours_no_policy")
+_NEEDS_NET = tuple(m for m in ABLATIONS if m != "ours_no_policy") + (NO_RESIDUAL,)
 
 TRAIN_POLICY_CMD = "trajpred train policy --data DIR --out FILE"
 TRAIN_RNN_CMD = "trajpred train rnn --data DIR --out FILE"
@@ -76,6 +77,9 @@ def build_predictors(methods: Sequence[str], policy_net: str | os.PathLike | Non
         fitted: the fitted weights / driver model (JSON) for ours and its ablations ("ours_handset" never
             uses them), or None for the hand-set values.
 
+    Ours and each of its ablations run with the online along-path residual correction (`predictor.residual.ResidualCorrected`;
+    one object per method, its statistics restart on each scene); "ours_no_residual" is ours without it.
+
     Raises:
         FileNotFoundError: when a needed checkpoint is missing (naming it and the command that makes it).
         ValueError: for an unknown method name.
@@ -91,10 +95,14 @@ def build_predictors(methods: Sequence[str], policy_net: str | os.PathLike | Non
 
         net = load_policy_net(_need(policy_net, "policy network", TRAIN_POLICY_CMD))
     out: list[Predictor] = []
-    fit = load_fitted(fitted) if any(m in ABLATIONS and m != "ours_handset" for m in methods) else {}
+    from predictor.residual import ResidualCorrected
+
+    fit = load_fitted(fitted) if any(m in ABLATION_METHODS + ("ours",) and m != "ours_handset" for m in methods) else {}
     for m in methods:
-        if m in ABLATIONS:
-            out.append(OursPredictor.variant(m, policy_net=net, **({} if m == "ours_handset" else fit)))
+        if m == NO_RESIDUAL:
+            out.append(Renamed(OursPredictor.variant("ours", policy_net=net, **fit), NO_RESIDUAL))
+        elif m in ABLATIONS:
+            out.append(ResidualCorrected(OursPredictor.variant(m, policy_net=net, **({} if m == "ours_handset" else fit))))
         elif m == "rnn":
             from predictor.rnn import RNNPredictor
 
@@ -108,19 +116,19 @@ def build_predictors(methods: Sequence[str], policy_net: str | os.PathLike | Non
 
 def available_methods(rnn: str | os.PathLike | None = None, policy_net: str | os.PathLike | None = None,
                       ours: bool = False) -> list[str]:
-    """The rows of a real-traffic evaluation: cv, ctrv, poly; "rnn" with its checkpoint; "ours" with a
-    policy network, else "ours_no_policy" (the FORWARD policy only) when `ours` is set."""
+    """The rows of a real-traffic evaluation: cv, ctrv, poly; "rnn" with its checkpoint; "ours" and
+    "ours_no_residual" with a policy network, else "ours_no_policy" (the FORWARD policy only) when `ours` is set."""
     names = list(BASELINE_METHODS)
     if rnn is not None:
         names.append("rnn")
     if policy_net is not None:
-        names.append("ours")
+        names += ["ours", NO_RESIDUAL]
     elif ours:
         names.append("ours_no_policy")
     return names
 
 
-class Renamed(SequentialPredictMany):
+class Renamed:
     """A predictor under another name (e.g. the fine-tuned network's "ours_finetuned" row)."""
 
     def __init__(self, inner: Predictor, name: str):
@@ -129,6 +137,10 @@ class Renamed(SequentialPredictMany):
     def predict(self, history, horizon: int, ctx: PredictContext) -> Prediction:
         """The inner prediction, its method renamed."""
         return dataclasses.replace(self.inner.predict(history, horizon, ctx), method=self.name)
+
+    def predict_many(self, histories: list, horizon: int, ctxs: list) -> list[Prediction]:
+        """The inner predictions of one frame (batched where the inner method is), renamed."""
+        return [dataclasses.replace(p, method=self.name) for p in self.inner.predict_many(histories, horizon, ctxs)]
 
 
 class EveryNth:

@@ -415,7 +415,7 @@ def test_defaults_run_every_method_from_the_shipped_checkpoints(tmp_path):
     out = tmp_path / "all"
     assert main(["evaluate-real", str(src), "--out", str(out), "--quiet"]) == 0
     js = json.loads((out / "results.json").read_text())
-    assert js["methods"] == ["cv", "ctrv", "poly", "lane_cv", "rnn", "ours"] and js["tracker"] == "kalman"
+    assert js["methods"] == ["cv", "ctrv", "poly", "lane_cv", "rnn", "ours", "ours_no_residual"] and js["tracker"] == "kalman"
     assert all(s["n_windows"] == 12 for s in js["all"]["methods"].values())
     auto = tmp_path / "auto"  # the file's own position noise: estimated (a constant-speed file: the floor), reported
     assert main(["evaluate-real", str(src), "--out", str(auto), "--quiet", "--tracker", "kalman-auto", "--methods", "cv"]) == 0
@@ -431,7 +431,7 @@ def test_real_problems_are_what_evaluate_real_scores(tmp_path):
 
     src = _file(tmp_path, 0.1, 70, speeds=(10.0, 6.0, 8.0), start_steps=(0, 5, 12))
     sc = load_commonroad(src)
-    ours = build_predictors(["ours"], SHIPPED_POLICY_NET)[0]
+    ours = build_predictors(["ours"], SHIPPED_POLICY_NET)[0].inner  # the fit's problems: ours without its residual correction
     problems = real_problems(sc, ours, {11, 12})
     windows = track_windows(sc, agents={11, 12})
     assert len(problems) == len(windows) > 0 and all(fut.shape == (40, 2) for *_, fut in problems)

@@ -123,6 +123,6 @@ def test_busy_intersection_scene_and_bench_keys(town):
     assert np.ptp(now, axis=0).max() < 250.0  # around one intersection, not spread over the town
     out = bench_predictor(rounds=1)
     for key in ("round_10_over_single", "round_100_vehicles_ms", "round_100_over_single", "network_ms",
-                "network_ms_in_round_10"):
+                "network_ms_in_round_10", "residual_ms"):
         assert out[key] > 0, key
     assert out["busy_vehicles"] == BUSY_VEHICLES
