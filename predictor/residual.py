@@ -33,12 +33,16 @@ import numpy as np
 
 from predictor.base import PredictContext, Prediction, Predictor
 from predictor.interpreter import measured_accel
+from predictor.ours import no_reversal
 
 # Ridge prior [windows]; chosen on simulated recordings of training seeds (highways 5010-5013, towns 5110-5113,
 # 60 s at 0.1 s, every vehicle; offline replay with exact accelerations: 20 / 50 / 100 / 200 gave RMSE at 4 s
 # 5.034 / 5.030 / 5.026 / 5.021 m in the towns and 3.08-3.13 on the highways, against 5.105 / 3.244 without;
 # forgetting with a half-life of 10 or 30 s was no better), never on an evaluation scene or a real file.
 RESIDUAL_PRIOR = 100.0
+# [windows] the most one vehicle weighs in the fit at each step (2 s of its predictions at 10 Hz): the correction
+# needs several drivers, not one driver's many alike windows (full online runs on training towns: see the README).
+RESIDUAL_CAP = 20.0
 _MIN_STEP = 1e-6  # [m] a step shorter than this keeps the previous direction
 
 
@@ -96,21 +100,29 @@ def shift_along(origin: np.ndarray, points: np.ndarray, back: np.ndarray, headin
 
 
 class AlongPathResidual:
-    """The statistics of one scene: per look-ahead step, sum x x^T and sum x e of the scored predictions."""
+    """The statistics of one scene: per vehicle and look-ahead step, sum x x^T, sum x e and the count of its scored
+    predictions. In the fit each vehicle weighs at most `cap` windows per step (its windows are one driver's, much
+    alike from one frame to the next), so a scene with few vehicles in view is corrected little."""
 
-    def __init__(self, horizon: int, prior: float = RESIDUAL_PRIOR) -> None:
+    def __init__(self, horizon: int, prior: float = RESIDUAL_PRIOR, cap: float = RESIDUAL_CAP) -> None:
         if not (math.isfinite(prior) and prior > 0):
             raise ValueError(f"AlongPathResidual.prior = {prior!r}; expected a finite value > 0 [windows]")
-        self.horizon, self.prior = int(horizon), float(prior)
+        if not (math.isfinite(cap) and cap > 0):
+            raise ValueError(f"AlongPathResidual.cap = {cap!r}; expected a finite value > 0 [windows]")
+        self.horizon, self.prior, self.cap = int(horizon), float(prior), float(cap)
         self.reset()
 
     def reset(self) -> None:
         """Forget everything (a new scene)."""
-        self.sxx = np.zeros((self.horizon, 2, 2))
-        self.sxe = np.zeros((self.horizon, 2))
-        self.n = np.zeros(self.horizon, dtype=int)
-        self._new_xx, self._new_xe, self._new_n = np.zeros_like(self.sxx), np.zeros_like(self.sxe), np.zeros_like(self.n)
+        self.stats: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}  # vehicle -> (sxx, sxe, n) per step
+        self._new: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
         self.pending: dict[int, list[_Pending]] = {}
+        self._sxx, self._sxe = np.zeros((self.horizon, 2, 2)), np.zeros((self.horizon, 2))
+
+    @property
+    def n(self) -> np.ndarray:
+        """(horizon,) scored predictions per step, all vehicles."""
+        return sum((st[2] for st in self.stats.values()), np.zeros(self.horizon, dtype=int))
 
     def score(self, agent_id: int, frame: int, history: np.ndarray) -> None:
         """Score `agent_id`'s pending predictions at the frames its `history` (rows up to `frame`) covers; the
@@ -129,16 +141,29 @@ class AlongPathResidual:
         self.pending[agent_id] = kept
         if ks:
             x, e, k = np.array(xs), np.array(es), np.array(ks)
-            np.add.at(self._new_xx, k, x[:, :, None] * x[:, None, :])
-            np.add.at(self._new_xe, k, x * e[:, None])
-            np.add.at(self._new_n, k, 1)
+            new = self._new.setdefault(agent_id, (np.zeros((self.horizon, 2, 2)), np.zeros((self.horizon, 2)),
+                                                  np.zeros(self.horizon, dtype=int)))
+            np.add.at(new[0], k, x[:, :, None] * x[:, None, :])
+            np.add.at(new[1], k, x * e[:, None])
+            np.add.at(new[2], k, 1)
 
     def commit(self) -> None:
-        """Fold the scores gathered since the last commit into the statistics."""
-        self.sxx += self._new_xx
-        self.sxe += self._new_xe
-        self.n += self._new_n
-        self._new_xx[:], self._new_xe[:], self._new_n[:] = 0.0, 0.0, 0
+        """Fold the scores gathered since the last commit into the statistics (and the capped sums of the fit)."""
+        if not self._new:
+            return
+        for aid in sorted(self._new):  # each changed vehicle's weighted share replaced (the others' unchanged)
+            xx, xe, n = self._new[aid]
+            if aid in self.stats:
+                sxx, sxe, sn = self.stats[aid]
+                w = np.minimum(1.0, self.cap / np.maximum(sn, 1))
+                self._sxx -= w[:, None, None] * sxx
+                self._sxe -= w[:, None] * sxe
+                xx, xe, n = sxx + xx, sxe + xe, sn + n
+            self.stats[aid] = (xx, xe, n)
+            w = np.minimum(1.0, self.cap / np.maximum(n, 1))
+            self._sxx += w[:, None, None] * xx
+            self._sxe += w[:, None] * xe
+        self._new = {}
 
     def drop_stale(self, frame: int) -> None:
         """Forget pending predictions that can no longer be scored (vehicles gone for a whole horizon)."""
@@ -148,9 +173,9 @@ class AlongPathResidual:
     def coefficients(self, horizon: int) -> np.ndarray:
         """(horizon, 2) c_k: the ridge solution per step (zeros where nothing was scored)."""
         h = min(horizon, self.horizon)
-        a = self.sxx[:h] + self.prior * np.eye(2)
+        a = self._sxx[:h] + self.prior * np.eye(2)
         out = np.zeros((horizon, 2))
-        out[:h] = np.linalg.solve(a, self.sxe[:h, :, None])[..., 0]
+        out[:h] = np.linalg.solve(a, self._sxe[:h, :, None])[..., 0]
         return out
 
     def add(self, agent_id: int, frame: int, history: np.ndarray, points: np.ndarray, x: np.ndarray) -> None:
@@ -174,11 +199,13 @@ class ResidualCorrected:
         inner: the predictor corrected.
         prior: the ridge prior [windows].
         horizon: the longest look-ahead learned [frames].
+        cap: the most windows one vehicle weighs in the fit per step.
     """
 
-    def __init__(self, inner: Predictor, prior: float = RESIDUAL_PRIOR, horizon: int = 40) -> None:
+    def __init__(self, inner: Predictor, prior: float = RESIDUAL_PRIOR, horizon: int = 40,
+                 cap: float = RESIDUAL_CAP) -> None:
         self.inner, self.name = inner, inner.name
-        self.calib = AlongPathResidual(horizon, prior)
+        self.calib = AlongPathResidual(horizon, prior, cap)
         self._frame: int | None = None
         self._lanemap = None
 
@@ -218,7 +245,7 @@ class ResidualCorrected:
                 continue
             x = regressors(h)
             self.calib.add(c.agent_id, c.frame, h, p.points, x)
-            out.append(self.correct(p, h, coef @ x))
+            out.append(self.correct(p, h, coef @ x, c.lanemap))
         ms = ((t1 - t0) + (time.perf_counter() - t2)) * 1e3 / len(ctxs)  # this wrapper's share per vehicle
         return [replace(p, info={**p.info, "residual_ms": ms}) if c.agent_id is not None else p
                 for p, c in zip(out, ctxs)]
@@ -228,14 +255,19 @@ class ResidualCorrected:
         return self.predict_many([history], horizon, [ctx])[0]
 
     @staticmethod
-    def correct(p: Prediction, history: np.ndarray, back: np.ndarray) -> Prediction:
-        """`p` with its point forecast and each mode moved back along its own path by `back` [m] per step."""
+    def correct(p: Prediction, history: np.ndarray, back: np.ndarray, lanemap=None) -> Prediction:
+        """`p` with its point forecast and each mode moved back along its own path by `back` [m] per step; with a
+        map the point forecast is then kept on the drivable area without stepping back, as ours' own
+        (`LaneMap.into_drivable`, `predictor.ours.no_reversal`: a point moved ahead past a path's end goes on
+        straight)."""
         origin, heading = history[-1, :2], float(history[-1, 2])
         paths = p.points[None] if p.modes is None else np.concatenate([p.points[None], p.modes.points])
         moved = shift_along(origin, paths, back, heading)
+        if lanemap is not None and np.any(back < 0):
+            moved[0] = no_reversal(lanemap.into_drivable(moved[0]), history[-1])
         modes = None if p.modes is None else replace(p.modes, points=moved[1:])
         info = {**p.info, "residual_back_m": float(back[-1])}
         return replace(p, points=moved[0], modes=modes, info=info)
 
 
-__all__ = ["RESIDUAL_PRIOR", "AlongPathResidual", "ResidualCorrected", "path_directions", "regressors", "shift_along"]
+__all__ = ["RESIDUAL_CAP", "RESIDUAL_PRIOR", "AlongPathResidual", "ResidualCorrected", "path_directions", "regressors", "shift_along"]

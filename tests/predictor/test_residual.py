@@ -62,7 +62,7 @@ def test_shift_along_moves_points_back_on_their_path_without_reversing():
 def test_learns_the_error_of_constant_velocity_on_accelerating_traffic():
     frames = range(N_OBS, 240)
     cv = BASELINES["cv"]()
-    plain, corrected = _run(cv, frames), _run(ResidualCorrected(cv, prior=10.0), frames)
+    plain, corrected = _run(cv, frames), _run(ResidualCorrected(cv, prior=10.0, cap=1000.0), frames)
     late = range(180, 240)
     e_cv, e_corr = _final_error(plain, late), _final_error(corrected, late)
     assert e_cv > 3.0  # 0.5 a t^2 = 8 m at 1 m/s^2, 4 s
@@ -70,6 +70,17 @@ def test_learns_the_error_of_constant_velocity_on_accelerating_traffic():
     early = (N_OBS, N_OBS + 1)  # nothing scored yet (a frame's scores count from the next frame): as the inner predictor
     assert all(np.allclose(plain[(f, a)], corrected[(f, a)], atol=1e-9) for f in early for a in range(len(ACCELS)))
     assert not np.allclose(plain[(N_OBS + 2, 3)], corrected[(N_OBS + 2, 3)], atol=1e-6)
+
+
+def test_one_vehicle_weighs_at_most_cap_windows():
+    frames = range(N_OBS, 240)
+    few, many = ResidualCorrected(BASELINES["cv"](), cap=20.0), ResidualCorrected(BASELINES["cv"](), cap=1000.0)
+    _run(few, frames), _run(many, frames)
+    c_few, c_many = few.calib.coefficients(H)[-1], many.calib.coefficients(H)[-1]
+    assert few.calib.n[-1] == many.calib.n[-1] > 4 * 20  # the same scores, weighed differently
+    assert abs(c_few[1]) < 0.5 * abs(c_many[1])  # 4 vehicles x 20 windows against the prior of 100: shrunk
+    with pytest.raises(ValueError, match="cap"):
+        AlongPathResidual(H, cap=0.0)
 
 
 def test_causal_order_free_and_restarting_on_a_new_scene():
