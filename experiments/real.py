@@ -113,7 +113,7 @@ def default_predictors(rnn_checkpoint: str | os.PathLike | None = None, policy_n
         if unknown:
             raise ValueError(f"--methods: unknown {unknown}; available {names}")
         names = [m for m in names if m in methods]
-    return build_predictors(names, policy_net, rnn_checkpoint)
+    return build_predictors(names, policy_net, rnn_checkpoint, residual=True)
 
 
 def evaluate_real(files: Sequence[str | os.PathLike], out_dir: str | os.PathLike, obs_s: float = 2.0,

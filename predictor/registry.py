@@ -18,9 +18,9 @@ from predictor.ours import ABLATIONS
 
 MAIN_METHODS = ("ours", "poly", "rnn", "cv", "ctrv", "lane_cv")  # the paper's three and three extra baselines
 NO_RESIDUAL = "ours_no_residual"  # ours without its online along-path residual correction (`predictor.residual`)
-ABLATION_METHODS = tuple(m for m in ABLATIONS if m != "ours") + (NO_RESIDUAL,)  # ours with one part switched off
+ABLATION_METHODS = tuple(m for m in ABLATIONS if m != "ours")  # ours with one part switched off
 BASELINE_METHODS = ("cv", "ctrv", "poly", "lane_cv")  # model-free: no checkpoint
-METHODS = MAIN_METHODS + ABLATION_METHODS
+METHODS = MAIN_METHODS + ABLATION_METHODS + (NO_RESIDUAL,)
 _NEEDS_NET = tuple(m for m in ABLATIONS if m != "ours_no_policy") + (NO_RESIDUAL,)
 
 TRAIN_POLICY_CMD = "trajpred train policy --data DIR --out FILE"
@@ -66,8 +66,8 @@ def load_fitted(path: str | os.PathLike | None = FITTED_PARAMS) -> dict:
 
 
 def build_predictors(methods: Sequence[str], policy_net: str | os.PathLike | None = None,
-                     rnn: str | os.PathLike | None = None, fitted: str | os.PathLike | None = FITTED_PARAMS
-                     ) -> list[Predictor]:
+                     rnn: str | os.PathLike | None = None, fitted: str | os.PathLike | None = FITTED_PARAMS,
+                     residual: bool = False) -> list[Predictor]:
     """The predictor objects called `methods`, in that order, from the given checkpoints.
 
     Args:
@@ -77,8 +77,10 @@ def build_predictors(methods: Sequence[str], policy_net: str | os.PathLike | Non
         fitted: the fitted weights / driver model (JSON) for ours and its ablations ("ours_handset" never
             uses them), or None for the hand-set values.
 
-    Ours and each of its ablations run with the online along-path residual correction (`predictor.residual.ResidualCorrected`;
-    one object per method, its statistics restart on each scene); "ours_no_residual" is ours without it.
+    With `residual`, ours and each of its ablations run with the online along-path residual correction
+    (`predictor.residual.ResidualCorrected`; one object per method, its statistics restart on each scene), as
+    `trajpred evaluate-real` builds them; "ours_no_residual" is always ours without it. Without it (the
+    observer's online predictor: `reproduce`, `drive`), ours is the plain two-level predictor.
 
     Raises:
         FileNotFoundError: when a needed checkpoint is missing (naming it and the command that makes it).
@@ -97,12 +99,14 @@ def build_predictors(methods: Sequence[str], policy_net: str | os.PathLike | Non
     out: list[Predictor] = []
     from predictor.residual import ResidualCorrected
 
-    fit = load_fitted(fitted) if any(m in ABLATION_METHODS + ("ours",) and m != "ours_handset" for m in methods) else {}
+    fit = load_fitted(fitted) if any(m in METHODS and m not in ("ours_handset", "rnn", *BASELINE_METHODS)
+                                     for m in methods) else {}
     for m in methods:
         if m == NO_RESIDUAL:
             out.append(Renamed(OursPredictor.variant("ours", policy_net=net, **fit), NO_RESIDUAL))
         elif m in ABLATIONS:
-            out.append(ResidualCorrected(OursPredictor.variant(m, policy_net=net, **({} if m == "ours_handset" else fit))))
+            ours = OursPredictor.variant(m, policy_net=net, **({} if m == "ours_handset" else fit))
+            out.append(ResidualCorrected(ours) if residual else ours)
         elif m == "rnn":
             from predictor.rnn import RNNPredictor
 

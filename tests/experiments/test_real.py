@@ -431,7 +431,7 @@ def test_real_problems_are_what_evaluate_real_scores(tmp_path):
 
     src = _file(tmp_path, 0.1, 70, speeds=(10.0, 6.0, 8.0), start_steps=(0, 5, 12))
     sc = load_commonroad(src)
-    ours = build_predictors(["ours"], SHIPPED_POLICY_NET)[0].inner  # the fit's problems: ours without its residual correction
+    ours = build_predictors(["ours"], SHIPPED_POLICY_NET)[0]  # the fit's problems: ours without its residual correction
     problems = real_problems(sc, ours, {11, 12})
     windows = track_windows(sc, agents={11, 12})
     assert len(problems) == len(windows) > 0 and all(fut.shape == (40, 2) for *_, fut in problems)

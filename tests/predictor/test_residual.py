@@ -119,7 +119,8 @@ def test_registry_corrects_ours_and_keeps_an_uncorrected_row():
 
     assert NO_RESIDUAL in METHODS
     net = Path(__file__).resolve().parents[2] / "assets" / "policy_net.pt"
-    ours, raw = build_predictors(["ours", NO_RESIDUAL], net)
+    ours, raw = build_predictors(["ours", NO_RESIDUAL], net, residual=True)
     assert isinstance(ours, ResidualCorrected) and not isinstance(raw, ResidualCorrected)
+    assert not isinstance(build_predictors(["ours"], net)[0], ResidualCorrected)  # the observer's online predictor
     assert (ours.name, raw.name) == ("ours", NO_RESIDUAL)
     assert ours.policy_net is raw.inner.policy_net  # one network, read through the correction
