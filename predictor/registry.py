@@ -99,8 +99,7 @@ def build_predictors(methods: Sequence[str], policy_net: str | os.PathLike | Non
     out: list[Predictor] = []
     from predictor.residual import ResidualCorrected
 
-    fit = load_fitted(fitted) if any(m in METHODS and m not in ("ours_handset", "rnn", *BASELINE_METHODS)
-                                     for m in methods) else {}
+    fit = load_fitted(fitted) if any(m in (*ABLATIONS, NO_RESIDUAL) and m != "ours_handset" for m in methods) else {}
     for m in methods:
         if m == NO_RESIDUAL:
             out.append(Renamed(OursPredictor.variant("ours", policy_net=net, **fit), NO_RESIDUAL))

@@ -49,7 +49,6 @@ _MIN_STEP = 1e-6  # [m] a step shorter than this keeps the previous direction
 @dataclass
 class _Pending:
     frame: int  # prediction time [frames]
-    origin: np.ndarray  # (2,) position at prediction time
     points: np.ndarray  # (H, 2) the inner prediction
     dirs: np.ndarray  # (H, 2) unit directions along it
     x: np.ndarray  # (2,) regressors
@@ -182,8 +181,8 @@ class AlongPathResidual:
         """Remember a prediction to score it later."""
         origin = np.asarray(history[-1, :2], dtype=float)
         dirs = path_directions(origin, points, float(history[-1, 2]))
-        self.pending.setdefault(agent_id, []).append(_Pending(frame, origin, points[: self.horizon].copy(),
-                                                               dirs[: self.horizon], x))
+        self.pending.setdefault(agent_id, []).append(_Pending(frame, points[: self.horizon].copy(), dirs[: self.horizon],
+                                                               x))
 
 
 def regressors(history: np.ndarray) -> np.ndarray:
