@@ -54,7 +54,7 @@ from predictor.evaluation import (
     track_windows,
     vehicle_split,
 )
-from predictor.registry import Renamed, available_methods, build_predictors
+from predictor.registry import NO_RESIDUAL, Renamed, available_methods, build_predictors
 from sim.commonroad import CommonRoadScenario, load_commonroad, warning_lines
 from sim.types import FRAME_DT
 
@@ -102,10 +102,15 @@ def load_files(files: Sequence[str | os.PathLike]) -> tuple[list[CommonRoadScena
 
 
 def default_predictors(rnn_checkpoint: str | os.PathLike | None = None, policy_net: str | os.PathLike | None = None,
-                       ours: bool = False, methods: Collection[str] | None = None) -> list[Predictor]:
+                       ours: bool = False, methods: Collection[str] | None = None,
+                       residual: bool = True) -> list[Predictor]:
     """The predictors of `predictor.registry.available_methods(rnn_checkpoint, policy_net)`, plus
-    "ours_no_policy" with `ours`; only `methods` (ValueError naming unknown ones) when given."""
+    "ours_no_policy" with `ours`; only `methods` (ValueError naming unknown ones) when given. With `residual`
+    (default) ours and its ablations run with the online along-path residual correction; without it ours is the
+    plain two-level predictor and "ours_no_residual" (then the same predictor) is not a row."""
     names = available_methods(rnn_checkpoint, policy_net, ours)
+    if not residual:
+        names = [m for m in names if m != NO_RESIDUAL]
     if ours and "ours_no_policy" not in names:
         names.append("ours_no_policy")
     if methods:
@@ -113,7 +118,7 @@ def default_predictors(rnn_checkpoint: str | os.PathLike | None = None, policy_n
         if unknown:
             raise ValueError(f"--methods: unknown {unknown}; available {names}")
         names = [m for m in names if m in methods]
-    return build_predictors(names, policy_net, rnn_checkpoint, residual=True)
+    return build_predictors(names, policy_net, rnn_checkpoint, residual=residual)
 
 
 def evaluate_real(files: Sequence[str | os.PathLike], out_dir: str | os.PathLike, obs_s: float = 2.0,
@@ -176,7 +181,10 @@ def evaluate_real(files: Sequence[str | os.PathLike], out_dir: str | os.PathLike
         from tqdm import tqdm
 
         bar = tqdm(total=0, desc="evaluate-real", unit="pred")
-    results = {"obs_s": obs_s, "horizon_s": horizon_s, "methods": names, "tracker": tracker, "others": others, "files": {},
+    from predictor.residual import ResidualCorrected
+
+    results = {"obs_s": obs_s, "horizon_s": horizon_s, "methods": names, "tracker": tracker, "others": others,
+               "residual_corrected": [p.name for p in predictors if isinstance(p, ResidualCorrected)], "files": {},
                "skipped": skipped, "all": {"methods": {}}}
     if finetune is not None:
         results["finetune"] = dict(finetune)
@@ -351,7 +359,8 @@ def evaluate_real_finetuned(files: Sequence[str | os.PathLike], out_dir: str | o
                             test_fraction: float = FINETUNE_TEST_FRACTION, seed: int = 0, cfg=None,
                             obs_s: float = 2.0, horizon_s: float = 4.0, progress: bool = False,
                             methods: Collection[str] | None = None, tracker: str = "kalman",
-                            calibrate_passes: int = 1, fold: int = 0, others: str = "predicted") -> dict:
+                            calibrate_passes: int = 1, fold: int = 0, others: str = "predicted",
+                            residual: bool = True) -> dict:
     """Sim-to-real and fine-tuned rows side by side, on held-out vehicles.
 
     Each file's vehicles are split with `vehicle_split(sc, test_fraction, seed)`. The fine-tune vehicles' tracks
@@ -369,6 +378,7 @@ def evaluate_real_finetuned(files: Sequence[str | os.PathLike], out_dir: str | o
     Args:
         methods: keep only these rows (default all).
         others: the other vehicles' moving obstacles, in the evaluation and the calibration (`evaluate_real`).
+        residual: ours, ours_finetuned and ours_calibrated with the online residual correction (default).
         cfg: a `predictor.finetune.FinetuneConfig` (default its defaults with `seed`).
 
     Returns:
@@ -406,8 +416,9 @@ def evaluate_real_finetuned(files: Sequence[str | os.PathLike], out_dir: str | o
     out = Path(out_dir)
     save_checkpoint(tuned.checkpoint({"finetune": {k: v for k, v in report.items() if k != "history"}}),
                     out / "policy_net_finetuned.pt")
-    preds = default_predictors(rnn_checkpoint, policy_net)
-    preds.append(ResidualCorrected(Renamed(OursPredictor(policy_net=tuned), "ours_finetuned")))
+    preds = default_predictors(rnn_checkpoint, policy_net, residual=residual)
+    corrected = ResidualCorrected if residual else (lambda p: p)
+    preds.append(corrected(Renamed(OursPredictor(policy_net=tuned), "ours_finetuned")))
     rnn = next((p for p in preds if p.name == "rnn"), None)
     rnn_report = None
     if rnn is not None and (not methods or "rnn_finetuned" in methods):
@@ -423,13 +434,14 @@ def evaluate_real_finetuned(files: Sequence[str | os.PathLike], out_dir: str | o
             preds.append(Renamed(RNNPredictor(tuned_rnn), "rnn_finetuned"))
     calibration = None
     if calibrate_passes > 0 and (not methods or "ours_calibrated" in methods):
-        ours = next(p for p in preds if p.name == "ours").inner  # the fit runs through the solve, uncorrected
+        ours = next(p for p in preds if p.name == "ours")
+        ours = ours.inner if residual else ours  # the fit runs through the solve, uncorrected
         calibrated, calibration = calibrate_ours(scenarios, ours, {k: set(v) for k, v in train_ids.items()}, obs_s,
                                                  horizon_s, tracker, calibrate_passes,
                                                  log=(lambda msg: print(f"calibrate: {msg}", file=sys.stderr))
                                                  if progress else None, others=others)
         atomic_write_text(out / "ours_params_calibrated.json", json.dumps(calibration, indent=2) + "\n")
-        preds.append(ResidualCorrected(calibrated))
+        preds.append(corrected(calibrated))
     if methods:
         unknown = sorted(set(methods) - {p.name for p in preds})
         if unknown:
@@ -463,11 +475,12 @@ def _run(args: argparse.Namespace) -> int:
                                       args.seed, FinetuneConfig(args.finetune_epochs, args.finetune_lr, args.seed,
                                                                 threads=args.threads),
                                       args.obs_s, args.horizon_s, not args.quiet, keep, args.tracker,
-                                      args.calibrate_passes, args.finetune_fold, args.others)
+                                      args.calibrate_passes, args.finetune_fold, args.others,
+                                      args.residual == "on")
         _print(res, args.out)
         return 0
     keep = [m.strip() for m in args.methods.split(",") if m.strip()]
-    preds = default_predictors(args.rnn, args.policy_net, args.ours, keep)
+    preds = default_predictors(args.rnn, args.policy_net, args.ours, keep, args.residual == "on")
     res = evaluate_real(files, args.out, args.obs_s, args.horizon_s, preds, progress=not args.quiet,
                         tracker=args.tracker, workers=args.workers, backend=args.backend, address=args.address,
                         check_lights=args.light_check == "on", others=args.others)
@@ -523,6 +536,10 @@ def register(subparsers) -> None:
     p.add_argument("--light-check", default="on", choices=("on", "off"),
                    help="on (default): a traffic light whose phases the recorded vehicles contradict (late RED "
                         "crossings, `predictor.lights`) is taken as GREEN from then on; off: the file's cycles as given")
+    p.add_argument("--residual", default="on", choices=("on", "off"),
+                   help="on (default): ours (and ours_finetuned, ours_calibrated) corrects its along-path error online "
+                        "from the scene's earlier predictions (`predictor.residual`), beside the row ours_no_residual; "
+                        "off: ours is the plain two-level predictor, as in reproduce and drive")
     p.add_argument("--others", default="predicted", choices=OTHERS,
                    help="the other vehicles as moving obstacles: predicted (each method's own previous predictions of "
                         "them, default) or cv (constant-velocity tracks of their tracked states)")

@@ -15,6 +15,10 @@ def real_markdown(results: dict) -> str:
         f"Observation window {results['obs_s']} s, horizon up to {results['horizon_s']} s, miss: final error > "
         f"{MISS_THRESHOLD_M} m. Files: {', '.join(results['files'])}.", "",
     ]
+    corrected = results.get("residual_corrected")
+    if corrected is not None:
+        lines += [("Online along-path residual correction (`predictor.residual`): "
+                   + (", ".join(f"`{m}`" for m in corrected) if corrected else "off (`--residual off`)") + "."), ""]
     ft = results.get("finetune")
     if ft is not None:
         lines += [

@@ -416,7 +416,13 @@ def test_defaults_run_every_method_from_the_shipped_checkpoints(tmp_path):
     assert main(["evaluate-real", str(src), "--out", str(out), "--quiet"]) == 0
     js = json.loads((out / "results.json").read_text())
     assert js["methods"] == ["cv", "ctrv", "poly", "lane_cv", "rnn", "ours", "ours_no_residual"] and js["tracker"] == "kalman"
+    assert js["residual_corrected"] == ["ours"]
     assert all(s["n_windows"] == 12 for s in js["all"]["methods"].values())
+    off = tmp_path / "off"  # --residual off: ours is the plain predictor, so it equals what ours_no_residual was
+    assert main(["evaluate-real", str(src), "--out", str(off), "--quiet", "--residual", "off"]) == 0
+    js_off = json.loads((off / "results.json").read_text())
+    assert js_off["methods"] == ["cv", "ctrv", "poly", "lane_cv", "rnn", "ours"] and js_off["residual_corrected"] == []
+    assert js_off["all"]["methods"]["ours"]["rmse_by_t"] == js["all"]["methods"]["ours_no_residual"]["rmse_by_t"]
     auto = tmp_path / "auto"  # the file's own position noise: estimated (a constant-speed file: the floor), reported
     assert main(["evaluate-real", str(src), "--out", str(auto), "--quiet", "--tracker", "kalman-auto", "--methods", "cv"]) == 0
     block = next(iter(json.loads((auto / "results.json").read_text())["files"].values()))
