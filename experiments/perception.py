@@ -240,10 +240,14 @@ def check_perception(value: str, where: str = "--perception") -> None:
 
 def camera_scoring(cfg, log, live, town: bool, stride: int) -> CameraScoring | None:
     """Reproduce's camera callback for one case (None unless `cfg.perception` is "camera"): CAMERA_METHODS of
-    the live run's predictors, the same objects, fed by the camera."""
+    the live run's predictors, the same objects, fed by the camera (a residual-corrected one gets its own
+    statistics: the camera's errors are its own)."""
+    from predictor.residual import ResidualCorrected
+
     if getattr(cfg, "perception", "truth") != "camera":
         return None
-    preds = [p for p in live.predictors if p.name in CAMERA_METHODS]
+    preds = [ResidualCorrected(p.inner, p.calib.prior, p.calib.horizon, p.calib.cap) if isinstance(p, ResidualCorrected)
+             else p for p in live.predictors if p.name in CAMERA_METHODS]
     return CameraScoring(log, preds, score_all=town, stride=stride,
                          obstacles_of=lambda world: tuple(o.footprint() for o in world.spec.obstacles))
 

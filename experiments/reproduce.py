@@ -85,6 +85,8 @@ class ReproduceConfig:
             results.json.
         exact_detections: the observer sees exact poses and speeds (the paper's set-up) instead of the
             default sensor model (predictor.tracking.SENSOR_NOISE through the Kalman filter).
+        residual: ours and its ablations with the online along-path residual correction (`predictor.residual`,
+            as `evaluate-real` runs them); off by default: the observer's online predictor is the plain one.
     """
 
     quick: bool = False
@@ -100,6 +102,7 @@ class ReproduceConfig:
     rnn: str | None = str(ASSETS / "rnn.pt")
     exact_detections: bool = False
     perception: str = "truth"
+    residual: bool = False
 
     def __post_init__(self) -> None:
         check_perception(self.perception, "ReproduceConfig.perception")
@@ -323,6 +326,8 @@ def _parse_args(args: argparse.Namespace) -> int:
         kw["town_seed0"] = args.town_seed0
     if args.exact_detections:
         kw["exact_detections"] = True
+    if args.residual == "on":
+        kw["residual"] = True
     if args.perception != "truth":
         kw["perception"] = args.perception
     cfg = ReproduceConfig.make(quick=args.quick, seeds=args.seeds, **kw)
@@ -344,6 +349,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     add_perception_flag(p)
     p.add_argument("--exact-detections", action="store_true",
                    help="perfect detections (the paper's set-up) instead of the default sensor model")
+    p.add_argument("--residual", default="off", choices=("on", "off"),
+                   help="on: ours and its ablations correct their along-path error online (`predictor.residual`, as in "
+                        "evaluate-real); off (default): the plain two-level predictor")
     p.add_argument("--town-seed0", type=int, default=None,
                    help=f"first town seed (default {EVAL_SEED0}, held out); below it: training towns, for tuning")
     add_backend_args(p)

@@ -8,13 +8,17 @@ where the vehicle was then seen.
 
 `ResidualCorrected(inner)` does that online. For every look-ahead step k it keeps the least-squares statistics of the
 inner predictor's along-path error e_k (prediction minus observed position, along the predicted direction at
-step k) on the regressors x = (1, a0), a0 the vehicle's measured acceleration at prediction time
-(`interpreter.measured_accel` of the same history):
+step k) on the regressors x_k = (1, a0, d_k): a0 the vehicle's measured acceleration at prediction time
+(`interpreter.measured_accel` of the same history) and d_k = (s_k - v0 t_k) / t_k the inner predictor's own
+predicted change of pace, s_k its predicted distance along the path at step k (time t_k) and v0 the measured
+speed (how far the prediction is from holding the speed, per second of look-ahead: a predicted stop, a
+predicted start-up; so the fit also learns how much of the inner predictor's longitudinal belief the scene's
+drivers bear out):
 
-    e_k ~ c_k . x,   c_k = (sum x x^T + prior I)^-1 sum x e_k
+    e_k ~ c_k . x_k,   c_k = (sum x_k x_k^T + prior I)^-1 sum x_k e_k
 
-(ridge towards no correction; `prior` acts as that many windows of zero error at a0 = +-1 m/s^2), and moves
-each predicted point back along its own path by c_k . x (never backwards past the previous point, never behind
+(ridge towards no correction; `prior` acts as that many windows of zero error at unit regressors), and moves
+each predicted point back along its own path by c_k . x_k (never backwards past the previous point, never behind
 the start: no reversal; the path's shape, and so its lane, is kept). A prediction is scored against the
 vehicle's observed position (the row of its later history at that frame, the tracker's output: nothing a car
 would not have), and the statistics learned from the observations of frame t are used from frame t + 1 on, so
@@ -43,6 +47,7 @@ RESIDUAL_PRIOR = 100.0
 # [windows] the most one vehicle weighs in the fit at each step (2 s of its predictions at 10 Hz): the correction
 # needs several drivers, not one driver's many alike windows (full online runs on training towns: see the README).
 RESIDUAL_CAP = 20.0
+N_REGRESSORS = 3  # (1, a0, d_k); d_k chosen on the same recordings (offline, towns 5.024 -> 4.936 m at 4 s)
 _MIN_STEP = 1e-6  # [m] a step shorter than this keeps the previous direction
 
 
@@ -51,7 +56,7 @@ class _Pending:
     frame: int  # prediction time [frames]
     points: np.ndarray  # (H, 2) the inner prediction
     dirs: np.ndarray  # (H, 2) unit directions along it
-    x: np.ndarray  # (2,) regressors
+    x: np.ndarray  # (H, N_REGRESSORS) regressors per step
     next_k: int = 1  # the first look-ahead step not yet scored
 
 
@@ -116,7 +121,8 @@ class AlongPathResidual:
         self.stats: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}  # vehicle -> (sxx, sxe, n) per step
         self._new: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
         self.pending: dict[int, list[_Pending]] = {}
-        self._sxx, self._sxe = np.zeros((self.horizon, 2, 2)), np.zeros((self.horizon, 2))
+        self._sxx = np.zeros((self.horizon, N_REGRESSORS, N_REGRESSORS))
+        self._sxe = np.zeros((self.horizon, N_REGRESSORS))
 
     @property
     def n(self) -> np.ndarray:
@@ -131,7 +137,7 @@ class AlongPathResidual:
         for p in self.pending.get(agent_id, ()):
             last = min(frame - p.frame, len(p.points))
             for k in range(max(p.next_k, frame - p.frame - n + 1), last + 1):  # the steps whose frame the history covers
-                xs.append(p.x)
+                xs.append(p.x[k - 1])
                 es.append(float((p.points[k - 1] - history[n - 1 - (frame - (p.frame + k)), :2]) @ p.dirs[k - 1]))
                 ks.append(k - 1)
             p.next_k = max(p.next_k, last + 1)
@@ -140,7 +146,8 @@ class AlongPathResidual:
         self.pending[agent_id] = kept
         if ks:
             x, e, k = np.array(xs), np.array(es), np.array(ks)
-            new = self._new.setdefault(agent_id, (np.zeros((self.horizon, 2, 2)), np.zeros((self.horizon, 2)),
+            new = self._new.setdefault(agent_id, (np.zeros((self.horizon, N_REGRESSORS, N_REGRESSORS)),
+                                                  np.zeros((self.horizon, N_REGRESSORS)),
                                                   np.zeros(self.horizon, dtype=int)))
             np.add.at(new[0], k, x[:, :, None] * x[:, None, :])
             np.add.at(new[1], k, x * e[:, None])
@@ -170,24 +177,36 @@ class AlongPathResidual:
             del self.pending[aid]
 
     def coefficients(self, horizon: int) -> np.ndarray:
-        """(horizon, 2) c_k: the ridge solution per step (zeros where nothing was scored)."""
+        """(horizon, N_REGRESSORS) c_k: the ridge solution per step (zeros where nothing was scored)."""
         h = min(horizon, self.horizon)
-        a = self._sxx[:h] + self.prior * np.eye(2)
-        out = np.zeros((horizon, 2))
+        a = self._sxx[:h] + self.prior * np.eye(N_REGRESSORS)
+        out = np.zeros((horizon, N_REGRESSORS))
         out[:h] = np.linalg.solve(a, self._sxe[:h, :, None])[..., 0]
         return out
 
     def add(self, agent_id: int, frame: int, history: np.ndarray, points: np.ndarray, x: np.ndarray) -> None:
-        """Remember a prediction to score it later."""
+        """Remember a prediction (H, 2) with its regressors `x` (H, N_REGRESSORS) to score it later."""
         origin = np.asarray(history[-1, :2], dtype=float)
         dirs = path_directions(origin, points, float(history[-1, 2]))
-        self.pending.setdefault(agent_id, []).append(_Pending(frame, points[: self.horizon].copy(), dirs[: self.horizon],
-                                                               x))
+        if np.shape(x) != (len(points), N_REGRESSORS):
+            raise ValueError(f"AlongPathResidual.add: regressors of shape {np.shape(x)}; expected "
+                             f"({len(points)}, {N_REGRESSORS}), one row per predicted point")
+        h = self.horizon
+        self.pending.setdefault(agent_id, []).append(_Pending(frame, points[:h].copy(), dirs[:h], np.array(x[:h])))
 
 
-def regressors(history: np.ndarray) -> np.ndarray:
-    """(2,) x = (1, measured acceleration [m/s^2]) of a history."""
-    return np.array([1.0, measured_accel(history)])
+def regressors(history: np.ndarray, points: np.ndarray, dt: float) -> np.ndarray:
+    """(H, 3) x_k = (1, a0, d_k) of a history and the inner prediction `points` (H, 2) from its last pose, steps
+    `dt` [s] apart: a0 the measured acceleration [m/s^2], d_k = (s_k - v0 t_k) / t_k [m/s] the predicted change of
+    pace, s_k the predicted distance along the path and v0 the history's last speed."""
+    pts = np.asarray(points, dtype=float)
+    s = np.cumsum(np.linalg.norm(np.diff(np.vstack([history[-1, :2], pts]), axis=0), axis=1))
+    t = dt * np.arange(1, len(pts) + 1)
+    v0 = float(history[-1, 3])
+    if not math.isfinite(v0):  # no speed measured: the last step's
+        v0 = float(np.linalg.norm(history[-1, :2] - history[-2, :2])) / dt if len(history) > 1 else 0.0
+    v0 = max(v0, 0.0)
+    return np.column_stack([np.ones(len(pts)), np.full(len(pts), measured_accel(history)), (s - v0 * t) / t])
 
 
 class ResidualCorrected:
@@ -242,9 +261,9 @@ class ResidualCorrected:
             if c.agent_id is None:
                 out.append(p)
                 continue
-            x = regressors(h)
+            x = regressors(h, p.points, c.dt)
             self.calib.add(c.agent_id, c.frame, h, p.points, x)
-            out.append(self.correct(p, h, coef @ x, c.lanemap))
+            out.append(self.correct(p, h, np.einsum("kd,kd->k", coef, x), c.lanemap))
         ms = ((t1 - t0) + (time.perf_counter() - t2)) * 1e3 / len(ctxs)  # this wrapper's share per vehicle
         return [replace(p, info={**p.info, "residual_ms": ms}) if c.agent_id is not None else p
                 for p, c in zip(out, ctxs)]
@@ -269,4 +288,4 @@ class ResidualCorrected:
         return replace(p, points=moved[0], modes=modes, info=info)
 
 
-__all__ = ["RESIDUAL_CAP", "RESIDUAL_PRIOR", "AlongPathResidual", "ResidualCorrected", "path_directions", "regressors", "shift_along"]
+__all__ = ["N_REGRESSORS", "RESIDUAL_CAP", "RESIDUAL_PRIOR", "AlongPathResidual", "ResidualCorrected", "path_directions", "regressors", "shift_along"]

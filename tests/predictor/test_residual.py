@@ -5,9 +5,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from predictor.base import PredictContext
+from predictor.base import PredictContext, Prediction, SequentialPredictMany
 from predictor.baselines import BASELINES
-from predictor.residual import AlongPathResidual, ResidualCorrected, shift_along
+from predictor.residual import AlongPathResidual, ResidualCorrected, regressors, shift_along
 from sim.town import generate_town
 
 H, N_OBS, DT = 40, 20, 0.1
@@ -72,6 +72,40 @@ def test_learns_the_error_of_constant_velocity_on_accelerating_traffic():
     assert not np.allclose(plain[(N_OBS + 2, 3)], corrected[(N_OBS + 2, 3)], atol=1e-6)
 
 
+class _BrakesSome(SequentialPredictMany):
+    """Predicts vehicles 0 and 2 to brake at 2 m/s^2 (to a stop), the others to hold their speed."""
+
+    name = "brakes_some"
+
+    def predict(self, history, horizon, ctx):
+        t = DT * np.arange(1, horizon + 1)
+        v0, b = history[-1, 3], 2.0 if ctx.agent_id in (0, 2) else 0.0
+        s = np.where(t < v0 / b, v0 * t - 0.5 * b * t * t, 0.5 * v0 * v0 / b) if b else v0 * t
+        return Prediction(self.name, np.stack([history[-1, 0] + s, np.full(horizon, history[-1, 1])], 1))
+
+
+def test_regressors_and_a_wrongly_predicted_stop_is_learned_per_prediction():
+    hist = np.array([[0.0, 0.0, 0.0, 10.0], [1.0, 0.0, 0.0, 10.0], [2.0, 0.0, 0.0, 10.0]])
+    t = DT * np.arange(1, H + 1)
+    x_cv = regressors(hist, np.stack([2.0 + 10.0 * t, np.zeros(H)], 1), DT)
+    assert x_cv.shape == (H, 3) and np.allclose(x_cv[:, 0], 1.0) and np.allclose(x_cv[:, 1:], 0.0, atol=1e-9)
+    x_brake = regressors(hist, np.stack([2.0 + 10.0 * t - 0.5 * t * t, np.zeros(H)], 1), DT)  # 1 m/s^2
+    assert np.allclose(x_brake[:, 2], -0.5 * t)  # (s - v0 t) / t
+    # every vehicle holds its speed (no acceleration) but two are predicted to stop: (1, a0) cannot tell them apart,
+    # the predicted change of pace can, so the stop is taken back for those two and the others are left alone
+    global ACCELS
+    saved, ACCELS = ACCELS, (0.0, 0.0, 0.0, 0.0)
+    try:
+        frames = range(N_OBS, 240)
+        plain, corrected = _run(_BrakesSome(), frames), _run(ResidualCorrected(_BrakesSome(), prior=10.0, cap=1000.0),
+                                                            frames)
+        late = range(180, 240)
+        assert _final_error(plain, late) > 10.0
+        assert _final_error(corrected, late) < 0.15 * _final_error(plain, late)
+    finally:
+        ACCELS = saved
+
+
 def test_one_vehicle_weighs_at_most_cap_windows():
     frames = range(N_OBS, 240)
     few, many = ResidualCorrected(BASELINES["cv"](), cap=20.0), ResidualCorrected(BASELINES["cv"](), cap=1000.0)
@@ -103,7 +137,7 @@ def test_a_prediction_is_scored_only_against_what_was_observed_by_then():
     cal = AlongPathResidual(H)
     hist = _history(0, 50)
     pts = np.stack([hist[-1, 0] + 10.0 * DT * np.arange(1, H + 1), np.zeros(H)], 1)
-    cal.add(0, 50, hist, pts, np.array([1.0, 0.0]))
+    cal.add(0, 50, hist, pts, np.tile([1.0, 0.0, 0.0], (H, 1)))
     cal.score(0, 55, _history(0, 55))
     cal.commit()
     assert cal.n[:5].tolist() == [1] * 5 and cal.n[5:].sum() == 0
