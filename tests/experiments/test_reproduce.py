@@ -127,3 +127,23 @@ def test_closed_loop_episode_is_deterministic(checkpoints):
         np.testing.assert_array_equal(pa, pb)
     assert a.tracks == b.tracks and a.warnings == b.warnings
     assert len(a.timings) > 0
+
+
+def test_residual_flag_corrects_the_live_predictors_and_the_camera_gets_its_own(checkpoints):
+    from types import SimpleNamespace
+
+    from experiments.live import case_predictors
+    from experiments.perception import camera_scoring
+    from predictor.residual import ResidualCorrected
+
+    net, rnn = checkpoints
+    off = rp.ReproduceConfig(methods=("ours", "cv"), policy_net=net, rnn=rnn)
+    on = rp.ReproduceConfig(methods=("ours", "cv"), policy_net=net, rnn=rnn, residual=True, perception="camera")
+    assert off.key() != on.key()
+    assert not any(isinstance(p, ResidualCorrected) for p in case_predictors(off))
+    live = case_predictors(on)
+    assert isinstance(live[0], ResidualCorrected) and not isinstance(live[1], ResidualCorrected)
+    (cam,) = camera_scoring(on, None, SimpleNamespace(predictors=live), town=False, stride=1).predictors
+    assert isinstance(cam, ResidualCorrected) and cam is not live[0] and cam.calib is not live[0].calib
+    assert cam.inner is live[0].inner and cam.name == "ours"
+    assert rp.ReproduceConfig.make(quick=True, residual=True).residual
