@@ -10,6 +10,7 @@ from pathlib import Path
 
 from experiments.argcheck import check_args
 from experiments.io import nearest_existing, remove_empty_dirs
+from sim.render import GLContextError, check_mujoco_gl
 
 # Each module defines `register(subparsers)`, adding a subparser whose `func(args) -> int` does the work
 # by calling a plain, testable function of that module.
@@ -48,6 +49,9 @@ def build_parser() -> argparse.ArgumentParser:
 # and keeps its traceback. (UnicodeDecodeError, JSONDecodeError and TOMLDecodeError are ValueErrors; an
 # OSError is a path the user gave: missing, a folder, no permission, a full disk.)
 USER_ERRORS: tuple[type[BaseException], ...] = (ValueError, KeyError, OSError, zipfile.BadZipFile)
+# The environment's errors (no GL context for rendering: a missing system package or display), also one line: what
+# is missing is named in the message; they are not bugs of trajpred.
+ENV_ERRORS: tuple[type[BaseException], ...] = (GLContextError,)
 
 
 def _one_line(command: str, exc: BaseException) -> str:
@@ -71,6 +75,7 @@ def main(argv: list[str] | None = None) -> int:
     command, out, stop = "", None, None
     try:
         try:
+            check_mujoco_gl()  # before any import of mujoco, which fails on a bad value with a traceback
             args = build_parser().parse_args(argv)
         except SystemExit as exc:  # usage errors (one line, status 2) and --help (status 0)
             return exc.code if isinstance(exc.code, int) else 2
@@ -84,11 +89,11 @@ def main(argv: list[str] | None = None) -> int:
         kept = f"kept what finished in {out}" if out is not None and Path(out).exists() else "nothing written"
         print(f"trajpred{' ' + command if command else ''}: interrupted; {kept}", file=sys.stderr)
         return 130
-    except USER_ERRORS as exc:
+    except USER_ERRORS + ENV_ERRORS as exc:
         _drop_if_empty(out, stop)
-        print(f"trajpred {command}: error: {_one_line(command, exc)}", file=sys.stderr)
+        print(f"trajpred{' ' + command if command else ''}: error: {_one_line(command, exc)}", file=sys.stderr)
         return 2
-    except BaseException:  # a bug (or the environment, e.g. no GL library): its traceback, but no empty --out
+    except BaseException:  # a bug: its traceback, but no empty --out
         _drop_if_empty(out, stop)
         raise
     if rc != 0:

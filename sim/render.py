@@ -11,6 +11,27 @@ from dataclasses import dataclass
 import numpy as np
 
 BACKENDS = ("egl", "osmesa", "glfw")
+# What mujoco itself accepts in MUJOCO_GL on Linux (mujoco/rendering/classic/gl_context.py): the backends, its
+# aliases for "on" / "off", and glx; anything else makes `import mujoco` raise.
+MUJOCO_GL_VALUES = BACKENDS + ("glx", "enable", "enabled", "on", "true", "1", "disable", "disabled", "off", "false", "0", "")
+
+
+class GLContextError(RuntimeError):
+    """The environment cannot give an offscreen GL context (no display for glfw, no libEGL / libOSMesa, a broken
+    driver): not a bug, a missing system package; its message is one line naming MUJOCO_GL and what to install."""
+
+
+def check_mujoco_gl() -> None:
+    """Raise `GLContextError` when MUJOCO_GL holds a value with which `import mujoco` would fail."""
+    value = os.environ.get("MUJOCO_GL")
+    if value is not None and value.lower().strip() not in MUJOCO_GL_VALUES:
+        raise GLContextError(f"MUJOCO_GL={value!r} is not a GL backend; expected one of {', '.join(BACKENDS)}, "
+                             "or unset (chosen automatically)")
+
+
+def _first_line(err: BaseException) -> str:
+    lines = [ln.strip() for ln in str(err).splitlines() if ln.strip()]
+    return lines[0] if lines else type(err).__name__
 OBSERVER_GROUP = 2  # = sim.world.OBSERVER_GROUP (not imported: importing sim.world imports mujoco)
 CAMERAS = ("chase", "observer")  # the main view of a drive's video
 
@@ -86,6 +107,27 @@ def select_backend(requested: str | None = None) -> str:
     return key
 
 
+def _open_renderer(mujoco, model, s: RenderSettings, note: str):
+    """`mujoco.Renderer` of `model` at the settings' size; a GL context the environment cannot give is one
+    `GLContextError` (the backend's warnings, e.g. GLFW's "Failed to open display", become its reason)."""
+    import warnings
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        try:
+            renderer = mujoco.Renderer(model, s.height, s.width)
+            err = None
+        except Exception as e:  # mujoco.FatalError, PyOpenGL's ImportError / GLError, EGL's errors
+            renderer, err = None, e
+    if err is None:
+        for w in caught:  # a context that opened: its warnings go on as they came
+            warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
+        return renderer
+    why = "; ".join(dict.fromkeys([str(w.message).strip() for w in caught] + [_first_line(err)]))
+    raise GLContextError(f"cannot open an offscreen GL context with {note}: {why}; expected MUJOCO_GL=egl "
+                         "(libegl1, libgl1-mesa-dri), osmesa (libosmesa6) or glfw (a display)") from err
+
+
 @dataclass(frozen=True)
 class RenderSettings:
     """Image size and the costly effects (all off by default: about 3x faster on a software renderer)."""
@@ -136,7 +178,7 @@ class SceneRenderer:
         m.vis.global_.offwidth = max(m.vis.global_.offwidth, s.width)
         m.vis.global_.offheight = max(m.vis.global_.offheight, s.height)
         m.vis.quality.offsamples = 4 if s.multisample else 0
-        self._renderer = mujoco.Renderer(m, s.height, s.width)
+        self._renderer = _open_renderer(mujoco, m, s, self.backend_note)
         flags = self._renderer.scene.flags
         flags[mujoco.mjtRndFlag.mjRND_SHADOW] = s.shadows
         flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = s.reflections

@@ -351,6 +351,12 @@ Scenario files and drive scripts are read by `sim.scenario.load_scenario` (no co
 others go through `trajpred` (`experiments.cli.main`). TMP is the case's temporary folder, REPO the clone.
 Ctrl-C anywhere prints `trajpred <command>: interrupted; kept what finished in <out>` and exits 130
 (`test_ctrl_c_during_collect_is_one_line_and_keeps_finished_episodes`).
+An environment without GL for rendering is one line too, exit 2: a `MUJOCO_GL` mujoco does not accept gives
+`trajpred: error: MUJOCO_GL='nonsense' is not a GL backend; expected one of egl, osmesa, glfw, or unset (chosen
+automatically)` before mujoco is imported, and a context that cannot open (glfw without a display, a missing libEGL or
+libOSMesa) `trajpred drive: error: cannot open an offscreen GL context with MUJOCO_GL=glfw (from MUJOCO_GL): <the
+backend's reason>; expected MUJOCO_GL=egl (libegl1, libgl1-mesa-dri), osmesa (libosmesa6) or glfw (a display)`
+(`test_an_environment_without_gl_is_one_line_naming_mujoco_gl`).
 
 """
 

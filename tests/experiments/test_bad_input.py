@@ -122,3 +122,22 @@ def test_soak_smoke_prints_memory_json(capsys):
     r = json.loads(capsys.readouterr().out)
     assert r["frames"] == 30 and r["sim_s"] == 3.0 and r["reason"] == "duration"
     assert r["rss_mb"]["end"] > 0 and np.isfinite(r["growth_pct"]) and len(r["samples"]) >= 2
+
+
+@pytest.mark.parametrize("gl, expect", [
+    ("nonsense", "trajpred: error: MUJOCO_GL='nonsense' is not a GL backend; expected one of egl, osmesa, glfw"),
+    ("glfw", "trajpred drive: error: cannot open an offscreen GL context with MUJOCO_GL=glfw (from MUJOCO_GL): "),
+])
+def test_an_environment_without_gl_is_one_line_naming_mujoco_gl(gl, expect, tmp_path):
+    # glfw without a display (DISPLAY and WAYLAND_DISPLAY unset) cannot open a context: GLFW's warnings and mujoco's
+    # FatalError become one line that names the backend and what to install; a bad MUJOCO_GL fails before mujoco loads
+    env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY", "PYOPENGL_PLATFORM")}
+    env["MUJOCO_GL"] = gl
+    out = tmp_path / "d"
+    cmd = [sys.executable, "-m", "experiments.cli", "drive", "curved_road", "--seconds", "0.3", "--video", "--out", str(out)]
+    proc = subprocess.run(cmd, cwd=REPO, env=env, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 2, proc.stderr[-2000:]
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith(expect), proc.stderr[-2000:]
+    assert "libosmesa6" in lines[0] or "unset" in lines[0]
+    assert not out.exists()  # the empty --out this run created is gone
