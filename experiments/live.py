@@ -37,8 +37,7 @@ def case_predictors(cfg, stride: int = 1) -> list:
     """The config's predictors (built once per process); all but "ours" only every `stride` frames."""
     key = cfg.key()
     if key not in _PREDICTORS:
-        _PREDICTORS[key] = build_predictors(cfg.methods, cfg.policy_net, cfg.rnn,
-                                            residual=bool(getattr(cfg, "residual", False)))
+        _PREDICTORS[key] = build_predictors(cfg.methods, cfg.policy_net, cfg.rnn, residual=cfg.residual)
     preds = _PREDICTORS[key]
     return [p if p.name == "ours" or stride == 1 else EveryNth(p, stride) for p in preds]
 

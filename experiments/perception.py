@@ -246,8 +246,7 @@ def camera_scoring(cfg, log, live, town: bool, stride: int) -> CameraScoring | N
 
     if getattr(cfg, "perception", "truth") != "camera":
         return None
-    preds = [ResidualCorrected(p.inner, p.calib.prior, p.calib.horizon, p.calib.cap) if isinstance(p, ResidualCorrected)
-             else p for p in live.predictors if p.name in CAMERA_METHODS]
+    preds = [p.fresh() if isinstance(p, ResidualCorrected) else p for p in live.predictors if p.name in CAMERA_METHODS]
     return CameraScoring(log, preds, score_all=town, stride=stride,
                          obstacles_of=lambda world: tuple(o.footprint() for o in world.spec.obstacles))
 

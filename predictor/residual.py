@@ -227,6 +227,11 @@ class ResidualCorrected:
         self._frame: int | None = None
         self._lanemap = None
 
+    def fresh(self) -> ResidualCorrected:
+        """The same correction of the same inner predictor, with no statistics yet (e.g. for another sensor's
+        predictions of the same scene, whose errors are its own)."""
+        return ResidualCorrected(self.inner, self.calib.prior, self.calib.horizon, self.calib.cap)
+
     def __getattr__(self, name: str):
         """The inner predictor's attributes (its network, weights, driver model) read through."""
         if name == "inner":

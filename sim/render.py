@@ -11,6 +11,8 @@ from dataclasses import dataclass
 import numpy as np
 
 BACKENDS = ("egl", "osmesa", "glfw")
+OBSERVER_GROUP = 2  # = sim.world.OBSERVER_GROUP (not imported: importing sim.world imports mujoco)
+CAMERAS = ("chase", "observer")  # the main view of a drive's video
 # What mujoco itself accepts in MUJOCO_GL on Linux (mujoco/rendering/classic/gl_context.py): the backends, its
 # aliases for "on" / "off", and glx; anything else makes `import mujoco` raise.
 MUJOCO_GL_VALUES = BACKENDS + ("glx", "enable", "enabled", "on", "true", "1", "disable", "disabled", "off", "false", "0", "")
@@ -32,8 +34,6 @@ def check_mujoco_gl() -> None:
 def _first_line(err: BaseException) -> str:
     lines = [ln.strip() for ln in str(err).splitlines() if ln.strip()]
     return lines[0] if lines else type(err).__name__
-OBSERVER_GROUP = 2  # = sim.world.OBSERVER_GROUP (not imported: importing sim.world imports mujoco)
-CAMERAS = ("chase", "observer")  # the main view of a drive's video
 
 
 def _loaded_backend() -> str | None:
