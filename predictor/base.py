@@ -42,6 +42,40 @@ def validate_history(history: np.ndarray, min_frames: int = 2) -> np.ndarray:
 
 
 @dataclass(frozen=True)
+class Tracks:
+    """Other agents' predicted tracks stacked once for all of a vehicle's references and modes (`stack_tracks`).
+
+    Attributes:
+        ids: (K,) vehicle ids, ascending.
+        points: (K, n, 2) [m] row k at t + (k+1) h; a track shorter than n holds its last point.
+    """
+
+    ids: np.ndarray
+    points: np.ndarray
+
+
+def stack_tracks(tracks: dict[int, np.ndarray], n: int, min_rows: int = 2) -> Tracks:
+    """The finite (>= min_rows, 2) tracks of {id: track} in id order, cut or held to n rows; the others are left out."""
+    order = sorted(tracks)
+    vals = [tracks[aid] for aid in order]
+    shapes = {v.shape if isinstance(v, np.ndarray) and v.dtype == np.float64 else None for v in vals}
+    if len(shapes) == 1 and (shape := shapes.pop()) is not None and len(shape) == 2 and shape[1] == 2 \
+            and shape[0] >= max(min_rows, 1):  # the usual case, tracks of one length: stacked in one call
+        arr = np.stack(vals)
+        ok = np.isfinite(arr).all(axis=(1, 2))
+        arr = arr[ok, :n] if shape[0] >= n else np.concatenate([arr[ok], np.repeat(arr[ok, -1:], n - shape[0], 1)], 1)
+        return Tracks(np.array(order, dtype=int)[ok], arr)
+    ids, rows = [], []
+    for aid in order:
+        tr = np.asarray(tracks[aid], dtype=float)
+        if tr.ndim != 2 or tr.shape[1] != 2 or len(tr) < max(min_rows, 1) or not np.isfinite(tr).all():
+            continue
+        ids.append(aid)
+        rows.append(tr[:n] if len(tr) >= n else np.concatenate([tr, np.repeat(tr[-1:], n - len(tr), 0)]))
+    return Tracks(np.array(ids, dtype=int), np.stack(rows) if rows else np.zeros((0, n, 2)))
+
+
+@dataclass(frozen=True)
 class Modes:
     """K alternative future trajectories of one vehicle with their probabilities (a multimodal forecast).
 

@@ -20,6 +20,7 @@ import cv2
 import numpy as np
 from scipy.spatial.distance import cdist
 
+from predictor.base import Tracks, stack_tracks
 from sim.geometry import convex_polygon_sdf
 from sim.lanemap import LaneMap, Reference
 from sim.types import LightPhase
@@ -372,7 +373,7 @@ def static_cost_layer(fields: dict[str, np.ndarray], p: CostParams) -> np.ndarra
 
 # ----------------------------------------------------------------------------- moving layer
 def moving_layer(
-    pose: np.ndarray, guess: np.ndarray, others: dict[int, np.ndarray], max_agents: int, p: CostParams
+    pose: np.ndarray, guess: np.ndarray, others: dict[int, np.ndarray] | Tracks, max_agents: int, p: CostParams
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The moving-obstacle layer: the other agents' predicted positions per step, the nearest `max_agents` that matter.
 
@@ -384,7 +385,8 @@ def moving_layer(
     Args:
         pose: (3,) ego (x [m], y [m], yaw [rad]).
         guess: (N, 2) [m] the ego's initial trajectory.
-        others: {agent_id: (H, 2) [m]} predictions whose row k is at t + (k + 1) dt (aligned to ours).
+        others: {agent_id: (H, 2) [m]} predictions whose row k is at t + (k + 1) dt (aligned to ours), or their
+            `stack_tracks(others, N, min_rows=1)` (one stack for all of a vehicle's modes).
         max_agents: padded count M.
         p: cost parameters.
 
@@ -394,14 +396,11 @@ def moving_layer(
     ego = np.asarray(pose[:2], dtype=float)
     n = len(guess)
     ehat = np.array([math.cos(pose[2]), math.sin(pose[2])])
-    tracks = []
-    for aid in sorted(others):
-        tr = np.asarray(others[aid], dtype=float)
-        if tr.ndim == 2 and tr.shape[1] == 2 and len(tr) and np.isfinite(tr).all():
-            tracks.append(tr[:n] if len(tr) >= n else np.concatenate([tr, np.repeat(tr[-1:], n - len(tr), 0)]))
+    allt = (others if isinstance(others, Tracks) else stack_tracks(others, n, min_rows=1)).points
+    if allt.shape[1] != n:
+        raise ValueError(f"moving_layer: the stacked tracks have {allt.shape[1]} rows; expected {n} like the guess")
     obs = np.zeros((0, n, 2))
-    if tracks:
-        allt = np.stack(tracks)
+    if len(allt):
         closest = np.sqrt(np.min(np.sum((allt - guess) ** 2, axis=2), axis=1))
         rel0 = allt[:, 0] - ego
         lon0, lat0 = rel0 @ ehat, ehat[0] * rel0[:, 1] - ehat[1] * rel0[:, 0]
@@ -519,7 +518,7 @@ def build_costmap(
     v_des: np.ndarray,
     light_phases=(),
     obstacles=(),
-    others: dict[int, np.ndarray] | None = None,
+    others: dict[int, np.ndarray] | Tracks | None = None,
     params: CostParams | None = None,
     shape: tuple[int, int] = (40, 40),
     resolution: float | None = None,
@@ -537,7 +536,8 @@ def build_costmap(
         v_des: (N, 2) [m/s] desired velocities.
         light_phases: LightPhase per light id.
         obstacles: static obstacle polygons, each (K, 2) [m] world, convex.
-        others: {agent_id: (H, 2)} other agents' previous-round predictions aligned to t + (k+1) dt.
+        others: {agent_id: (H, 2)} other agents' previous-round predictions aligned to t + (k+1) dt (or their
+            `stack_tracks`, see `moving_layer`).
         params: cost parameters.
         shape: (rows, cols) of the window.
         resolution: cell size [m], or None to cover the guess.

@@ -7,7 +7,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from predictor.base import N_POLICIES, validate_history
+from predictor.base import N_POLICIES, stack_tracks, validate_history
 from predictor.longitudinal import (
     CAR_FRONT,
     CAR_REAR,
@@ -485,9 +485,13 @@ def interpret_modes(
                     *pose, q, length, speed=v0, siblings=SIBLINGS)
         return refs[q]
 
+    stacked: list = []  # the other vehicles stacked once for all references (`stack_tracks`)
+
     def leader_of(ref: Reference):
         if id(ref.points) not in leaders:  # keyed by the line itself: FORWARD and YIELD share it
-            leaders[id(ref.points)] = find_leader(ref, scene.vehicles, n, h)
+            if not stacked:
+                stacked.append(stack_tracks(scene.vehicles, n))
+            leaders[id(ref.points)] = find_leader(ref, stacked[0], n, h)
         return leaders[id(ref.points)]
 
     if YIELD_NEEDS_REASON and Policy.YIELD in feasible and probs[Policy.YIELD] > 0:

@@ -27,6 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from predictor.base import Tracks, stack_tracks
 from sim.geometry import heading_gap
 from sim.lanemap import LaneMap, Reference, arc_length
 from sim.types import LightPhase
@@ -116,19 +117,23 @@ class Leader:
 
 def project_track(ref_points: np.ndarray, cs: np.ndarray, track: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Arc length (K,) [m] and unsigned lateral distance (K,) [m] of points (K, 2) on a reference polyline."""
-    a, b = ref_points[:-1], ref_points[1:]
-    e = b - a
-    ee = np.maximum(np.sum(e * e, axis=1), 1e-12)
-    rel = track[:, None, :] - a[None]
-    t = np.clip(np.sum(rel * e[None], axis=2) / ee[None], 0.0, 1.0)
-    d2 = np.sum((rel - t[..., None] * e[None]) ** 2, axis=2)
+    a = ref_points[:-1]
+    ex, ey = ref_points[1:, 0] - a[:, 0], ref_points[1:, 1] - a[:, 1]
+    ee = np.maximum(ex * ex + ey * ey, 1e-12)
+    rx, ry = track[:, 0, None] - a[None, :, 0], track[:, 1, None] - a[None, :, 1]  # (K, segments), x and y apart
+    t = np.clip((rx * ex + ry * ey) / ee, 0.0, 1.0)
+    dx, dy = rx - t * ex, ry - t * ey
+    d2 = dx * dx + dy * dy
     k = np.argmin(d2, axis=1)
     kk = np.arange(len(track))
     return cs[k] + t[kk, k] * np.sqrt(ee[k]), np.sqrt(d2[kk, k])
 
 
-def find_leader(reference: Reference, tracks: dict[int, np.ndarray], n: int, h: float) -> Leader | None:
-    """The nearest vehicle ahead whose predicted track (row k at t + (k+1) h) runs along the reference."""
+def find_leader(reference: Reference, tracks: dict[int, np.ndarray] | Tracks, n: int, h: float) -> Leader | None:
+    """The nearest vehicle ahead whose predicted track (row k at t + (k+1) h) runs along the reference.
+
+    `tracks` is {id: track} or, for many references against the same vehicles, their `stack_tracks(tracks, n)`.
+    """
     if len(reference.points) < 2:
         return None
     cs = arc_length(reference.points)
@@ -137,27 +142,29 @@ def find_leader(reference: Reference, tracks: dict[int, np.ndarray], n: int, h: 
     tail = reference.points[-1] - reference.points[-2]
     pts = np.vstack([reference.points, reference.points[-1] + LEADER_EXTEND_M * tail / max(float(np.hypot(*tail)), 1e-9)])
     cs_ext = arc_length(pts)
-    best = None
-    cands = []
-    for aid in sorted(tracks):
-        tr = np.asarray(tracks[aid], dtype=float)
-        if tr.ndim != 2 or tr.shape[1] != 2 or len(tr) < 2 or not np.isfinite(tr).all():
-            continue
-        cands.append(tr[:n] if len(tr) >= n else np.concatenate([tr, np.repeat(tr[-1:], n - len(tr), 0)]))
-    if not cands:
+    cands = (tracks if isinstance(tracks, Tracks) else stack_tracks(tracks, n)).points
+    # Only a first point within LEADER_HALF_WIDTH of the line can lead; the line's bounding box, widened by more
+    # than that, leaves out the vehicles farther away before any projection (the same leader, less work).
+    lo, hi = pts.min(axis=0) - (LEADER_HALF_WIDTH + 0.5), pts.max(axis=0) + (LEADER_HALF_WIDTH + 0.5)
+    first = cands[:, 0]
+    cands = cands[np.all((first >= lo) & (first <= hi), axis=1)]
+    if not len(cands):
         return None
-    s0, lat0 = project_track(pts, cs_ext, np.stack([tr[0] for tr in cands]))  # every first point in one call (rows independent)
-    for tr, s_first, lat_first in zip(cands, s0, lat0):
-        # ahead of the ego and not overlapping it along the path (an overlapping car is beside it, in the next lane)
-        if not (lat_first < LEADER_HALF_WIDTH and CAR_REAR + CAR_FRONT - OVERLAP_M <= s_first < cs[-1] - 1.0):
-            continue
-        s_all, lat_all = project_track(pts, cs_ext, tr)
-        if s_all[-1] < s_all[0] - 1.0:  # moving against the reference: oncoming, not a leader
+    s0, lat0 = project_track(pts, cs_ext, cands[:, 0])  # every first point in one call (rows independent)
+    # ahead of the ego and not overlapping it along the path (an overlapping car is beside it, in the next lane)
+    ahead = (lat0 < LEADER_HALF_WIDTH) & (CAR_REAR + CAR_FRONT - OVERLAP_M <= s0) & (s0 < cs[-1] - 1.0)
+    if not ahead.any():
+        return None
+    k, m = int(ahead.sum()), cands.shape[1]
+    s_all, lat_all = (a.reshape(k, m) for a in project_track(pts, cs_ext, cands[ahead].reshape(-1, 2)))
+    best = None
+    for s_first, s_tr, lat_tr in zip(s0[ahead], s_all, lat_all):
+        if s_tr[-1] < s_tr[0] - 1.0:  # moving against the reference: oncoming, not a leader
             continue
         if best is None or s_first < best[0]:
-            on = lat_all < LEADER_HALF_WIDTH + 1.0  # leaving the reference: it no longer leads
-            s_led = np.where(on, np.maximum.accumulate(s_all), np.inf)
-            v = np.diff(np.concatenate([[s_all[0]], s_all])) / h
+            on = lat_tr < LEADER_HALF_WIDTH + 1.0  # leaving the reference: it no longer leads
+            s_led = np.where(on, np.maximum.accumulate(s_tr), np.inf)
+            v = np.diff(np.concatenate([[s_tr[0]], s_tr])) / h
             v[0] = v[1] if len(v) > 1 else v[0]
             best = (float(s_first), Leader(s=s_led, v=np.maximum(v, 0.0)))
     return None if best is None else best[1]

@@ -8,7 +8,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from predictor.base import PredictContext, Prediction, check_horizon, validate_history
+from predictor.base import PredictContext, Prediction, check_horizon, stack_tracks, validate_history
 from predictor.costmap import build_costmap, red_stop_lines, stop_line_distance
 from predictor.features import map_contexts
 from predictor.interpreter import Interpretation, Scene, interpret_modes
@@ -357,9 +357,10 @@ class OursPredictor:
         info = {"candidates": [(c.policy.name, c.probability) for c in it.candidates]}
         trajs, status = [m.guess for m in modes], "guess (no optimization)"
         if ctx.lanemap is not None and self.use_optimization:
+            others = stack_tracks(ctx.others, len(modes[0].guess), min_rows=1) if self.use_moving else None
             cms = [build_costmap(ctx.lanemap, hist[-1, :3], mode.guess, mode.reference, mode.v_des,
                                  light_phases=ctx.light_phases, obstacles=ctx.obstacles,
-                                 others=ctx.others if self.use_moving else None, params=self._params.cost,
+                                 others=others, params=self._params.cost,
                                  shape=self.grid_shape, resolution=self.resolution,
                                  max_agents=self._params.max_agents, stop_ids=mode.stop_ids,
                                  stop_release=dict(zip(mode.stop_ids, mode.stop_release))) for mode in modes]

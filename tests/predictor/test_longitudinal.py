@@ -6,14 +6,21 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from predictor.base import stack_tracks
 from predictor.interpreter import Scene, interpret, interpret_modes
 from predictor.longitudinal import (
+    CAR_FRONT,
+    CAR_REAR,
+    LEADER_EXTEND_M,
+    LEADER_HALF_WIDTH,
+    OVERLAP_M,
     DriverModel,
     Leader,
     accepted_headway,
     find_leader,
     idm_rollout,
     pedestrian_stop,
+    project_track,
     run_probability,
     standstill_gap,
     stops_at,
@@ -85,6 +92,59 @@ def test_oncoming_car_is_not_a_leader():
     ref = straight_ref()
     oncoming = np.stack([60.0 - 10.0 * H * np.arange(1, N + 1), np.zeros(N)], axis=1)
     assert find_leader(ref, {3: oncoming}, N, H) is None
+
+
+def test_the_leader_is_the_nearest_ahead_of_many_scattered_vehicles_and_stacking_changes_nothing():
+    """find_leader leaves far vehicles out before projecting (a bounding box): the leader must still be the one a
+    brute-force check of every vehicle picks, from the dict and from its `stack_tracks` alike."""
+    rng = np.random.default_rng(5)
+    s = np.arange(0.0, 80.0, 0.5)
+    ref = Reference(Policy.FORWARD, np.stack([s, 6.0 * np.sin(s / 25.0)], axis=1), (0,), 13.9)
+    found = 0
+    for _ in range(40):
+        tracks = {}
+        for aid in rng.permutation(60)[:25]:
+            x0 = rng.uniform(-20.0, 120.0)
+            p0 = np.array([x0, 6.0 * math.sin(x0 / 25.0) + rng.normal(0.0, 3.0)])
+            vel = rng.choice([-1.0, 1.0], p=[0.2, 0.8]) * rng.uniform(0.0, 12.0) * np.array([1.0, rng.normal(0, 0.1)])
+            tracks[int(aid)] = p0 + vel * H * np.arange(1, rng.integers(3, N + 8))[:, None]
+        tracks[99] = np.full((N, 2), np.nan)  # malformed: left out
+        lead = find_leader(ref, tracks, N, H)
+        stacked = stack_tracks(tracks, N)
+        assert 99 not in stacked.ids and list(stacked.ids) == sorted(k for k in tracks if k != 99)
+        again = find_leader(ref, stacked, N, H)
+        assert (lead is None) == (again is None)
+        # brute force, every vehicle projected: the smallest first-point arc length among those within the half
+        # width of the line, ahead of the ego (not beside it) and not oncoming
+        tail = (ref.points[-1] - ref.points[-2]) / np.linalg.norm(ref.points[-1] - ref.points[-2])
+        pts = np.vstack([ref.points, ref.points[-1] + LEADER_EXTEND_M * tail])
+        cs, best = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(pts, axis=0), axis=1))]), None
+        for aid, tr in zip(stacked.ids, stacked.points):
+            sa, la = project_track(pts, cs, tr)
+            if la[0] < LEADER_HALF_WIDTH and CAR_REAR + CAR_FRONT - OVERLAP_M <= sa[0] < cs[-2] - 1.0 \
+                    and sa[-1] >= sa[0] - 1.0 and (best is None or sa[0] < best[0]):
+                best = (sa[0], aid)
+        assert (lead is None) == (best is None)
+        if lead is not None:
+            found += 1
+            assert lead.s[0] == pytest.approx(best[0], abs=1e-9)
+            assert np.array_equal(lead.s, again.s) and np.array_equal(lead.v, again.v)
+    assert found >= 10  # the scenes do have leaders
+
+
+def test_stack_tracks_fast_path_equals_the_per_track_path():
+    rng = np.random.default_rng(2)
+    same = {k: rng.normal(size=(30, 2)) for k in (4, 1, 9)}
+    same[9][3, 1] = np.inf
+    mixed = {**same, 7: rng.normal(size=(12, 2)).tolist()}  # a list: the per-track path
+    for n in (20, 30, 45):
+        a, b = stack_tracks(same, n), stack_tracks(mixed, n)
+        assert list(a.ids) == [1, 4] and list(b.ids) == [1, 4, 7] and a.points.shape == (2, n, 2)
+        assert np.array_equal(a.points, b.points[:2])
+        assert np.array_equal(a.points[1, : min(n, 30)], same[4][:n]) and np.all(a.points[1, 30:] == same[4][-1])
+    assert stack_tracks({}, 10).points.shape == (0, 10, 2)
+    assert list(stack_tracks({3: np.zeros((1, 2))}, 10).ids) == [] and list(stack_tracks({3: np.zeros((1, 2))}, 10,
+                                                                                         min_rows=1).ids) == [3]
 
 
 @pytest.mark.parametrize("phase", [LightPhase.RED, LightPhase.AMBER])
