@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from experiments.io import atomic_savez, atomic_write_bytes, atomic_write_text
-from experiments.perception import add_perception_flag, perception_callback
+from experiments.perception import add_perception_flag, camera_spec, perception_callback
 from predictor.evaluation import EpisodeLog, csv_rows, csv_text, multi_csv_rows, multi_csv_text
 from sim.types import FRAME_DT, AgentKind
 
@@ -44,6 +44,7 @@ def drive(
     exact_detections: bool = False,
     report=None,
     perception: str = "truth",
+    depth_noise: tuple[float, float] = (0.0, 0.0),
 ) -> dict:
     """Run one episode with the observer predicting live and write its outputs into `out_dir`, each atomically.
 
@@ -80,6 +81,8 @@ def drive(
         report: called with each line to show (red-light warnings), or None.
         perception: "truth" (the simulator's states) or "camera" (rendered depth + segmentation, detector,
             tracker: `experiments.perception`; also writes detections.csv and perception.json).
+        depth_noise: (sigma [m], relative sigma [-]) per-pixel depth noise of the camera (camera perception only;
+            `experiments.perception.camera_spec`); (0, 0): exact depth.
 
     Returns:
         A summary dict (scenario, frames, agents, reason, files, predictions).
@@ -89,6 +92,7 @@ def drive(
 
     methods = _method_list(methods)
     export_every = export_stride(export_dt)
+    spec = camera_spec(perception, depth_noise)
     out = Path(out_dir)
     if video is None:
         video = scenario_name is None and commonroad is None
@@ -117,7 +121,7 @@ def drive(
     out.mkdir(parents=True, exist_ok=True)
     log = EpisodeLog(case=case)
     media = DriveMedia(out, title, video, rerun, width, height, camera, inset, log) if video or rerun else None
-    camera = perception_callback(perception)
+    camera = perception_callback(perception, spec)
     live = None
     if methods:
         from experiments.live import LiveRun
@@ -313,6 +317,7 @@ def _cmd(args: argparse.Namespace) -> int:
         exact_detections=args.exact_detections,
         report=lambda line: print(f"trajpred drive: {line}"),
         perception=args.perception,
+        depth_noise=args.depth_noise,
     )
     pred = summary.get("predictions")
     extra = ""

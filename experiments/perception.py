@@ -11,7 +11,9 @@ predictions enter the log as `<method>@camera` rows, keyed by the true agent a t
 
 from __future__ import annotations
 
+import argparse
 import json
+import math
 from pathlib import Path
 
 import numpy as np
@@ -29,10 +31,39 @@ CAMERA_METHODS = ("ours",)  # the methods the camera-fed predictor runs in repro
 
 
 def add_perception_flag(parser) -> None:
-    """Add `--perception truth|camera` to a subcommand's parser."""
+    """Add `--perception truth|camera` and the camera's `--depth-noise SIGMA_M,REL` to a subcommand's parser."""
     parser.add_argument("--perception", choices=PERCEPTIONS, default="truth",
                         help="what the observer's predictor perceives: the simulator's states through the sensor "
                         "model (truth, default) or its camera: depth + segmentation, detector, tracker (camera)")
+    parser.add_argument("--depth-noise", type=parse_depth_noise, default=(0.0, 0.0), metavar="SIGMA_M,REL",
+                        help="with --perception camera: per-pixel depth noise of the camera, sigma = SIGMA_M + REL x "
+                        "depth (e.g. 0.05,0.01: 5 cm plus 1 %% of the range; default 0,0: exact depth)")
+
+
+def parse_depth_noise(text: str) -> tuple[float, float]:
+    """`--depth-noise` SIGMA_M,REL -> (sigma [m], relative sigma [-]), each in [0, 10]."""
+    try:
+        vals = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        vals = ()
+    if len(vals) != 2 or not all(math.isfinite(v) and 0 <= v <= 10 for v in vals):
+        raise argparse.ArgumentTypeError(f"{text!r}: expected SIGMA_M,REL, two numbers in [0, 10] (e.g. 0.05,0.01)")
+    return vals
+
+
+def camera_spec(perception: str, depth_noise: tuple[float, float], where: str = "--depth-noise") -> CameraSpec | None:
+    """The observer camera's spec for (sigma [m], relative sigma) depth noise; None for exact depth (the default
+    camera). ValueError naming `where` for noise without camera perception or for values CameraSpec rejects."""
+    a, b = (float(v) for v in depth_noise)
+    if a == 0 and b == 0:
+        return None
+    if perception != "camera":
+        raise ValueError(f"{where} = {a:g},{b:g} with perception {perception!r}; expected it only with camera perception "
+                         "(--perception camera), whose depth it perturbs")
+    try:
+        return CameraSpec(depth_sigma_m=a, depth_sigma_rel=b)
+    except ValueError as exc:
+        raise ValueError(f"{where}: {exc}") from None
 
 
 def perception_callback(perception: str, spec: CameraSpec | None = None) -> DrivePerception | None:
@@ -247,10 +278,11 @@ def camera_scoring(cfg, log, live, town: bool, stride: int) -> CameraScoring | N
     if getattr(cfg, "perception", "truth") != "camera":
         return None
     preds = [p.fresh() if isinstance(p, ResidualCorrected) else p for p in live.predictors if p.name in CAMERA_METHODS]
-    return CameraScoring(log, preds, score_all=town, stride=stride,
+    spec = camera_spec(cfg.perception, getattr(cfg, "depth_noise", (0.0, 0.0)), "ReproduceConfig.depth_noise")
+    return CameraScoring(log, preds, score_all=town, stride=stride, spec=spec,
                          obstacles_of=lambda world: tuple(o.footprint() for o in world.spec.obstacles))
 
 
 __all__ = ["CAMERA_METHODS", "DETECTIONS_HEADER", "PERCEPTIONS", "CameraScoring", "DrivePerception",
-           "add_perception_flag", "build_perception", "camera_scoring", "camera_vs_truth", "perception_results", "check_perception", "perception_callback", "scored_by_agent", "camera_method_names", "score_frame", "track_ids_to_agents",
+           "add_perception_flag", "build_perception", "camera_scoring", "camera_spec", "parse_depth_noise", "camera_vs_truth", "perception_results", "check_perception", "perception_callback", "scored_by_agent", "camera_method_names", "score_frame", "track_ids_to_agents",
            "truth_in_view"]

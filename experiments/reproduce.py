@@ -23,7 +23,13 @@ from experiments import figures as figs
 from experiments.case_figures import case_figures
 from experiments.episode_cache import cache_path, cached_or_run
 from experiments.live import STAGES, run_case_episode
-from experiments.perception import add_perception_flag, camera_method_names, check_perception, perception_results
+from experiments.perception import (
+    add_perception_flag,
+    camera_method_names,
+    camera_spec,
+    check_perception,
+    perception_results,
+)
 from experiments.pool import add_backend_args, check_backend, run_jobs
 from experiments.report import machine_description, write_results
 from predictor import metrics
@@ -83,6 +89,8 @@ class ReproduceConfig:
             observer's camera (depth + segmentation, detector, tracker; `experiments.perception`) runs beside
             in the same episode, its rows named `<method>@camera` (CAMERA_METHODS), its perception scores in
             results.json.
+        depth_noise: (sigma [m], relative sigma [-]) of the camera's depth per pixel, sigma = sigma_m + rel x depth
+            (`sim.sensors.CameraSpec`; camera perception only); (0, 0): exact depth.
         exact_detections: the observer sees exact poses and speeds (the paper's set-up) instead of the
             default sensor model (predictor.tracking.SENSOR_NOISE through the Kalman filter).
         residual: ours and its ablations with the online along-path residual correction (`predictor.residual`,
@@ -103,9 +111,11 @@ class ReproduceConfig:
     exact_detections: bool = False
     perception: str = "truth"
     residual: bool = False
+    depth_noise: tuple[float, float] = (0.0, 0.0)  # ([m], [-]) the camera's per-pixel depth noise (camera perception)
 
     def __post_init__(self) -> None:
         check_perception(self.perception, "ReproduceConfig.perception")
+        camera_spec(self.perception, self.depth_noise, "ReproduceConfig.depth_noise")
         if self.n_towns < 0:
             raise ValueError(f"ReproduceConfig.n_towns = {self.n_towns!r}; expected >= 0")
         if self.town_seed0 < 0 or (self.town_seed0 < EVAL_SEED0 < self.town_seed0 + self.n_towns):
@@ -289,7 +299,8 @@ def reproduce(
         "command": f"trajpred reproduce --out {out_dir}{' --quick' if cfg.quick else ''} --seeds {cfg.n_towns}"
         + (f" --town-seed0 {cfg.town_seed0}" if not held_out else "") + f" --workers {workers}"
         + (" --exact-detections" if cfg.exact_detections else "")
-        + (f" --perception {cfg.perception}" if cfg.perception != "truth" else ""),
+        + (f" --perception {cfg.perception}" if cfg.perception != "truth" else "")
+        + (f" --depth-noise {cfg.depth_noise[0]:g},{cfg.depth_noise[1]:g}" if any(cfg.depth_noise) else ""),
         "detections": "exact (simulator poses and speeds)" if cfg.exact_detections else
         "sensor model: position sigma 0.2 m, heading sigma 3 deg, 2 % missed, no speed measured; Kalman filter",
         **perception_results(cfg, logs, town_seeds),
@@ -330,6 +341,9 @@ def _parse_args(args: argparse.Namespace) -> int:
         kw["residual"] = True
     if args.perception != "truth":
         kw["perception"] = args.perception
+    if any(args.depth_noise):
+        camera_spec(args.perception, args.depth_noise)  # a flag error names the flag
+        kw["depth_noise"] = tuple(args.depth_noise)
     cfg = ReproduceConfig.make(quick=args.quick, seeds=args.seeds, **kw)
     res = reproduce(args.out, workers=args.workers, config=cfg, backend=args.backend, address=args.address)
     print(f"trajpred reproduce: wrote {res['files']['results_md']}")

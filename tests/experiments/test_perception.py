@@ -83,3 +83,35 @@ def test_results_md_section_pools_the_towns_and_shows_the_paired_rmse():
     towns = next(ln for ln in md.splitlines() if ln.startswith("| `random_towns`"))
     assert "| 0.625 | 0.750 |" in towns and "| 2 |" in towns and "5.00 -> 4.00 (0.80x)" in towns
     assert "| `curved_road` | 1.000 | 0.500 |" in md and md.count("\n| `") == 2
+
+
+def test_depth_noise_reaches_the_camera_of_drive_and_reproduce_and_needs_camera_perception(tmp_path):
+    from types import SimpleNamespace
+
+    from experiments.drive import drive
+    from experiments.perception import camera_scoring, camera_spec, parse_depth_noise
+
+    assert parse_depth_noise("0.05,0.01") == (0.05, 0.01) and camera_spec("camera", (0.0, 0.0)) is None
+    spec = camera_spec("camera", (0.05, 0.01))
+    assert (spec.depth_sigma_m, spec.depth_sigma_rel) == (0.05, 0.01)
+    with pytest.raises(ValueError, match="--depth-noise = 0.05,0.01 with perception 'truth'"):
+        camera_spec("truth", (0.05, 0.01))
+    with pytest.raises(ValueError, match="ReproduceConfig.depth_noise"):
+        ReproduceConfig(depth_noise=(0.0, 0.02))
+    cfg = ReproduceConfig(perception="camera", depth_noise=(0.0, 0.02), methods=("ours", "cv"))
+    assert cfg.key() != ReproduceConfig(perception="camera", methods=("ours", "cv")).key()
+    live = SimpleNamespace(predictors=[SimpleNamespace(name="ours")])  # camera_scoring reads only the predictors
+    assert camera_scoring(cfg, EpisodeLog(case="x"), live, True, 10).spec.depth_sigma_rel == 0.02
+    # End to end: the same drive with and without depth noise; the noisy detections differ but stay near the cars.
+    rows = {}
+    for name, noise in (("exact", (0.0, 0.0)), ("noisy", (0.05, 0.01))):
+        drive(None, tmp_path / name, town_seed=3, seconds=1.0, video=False, methods=(), perception="camera",
+              depth_noise=noise)
+        rows[name] = list(csv.DictReader((tmp_path / name / "detections.csv").read_text().splitlines()))
+    assert rows["exact"] and rows["noisy"] and rows["exact"] != rows["noisy"]
+    truth = {}
+    for r in csv.DictReader((tmp_path / "noisy" / "tracks.csv").read_text().splitlines()):
+        truth.setdefault(int(r["frame"]), []).append((float(r["x"]), float(r["y"])))
+    off = [min(np.hypot(float(r["x"]) - x, float(r["y"]) - y) for x, y in truth[int(r["frame"])])
+           for r in rows["noisy"] if r["kind"] == "car"]
+    assert off and np.median(off) < 0.5 and max(off) < 5.0  # a far car's few pixels can be metres off
