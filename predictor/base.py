@@ -46,11 +46,11 @@ class Tracks:
     """Other agents' predicted tracks stacked once for all of a vehicle's references and modes (`stack_tracks`).
 
     Attributes:
-        ids: (K,) vehicle ids, ascending.
+        ids: the K vehicle ids, ascending.
         points: (K, n, 2) [m] row k at t + (k+1) h; a track shorter than n holds its last point.
     """
 
-    ids: np.ndarray
+    ids: tuple
     points: np.ndarray
 
 
@@ -64,7 +64,7 @@ def stack_tracks(tracks: dict[int, np.ndarray], n: int, min_rows: int = 2) -> Tr
         arr = np.stack(vals)
         ok = np.isfinite(arr).all(axis=(1, 2))
         arr = arr[ok, :n] if shape[0] >= n else np.concatenate([arr[ok], np.repeat(arr[ok, -1:], n - shape[0], 1)], 1)
-        return Tracks(np.array(order, dtype=int)[ok], arr)
+        return Tracks(tuple(aid for aid, keep in zip(order, ok) if keep), arr)
     ids, rows = [], []
     for aid in order:
         tr = np.asarray(tracks[aid], dtype=float)
@@ -72,7 +72,7 @@ def stack_tracks(tracks: dict[int, np.ndarray], n: int, min_rows: int = 2) -> Tr
             continue
         ids.append(aid)
         rows.append(tr[:n] if len(tr) >= n else np.concatenate([tr, np.repeat(tr[-1:], n - len(tr), 0)]))
-    return Tracks(np.array(ids, dtype=int), np.stack(rows) if rows else np.zeros((0, n, 2)))
+    return Tracks(tuple(ids), np.stack(rows) if rows else np.zeros((0, n, 2)))
 
 
 @dataclass(frozen=True)
