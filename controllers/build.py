@@ -18,6 +18,7 @@ from controllers.observer import Observer
 from controllers.script import ReplayDriver
 from sim.car import CarParams
 from sim.control import Controller
+from sim.driver_spec import personality
 from sim.episode import Callback, Episode, EpisodeResult, run
 from sim.lane_graph import dead_ends
 from sim.lanemap import LaneMap
@@ -76,7 +77,8 @@ def build_agents(scenario: Scenario, lm: LaneMap) -> tuple[WorldSpec, dict[int, 
     aid = FIRST_TRAFFIC_ID
     for car in scenario.cars:
         cars.append(CarSpec(aid, AgentKind.AGENT, *_placement_pose(lm, car.start), car.start.speed))
-        ctrl[aid] = Autopilot(replace(AutopilotParams(), speed_factor=car.speed_factor), car.route)
+        ctrl[aid] = HumanDriver(personality("calm"), car.route, car.events) if car.events else \
+            Autopilot(replace(AutopilotParams(), speed_factor=car.speed_factor), car.route)
         aid += 1
     rng = np.random.default_rng([scenario.seed, 77])
     dead = dead_ends(lm)

@@ -20,6 +20,7 @@ from sim.types import Policy
 
 DEFAULT_EPISODES = 52  # about 31,000 player frames, 29,000 labelled: more than the paper's 21,260
 HIGHWAY_EVERY = 4  # with --highways every 4th episode (index % 4 == 3) is a highway: 20-35 m/s in the data
+JAM_AT = 1  # with --jams the episodes of index % HIGHWAY_EVERY == JAM_AT are stop-and-go highway queues
 DEFAULT_SECONDS = 60.0  # [s] random-town episode length
 TOWN_SEEDS = 1000  # town seeds are drawn from range(TOWN_SEEDS)
 
@@ -29,7 +30,8 @@ def episode_path(out_dir: str | Path, index: int) -> Path:
     return Path(out_dir) / f"episode_{index:05d}.npz"
 
 
-def episode_scenario(index: int, seed: int = 0, seconds: float = DEFAULT_SECONDS, highways: bool = False):
+def episode_scenario(index: int, seed: int = 0, seconds: float = DEFAULT_SECONDS, highways: bool = False,
+                     jams: bool = False):
     """The scenario of collection episode `index`: a pure function of (seed, index).
 
     Every episode is `random_town` on a random training town seed (below TOWN_SEEDS, far below the
@@ -40,7 +42,9 @@ def episode_scenario(index: int, seed: int = 0, seconds: float = DEFAULT_SECONDS
     scenes and never collected: their maps are not towns. Episodes are named ``collect_town``, so that the
     episode meta rebuilds the map from `town_seed`. With `highways`, every HIGHWAY_EVERY-th episode is instead
     `random_highway` on a training seed (named ``collect_highway``): highway speeds (80-120 km/h limits) with
-    lane changes in dense traffic, so that features and networks see 20-35 m/s.
+    lane changes in dense traffic, so that features and networks see 20-35 m/s. With `jams`, every HIGHWAY_EVERY-th
+    episode from index JAM_AT is a `highway_jam` on a training seed (named ``collect_jam``): stop-and-go queues at
+    0-15 m/s on a multi-lane highway, the congested-freeway regime that the towns and the free-flowing highways lack.
     """
     from sim.scenario import get_scenario
 
@@ -49,6 +53,9 @@ def episode_scenario(index: int, seed: int = 0, seconds: float = DEFAULT_SECONDS
     if highways and index % HIGHWAY_EVERY == HIGHWAY_EVERY - 1:
         sc = get_scenario("random_highway", seed=int(rng.integers(0, TOWN_SEEDS)))
         return replace(sc, name="collect_highway", seed=ep_seed, duration_s=float(seconds))
+    if jams and index % HIGHWAY_EVERY == JAM_AT:
+        sc = get_scenario("highway_jam", seed=int(rng.integers(0, TOWN_SEEDS)))
+        return replace(sc, name="collect_jam", seed=ep_seed, duration_s=float(seconds))
     sc = get_scenario("random_town", seed=int(rng.integers(0, TOWN_SEEDS)))
     first_turn = "right" if index % 2 else "left"  # both turns early in every small collection
     player = replace(sc.player, route=(first_turn,) + sc.player.route[1:])
@@ -63,13 +70,14 @@ def episode_scenario(index: int, seed: int = 0, seconds: float = DEFAULT_SECONDS
     )
 
 
-def episode_config(index: int, seed: int, seconds: float, scenario=None, highways: bool = False) -> dict:
+def episode_config(index: int, seed: int, seconds: float, scenario=None, highways: bool = False,
+                   jams: bool = False) -> dict:
     """The full configuration of collection episode `index` as JSON data (stored in its meta as "collect")."""
-    sc = scenario if scenario is not None else episode_scenario(index, seed, seconds, highways)
+    sc = scenario if scenario is not None else episode_scenario(index, seed, seconds, highways, jams)
     return json.loads(json.dumps({"index": index, "seed": seed, "seconds": float(seconds), "scenario": asdict(sc)}))
 
 
-def run_one(index: int, seed: int, seconds: float, out_dir: str, highways: bool = False) -> dict:
+def run_one(index: int, seed: int, seconds: float, out_dir: str, highways: bool = False, jams: bool = False) -> dict:
     """Run, label and save collection episode `index` (atomically); returns its statistics.
 
     The episode's meta holds, besides the schema's keys, its whole collection configuration under
@@ -79,7 +87,7 @@ def run_one(index: int, seed: int, seconds: float, out_dir: str, highways: bool 
     from sim.recording import EpisodeMeta, episode_arrays
 
     start, cpu = time.perf_counter(), time.process_time()
-    sc = episode_scenario(index, seed, seconds, highways)
+    sc = episode_scenario(index, seed, seconds, highways, jams)
     res = run_episode(sc)
     meta = EpisodeMeta(scenario=sc.name, seed=sc.seed, town_seed=sc.town_seed, map=res.lanemap.name or sc.map)
     arrays = episode_arrays(res.snapshots, meta, res.lanemap)
@@ -99,7 +107,7 @@ def run_one(index: int, seed: int, seconds: float, out_dir: str, highways: bool 
     }
 
 
-def _run_task(task: tuple[int, int, float, str, bool]) -> dict:
+def _run_task(task: tuple[int, int, float, str, bool, bool]) -> dict:
     return run_one(*task)
 
 
@@ -117,7 +125,8 @@ def _refuse(out: Path, what: str, field: str, recorded: object, requested: objec
                       f"{requested!r}; use a new --out or delete {out}")
 
 
-def episodes_to_run(out: Path, n_episodes: int, seed: int, seconds: float, highways: bool = False) -> list[int]:
+def episodes_to_run(out: Path, n_episodes: int, seed: int, seconds: float, highways: bool = False,
+                    jams: bool = False) -> list[int]:
     """Indices of `out` to (re)compute: missing or unreadable files; ValueError for a folder of another collection.
 
     A file whose recorded configuration differs from this request (or that records none, from an older
@@ -151,7 +160,7 @@ def episodes_to_run(out: Path, n_episodes: int, seed: int, seconds: float, highw
         for key, want in (("seed", seed), ("seconds", float(seconds)), ("index", i)):
             if first_difference(rec.get(key), want):
                 raise _refuse(out, str(path), key, rec.get(key), want)
-        diff = first_difference(rec.get("scenario"), episode_config(i, seed, seconds, None, highways)["scenario"],
+        diff = first_difference(rec.get("scenario"), episode_config(i, seed, seconds, None, highways, jams)["scenario"],
                                 "scenario")
         if diff:
             raise _refuse(out, f"{path} (the episode plan changed since)", *diff)
@@ -188,6 +197,7 @@ def collect(
     backend: str = "local",
     address: str | None = None,
     highways: bool = False,
+    jams: bool = False,
 ) -> dict:
     """Collect `n_episodes` episodes into `out_dir` with `workers` processes, skipping finished ones.
 
@@ -198,7 +208,8 @@ def collect(
     a truncated or corrupt episode file is recomputed with a warning. Ends by writing `summary.json` with
     the label counts and the simulation rate. `backend`/`address`: local processes or Ray
     (`experiments.pool`); the episode files do not depend on them. `highways`: every HIGHWAY_EVERY-th
-    episode a `random_highway` (see `episode_scenario`).
+    episode a `random_highway`; `jams`: every HIGHWAY_EVERY-th from index JAM_AT a `highway_jam` (see
+    `episode_scenario`).
 
     Returns:
         The summary dict (also printed by the CLI).
@@ -213,14 +224,14 @@ def collect(
         raise ValueError(f"collect: seed = {seed!r}; expected an int >= 0")
     check_backend(backend, address)
     out = Path(out_dir)
-    todo = episodes_to_run(out, n_episodes, seed, seconds, highways)
+    todo = episodes_to_run(out, n_episodes, seed, seconds, highways, jams)
     out.mkdir(parents=True, exist_ok=True)
     for stale in out.glob(".episode_*.tmp"):  # temporary files of a killed run
         stale.unlink(missing_ok=True)
     from experiments.episodes import CONFIG_FILE
 
     atomic_write_text(out / CONFIG_FILE, json.dumps({"seed": seed, "seconds": float(seconds)}, indent=2) + "\n")
-    tasks = [(i, seed, float(seconds), str(out), bool(highways)) for i in todo]
+    tasks = [(i, seed, float(seconds), str(out), bool(highways), bool(jams)) for i in todo]
     results: list[dict] = []
     start = time.perf_counter()
     from tqdm import tqdm
@@ -245,6 +256,7 @@ def collect(
         "seed": seed,
         "seconds": float(seconds),
         "highways": bool(highways),
+        "jams": bool(jams),
         "workers": workers,
         "wall_s": round(wall, 3),
         "frames_per_s_per_core": round(frames / cpu_s, 1) if cpu_s > 0 else None,
@@ -260,7 +272,8 @@ def collect(
 
 def _cmd(args: argparse.Namespace) -> int:
     s = collect(args.episodes, args.workers, args.out, seed=args.seed, seconds=args.seconds,
-                progress=sys.stderr.isatty(), backend=args.backend, address=args.address, highways=args.highways)  # no progress bar in logs and pipes
+                progress=sys.stderr.isatty(), backend=args.backend, address=args.address, highways=args.highways,
+                jams=args.jams)  # no progress bar in logs and pipes
     lab = s["labels"]
     print(
         f"trajpred collect: {s['episodes']} episodes in {args.out} ({s['ran_now']} run now, "
@@ -288,5 +301,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seconds", type=float, default=DEFAULT_SECONDS, help="random-town episode length [s]")
     p.add_argument("--highways", action="store_true",
                    help=f"every {HIGHWAY_EVERY}th episode a random highway (80-120 km/h) instead of a town")
+    p.add_argument("--jams", action="store_true",
+                   help=f"every {HIGHWAY_EVERY}th episode (index {JAM_AT}, {JAM_AT + HIGHWAY_EVERY}, ...) a stop-and-go "
+                        "highway queue (highway_jam) instead of a town")
     add_backend_args(p)
     p.set_defaults(func=_cmd)

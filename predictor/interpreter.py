@@ -345,7 +345,8 @@ def scene_speeds(lanemap: LaneMap | None, reference: Reference, policy: Policy, 
     # brake: the floor comes down with the braking beyond 0.5 m/s^2 (continuously: a measured acceleration near
     # -0.5 is often the tracker's noise at highway speeds, and a hard switch there dropped the target by 8 m/s).
     cruise = max(cruise, v0 + min(a0 + 0.5, 0.0) * BRAKE_FLOOR_S)
-    if m.hold_speed > 0 and v0 < m.hold_speed and a0 < HOLD_ACCEL and leader is None and policy != Policy.YIELD \
+    hold = m.hold_speed_fast if m.hold_speed_fast > 0 and limit >= m.hold_fast_limit else m.hold_speed  # nan: not fast
+    if hold > 0 and v0 < hold and a0 < HOLD_ACCEL and leader is None and policy != Policy.YIELD \
             and not _pace_explained(lanemap, reference, v0, h, scene):
         cruise = v0
     if policy in (Policy.LANE_CHANGE_LEFT, Policy.LANE_CHANGE_RIGHT):  # a blend's curvature is not a road's

@@ -87,6 +87,11 @@ class DriverModel:
     hold_speed: float = 0.0  # [m/s] a car slower than this, not speeding up, with nothing in view that explains its
     #                          pace (no leader; no stop line, junction or pedestrian within `yield_reach`) keeps it:
     #                          something out of view holds it (0: off; the limit pulls it up)
+    hold_speed_fast: float = 0.0  # [m/s] `hold_speed` on a fast road (limit >= `hold_fast_limit`): there a car this
+    #                               slow with nothing in view is in traffic that is out of view (a queue, congestion
+    #                               downstream); in town a slow car with nothing in view is leaving a junction or a
+    #                               turn, and speeds up (0: `hold_speed` everywhere)
+    hold_fast_limit: float = 20.0  # [m/s] speed limit from which a road is fast (72 km/h: above every town street)
     pace_min_speed: float = 0.0  # [m/s] a car that has not been this fast in its whole history (a car waiting or
     #                              starting up) shows no pace of its own: the limit alone sets its desired speed (0: off)
     idm_pace: float = 0.0  # [-] a car speeding up shows its desired speed through the IDM's free-road law: a measured
@@ -97,7 +102,7 @@ class DriverModel:
 
     def __post_init__(self) -> None:
         for name, v in self.__dict__.items():
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and (v > 0 or (v == 0 and name in ("limit_accel", "free_headway_s", "run_prior", "reaction_s", "headway_min_s", "pace_accel", "gap_accept_s", "approach_evidence", "stand_calibrate_speed", "hard_brake", "hard_brake_speed", "hold_speed", "pace_min_speed", "idm_pace")))):
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and (v > 0 or (v == 0 and name in ("limit_accel", "free_headway_s", "run_prior", "reaction_s", "headway_min_s", "pace_accel", "gap_accept_s", "approach_evidence", "stand_calibrate_speed", "hard_brake", "hard_brake_speed", "hold_speed", "hold_speed_fast", "pace_min_speed", "idm_pace")))):
                 raise ValueError(f"DriverModel.{name} = {v!r}; expected a finite value > 0")
         if self.run_prior >= 1:
             raise ValueError(f"DriverModel.run_prior = {self.run_prior!r}; expected a probability in [0, 1)")

@@ -19,6 +19,8 @@ from dataclasses import MISSING, asdict, dataclass, fields, is_dataclass, replac
 from functools import lru_cache
 from pathlib import Path
 
+import numpy as np
+
 from sim.driver_spec import HumanParams, personality
 from sim.lane_graph import dead_ends
 from sim.lanemap import LaneMap, TrafficLight
@@ -115,15 +117,19 @@ class ObserverSpec:
 
 @dataclass(frozen=True)
 class TrafficCar:
-    """An autopilot car at a given start, with an optional route of intentions."""
+    """An autopilot car at a given start, with an optional route of intentions; with `events`, a scripted human
+    driver (the calm personality) that follows that timeline instead (`speed_factor` then unused)."""
 
     start: Placement
     speed_factor: float = 0.9  # [-] cruise speed / speed limit
     route: tuple[str, ...] = ()
+    events: tuple[ScriptEvent, ...] = ()  # timeline commands, as the player's
 
     def __post_init__(self) -> None:
         _check("TrafficCar", "speed_factor", _finite(self.speed_factor) and 0 < self.speed_factor <= 1.5,
                self.speed_factor, "a factor in (0, 1.5]")
+        _check("TrafficCar", "events", all(isinstance(e, ScriptEvent) for e in self.events), self.events,
+               "a tuple of ScriptEvent")
         for r in self.route:
             _check("TrafficCar", "route", r in INTENTIONS, self.route, f"intentions from {list(INTENTIONS)}")
 
@@ -605,3 +611,59 @@ def random_highway(seed: int = 0) -> Scenario:
                         personality=str(rng.choice(list(PERSONALITIES))), events=events)
     return Scenario("random_highway", "highway", player, duration_s=duration, seed=seed, town_seed=seed,
                     traffic=int(rng.integers(12, 21)))
+
+
+JAM_GAP_M = (9.0, 18.0)  # [m] rear axle to rear axle between neighbours of a queue at the start (bumper gap 4.5-13.5 m)
+JAM_SPEED_MAX = 15.0  # [m/s] the fastest set speed of a stop-and-go timeline
+
+
+def stop_and_go(rng, duration: float, v0: float) -> tuple[ScriptEvent, ...]:
+    """A stop-and-go timeline from t = 0: a new set speed every 3-8 s, a random walk (steps of sigma 4 m/s) in
+    [0, JAM_SPEED_MAX] with a standstill one time in ten, and a 0.5-1.5 s hard brake before one change in seven."""
+    events, t, v = [], 0.0, v0
+    while t < duration - 2.0:
+        if t > 0 and rng.random() < 0.15:
+            events.append(ScriptEvent(t, "brake_hard", round(float(rng.uniform(0.5, 1.5)), 1)))
+        v = 0.0 if (t > 0 and rng.random() < 0.1) else float(np.clip(v + rng.normal(0.0, 4.0), 0.0, JAM_SPEED_MAX))
+        events.append(ScriptEvent(t, "set_speed", round(v, 2)))
+        t = round(t + float(rng.uniform(3.0, 8.0)), 1)
+    return tuple(events)
+
+
+@register
+def highway_jam(seed: int = 0) -> Scenario:
+    """A seeded stop-and-go queue on a highway (`generate_highway`, town seed = seed), as on a congested urban freeway:
+    the player heads a queue in one lane and drives a stop-and-go timeline (`stop_and_go`: set speeds 0-15 m/s
+    every 3-8 s, sometimes a standstill or a hard brake); 6-10 autopilots queue behind the observer in its lane;
+    every other lane of that direction is headed by a scripted driver with its own stop-and-go timeline and
+    4-8 autopilots queued behind it. The queues' autopilots would cruise at 70-100 % of the 80-120 km/h limit;
+    the heads hold them back, so their speeds follow the heads' waves, later and smoothed. A training scene like
+    random_highway (60 s); none of its parameters comes from a recording."""
+    town = scenario_town("highway", seed)
+    rng = np.random.default_rng([seed, 2021])
+    lanes = town.road_lanes(0, 1)
+    k = int(rng.integers(len(lanes)))
+    duration = 60.0
+    head = round(float(rng.uniform(600.0, 900.0)), 2)
+    v0 = round(float(rng.uniform(4.0, 12.0)), 2)
+    player = PlayerSpec(Placement(lanes[k], head, v0), personality=str(rng.choice(list(PERSONALITIES))),
+                        events=stop_and_go(rng, duration, v0))
+    observer = ObserverSpec()
+
+    def queue(lane: int, s: float, n: int, speed: float) -> list[TrafficCar]:
+        out = []
+        for _ in range(n):
+            s -= float(rng.uniform(*JAM_GAP_M))
+            out.append(TrafficCar(Placement(lane, round(s, 2), round(speed, 2)),
+                                  speed_factor=round(float(rng.uniform(0.7, 1.0)), 3)))
+        return out
+
+    cars = queue(lanes[k], head - observer.gap_m - 4.5, int(rng.integers(6, 11)), v0)
+    for lane in lanes:
+        if lane != lanes[k]:
+            v_head = round(float(rng.uniform(4.0, 12.0)), 2)
+            s_head = head + float(rng.uniform(-30.0, 30.0))
+            cars.append(TrafficCar(Placement(lane, round(s_head, 2), v_head), events=stop_and_go(rng, duration, v_head)))
+            cars += queue(lane, s_head, int(rng.integers(4, 9)), v_head)
+    return Scenario("highway_jam", "highway", player, duration_s=duration, seed=seed, town_seed=seed,
+                    observer=observer, cars=tuple(cars))

@@ -61,6 +61,10 @@ def test_training_data_and_evaluation_scenes_are_disjoint():
             hw = episode_scenario(i, seed=seed, highways=True)
             assert hw.map == ("highway" if i % 4 == 3 else "town") and 0 <= hw.town_seed < EVAL_SEED0
             assert hw.name not in PAPER_CASES + EXTRA_CASES
+            mix = episode_scenario(i, seed=seed, highways=True, jams=True)
+            want = {3: "collect_highway", 1: "collect_jam"}.get(i % 4, "collect_town")
+            assert mix.name == want and mix.map == ("town" if want == "collect_town" else "highway")
+            assert 0 <= mix.town_seed < EVAL_SEED0
 
 
 def test_rerun_completes_without_duplicates_and_skips_finished_episodes(tmp_path):

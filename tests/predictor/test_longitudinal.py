@@ -490,6 +490,27 @@ def test_a_slow_car_with_nothing_in_view_to_explain_its_pace_keeps_it():
                           interpret(lm, fast, None, scene=Scene(model=off)).speeds)
 
 
+def test_on_a_fast_road_a_slow_car_with_nothing_in_view_keeps_its_pace_in_town_it_speeds_up():
+    from sim.lanemap import LaneMap
+
+    town = straight_road()  # 13.9 m/s
+    highway = LaneMap([replace(ln, speed_limit=27.8) for ln in town.lanes], name="fast")
+    m = DriverModel(accel_tau_s=0.25, a_max=2.4, hold_speed=2.0, hold_speed_fast=15.0, hold_fast_limit=20.0)
+    off = replace(m, hold_speed_fast=0.0)
+    queued = history(8.0, x_end=100.0)  # 8 m/s, steady, nothing ahead
+    held = interpret(highway, queued, None, scene=Scene(model=m))
+    assert np.allclose(held.speeds, 8.0, atol=1e-6)  # congestion out of view holds it
+    assert interpret(highway, queued, None, scene=Scene(model=off)).speeds[-1] > 9.0  # before: pulled towards the limit
+    assert np.array_equal(interpret(town, queued, None, scene=Scene(model=m)).speeds,
+                          interpret(town, queued, None, scene=Scene(model=off)).speeds)  # a town street: unchanged
+    fast = history(18.0, x_end=100.0)  # faster than hold_speed_fast: the limit's pull as before
+    assert np.array_equal(interpret(highway, fast, None, scene=Scene(model=m)).speeds,
+                          interpret(highway, fast, None, scene=Scene(model=off)).speeds)
+    starting = history(8.0, accel=1.0, x_end=100.0)  # measured speeding up: not held
+    assert np.array_equal(interpret(highway, starting, None, scene=Scene(model=m)).speeds,
+                          interpret(highway, starting, None, scene=Scene(model=off)).speeds)
+
+
 # ------------------------------------------------------------------------------------------ signal timing (SPaT)
 def test_time_to_green_agrees_with_the_phase_sequence():
     from sim.lanes import TrafficLight

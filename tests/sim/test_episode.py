@@ -10,7 +10,7 @@ import pytest
 
 from controllers.build import run_episode, scenario_episode
 from sim import episode as episode_mod
-from sim.scenario import PRESETS, get_scenario, scenario_town
+from sim.scenario import JAM_SPEED_MAX, PRESETS, get_scenario, scenario_town
 from sim.types import AgentKind, LightPhase
 from sim.world import Divergence
 
@@ -24,6 +24,7 @@ RUN_S = {
     "lane_change": 10.0,
     "random_town": 10.0,
     "random_highway": 10.0,
+    "highway_jam": 20.0,
 }
 FRONT = 3.6  # [m] rear axle to front bumper of the default car
 
@@ -91,6 +92,27 @@ def test_random_highway_player_keeps_highway_speed_on_its_road(runs):
     speeds = [next(a.speed for a in s.agents if a.agent_id == 0) for s in res.snapshots]
     assert min(speeds[20:]) > 15.0 and max(speeds) < 36.0  # 80-120 km/h limits, no jam at the start
     assert all(a.lane_id >= 0 for s in res.snapshots for a in s.agents if a.agent_id == 0)
+
+
+def test_highway_jam_queues_follow_their_heads_stop_and_go_without_touching(runs):
+    res, _ = runs["highway_jam"]
+    ids = sorted(a.agent_id for a in res.snapshots[0].agents)
+    v = np.array([[s.agent(i).speed for i in ids] for s in res.snapshots])
+    assert v[20:].min() > -0.1 and v.max() < JAM_SPEED_MAX + 1.0  # congested: no highway speeds
+    assert len(ids) >= 2 + 6 + 5  # player, observer, its queue, at least one more lane's head and queue
+    # The car behind the observer follows the player's speed changes, a second or two later.
+    first = ids.index(next(c for c in ids if c >= 2))
+    lagged = [np.corrcoef(v[:-k, 0], v[k:, first])[0, 1] for k in range(10, 31, 5)]
+    assert max(lagged) > 0.8 and np.std(v[:, first]) > 1.0
+    # Cars of one lane never close to less than a car length plus half a metre (rear axle to rear axle).
+    for s in res.snapshots:
+        by_lane: dict[int, list] = {}
+        for a in s.agents:
+            by_lane.setdefault(a.lane_id, []).append((a.x, a.y))
+        for pts in by_lane.values():
+            p = np.array(pts)
+            d = np.linalg.norm(p[:, None] - p[None], axis=2) + np.eye(len(p)) * 1e9
+            assert d.min() > 5.0
 
 
 def test_pedestrian_crossing_fast_player_brakes_to_a_stop_before_the_crosswalk(runs):
