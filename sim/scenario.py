@@ -554,8 +554,6 @@ def lane_change(seed: int = 0) -> Scenario:
 def random_town(seed: int = 0) -> Scenario:
     """A seeded town (town seed = seed) mixing everything: traffic, personalities, routes, lane changes,
     lights, red-light running, pedestrians on crosswalks and a construction site."""
-    import numpy as np
-
     town = scenario_town("town", seed)
     lm = town.lanemap
     rng = np.random.default_rng([seed, 2019])
@@ -594,8 +592,6 @@ def random_town(seed: int = 0) -> Scenario:
 def random_highway(seed: int = 0) -> Scenario:
     """A seeded highway (`generate_highway`, town seed = seed): the player at 75-100 % of an 80-120 km/h limit
     with 2-4 lane changes, 12-20 autopilot cars at their own speed factors; the highway-speed training scenes."""
-    import numpy as np
-
     town = scenario_town("highway", seed)
     lm = town.lanemap
     rng = np.random.default_rng([seed, 2020])
