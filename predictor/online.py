@@ -111,6 +111,12 @@ WARN_PROBABILITY = 0.5  # a warning needs the modes that cross the RED line to b
 # crossing modes is no warning. Chosen on training towns 3000-3059: 1 / 0 / 0 false warnings of 22 normal red stops at
 # 1 / 3 / 5 rounds, 4 of 11 offences warned at each, the first warning 0.2 s later at 3 rounds.
 WARN_ROUNDS = 3
+# A warning needs the car to be past the point where a comfortable stop is still possible: stopping at the line from
+# the detected speed v at the distance d would take at least v^2 / (2 d) >= WARN_DECEL. A car that can still stop
+# gently is not yet running the light (the "dilemma zone" of signal design; 2.5 m/s^2 is comfortable braking). Chosen
+# on training towns 3000-3179 (71 normal red stops, 23 offences): 2 / 0 false warnings at 0 / 2.5 m/s^2, 14 of 23
+# offences warned at both; the first warning of each comes up to 0.4 s later.
+WARN_DECEL = 2.5  # [m/s^2]
 MAX_MISSED = 5  # [frames] a track survives this many frames without a detection (the tracker bridges them)
 PED_STANDING = 0.3  # [m/s] a pedestrian slower than this is predicted to stand
 
@@ -175,8 +181,8 @@ class OnlinePredictor:
         obstacles: static obstacle polygons (4, 2) [m] known to the observer.
         warn_speed: a RED line crossed by modes that are together at least WARN_PROBABILITY likely, at a
             weighted mean speed faster than this [m/s], raises a warning, unless the vehicle is measured to
-            brake harder than WARN_BRAKING (the offence warning is for cars that keep going), once that holds in
-            WARN_ROUNDS consecutive rounds.
+            brake harder than WARN_BRAKING (the offence warning is for cars that keep going) or could still stop at
+            the line braking gently (below WARN_DECEL), once that holds in WARN_ROUNDS consecutive rounds.
         perception: a camera front end (`predictor.mot.CameraPerception`: rendered depth and segmentation,
             detector, multi-object tracker) used instead of the simulator's states; then the histories are
             the tracker's states keyed by its own track ids, and `sensor` and `sensing_range_m` are unused.
@@ -335,15 +341,18 @@ class OnlinePredictor:
         runs: dict[tuple[int, int, str], tuple[int, int]] = {}
         for aid in ready:
             braking = measured_accel(hists[aid]) < -WARN_BRAKING  # a braking car is taken to be stopping
+            speed = float(hists[aid][-1, 3])
             for name, p in out[aid].items():
                 for rc in p.info.get("red_crossings", ()):
-                    if rc.speed > self.warn_speed and rc.probability >= WARN_PROBABILITY and not braking:
+                    committed = speed * speed >= 2.0 * WARN_DECEL * max(rc.distance, 0.1)
+                    if rc.speed > self.warn_speed and rc.probability >= WARN_PROBABILITY and not braking \
+                            and committed:
                         last, count = self._warn_run.get((aid, rc.stop_id, name), (None, 0))
                         count = count + 1 if last is not None and last == prev_round else 1
                         runs[(aid, rc.stop_id, name)] = (f, count)
                         if count >= WARN_ROUNDS:
                             self.last_warnings.append(RedLightWarning(aid, f, rc.stop_id, rc.distance,
-                                                                      float(hists[aid][-1, 3]), rc.speed, name))
+                                                                      speed, rc.speed, name))
         self._warn_run = runs
         self.warnings += self.last_warnings
         return out

@@ -5,7 +5,7 @@ import pytest
 
 from predictor.baselines import ConstantVelocity
 from predictor.hazards import HazardAges
-from predictor.online import WARN_ROUNDS, OnlinePredictor, pedestrian_path, visible_agents
+from predictor.online import WARN_DECEL, WARN_ROUNDS, OnlinePredictor, pedestrian_path, visible_agents
 from predictor.ours import OursPredictor
 from predictor.tracking import SensorNoise
 from sim.types import AgentKind, AgentState, LightPhase, Snapshot
@@ -72,6 +72,26 @@ def test_red_light_offence_warning():
     for f in range(39 + WARN_ROUNDS):
         calm.update(_scene(f, starts, LightPhase.GREEN), 1)
     assert calm.warnings == []
+
+
+def test_no_red_light_warning_while_a_gentle_stop_is_still_possible():
+    """A car at 14 m/s 45 m before a red line could still stop braking at 2.2 m/s^2: ours' modes cross the line from
+    the second round on, but the warning waits until stopping would take WARN_DECEL, then WARN_ROUNDS rounds."""
+    m = straight_road(red_at=100.0)
+    v, dist = 14.0, 45.0
+    x0 = 100.0 - dist - v * 3.9  # 45 m before the line at frame 39, the first prediction round
+    starts = {1: (x0 - 20.0, W / 2, 8.0, AgentKind.OBSERVER), 2: (x0, -W / 2, v, AgentKind.AGENT)}
+    online = OnlinePredictor(m, [OursPredictor()], t_obs=40, sensor=None)
+    crossing_from = None
+    for f in range(39 + 12):
+        out = online.update(_scene(f, starts, LightPhase.RED), 1)
+        if crossing_from is None and 2 in out and out[2]["ours"].info.get("red_crossings"):
+            crossing_from = out[2]["ours"].info["red_crossings"][0].distance
+    assert crossing_from is not None and v * v / (2 * crossing_from) < WARN_DECEL  # crossing while it could stop
+    assert online.warnings, "a car holding 14 m/s towards a red line must be warned before it"
+    assert all(w.speed ** 2 >= 2 * WARN_DECEL * w.distance for w in online.warnings)
+    first = online.warnings[0]
+    assert first.distance <= v * v / (2 * WARN_DECEL) - (WARN_ROUNDS - 1) * v * 0.1 + 0.2
 
 
 def test_sensor_noise_is_deterministic_under_the_seed_and_tracked():
