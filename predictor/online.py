@@ -12,6 +12,7 @@ from predictor.base import PredictContext, Prediction
 from predictor.hazards import HazardAges
 from predictor.interpreter import measured_accel
 from predictor.lights import LightCheck
+from predictor.longitudinal import needed_decel
 from predictor.track_filter import KalmanTrack
 from predictor.tracking import SENSOR_NOISE, SensorNoise
 from sim.sensors import PEDESTRIAN
@@ -115,7 +116,7 @@ WARN_ROUNDS = 3
 # the detected speed v at the distance d would take at least v^2 / (2 d) >= WARN_DECEL. A car that can still stop
 # gently is not yet running the light (the "dilemma zone" of signal design; 2.5 m/s^2 is comfortable braking). Chosen
 # on training towns 3000-3179 (71 normal red stops, 23 offences): 2 / 0 false warnings at 0 / 2.5 m/s^2, 14 of 23
-# offences warned at both; the first warning of each comes up to 0.4 s later.
+# offences warned at both; the first warning of each comes 0-0.6 s later.
 WARN_DECEL = 2.5  # [m/s^2]
 MAX_MISSED = 5  # [frames] a track survives this many frames without a detection (the tracker bridges them)
 PED_STANDING = 0.3  # [m/s] a pedestrian slower than this is predicted to stand
@@ -344,7 +345,8 @@ class OnlinePredictor:
             speed = float(hists[aid][-1, 3])
             for name, p in out[aid].items():
                 for rc in p.info.get("red_crossings", ()):
-                    committed = speed * speed >= 2.0 * WARN_DECEL * max(rc.distance, 0.1)
+                    # the longitudinal model's needed deceleration, to the line itself (it keeps a 0.5 m margin)
+                    committed = needed_decel(rc.distance + 0.5, speed) >= WARN_DECEL
                     if rc.speed > self.warn_speed and rc.probability >= WARN_PROBABILITY and not braking \
                             and committed:
                         last, count = self._warn_run.get((aid, rc.stop_id, name), (None, 0))
