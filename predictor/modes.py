@@ -83,14 +83,15 @@ def multimodal_set(trajs: list[np.ndarray], weights: np.ndarray, labels: tuple[s
     longitudinal variants (module docstring), renormalised; mode labels "<policy>" and "<policy> a=<accel>"."""
     w = np.asarray(weights, dtype=np.float64)
     share = spec.share if spec.accels else 0.0
-    cand = [(float(wi) * (1.0 - share), np.asarray(t, dtype=np.float64), q) for t, wi, q in zip(trajs, w, labels)]
-    for t, wi, q in zip(trajs, w, labels):
-        cand += [(float(wi) * share / len(spec.accels), speed_variant(t, state, a, h), f"{q} a={a:+.1f}")
-                 for a in spec.accels]
+    # candidates (weight, trajectory index, acceleration or None, label); a variant is computed only when kept
+    cand = [(float(wi) * (1.0 - share), j, None, q) for j, (wi, q) in enumerate(zip(w, labels))]
+    for j, (wi, q) in enumerate(zip(w, labels)):
+        cand += [(float(wi) * share / len(spec.accels), j, a, f"{q} a={a:+.1f}") for a in spec.accels]
     order = sorted(range(len(cand)), key=lambda i: -cand[i][0])[: spec.k]  # stable: policy modes win ties
     p = np.array([cand[i][0] for i in order])
     p = p / p.sum() if p.sum() > 0 else np.full(len(order), 1.0 / len(order))
-    pts = np.stack([cand[i][1] for i in order])
+    pts = np.stack([np.asarray(trajs[j], dtype=np.float64) if a is None else speed_variant(trajs[j], state, a, h)
+                    for _, j, a, _ in (cand[i] for i in order)])
     sigma = spec.sigma0 + spec.sigma_rate * h * np.arange(1, pts.shape[1] + 1)
     cov = np.broadcast_to((sigma**2)[None, :, None, None] * np.eye(2), pts.shape + (2,))
-    return Modes(pts, p, cov=cov, labels=tuple(cand[i][2] for i in order))
+    return Modes(pts, p, cov=cov, labels=tuple(cand[i][3] for i in order))

@@ -100,13 +100,19 @@ def forward_only(points: np.ndarray, guess: np.ndarray, state: np.ndarray) -> tu
     predecessor (e.g. a car stopped close behind another). Cars in traffic do not reverse, so such a
     step keeps only its sideways part.
     """
-    prev = np.concatenate([np.asarray(state[None, :2], dtype=float), guess[:-1]])
-    t = guess - prev
+    x0 = np.asarray(state[None, :2], dtype=float)
+    t = guess - np.concatenate([x0, guess[:-1]])
     nrm = np.linalg.norm(t, axis=1)
-    heading = np.array([math.cos(state[2]), math.sin(state[2])])
-    for i in range(len(t)):  # standing parts of the guess keep the last direction of travel
-        t[i] = t[i] / nrm[i] if nrm[i] > 1e-6 else (t[i - 1] if i else heading)
+    if np.all(nrm > 1e-6):
+        t = t / nrm[:, None]
+    else:
+        heading = np.array([math.cos(state[2]), math.sin(state[2])])
+        for i in range(len(t)):  # standing parts of the guess keep the last direction of travel
+            t[i] = t[i] / nrm[i] if nrm[i] > 1e-6 else (t[i - 1] if i else heading)
     out = np.array(points, dtype=float)
+    steps = np.diff(np.concatenate([x0, out]), axis=0)
+    if np.all(steps[:, 0] * t[:, 0] + steps[:, 1] * t[:, 1] > 1e-9):  # no step back (clearly): nothing to remove
+        return out, 0
     last, fixed = np.asarray(state[:2], dtype=float), 0
     for i in range(len(out)):
         step = out[i] - last
