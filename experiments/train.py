@@ -83,7 +83,7 @@ def _policy(args: argparse.Namespace) -> int:
 def _rnn(args: argparse.Namespace) -> int:
     from predictor.train import train_rnn
 
-    return _train(train_rnn, args, lr=args.lr, modes=args.modes)
+    return _train(train_rnn, args, lr=args.lr, modes=args.modes, cv_residual=args.cv_residual == "on")
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -106,4 +106,6 @@ def register(sub: argparse._SubParsersAction) -> None:
     rnn.add_argument("--layers", type=int, default=1)
     rnn.add_argument("--modes", type=int, default=6, help="K trajectories of the multi-head decoder (0: top-1 only)")
     rnn.add_argument("--lr", type=float, default=3e-3)
+    rnn.add_argument("--cv-residual", choices=["on", "off"], default="on",
+                     help="predict the departure from constant velocity (on) or the displacements themselves (off)")
     rnn.set_defaults(func=_rnn)

@@ -3,6 +3,11 @@
 With `modes` = K > 0 the decoder also has a multi-head output of K trajectories and K mode logits (trained
 with a winner-takes-all loss, `predictor.train.fit_rnn`); the single regression head stays the point
 forecast (top-1), the K heads with the softmax of the logits are `Prediction.modes`.
+
+With `cv_residual` (new networks; checkpoints without the config key have it off) every head predicts the
+displacements relative to constant velocity along the current heading at the last observed speed: the network
+learns how traffic departs from its own kinematics, and an input unlike the training data leaves it near
+constant velocity rather than anywhere.
 """
 
 from __future__ import annotations
@@ -16,8 +21,10 @@ from torch import nn
 from predictor.base import Modes, PredictContext, Prediction, SequentialPredictMany, check_horizon, validate_history
 from predictor.features import KINEMATIC_FEATURES, N_KIN, to_world, window_features
 from predictor.network import check_config, load_state, make_checkpoint, read_checkpoint, read_max_speed
+from sim.types import FRAME_DT
 
 RNN_KIND = "trajpred.rnn_encdec"
+_V = KINEMATIC_FEATURES.index("v")
 
 
 class RNNEncoderDecoder(nn.Module):
@@ -26,15 +33,18 @@ class RNNEncoderDecoder(nn.Module):
     the latest pose (as the encoder-decoder of DESIRE, Lee et al. 2017, without its sampling stage).
     `modes` > 0 adds the K-trajectory head on the same decoder states and the mode logits on the encoding."""
 
-    def __init__(self, hidden: int = 64, layers: int = 1, t_obs: int = 40, t_pred: int = 40, modes: int = 0):
+    def __init__(self, hidden: int = 64, layers: int = 1, t_obs: int = 40, t_pred: int = 40, modes: int = 0,
+                 cv_residual: bool = True):
         super().__init__()
         for name, val in (("hidden", hidden), ("layers", layers), ("t_obs", t_obs), ("t_pred", t_pred)):
             if int(val) != val or val < 1:
                 raise ValueError(f"RNNEncoderDecoder {name} = {val!r}; expected a positive integer")
         if isinstance(modes, bool) or int(modes) != modes or not 0 <= modes <= 16:
             raise ValueError(f"RNNEncoderDecoder modes = {modes!r}; expected an integer in 0..16")
+        if not isinstance(cv_residual, bool):
+            raise ValueError(f"RNNEncoderDecoder cv_residual = {cv_residual!r}; expected a bool")
         self.config = {"in_dim": N_KIN, "hidden": hidden, "layers": layers, "t_obs": t_obs, "t_pred": t_pred,
-                       "modes": int(modes)}
+                       "modes": int(modes), "cv_residual": cv_residual}
         self.encoder = nn.GRU(N_KIN, hidden, num_layers=layers, batch_first=True)
         self.decoder = nn.GRU(hidden, hidden, batch_first=True)
         self.out = nn.Linear(hidden, 2)
@@ -45,11 +55,24 @@ class RNNEncoderDecoder(nn.Module):
         self.register_buffer("feat_std", torch.ones(N_KIN))
         self.register_buffer("step_scale", torch.ones(2))
 
+    def cv_base(self, x: torch.Tensor | np.ndarray):
+        """(B, t_pred, 2) [m] the constant-velocity displacements the heads are relative to (zero without
+        `cv_residual`): the last observed speed along the latest heading (+x), one FRAME_DT per step."""
+        t = self.config["t_pred"]
+        if isinstance(x, np.ndarray):
+            return self.cv_base(torch.from_numpy(np.ascontiguousarray(x, dtype=np.float32))).numpy()
+        base = x.new_zeros((x.shape[0], t, 2))
+        if self.config["cv_residual"]:
+            base[..., 0] = x[:, -1, _V:_V + 1] * (FRAME_DT * torch.arange(1, t + 1, dtype=x.dtype, device=x.device))
+        return base
+
     def set_normalisation(self, features: np.ndarray, futures: np.ndarray) -> None:
-        """Fit input mean/std on (N, T, 7) features and the step scale on (N, t_pred, 2) local futures."""
+        """Fit input mean/std on (N, T, 7) features and the step scale on (N, t_pred, 2) local futures (less the
+        constant-velocity base)."""
         flat = torch.as_tensor(features.reshape(-1, N_KIN), dtype=torch.float32)
         self.feat_mean.copy_(flat.mean(0))
         self.feat_std.copy_(flat.std(0).clamp_min(1e-3))
+        futures = futures - self.cv_base(features)
         steps = np.diff(futures, axis=1, prepend=np.zeros_like(futures[:, :1]))
         self.step_scale.copy_(torch.as_tensor(np.abs(steps).reshape(-1, 2).mean(0) + 1e-2, dtype=torch.float32))
 
@@ -61,7 +84,7 @@ class RNNEncoderDecoder(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """(B, T, 7) features -> (B, t_pred, 2) [m] future positions in the latest pose's frame."""
-        return torch.cumsum(self.out(self._decode(x)[1]) * self.step_scale, dim=1)
+        return torch.cumsum(self.out(self._decode(x)[1]) * self.step_scale, dim=1) + self.cv_base(x)
 
     def forward_modes(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """(B, T, 7) features -> top-1 (B, t_pred, 2) [m], modes (B, K, t_pred, 2) [m], mode logits (B, K)."""
@@ -69,10 +92,11 @@ class RNNEncoderDecoder(nn.Module):
         if not k:
             raise ValueError("RNNEncoderDecoder.forward_modes: this network has modes = 0 (no multi-head decoder)")
         z, out = self._decode(x)
-        top = torch.cumsum(self.out(out) * self.step_scale, dim=1)
+        base = self.cv_base(x)
+        top = torch.cumsum(self.out(out) * self.step_scale, dim=1) + base
         b, t, _ = out.shape
         steps = self.modes_out(out).view(b, t, k, 2).permute(0, 2, 1, 3) * self.step_scale
-        return top, torch.cumsum(steps, dim=2), self.mode_logits(z)
+        return top, torch.cumsum(steps, dim=2) + base[:, None], self.mode_logits(z)
 
     def checkpoint(self, extra: dict | None = None) -> dict:
         """A plain-dict checkpoint (tensors, ints, floats, strings, lists) for torch.save."""
@@ -88,8 +112,11 @@ def rnn_from_checkpoint(ckpt: dict, source: str = "<dict>") -> RNNEncoderDecoder
     modes = cfg.get("modes", 0)  # checkpoints before the multi-head decoder have none
     if not isinstance(modes, int) or isinstance(modes, bool):
         raise ValueError(f"checkpoint {source}: config field 'modes' = {modes!r}; expected int")
+    residual = cfg.get("cv_residual", False)  # checkpoints before the constant-velocity base have none
+    if not isinstance(residual, bool):
+        raise ValueError(f"checkpoint {source}: config field 'cv_residual' = {residual!r}; expected a bool")
     try:
-        net = RNNEncoderDecoder(cfg["hidden"], cfg["layers"], cfg["t_obs"], cfg["t_pred"], modes)
+        net = RNNEncoderDecoder(cfg["hidden"], cfg["layers"], cfg["t_obs"], cfg["t_pred"], modes, residual)
     except ValueError as exc:
         raise ValueError(f"checkpoint {source}: config {exc}") from None
     load_state(net, ckpt["state_dict"], source)

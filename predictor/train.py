@@ -39,10 +39,13 @@ class TrainConfig:
     progress: bool = True  # for the caller: show progress through `on_epoch` (predictor/ itself prints nothing)
     threads: int = 1  # torch intra-op threads while training (more threads thrash on a shared 2-core machine)
     modes: int = 0  # rnn: K trajectories of the multi-head decoder (winner-takes-all), 0 for the single head only
+    cv_residual: bool = True  # rnn: the heads predict the departure from constant velocity (`RNNEncoderDecoder`)
 
     def __post_init__(self) -> None:
         if isinstance(self.modes, bool) or int(self.modes) != self.modes or not 0 <= self.modes <= 16:
             raise ValueError(f"TrainConfig.modes = {self.modes!r}; expected an integer in 0..16")
+        if not isinstance(self.cv_residual, bool):
+            raise ValueError(f"TrainConfig.cv_residual = {self.cv_residual!r}; expected a bool")
         for name in ("epochs", "batch_size", "patience", "hidden", "layers", "threads"):
             v = getattr(self, name)
             if isinstance(v, bool) or int(v) != v or v < 1:
@@ -313,7 +316,7 @@ def fit_rnn(train: Samples, val: Samples, cfg: TrainConfig = TrainConfig(layers=
     train, val = train.kinematic_only(), val.kinematic_only()
     torch.manual_seed(cfg.seed)
     t, k = train.futures.shape[1], cfg.modes
-    net = RNNEncoderDecoder(cfg.hidden, cfg.layers, train.features.shape[1], t, k)  # the trunk is built first
+    net = RNNEncoderDecoder(cfg.hidden, cfg.layers, train.features.shape[1], t, k, cfg.cv_residual)  # trunk first
     net.set_normalisation(train.features, train.futures)
 
     def mse(out, y):

@@ -156,3 +156,32 @@ def test_rnn_shrinks_only_histories_faster_than_its_checkpoints_max_speed(tmp_pa
     ck["config"]["max_speed"] = -1.0
     with pytest.raises(ValueError, match="max_speed"):
         rnn_from_checkpoint(ck, "bad.pt")
+
+
+def test_rnn_heads_are_relative_to_constant_velocity_and_old_checkpoints_are_not(tmp_path):
+    """With `cv_residual` a network whose heads output nothing predicts constant velocity at the last speed along the
+    last heading (every mode too); a checkpoint without the config key is the earlier absolute-displacement
+    network; a non-bool value is refused by name."""
+    torch.manual_seed(0)
+    net = RNNEncoderDecoder(hidden=8, modes=3).eval()
+    with torch.no_grad():
+        for layer in (net.out, net.modes_out):
+            layer.weight.zero_()
+            layer.bias.zero_()
+    h = _histories(1)[0]
+    x = torch.from_numpy(window_features(h)[None])
+    cv = np.column_stack([h[-1, 3] * 0.1 * np.arange(1, 41), np.zeros(40)])
+    top, modes, _ = net.forward_modes(x)
+    np.testing.assert_allclose(top[0].detach().numpy(), cv, atol=1e-4)
+    np.testing.assert_allclose(modes[0].detach().numpy(), np.broadcast_to(cv, (3, 40, 2)), atol=1e-4)
+    pts = RNNPredictor(net).predict(h, 40, PredictContext()).points
+    np.testing.assert_allclose(to_local(pts, h[-1, :3]), cv, atol=1e-4)
+    ck = net.checkpoint()
+    assert ck["config"]["cv_residual"] is True and rnn_from_checkpoint(ck).config["cv_residual"] is True
+    del ck["config"]["cv_residual"]
+    old = rnn_from_checkpoint(ck)
+    assert old.config["cv_residual"] is False
+    np.testing.assert_allclose(old(x)[0].detach().numpy(), 0.0, atol=1e-6)  # zero heads: standing still
+    ck["config"]["cv_residual"] = 1
+    with pytest.raises(ValueError, match="cv_residual"):
+        rnn_from_checkpoint(ck, "bad.pt")
