@@ -5,7 +5,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import signal
 import sys
 import time
 from collections import Counter
@@ -109,11 +108,6 @@ def run_one(index: int, seed: int, seconds: float, out_dir: str, highways: bool 
 
 def _run_task(task: tuple[int, int, float, str, bool, bool]) -> dict:
     return run_one(*task)
-
-
-def _ignore_sigint() -> None:
-    """Pool worker initializer: Ctrl-C reaches the parent only, which stops the pool (no worker tracebacks)."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 _FLAGS = {"seed": "--seed", "seconds": "--seconds", "index": "episode index"}
@@ -238,7 +232,7 @@ def collect(
 
     bar = tqdm(total=n_episodes, initial=n_episodes - len(todo), unit="ep", disable=not progress, desc="collect")
     try:
-        for _, r in imap_jobs(tasks, _run_task, workers, backend, address, initializer=_ignore_sigint):
+        for _, r in imap_jobs(tasks, _run_task, workers, backend, address):
             results.append(r)
             bar.update(1)
     finally:

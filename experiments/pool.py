@@ -99,8 +99,26 @@ def _ray_jobs(jobs: Sequence[tuple], fn: Callable, workers: int, address: str | 
             ray.shutdown()
 
 
+def _spawn_pool(workers: int):
+    """A pool of `workers` spawned processes that ignore Ctrl-C from birth: a terminal's SIGINT reaches the whole
+    process group, and a worker still importing its modules would print a KeyboardInterrupt traceback; the parent
+    alone handles it (leaving the pool terminates the workers). SIG_IGN is inherited through fork and exec, and
+    Python leaves an ignored SIGINT ignored at start-up."""
+    import multiprocessing as mp
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        return mp.get_context("spawn").Pool(workers)
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        return mp.get_context("spawn").Pool(workers)
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
 def imap_jobs(jobs: Sequence[tuple], fn: Callable, workers: int = 1, backend: str = "local",
-              address: str | None = None, initializer: Callable | None = None) -> Iterator[tuple]:
+              address: str | None = None) -> Iterator[tuple]:
     """(job, fn(job)) of every job, in the order they finish.
 
     Args:
@@ -109,7 +127,6 @@ def imap_jobs(jobs: Sequence[tuple], fn: Callable, workers: int = 1, backend: st
         workers: local processes, or Ray tasks in flight.
         backend: "local" or "ray".
         address: an existing Ray cluster (ray only); None starts a local instance of `workers` CPUs.
-        initializer: run once in each local worker process (e.g. to ignore Ctrl-C there).
     """
     if isinstance(workers, bool) or int(workers) != workers or workers < 1:
         raise ValueError(f"workers = {workers!r}; expected an integer >= 1")
@@ -117,9 +134,7 @@ def imap_jobs(jobs: Sequence[tuple], fn: Callable, workers: int = 1, backend: st
     if backend == "ray":
         yield from _ray_jobs(jobs, fn, int(workers), address)
     elif workers > 1 and len(jobs) > 1:
-        import multiprocessing as mp
-
-        with mp.get_context("spawn").Pool(min(workers, len(jobs)), initializer=initializer) as pool:
+        with _spawn_pool(min(workers, len(jobs))) as pool:
             yield from pool.imap_unordered(_paired, [(fn, j) for j in jobs])  # leaving terminates the workers
     else:
         for j in jobs:

@@ -1,6 +1,7 @@
 """The job backends: local processes and Ray give the same results and the same files (Ray tests skip without ray)."""
 
 import os
+import signal
 
 import numpy as np
 import pytest
@@ -15,6 +16,17 @@ def square(job: tuple) -> int:
 def test_local_backend_keys_results_by_job_name():
     jobs = [(f"j{i}", i) for i in range(5)]
     assert run_jobs(jobs, square, workers=1, progress=False) == {f"j{i}": i * i for i in range(5)}
+
+
+def sigint_is_ignored(job: tuple) -> bool:
+    return signal.getsignal(signal.SIGINT) == signal.SIG_IGN
+
+
+def test_local_workers_ignore_ctrl_c_from_birth_and_the_parent_does_not():
+    # a terminal's Ctrl-C reaches every process of the group: a worker still importing would print a traceback
+    jobs = [(f"j{i}", i) for i in range(3)]
+    assert run_jobs(jobs, sigint_is_ignored, workers=2, progress=False) == {f"j{i}": True for i in range(3)}
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
 
 
 @pytest.mark.parametrize("backend, address, words", [
