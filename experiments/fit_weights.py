@@ -28,7 +28,7 @@ ASSETS = Path(__file__).resolve().parents[1] / "assets"
 TEMPERATURE_STEPS = (0.7, 1.5, 2.0, 3.0)  # multiplicative trial steps of the modes' policy temperature
 ANCHOR_STEPS = (0.5, 2.0)  # multiplicative trial steps of the heading anchor's time constant
 WEIGHT_STEPS = (0.25, 0.5, 2.0, 4.0)  # multiplicative trial steps of a term weight
-SCENARIOS = ("random_town", "random_highway", "highway_jam")  # the seeded training scenes fit-weights can collect problems on
+SCENARIOS = ("random_town", "random_highway", "highway_traffic", "highway_jam")  # the seeded training scenes fit-weights can collect problems on
 DRIVER_STEPS = {  # trial values relative to the current one (multiplicative), per driver-model field
     "cruise_factor": (0.9, 0.95, 1.05, 1.1),
     "limit_weight": (0.25, 0.5, 1.5, 2.0),

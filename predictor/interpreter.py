@@ -14,6 +14,7 @@ from predictor.longitudinal import (
     DriverModel,
     Leader,
     accepted_headway,
+    closing_scale,
     find_leader,
     idm_rollout,
     left_turn_wait,
@@ -397,10 +398,12 @@ def scene_speeds(lanemap: LaneMap | None, reference: Reference, policy: Policy, 
                     else []) + ([(w * p_go, t, ids, r) for w, t, ids, r in branches] if p_go else [])
     t_gap = None if leader is None else accepted_headway(v0, a0, gap, v0 - float(leader.v[0]), v_free(0.0), m)
     s0_lead = None if leader is None else standstill_gap(v0, a0, gap, m)
+    fast = limit >= m.hold_fast_limit  # a fast road (nan: unknown limit, not fast)
+    scale = 1.0 if leader is None or not fast else closing_scale(v0, a0, gap, v0 - float(leader.v[0]), v_free(0.0), m)
     if policy == Policy.TURN_LEFT:  # a left turn gives way to oncoming traffic
         leader = nearer_leader(leader, left_turn_wait(lanemap, reference, scene.vehicles, n, h, m))
     return [(w, idm_rollout(v0, a0, n, h, v_free, targets, leader, m, t_gap, s0_lead,
-                            rel if any(math.isfinite(x) for x in rel) else None), tuple(ids),
+                            rel if any(math.isfinite(x) for x in rel) else None, scale), tuple(ids),
              tuple(rel[:len(ids)]))
             for w, targets, ids, rel in branches]
 

@@ -97,15 +97,22 @@ class DriverModel:
     idm_pace: float = 0.0  # [-] a car speeding up shows its desired speed through the IDM's free-road law: a measured
     #                        a0 > 0 at speed v gives v / (1 - a0 / a_max)^(1/4), with a0 / a_max taken up to this
     #                        ratio (0: off; see `scene_speeds`)
+    closing_scale_min: float = 0.0  # [-] on a fast road (limit >= `hold_fast_limit`), a follower closing in on its
+    #                                 leader (faster by more than CALIBRATE_DV) that brakes less than the IDM asks at
+    #                                 its gap accepts a shorter desired gap: the IDM's s* - s0 (headway and approach
+    #                                 terms) is scaled down to what its measured acceleration shows, not below this
+    #                                 factor (0: off; see `closing_scale`)
     green_start_s: float = 0.5  # [s] a car held at a RED line sets off this long after its light turns GREEN (with the
     #                             signal timing, `Scene.green_in`; a driver's reaction to the green)
 
     def __post_init__(self) -> None:
         for name, v in self.__dict__.items():
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and (v > 0 or (v == 0 and name in ("limit_accel", "free_headway_s", "run_prior", "reaction_s", "headway_min_s", "pace_accel", "gap_accept_s", "approach_evidence", "stand_calibrate_speed", "hard_brake", "hard_brake_speed", "hold_speed", "hold_speed_fast", "pace_min_speed", "idm_pace")))):
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and (v > 0 or (v == 0 and name in ("limit_accel", "free_headway_s", "run_prior", "reaction_s", "headway_min_s", "pace_accel", "gap_accept_s", "approach_evidence", "stand_calibrate_speed", "hard_brake", "hard_brake_speed", "hold_speed", "hold_speed_fast", "pace_min_speed", "idm_pace", "closing_scale_min")))):
                 raise ValueError(f"DriverModel.{name} = {v!r}; expected a finite value > 0")
         if self.run_prior >= 1:
             raise ValueError(f"DriverModel.run_prior = {self.run_prior!r}; expected a probability in [0, 1)")
+        if self.closing_scale_min > 1:
+            raise ValueError(f"DriverModel.closing_scale_min = {self.closing_scale_min!r}; expected a factor in [0, 1]")
         if self.idm_pace >= 1:
             raise ValueError(f"DriverModel.idm_pace = {self.idm_pace!r}; expected a ratio in [0, 1)")
         if self.limit_weight > 1:
@@ -399,9 +406,30 @@ def accepted_headway(v: float, accel: float, gap: float, dv: float, v_des: float
     return min(max(t, m.headway_min_s), m.headway_s)
 
 
+def closing_scale(v: float, accel: float, gap: float, dv: float, v_des: float, m: DriverModel) -> float:
+    """[-] the factor on the IDM's s* - s0 = v T + v dv / (2 sqrt(a_max b_comf)) that reproduces a closing-in
+    follower's measured acceleration at its current gap (1: the model's own desired gap).
+
+    A car `gap` [m] (bumpers) behind a slower leader, `dv` [m/s] faster than it, that brakes less than the IDM
+    predicts (or not at all) accepts a shorter gap than the model's headway and approach terms ask: solving
+    a = a_max [1 - (v / v_des)^4 - (s* / gap)^2] for s* and dividing s* - s0 by the model's terms gives the factor.
+    Only ever shrinks the desired gap (a car braking harder than the model has its own reason, which the measured
+    acceleration already carries), never below `m.closing_scale_min`; 1 when off (closing_scale_min 0), when the car
+    is slow, not closing in (dv <= CALIBRATE_DV: `accepted_headway` calibrates steady followers), or has no leader.
+    The late braker that closes in on slower traffic is then predicted to brake later and harder, at the gap its own
+    measured pace implies, instead of at once.
+    """
+    if m.closing_scale_min <= 0 or v < 2.0 or dv <= CALIBRATE_DV or not math.isfinite(gap) or gap <= 0:
+        return 1.0
+    free = 1.0 - (v / max(v_des, 0.1)) ** 4 - accel / m.a_max
+    s_star = gap * math.sqrt(max(free, 0.0))
+    terms = v * m.headway_s + v * dv / (2.0 * math.sqrt(m.a_max * m.b_comf))
+    return min(max((s_star - standstill_gap(v, accel, gap, m)) / terms, m.closing_scale_min), 1.0)
+
+
 def idm_rollout(v0: float, a0: float, n: int, h: float, v_free, targets: list[float], leader: Leader | None,
                 m: DriverModel, leader_headway: float | None = None, leader_s0: float | None = None,
-                releases: list[float] | None = None) -> np.ndarray:
+                releases: list[float] | None = None, leader_scale: float = 1.0) -> np.ndarray:
     """Speeds (n,) [m/s] at t + h .. t + n h of the IDM along the reference.
 
     Args:
@@ -414,6 +442,7 @@ def idm_rollout(v0: float, a0: float, n: int, h: float, v_free, targets: list[fl
         leader_s0: [m] the standstill bumper gap kept to the leader (None: `m.s0`, which stop targets always use).
         releases: [s] per target, the time from now after which it no longer holds (a RED light's stop line once the
             light has turned green and the driver has reacted); None or inf: it holds all along.
+        leader_scale: [-] factor on the leader gap's headway and approach terms (`closing_scale`; stop targets: 1).
     """
     v, s = max(v0, 0.0), 0.0
     sq = 2.0 * math.sqrt(m.a_max * m.b_comf)
@@ -432,14 +461,14 @@ def idm_rollout(v0: float, a0: float, n: int, h: float, v_free, targets: list[fl
             a = max(min(a, (vd - v) / ENVELOPE_TAU_S), -FREE_DECEL)
         gaps = []
         if math.isfinite(stop):
-            gaps.append((stop - s - CAR_FRONT, v, m.headway_s, m.s0))
+            gaps.append((stop - s - CAR_FRONT, v, m.headway_s, m.s0, 1.0))
             if stop - s - CAR_FRONT < m.s0 + 1.5 and v < 2.0:  # a firm stop instead of IDM's slow creep
                 a = min(a, -2.0)
         if leader is not None and math.isfinite(leader.s[k]):
             gaps.append((leader.s[k] - CAR_REAR - s - CAR_FRONT, v - leader.v[k],
-                         m.headway_s if leader_headway is None else leader_headway, s0_lead))
-        for gap, dv, t_gap, s0 in gaps:
-            s_star = s0 + max(0.0, v * t_gap + v * dv / sq)
+                         m.headway_s if leader_headway is None else leader_headway, s0_lead, leader_scale))
+        for gap, dv, t_gap, s0, c in gaps:
+            s_star = s0 + max(0.0, c * (v * t_gap + v * dv / sq))
             a = min(a, m.a_max * (1.0 - (v / vd) ** 4 - (s_star / max(gap, 0.1)) ** 2))
         w = math.exp(-k * h / tau)
         a_model = a
@@ -455,7 +484,7 @@ def idm_rollout(v0: float, a0: float, n: int, h: float, v_free, targets: list[fl
 
 
 __all__ = [
-    "CAR_FRONT", "CAR_REAR", "DriverModel", "Leader", "accepted_headway", "find_leader", "go_probability",
+    "CAR_FRONT", "CAR_REAR", "DriverModel", "Leader", "accepted_headway", "closing_scale", "find_leader", "go_probability",
     "idm_rollout", "left_turn_wait", "nearer_leader", "pedestrian_go_probability", "pedestrian_hit", "pedestrian_stop",
     "project_track", "run_probability", "standstill_gap", "stop_lines_ahead", "stops_at",
 ]

@@ -43,7 +43,12 @@ class CarParams:
     wheel_mass: float = 20.0  # [kg] each
     max_steer: float = 0.6  # [rad] bicycle-model front wheel angle
     max_drive_torque: float = 800.0  # [N m] per driven (rear) wheel at pedal +1
-    max_brake_torque: float = 1500.0  # [N m] per wheel at pedal -1
+    max_brake_torque: float = 1500.0  # [N m] mean per wheel at pedal -1 (4x this in all, split by brake_front_share)
+    brake_front_share: float = 0.75  # [-] share of the brake torque on the front axle. Braking shifts load to the
+    #   front (m a h / L); with an even split the unloaded rear wheels locked first at about 7 m/s^2 and the car spun
+    #   (30 m/s: 105 deg of yaw). Measured straight-line braking with a small steer (tests/sim/test_car.py): 0.65 still
+    #   spins at 8.5 m/s^2 from 35 m/s, 0.75 stays within a few degrees up to the tyre limit, as a passenger car's
+    #   front-biased split (with ABS) does; at full pedal the front locks first and the car goes straight.
     rolling_damping: float = 0.5  # [N m s/rad] per wheel (rolling resistance)
     friction: float = 1.0  # tyre-road sliding friction coefficient
     cg_height: float = 0.55  # [m] centre of mass of the sprung mass above the ground (a sedan: 0.5-0.6)
@@ -72,6 +77,8 @@ class CarParams:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ValueError(f"CarParams.{name} = {v!r}; expected a finite number > 0")
+        if not (isinstance(self.brake_front_share, (int, float)) and 0 < self.brake_front_share < 1):
+            raise ValueError(f"CarParams.brake_front_share = {self.brake_front_share!r}; expected a share in (0, 1)")
         if not (self.rolling_damping >= 0):
             raise ValueError(f"CarParams.rolling_damping = {self.rolling_damping!r}; expected >= 0 [N m s/rad]")
         if self.wheelbase >= self.length:

@@ -82,6 +82,19 @@ PERSONALITIES: dict[str, HumanParams] = {
 }
 
 
+# A varied traffic population (`Scenario.traffic_drivers = "varied"`): each random autopilot draws its IDM numbers
+# uniformly from these ranges [lowest, highest] instead of the one set of `AutopilotParams`. The ranges are those of
+# IDM calibrations on real car-following data (time headways of about 0.8-1.8 s, accelerations 1-2.5 m/s^2,
+# comfortable decelerations 1.5-4 m/s^2: Treiber & Kesting, Traffic Flow Dynamics, 2013, ch. 11-12; Kesting &
+# Treiber, TRR 2088, 2008), set once, not fitted to any recording here. A short headway with a high comfortable
+# deceleration is a driver who closes in on a slower car and brakes late; a long one with a low deceleration brakes
+# early and gently, as the homogeneous population of the default does.
+VARIED_TRAFFIC: dict[str, tuple[float, float]] = {
+    "headway_s": (0.8, 1.8), "max_accel": (1.0, 2.5), "comfort_decel": (1.5, 4.0),
+}
+TRAFFIC_DRIVERS = ("uniform", "varied")
+
+
 def personality(name: str) -> HumanParams:
     """The preset `HumanParams` of a personality; ValueError lists the known ones."""
     if name not in PERSONALITIES:

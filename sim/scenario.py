@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sim.driver_spec import HumanParams, personality
+from sim.driver_spec import TRAFFIC_DRIVERS, HumanParams, personality
 from sim.lane_graph import dead_ends
 from sim.lanemap import LaneMap, TrafficLight
 from sim.script_spec import (
@@ -206,6 +206,9 @@ class Scenario:
     lights: tuple[LightTiming, ...] = ()
     red_light_run_prob: float = 0.0  # [-] the player's chance of running each red light
     physics_dt: float = 0.01  # [s]
+    traffic_drivers: str = "uniform"  # the random autopilots' IDM numbers: "uniform" (the defaults) or "varied"
+    #                                   (drawn per car from `sim.driver_spec.VARIED_TRAFFIC`, each car starting at its
+    #                                   cruise speed instead of half the limit)
 
     def __post_init__(self) -> None:
         _check("Scenario", "name", isinstance(self.name, str) and self.name != "", self.name, "a non-empty name")
@@ -223,6 +226,8 @@ class Scenario:
         _check("Scenario", "cars", len(self.cars) + self.traffic <= 60, len(self.cars), "cars + traffic <= 60")
         _check("Scenario", "red_light_run_prob", _finite(self.red_light_run_prob) and 0 <= self.red_light_run_prob <= 1,
                self.red_light_run_prob, "a probability in [0, 1]")
+        _check("Scenario", "traffic_drivers", self.traffic_drivers in TRAFFIC_DRIVERS, self.traffic_drivers,
+               f"one of {list(TRAFFIC_DRIVERS)}")
         substeps = FRAME_DT / self.physics_dt if _finite(self.physics_dt) and self.physics_dt > 0 else 0.5
         _check("Scenario", "physics_dt", 1e-4 <= self.physics_dt <= 0.02 and abs(substeps - round(substeps)) < 1e-6,
                self.physics_dt, f"a step in [0.0001, 0.02] [s] dividing the {FRAME_DT} s frame")
@@ -607,6 +612,17 @@ def random_highway(seed: int = 0) -> Scenario:
                         personality=str(rng.choice(list(PERSONALITIES))), events=events)
     return Scenario("random_highway", "highway", player, duration_s=duration, seed=seed, town_seed=seed,
                     traffic=int(rng.integers(12, 21)))
+
+
+@register
+def highway_traffic(seed: int = 0) -> Scenario:
+    """A busy `random_highway` with a varied traffic population (`Scenario.traffic_drivers = "varied"`): twice the
+    autopilots (24-40), each with its own time headway, acceleration and comfortable deceleration
+    (`sim.driver_spec.VARIED_TRAFFIC`), so cars meet slower ones and some close in and brake late while others
+    keep long gaps; the same map and player as random_highway of the seed. A training scene (the follower model is
+    checked on it), not an evaluation one."""
+    base = random_highway(seed)
+    return replace(base, name="highway_traffic", traffic=min(2 * base.traffic, 40), traffic_drivers="varied")
 
 
 JAM_GAP_M = (9.0, 18.0)  # [m] rear axle to rear axle between neighbours of a queue at the start (bumper gap 4.5-13.5 m)

@@ -83,7 +83,8 @@ class WorldLayout:
     drive_act: np.ndarray  # (C, 2) rear motors, left, right
     spin_dof: np.ndarray  # (C, 4) wheel spin dofs, WHEELS order
     mocap: np.ndarray  # (C,) mocap id or -1
-    car_consts: np.ndarray  # (D, 4) wheelbase [m], track/2 [m], max_steer [rad], max brake torque [N m]
+    car_consts: np.ndarray  # (D, 4) wheelbase [m], track/2 [m], max_steer [rad], max brake torque per wheel [N m]
+    brake_split: np.ndarray  # (D, 4) each wheel's factor on the mean brake torque, WHEELS order (sums to 4)
     ped_mocap: np.ndarray  # (P,) pedestrian mocap ids
     lamp_geoms: np.ndarray  # (L, 3) geom ids of each light's green, amber, red lamp
     geom_agent: np.ndarray  # (ngeom,) agent id owning each geom, or -1
@@ -126,6 +127,8 @@ def _bind(
         spin_dof=_frozen([c.spin_dof for c in ids], int, (-1, 4)),
         mocap=_frozen([c.mocap for c in ids]),
         car_consts=_frozen(consts, float, (-1, 4)),
+        brake_split=_frozen([[2 * c.params.brake_front_share] * 2 + [2 * (1 - c.params.brake_front_share)] * 2
+                             for c in spec.cars if not c.kinematic], float, (-1, 4)),
         ped_mocap=_frozen([model.body_mocapid[b] for b in ped_bodies]),
         lamp_geoms=_frozen([[model.bind(g).id for g in lamp] for lamp in lamps], int, (-1, 3)),
         geom_agent=_frozen(geom_agent),
@@ -261,7 +264,8 @@ def _apply(world: World, commands: Mapping[int, Command]) -> None:
     d.ctrl[world.layout.steer_act[dyn, 0]] = np.arctan(wb * t / (wb - half * t))
     d.ctrl[world.layout.steer_act[dyn, 1]] = np.arctan(wb * t / (wb + half * t))
     d.ctrl[world.layout.drive_act[dyn].ravel()] = np.repeat(np.maximum(pedal, 0.0), 2)
-    m.dof_frictionloss[world.layout.spin_dof[dyn].ravel()] = np.repeat(np.maximum(-pedal, 0.0) * brake, 4)
+    m.dof_frictionloss[world.layout.spin_dof[dyn].ravel()] = ((np.maximum(-pedal, 0.0) * brake)[:, None]
+                                                              * world.layout.brake_split).ravel()
 
 
 def _check(world: World) -> None:

@@ -17,6 +17,7 @@ from predictor.longitudinal import (
     DriverModel,
     Leader,
     accepted_headway,
+    closing_scale,
     find_leader,
     idm_rollout,
     pedestrian_stop,
@@ -392,6 +393,47 @@ def test_a_steady_follower_keeps_the_gap_it_is_measured_to_accept():
     assert accepted_headway(v, 0.0, gap, 0.0, 15.0, DriverModel(headway_s=1.5)) == 1.5  # off by default
     assert accepted_headway(v, 0.0, 40.0, 0.0, 15.0, m) == 1.5  # a long gap never lengthens the headway
     assert accepted_headway(v, 0.0, 1.0, 0.0, 15.0, m) == 0.3  # never below headway_min_s
+
+
+def test_a_late_braker_closing_in_is_predicted_to_brake_later_and_never_to_hit_or_reverse():
+    m = DriverModel(a_max=2.4, b_comf=2.45, headway_s=1.08, s0=0.25, headway_min_s=0.3, closing_scale_min=0.3)
+    v, dv, gap = 28.0, 3.0, 35.0  # 3 m/s faster than its leader, 35 m behind it, not braking (a0 = 0)
+    c = closing_scale(v, 0.0, gap, dv, 30.0, m)
+    assert 0.3 <= c < 1.0
+    n = 150  # 15 s: long enough to settle behind the leader
+    leader = Leader(s=4.5 + gap + (v - dv) * H * np.arange(1, n + 1), v=np.full(n, v - dv))
+    late = idm_rollout(v, 0.0, n, H, lambda s: 30.0, [], leader, m, leader_scale=c)
+    early = idm_rollout(v, 0.0, n, H, lambda s: 30.0, [], leader, m)
+    assert abs(late[4] - v) < 0.3 < v - early[4]  # the model's own gap brakes at once; the measured pace does not
+    assert abs(late[-1] - (v - dv)) < 0.5 and np.all(late >= 0.0)  # it brakes to the leader's speed in the end
+    s_late = np.cumsum(0.5 * (np.r_[v, late[:-1]] + late) * H)
+    assert np.all(leader.s - CAR_REAR - s_late - CAR_FRONT > 2.0)  # never into the leader
+    # braking as hard as the model asks (or harder), steady followers, falling back, slow cars, off: the model's gap
+    assert closing_scale(v, -5.0, gap, dv, 30.0, m) == 1.0
+    assert closing_scale(v, 0.0, gap, 1.0, 30.0, m) == 1.0 and closing_scale(v, 0.0, gap, -3.0, 30.0, m) == 1.0
+    assert closing_scale(1.5, 0.0, 5.0, dv, 30.0, m) == 1.0 and closing_scale(v, 0.0, math.inf, dv, 30.0, m) == 1.0
+    assert closing_scale(v, 0.0, gap, dv, 30.0, replace(m, closing_scale_min=0.0)) == 1.0
+    assert closing_scale(v, 2.0, 5.0, dv, 30.0, m) == 0.3  # never below closing_scale_min
+    assert np.array_equal(idm_rollout(v, 0.0, n, H, lambda s: 30.0, [], leader, m, leader_scale=1.0), early)
+    with pytest.raises(ValueError, match="closing_scale_min"):
+        DriverModel(closing_scale_min=1.5)
+
+
+def test_the_late_braker_calibration_is_for_fast_roads_only():
+    from tests.predictor.test_interpreter import _lane, _line
+
+    def road(limit: float):
+        return straight_road() if limit is None else type(straight_road())([_lane(0, _line(0, -1.75, 300, -1.75),
+                                                                                speed_limit=limit)], name="fast")
+    on = DriverModel(a_max=2.4, b_comf=2.45, headway_s=1.08, s0=0.25, headway_min_s=0.3, closing_scale_min=0.3)
+    off = replace(on, closing_scale_min=0.0)
+    lead = {7: np.stack([50.0 + 4.5 + 35.0 + 25.0 * H * np.arange(1, N + 1), np.full(N, -1.75)], axis=1)}
+    hist = history(28.0, x_end=50.0)  # 3 m/s faster than the leader 35 m ahead, not braking
+    fast = {m.closing_scale_min: interpret(road(30.0), hist, None, scene=Scene(vehicles=lead, model=m)).speeds
+            for m in (on, off)}
+    assert abs(fast[0.3][4] - 28.0) < 0.3 < 28.0 - fast[0.0][4]
+    town = [interpret(road(None), hist, None, scene=Scene(vehicles=lead, model=m)).speeds for m in (on, off)]
+    assert np.array_equal(town[0], town[1])  # a town street's limit: the model's own gap
 
 
 def test_a_standing_follower_keeps_the_standstill_gap_it_stands_at():

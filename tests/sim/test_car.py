@@ -70,6 +70,24 @@ def test_full_brake_from_15mps_stops_within_25m():
     assert 5.0 < me.x - x0 < 25.0, f"stopping distance {me.x - x0:.2f} m"
 
 
+@pytest.mark.parametrize("speed, decel", [(30.0, 7.0), (35.0, 8.5), (20.0, 9.0)])
+def test_hard_straight_braking_at_speed_keeps_the_heading(speed, decel):
+    # load moves to the front under braking; with an even brake split the rear wheels locked first and a car
+    # braking at 7 m/s^2 from 30 m/s spun round (105 deg of yaw): the front-biased split keeps it straight
+    from controllers.base import accel_pedal
+
+    world = build_world(straight_map(800.0), WorldSpec(cars=(CarSpec(0, AgentKind.PLAYER, 5.0, 0.0, 0.0, speed=speed),)))
+    snap = snapshot(world)
+    yaws, speeds = [], []
+    for _ in range(round(speed / decel / 0.1) + 10):
+        me = snap.agent(0)
+        snap = step(world, {0: Command(0.003, accel_pedal(-decel, me.speed))})  # a hand's small steer on the wheel
+        yaws.append(snap.agent(0).yaw)
+        speeds.append(snap.agent(0).speed)
+    assert max(abs(y) for y in yaws) < math.radians(10.0), f"yaw {math.degrees(max(map(abs, yaws))):.1f} deg"
+    assert abs(speeds[-1]) < 0.5 and min(speeds) > -0.5  # stopped, never spun to drive backwards
+
+
 def test_coasting_loses_little_speed_and_accel_is_reported():
     world = one_car(10.0)
     snap = snapshot(world)
@@ -107,7 +125,10 @@ def test_step_sets_ackermann_targets_and_brakes():
     world = one_car(5.0)
     step(world, {0: Command(0.3, -0.5)})
     assert world.data.ctrl[world.layout.steer_act[0]] == pytest.approx(ackermann(0.3, CarParams()))
-    assert world.model.dof_frictionloss[world.layout.spin_dof[0]] == pytest.approx([0.5 * CarParams().max_brake_torque] * 4)
+    f = CarParams().brake_front_share  # front-biased, the total as with an even split
+    assert world.model.dof_frictionloss[world.layout.spin_dof[0]] == pytest.approx(
+        [0.5 * CarParams().max_brake_torque * 2 * x for x in (f, f, 1 - f, 1 - f)])
+    assert world.model.dof_frictionloss[world.layout.spin_dof[0]].sum() == pytest.approx(2 * CarParams().max_brake_torque)
     step(world, {0: Command(-0.9, 0.7)})
     assert world.data.ctrl[world.layout.steer_act[0]] == pytest.approx(ackermann(-0.9, CarParams()))
     assert world.data.ctrl[world.layout.drive_act[0]] == pytest.approx([0.7, 0.7])

@@ -20,3 +20,27 @@ def test_random_highway_scenario_and_its_map_from_an_episode_meta():
     assert sc.map == "highway" and sc.town_seed == 9 and sc.player.start.speed > 16.0 and sc.traffic >= 12
     lm = scenario_map({"scenario": "collect_highway", "seed": 123, "map": "highway_9", "town_seed": 9})
     assert np.allclose(lm.lanes[0].centerline, generate_highway(9).lanemap.lanes[0].centerline)
+
+
+def test_highway_traffic_draws_each_autopilot_its_own_idm_numbers_at_random_highway_placements():
+    from dataclasses import replace
+
+    from controllers.autopilot import Autopilot, AutopilotParams
+    from controllers.build import build_agents
+    from sim.driver_spec import VARIED_TRAFFIC
+
+    varied = get_scenario("highway_traffic", 9)
+    base = replace(get_scenario("random_highway", 9), traffic=varied.traffic)
+    assert replace(varied, name=base.name, traffic_drivers="uniform") == base and varied.traffic >= 24
+    lm = scenario_map(base)
+    spec_u, ctrl_u = build_agents(base, lm)
+    spec_v, ctrl_v = build_agents(varied, lm)
+    assert spec_u == spec_v  # the same cars at the same poses: only the drivers differ
+    auto_u = [c.params for c in ctrl_u.values() if type(c) is Autopilot]
+    auto_v = [c.params for c in ctrl_v.values() if type(c) is Autopilot]
+    assert len(auto_u) == len(auto_v) >= 24
+    assert all(replace(p, speed_factor=AutopilotParams().speed_factor) == AutopilotParams() for p in auto_u)
+    for k, (lo, hi) in VARIED_TRAFFIC.items():
+        vals = [getattr(p, k) for p in auto_v]
+        assert all(lo <= x <= hi for x in vals) and max(vals) - min(vals) > 0.5 * (hi - lo), (k, vals)
+    assert [p.speed_factor for p in auto_u] == [p.speed_factor for p in auto_v]
