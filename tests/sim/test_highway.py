@@ -22,7 +22,8 @@ def test_random_highway_scenario_and_its_map_from_an_episode_meta():
     assert np.allclose(lm.lanes[0].centerline, generate_highway(9).lanemap.lanes[0].centerline)
 
 
-def test_highway_traffic_draws_each_autopilot_its_own_idm_numbers_at_random_highway_placements():
+def test_highway_traffic_draws_each_autopilot_its_own_idm_numbers_and_starts_it_at_cruise_speed():
+    import math
     from dataclasses import replace
 
     from controllers.autopilot import Autopilot, AutopilotParams
@@ -35,12 +36,18 @@ def test_highway_traffic_draws_each_autopilot_its_own_idm_numbers_at_random_high
     lm = scenario_map(base)
     spec_u, ctrl_u = build_agents(base, lm)
     spec_v, ctrl_v = build_agents(varied, lm)
-    assert spec_u == spec_v  # the same cars at the same poses: only the drivers differ
+    assert spec_u.cars[:2] == spec_v.cars[:2]  # the same player and observer
     auto_u = [c.params for c in ctrl_u.values() if type(c) is Autopilot]
-    auto_v = [c.params for c in ctrl_v.values() if type(c) is Autopilot]
-    assert len(auto_u) == len(auto_v) >= 24
+    auto_v = {aid: c.params for aid, c in ctrl_v.items() if type(c) is Autopilot}
+    assert len(auto_u) >= 24 and len(auto_v) >= 20
     assert all(replace(p, speed_factor=AutopilotParams().speed_factor) == AutopilotParams() for p in auto_u)
     for k, (lo, hi) in VARIED_TRAFFIC.items():
-        vals = [getattr(p, k) for p in auto_v]
+        vals = [getattr(p, k) for p in auto_v.values()]
         assert all(lo <= x <= hi for x in vals) and max(vals) - min(vals) > 0.5 * (hi - lo), (k, vals)
-    assert [p.speed_factor for p in auto_u] == [p.speed_factor for p in auto_v]
+    limits = {ln.speed_limit for ln in lm.lanes}
+    cars = {c.agent_id: c for c in spec_v.cars}
+    for aid, p in auto_v.items():  # each starts at its own cruise speed on its lane's limit
+        assert any(math.isclose(cars[aid].speed, p.speed_factor * v) for v in limits), (aid, cars[aid].speed)
+    placed = [cars[aid] for aid in auto_v]
+    gap = min(math.hypot(a.x - b.x, a.y - b.y) for i, a in enumerate(placed) for b in placed[i + 1:])
+    assert gap >= 2.0 * min(limits)  # 2 s at the limit between random cars: nobody brakes hard at the start
