@@ -81,6 +81,7 @@ def build_agents(scenario: Scenario, lm: LaneMap) -> tuple[WorldSpec, dict[int, 
             Autopilot(replace(AutopilotParams(), speed_factor=car.speed_factor), car.route)
         aid += 1
     rng = np.random.default_rng([scenario.seed, 77])
+    varied = scenario.traffic_drivers == "varied"  # each car its own IDM numbers, starting at its cruise speed
     vary = np.random.default_rng([scenario.seed, 79])  # its own stream: the placements do not depend on the mix
     dead = dead_ends(lm)
     lanes = [ln for ln in lm.lanes if ln.intersection_id == -1 and ln.length > 20.0]
@@ -91,14 +92,14 @@ def build_agents(scenario: Scenario, lm: LaneMap) -> tuple[WorldSpec, dict[int, 
             ln = lanes[int(rng.choice(len(lanes), p=weights))]
             x, y, yaw = _placement_pose(lm, Placement(ln.lane_id, float(rng.uniform(8.0, ln.length - 8.0))))
             # varied traffic starts at cruise speed: 2 s at the limit to every car, so nobody brakes hard at once
-            gap = _MIN_SPAWN_GAP if scenario.traffic_drivers == "uniform" else max(_MIN_SPAWN_GAP, 2.0 * ln.speed_limit)
+            gap = max(_MIN_SPAWN_GAP, 2.0 * ln.speed_limit) if varied else _MIN_SPAWN_GAP
             if all(math.hypot(x - c.x, y - c.y) >= gap for c in cars):
                 break
         else:
             continue  # the map is full
         params = replace(AutopilotParams(), speed_factor=float(rng.uniform(0.7, 1.0)))
         speed = 0.5 * ln.speed_limit
-        if scenario.traffic_drivers == "varied":  # each its own IDM numbers, starting at its own cruise speed
+        if varied:
             params = replace(params, **{k: round(float(vary.uniform(lo, hi)), 3) for k, (lo, hi) in VARIED_TRAFFIC.items()})
             speed = params.speed_factor * ln.speed_limit
         cars.append(CarSpec(aid, AgentKind.AGENT, x, y, yaw, speed))

@@ -396,10 +396,13 @@ def scene_speeds(lanemap: LaneMap | None, reference: Reference, policy: Policy, 
                                pedestrian_go_probability(s_ped - 1.0 - CAR_FRONT, v0, a0, m, age), split)
         branches = ([(w * p_stop, t + [s_ped - 1.0], ids, r + [math.inf]) for w, t, ids, r in branches] if p_stop
                     else []) + ([(w * p_go, t, ids, r) for w, t, ids, r in branches] if p_go else [])
-    t_gap = None if leader is None else accepted_headway(v0, a0, gap, v0 - float(leader.v[0]), v_free(0.0), m)
-    s0_lead = None if leader is None else standstill_gap(v0, a0, gap, m)
-    fast = limit >= m.hold_fast_limit  # a fast road (nan: unknown limit, not fast)
-    scale = 1.0 if leader is None or not fast else closing_scale(v0, a0, gap, v0 - float(leader.v[0]), v_free(0.0), m)
+    t_gap = s0_lead = None
+    scale = 1.0
+    if leader is not None:
+        dv, v_des = v0 - float(leader.v[0]), v_free(0.0)
+        t_gap, s0_lead = accepted_headway(v0, a0, gap, dv, v_des, m), standstill_gap(v0, a0, gap, m)
+        if limit >= m.hold_fast_limit:  # a fast road (nan: an unknown limit is not fast)
+            scale = closing_scale(v0, a0, gap, dv, v_des, m)
     if policy == Policy.TURN_LEFT:  # a left turn gives way to oncoming traffic
         leader = nearer_leader(leader, left_turn_wait(lanemap, reference, scene.vehicles, n, h, m))
     return [(w, idm_rollout(v0, a0, n, h, v_free, targets, leader, m, t_gap, s0_lead,

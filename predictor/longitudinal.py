@@ -389,6 +389,14 @@ def standstill_gap(v: float, accel: float, gap: float, m: DriverModel) -> float:
     return min(gap * math.sqrt(max(1.0 - accel / m.a_max, 0.0)), STANDSTILL_GAP_MAX)
 
 
+def measured_desired_gap(v: float, accel: float, gap: float, v_des: float, m: DriverModel) -> float:
+    """[m] the IDM desired gap s* that a follower `gap` [m] behind its leader at speed `v` [m/s], accelerating at
+    `accel` [m/s^2], shows: a = a_max [1 - (v / v_des)^4 - (s* / gap)^2] solved for s* (0 when it accelerates at
+    least as on a free road)."""
+    free = 1.0 - (v / max(v_des, 0.1)) ** 4 - accel / m.a_max
+    return gap * math.sqrt(max(free, 0.0))
+
+
 def accepted_headway(v: float, accel: float, gap: float, dv: float, v_des: float, m: DriverModel) -> float:
     """[s] the IDM time headway that reproduces a steady follower's measured acceleration at its current gap.
 
@@ -400,8 +408,7 @@ def accepted_headway(v: float, accel: float, gap: float, dv: float, v_des: float
     """
     if m.headway_min_s <= 0 or v < 2.0 or abs(dv) > CALIBRATE_DV or not math.isfinite(gap) or gap <= 0:
         return m.headway_s
-    free = 1.0 - (v / max(v_des, 0.1)) ** 4 - accel / m.a_max
-    s_star = gap * math.sqrt(max(free, 0.0))
+    s_star = measured_desired_gap(v, accel, gap, v_des, m)
     t = (s_star - standstill_gap(v, accel, gap, m) - v * dv / (2.0 * math.sqrt(m.a_max * m.b_comf))) / v
     return min(max(t, m.headway_min_s), m.headway_s)
 
@@ -421,8 +428,7 @@ def closing_scale(v: float, accel: float, gap: float, dv: float, v_des: float, m
     """
     if m.closing_scale_min <= 0 or v < 2.0 or dv <= CALIBRATE_DV or not math.isfinite(gap) or gap <= 0:
         return 1.0
-    free = 1.0 - (v / max(v_des, 0.1)) ** 4 - accel / m.a_max
-    s_star = gap * math.sqrt(max(free, 0.0))
+    s_star = measured_desired_gap(v, accel, gap, v_des, m)
     terms = v * m.headway_s + v * dv / (2.0 * math.sqrt(m.a_max * m.b_comf))
     return min(max((s_star - standstill_gap(v, accel, gap, m)) / terms, m.closing_scale_min), 1.0)
 
