@@ -20,13 +20,16 @@ from sim.car import CarParams
 from sim.control import Controller
 from sim.driver_spec import VARIED_TRAFFIC, personality
 from sim.episode import Callback, Episode, EpisodeResult, run
-from sim.lane_graph import dead_ends
+from sim.lane_graph import dead_ends, end_reach
 from sim.lanemap import LaneMap
 from sim.scenario import Placement, Scenario, scenario_lanemap
 from sim.types import FIRST_PEDESTRIAN_ID, FIRST_TRAFFIC_ID, OBSERVER_ID, PLAYER_ID, AgentKind
 from sim.world import OBSTACLE_SIZE, CarSpec, ObstacleSpec, PedestrianSpec, WorldSpec
 
 _MIN_SPAWN_GAP = 15.0  # [m] between randomly placed cars and any other car
+FREE_END_CLEAR_S = 60.0  # [s] at the limit: on a map whose every road ends at its border (a highway), random traffic
+#                          starts this far from the end (or in the first third of the road if that is shorter), so
+#                          it does not queue at the map's edge, where real traffic would drive on
 
 
 def _placement_pose(lm: LaneMap, p: Placement) -> tuple[float, float, float]:
@@ -85,12 +88,17 @@ def build_agents(scenario: Scenario, lm: LaneMap) -> tuple[WorldSpec, dict[int, 
     vary = np.random.default_rng([scenario.seed, 79])  # its own stream: the placements do not depend on the mix
     dead = dead_ends(lm)
     lanes = [ln for ln in lm.lanes if ln.intersection_id == -1 and ln.length > 20.0]
-    lanes = [ln for ln in lanes if ln.lane_id not in dead] or lanes  # not on roads out of the map
+    alive = [ln for ln in lanes if ln.lane_id not in dead]  # not on roads out of the map
+    reach = {} if alive else end_reach(lm)  # every road ends at the border: keep clear of the ends
+    lanes = alive or lanes
     weights = np.array([ln.length for ln in lanes]) / sum(ln.length for ln in lanes)
     for _ in range(scenario.traffic):
         for _try in range(50):
             ln = lanes[int(rng.choice(len(lanes), p=weights))]
-            x, y, yaw = _placement_pose(lm, Placement(ln.lane_id, float(rng.uniform(8.0, ln.length - 8.0))))
+            hi = ln.length - 8.0
+            if reach:
+                hi = min(hi, max(reach[ln.lane_id] - FREE_END_CLEAR_S * ln.speed_limit, reach[ln.lane_id] / 3.0, 9.0))
+            x, y, yaw = _placement_pose(lm, Placement(ln.lane_id, float(rng.uniform(8.0, hi))))
             # varied traffic starts at cruise speed: 2 s at the limit to every car, so nobody brakes hard at once
             gap = max(_MIN_SPAWN_GAP, 2.0 * ln.speed_limit) if varied else _MIN_SPAWN_GAP
             if all(math.hypot(x - c.x, y - c.y) >= gap for c in cars):

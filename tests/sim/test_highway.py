@@ -51,3 +51,30 @@ def test_highway_traffic_draws_each_autopilot_its_own_idm_numbers_and_starts_it_
     placed = [cars[aid] for aid in auto_v]
     gap = min(math.hypot(a.x - b.x, a.y - b.y) for i, a in enumerate(placed) for b in placed[i + 1:])
     assert gap >= 2.0 * min(limits)  # 2 s at the limit between random cars: nobody brakes hard at the start
+
+
+def test_highway_traffic_starts_clear_of_the_free_ends_and_towns_keep_their_placements():
+    # A highway's roads all end at the map border; random traffic placed near an end used to queue there (a third of
+    # highway_traffic's cars stood at an end after 60 s). Each autopilot now starts FREE_END_CLEAR_S at its limit
+    # from the end, or in the first third of the road where that is shorter.
+    from controllers.autopilot import Autopilot
+    from controllers.build import FREE_END_CLEAR_S, build_agents
+    from sim.lane_graph import dead_ends, end_reach
+
+    for name in ("random_highway", "highway_traffic"):
+        sc = get_scenario(name, 11)
+        lm = scenario_map(sc)
+        reach = end_reach(lm)
+        assert set(reach) == set(dead_ends(lm)) and all(v >= lm.lane(k).length for k, v in reach.items())
+        spec, ctrl = build_agents(sc, lm)
+        cars = {c.agent_id: c for c in spec.cars}
+        autos = [aid for aid, c in ctrl.items() if type(c) is Autopilot]
+        assert len(autos) >= 10
+        for aid in autos:
+            c = cars[aid]
+            lid, s, _ = lm.project(np.array([[c.x, c.y]]), np.array([c.yaw]))
+            ln, s0 = lm.lane(int(lid[0])), float(s[0])
+            left = reach[ln.lane_id] - s0
+            assert left >= min(FREE_END_CLEAR_S * ln.speed_limit, 2.0 * reach[ln.lane_id] / 3.0) - 1.0, (name, aid, left)
+    town = scenario_map(get_scenario("random_town", 3))  # a town has roads that do not end at the border: the rule is off
+    assert len(dead_ends(town)) < len(town.lanes)
