@@ -16,6 +16,7 @@ from predictor.longitudinal import (
     accepted_headway,
     closing_scale,
     find_leader,
+    follower_pace,
     idm_rollout,
     left_turn_wait,
     nearer_leader,
@@ -325,7 +326,8 @@ def scene_speeds(lanemap: LaneMap | None, reference: Reference, policy: Policy, 
     max(v0 + max(a0, 0) accel_tau_s, `v_seen` the fastest speed of its history, and for a car speeding up the desired
     speed its acceleration shows by the IDM, v0 / (1 - min(a0 / a_max, idm_pace))^(1/4)) (without a limit, or with
     `speed_limit` off: the own pace alone); a car that is not braking is never pulled below its current speed
-    by the limit (drivers exceed limits; a file's defaulted limit may be far too low), and the curve
+    by the limit (drivers exceed limits; a file's defaulted limit may be far too low); on a fast road a follower's
+    desired speed is at least the one its acceleration at its gap shows through the IDM (`follower_pace`); the curve
     envelope (curvature smoothed over CURVE_SMOOTH_S of travel) caps it except for lane changes; stop
     targets are the RED/AMBER lines the vehicle is expected to stop at, pedestrians in its corridor, and
     for YIELD the next stop line (else a comfortable stop); the vehicle ahead (`leader`, from `find_leader`; None: none) is followed.
@@ -346,6 +348,8 @@ def scene_speeds(lanemap: LaneMap | None, reference: Reference, policy: Policy, 
     # brake: the floor comes down with the braking beyond 0.5 m/s^2 (continuously: a measured acceleration near
     # -0.5 is often the tracker's noise at highway speeds, and a hard switch there dropped the target by 8 m/s).
     cruise = max(cruise, v0 + min(a0 + 0.5, 0.0) * BRAKE_FLOOR_S)
+    if leader is not None and limit >= m.hold_fast_limit:  # a follower on a fast road (nan: an unknown limit is not)
+        cruise = max(cruise, follower_pace(v0, a0, gap, v0 - float(leader.v[0]), limit, m))
     hold = m.hold_speed_fast if m.hold_speed_fast > 0 and limit >= m.hold_fast_limit else m.hold_speed  # nan: not fast
     if hold > 0 and v0 < hold and a0 < HOLD_ACCEL and leader is None and policy != Policy.YIELD \
             and not _pace_explained(lanemap, reference, v0, h, scene):

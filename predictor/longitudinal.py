@@ -102,17 +102,23 @@ class DriverModel:
     #                                 its gap accepts a shorter desired gap: the IDM's s* - s0 (headway and approach
     #                                 terms) is scaled down to what its measured acceleration shows, not below this
     #                                 factor (0: off; see `closing_scale`)
+    follow_pace: float = 0.0  # [-] on a fast road (limit >= `hold_fast_limit`), a follower's desired speed is the one
+    #                           with which the IDM reproduces its measured acceleration at its gap (`follower_pace`): a
+    #                           car held back by a slower leader would drive faster; the IDM's share a0 / a_max +
+    #                           (s* / gap)^2 is taken up to this ratio (0: off, its own pace as for a free car)
     green_start_s: float = 0.5  # [s] a car held at a RED line sets off this long after its light turns GREEN (with the
     #                             signal timing, `Scene.green_in`; a driver's reaction to the green)
 
     def __post_init__(self) -> None:
         for name, v in self.__dict__.items():
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and (v > 0 or (v == 0 and name in ("limit_accel", "free_headway_s", "run_prior", "reaction_s", "headway_min_s", "pace_accel", "gap_accept_s", "approach_evidence", "stand_calibrate_speed", "hard_brake", "hard_brake_speed", "hold_speed", "hold_speed_fast", "pace_min_speed", "idm_pace", "closing_scale_min")))):
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and (v > 0 or (v == 0 and name in ("limit_accel", "free_headway_s", "run_prior", "reaction_s", "headway_min_s", "pace_accel", "gap_accept_s", "approach_evidence", "stand_calibrate_speed", "hard_brake", "hard_brake_speed", "hold_speed", "hold_speed_fast", "pace_min_speed", "idm_pace", "closing_scale_min", "follow_pace")))):
                 raise ValueError(f"DriverModel.{name} = {v!r}; expected a finite value > 0")
         if self.run_prior >= 1:
             raise ValueError(f"DriverModel.run_prior = {self.run_prior!r}; expected a probability in [0, 1)")
         if self.closing_scale_min > 1:
             raise ValueError(f"DriverModel.closing_scale_min = {self.closing_scale_min!r}; expected a factor in [0, 1]")
+        if self.follow_pace >= 1:
+            raise ValueError(f"DriverModel.follow_pace = {self.follow_pace!r}; expected a ratio in [0, 1)")
         if self.idm_pace >= 1:
             raise ValueError(f"DriverModel.idm_pace = {self.idm_pace!r}; expected a ratio in [0, 1)")
         if self.limit_weight > 1:
@@ -433,6 +439,23 @@ def closing_scale(v: float, accel: float, gap: float, dv: float, v_des: float, m
     return min(max((s_star - standstill_gap(v, accel, gap, m)) / terms, m.closing_scale_min), 1.0)
 
 
+def follower_pace(v: float, accel: float, gap: float, dv: float, limit: float, m: DriverModel) -> float:
+    """[m/s] the desired speed with which the IDM reproduces a follower's measured acceleration at its gap (0: none).
+
+    A car `gap` [m] (bumpers) behind its leader at speed `v` [m/s], `dv` [m/s] faster than it, accelerating at
+    `accel` [m/s^2]: a = a_max [1 - (v / v_des)^4 - (s* / gap)^2] with the model's s* (headway `m.headway_s`, s0
+    `standstill_gap`) solved for v_des = v / (1 - x)^(1/4), x = a / a_max + (s* / gap)^2 taken in [0, m.follow_pace],
+    at most max(`limit`, v). A follower's own pace (its speed) as the desired speed makes the IDM brake it for any
+    leader in reach; held back by a slower car, it would drive faster, and its acceleration shows how much. 0 when
+    off (follow_pace 0), when the car is slow (< 2 m/s) or there is no gap.
+    """
+    if m.follow_pace <= 0 or v < 2.0 or not math.isfinite(gap) or gap <= 0:
+        return 0.0
+    s_star = standstill_gap(v, accel, gap, m) + max(0.0, v * m.headway_s + v * dv / (2.0 * math.sqrt(m.a_max * m.b_comf)))
+    x = min(max(accel / m.a_max + (s_star / gap) ** 2, 0.0), m.follow_pace)
+    return min(v / (1.0 - x) ** 0.25, max(limit, v))
+
+
 def idm_rollout(v0: float, a0: float, n: int, h: float, v_free, targets: list[float], leader: Leader | None,
                 m: DriverModel, leader_headway: float | None = None, leader_s0: float | None = None,
                 releases: list[float] | None = None, leader_scale: float = 1.0) -> np.ndarray:
@@ -490,7 +513,8 @@ def idm_rollout(v0: float, a0: float, n: int, h: float, v_free, targets: list[fl
 
 
 __all__ = [
-    "CAR_FRONT", "CAR_REAR", "DriverModel", "Leader", "accepted_headway", "closing_scale", "find_leader", "go_probability",
+    "CAR_FRONT", "CAR_REAR", "DriverModel", "Leader", "accepted_headway", "closing_scale", "find_leader", "follower_pace",
+    "go_probability",
     "idm_rollout", "left_turn_wait", "nearer_leader", "pedestrian_go_probability", "pedestrian_hit", "pedestrian_stop",
     "project_track", "run_probability", "standstill_gap", "stop_lines_ahead", "stops_at",
 ]

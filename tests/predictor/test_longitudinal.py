@@ -19,6 +19,7 @@ from predictor.longitudinal import (
     accepted_headway,
     closing_scale,
     find_leader,
+    follower_pace,
     idm_rollout,
     pedestrian_stop,
     project_track,
@@ -593,3 +594,43 @@ def test_with_the_signal_timing_a_car_at_a_red_line_sets_off_when_it_turns_green
     assert spat.info["red_crossings"] == []  # it crosses on green: no red-light warning
     lines = (np.array([[90.0, -1.75]]), np.array([[1.0, 0.0]]), (0,))
     assert red_crossings(lines, lm, (LightPhase.RED,), hist[-1], spat.points, H)  # without the timing it would be one
+
+
+def test_a_follower_held_back_by_a_slower_leader_is_predicted_at_the_pace_its_acceleration_shows():
+    m = DriverModel(a_max=2.4, b_comf=2.45, headway_s=1.08, s0=0.25, headway_min_s=0.3, follow_pace=0.9)
+    v, dv, gap = 25.0, 2.0, 60.0  # 2 m/s faster than its leader, 60 m (2.4 s) behind it, not braking (a0 = 0)
+    vd = follower_pace(v, 0.0, gap, dv, 33.0, m)
+    s_star = m.s0 + v * m.headway_s + v * dv / (2.0 * math.sqrt(m.a_max * m.b_comf))
+    assert v < vd <= 33.0 and 1.0 - (v / vd) ** 4 - (s_star / gap) ** 2 == pytest.approx(0.0, abs=1e-9)  # a0 reproduced
+    n = 300  # 30 s: long enough to settle behind the leader
+    leader = Leader(s=4.5 + gap + (v - dv) * H * np.arange(1, n + 1), v=np.full(n, v - dv))
+    paced = idm_rollout(v, 0.0, n, H, lambda s: vd, [], leader, m)
+    own = idm_rollout(v, 0.0, n, H, lambda s: v, [], leader, m)
+    assert abs(paced[9] - v) < 0.15 < v - own[9]  # its own pace as the desired speed brakes it at once
+    assert abs(paced[-1] - (v - dv)) < 0.5 and np.all(paced >= 0.0)  # in the end it follows at the leader's speed
+    s_paced = np.cumsum(0.5 * (np.r_[v, paced[:-1]] + paced) * H)
+    assert np.all(leader.s - CAR_REAR - s_paced - CAR_FRONT > 2.0)  # never into the leader
+    assert follower_pace(v, -3.0, gap, dv, 33.0, m) == v  # braking harder than the model asks: no higher pace
+    assert follower_pace(v, 0.0, 5.0, dv, 33.0, m) == 33.0  # too close to explain: capped at the limit
+    assert follower_pace(40.0, 0.0, 5.0, dv, 33.0, m) == 40.0  # ... or at its own speed above it
+    assert follower_pace(1.0, 0.0, gap, dv, 33.0, m) == 0.0 and follower_pace(v, 0.0, math.inf, dv, 33.0, m) == 0.0
+    assert follower_pace(v, 0.0, gap, dv, 33.0, replace(m, follow_pace=0.0)) == 0.0  # off
+    with pytest.raises(ValueError, match="follow_pace"):
+        DriverModel(follow_pace=1.0)
+
+
+def test_the_follower_pace_is_for_fast_roads_only():
+    from tests.predictor.test_interpreter import _lane, _line
+
+    def road(limit: float):
+        return straight_road() if limit is None else type(straight_road())([_lane(0, _line(0, -1.75, 300, -1.75),
+                                                                                speed_limit=limit)], name="fast")
+    on = DriverModel(a_max=2.4, b_comf=2.45, headway_s=1.08, s0=0.25, headway_min_s=0.3, free_headway_s=3.0,
+                     follow_pace=0.9)  # in traffic (a leader within 3 s) the limit does not pull: its own pace
+    off = replace(on, follow_pace=0.0)
+    lead = {7: np.stack([50.0 + 4.5 + 60.0 + 23.0 * H * np.arange(1, N + 1), np.full(N, -1.75)], axis=1)}
+    hist = history(25.0, x_end=50.0)  # 2 m/s faster than the leader 60 m ahead, not braking
+    fast = {m.follow_pace: interpret(road(33.0), hist, None, scene=Scene(vehicles=lead, model=m)).speeds for m in (on, off)}
+    assert abs(fast[0.9][9] - 25.0) < 0.2 < 25.0 - fast[0.0][9]
+    town = [interpret(road(None), hist, None, scene=Scene(vehicles=lead, model=m)).speeds for m in (on, off)]
+    assert np.array_equal(town[0], town[1])  # a town street's limit: its own pace
