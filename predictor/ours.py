@@ -31,8 +31,9 @@ ABLATIONS = {
 
 
 # [m/s] the fastest speed of the policy network's training towns (limits up to 16.7 m/s, speed factors up to
-# about 1.2); a vehicle seen faster is outside what the network has learned, and gets FORWARD as without a
-# network (a checkpoint trained on faster scenes states its own "max_speed" in its config).
+# about 1.2); a vehicle seen faster, or on a lane whose speed limit is above it (a road faster than any training
+# town street: a highway), is outside what the network has learned, and gets FORWARD as without a network (a
+# checkpoint trained on faster scenes states its own "max_speed" in its config).
 NET_MAX_SPEED = 20.0
 
 
@@ -281,7 +282,9 @@ class OursPredictor:
 
     # ------------------------------------------------------------------ policy
     def policy_probs(self, histories: list[np.ndarray], ctx: PredictContext) -> list[np.ndarray | None]:
-        """Network probabilities (6,) for each history (one batched call), or None without a network."""
+        """Network probabilities (6,) for each history (one batched call), or None without a network, and for a
+        vehicle outside the network's training range (seen faster than its max_speed, or on a lane whose limit is
+        above it)."""
         if not (self.use_policy and self.policy_net is not None) or not histories:
             return [None] * len(histories)
         t_obs = int(getattr(self.policy_net, "config", {}).get("t_obs", len(histories[0])))
@@ -297,7 +300,13 @@ class OursPredictor:
         else:
             out = list(self.policy_net.predict_proba(batch, contexts))
         v_max = float(getattr(self.policy_net, "config", {}).get("max_speed", NET_MAX_SPEED))
-        return [None if float(np.max(h[-t_obs:, 3])) > v_max else p for h, p in zip(histories, out)]
+        fast_road = np.zeros(len(histories), dtype=bool)
+        if ctx.lanemap is not None:  # a town-trained network read a car behind a leader on a highway as YIELD
+            poses = np.stack([h[-1, :3] for h in histories])
+            lanes, _, _ = ctx.lanemap.project(poses[:, :2], poses[:, 2])
+            fast_road = np.array([ctx.lanemap.lane(int(k)).speed_limit > v_max for k in lanes])
+        return [None if float(np.max(h[-t_obs:, 3])) > v_max or fast else p
+                for h, p, fast in zip(histories, out, fast_road)]
 
     # ------------------------------------------------------------------ predict
     def predict(self, history: np.ndarray, horizon: int, ctx: PredictContext) -> Prediction:
