@@ -514,7 +514,6 @@ def idm_rollout(v0: float, a0: float, n: int, h: float, v_free, targets: list[fl
 
 __all__ = [
     "CAR_FRONT", "CAR_REAR", "DriverModel", "Leader", "accepted_headway", "closing_scale", "find_leader", "follower_pace",
-    "go_probability",
-    "idm_rollout", "left_turn_wait", "nearer_leader", "pedestrian_go_probability", "pedestrian_hit", "pedestrian_stop",
-    "project_track", "run_probability", "standstill_gap", "stop_lines_ahead", "stops_at",
+    "go_probability", "idm_rollout", "left_turn_wait", "nearer_leader", "pedestrian_go_probability", "pedestrian_hit",
+    "pedestrian_stop", "project_track", "run_probability", "standstill_gap", "stop_lines_ahead", "stops_at",
 ]
