@@ -10,7 +10,7 @@ import numpy as np
 
 from predictor.base import PredictContext, Prediction, check_horizon, stack_tracks, validate_history
 from predictor.costmap import build_costmap, red_stop_lines, stop_line_distance
-from predictor.features import map_contexts
+from predictor.features import map_contexts, project_local
 from predictor.interpreter import Interpretation, Scene, interpret_modes
 from predictor.longitudinal import DriverModel
 from predictor.modes import ModeSpec, multimodal_set
@@ -300,11 +300,11 @@ class OursPredictor:
         else:
             out = list(self.policy_net.predict_proba(batch, contexts))
         v_max = float(getattr(self.policy_net, "config", {}).get("max_speed", NET_MAX_SPEED))
-        fast_road = np.zeros(len(histories), dtype=bool)
-        if ctx.lanemap is not None:  # a town-trained network read a car behind a leader on a highway as YIELD
-            poses = np.stack([h[-1, :3] for h in histories])
-            lanes, _, _ = ctx.lanemap.project(poses[:, :2], poses[:, 2])
-            fast_road = np.array([ctx.lanemap.lane(int(k)).speed_limit > v_max for k in lanes])
+        fast_road = [False] * len(histories)  # a town-trained network read a car behind a leader on a highway as YIELD
+        lm = ctx.lanemap
+        if lm is not None and lm.derived(("ours", "max_speed_limit"), lambda m: max(ln.speed_limit for ln in m.lanes)) > v_max:
+            lanes, _, _ = project_local(lm, np.stack([h[-1, :3] for h in histories]))
+            fast_road = [lm.lane(int(k)).speed_limit > v_max for k in lanes]
         return [None if float(np.max(h[-t_obs:, 3])) > v_max or fast else p
                 for h, p, fast in zip(histories, out, fast_road)]
 
