@@ -435,8 +435,12 @@ def closing_scale(v: float, accel: float, gap: float, dv: float, v_des: float, m
     if m.closing_scale_min <= 0 or v < 2.0 or dv <= CALIBRATE_DV or not math.isfinite(gap) or gap <= 0:
         return 1.0
     s_star = measured_desired_gap(v, accel, gap, v_des, m)
-    terms = v * m.headway_s + v * dv / (2.0 * math.sqrt(m.a_max * m.b_comf))
-    return min(max((s_star - standstill_gap(v, accel, gap, m)) / terms, m.closing_scale_min), 1.0)
+    return min(max((s_star - standstill_gap(v, accel, gap, m)) / _gap_terms(v, dv, m), m.closing_scale_min), 1.0)
+
+
+def _gap_terms(v: float, dv: float, m: DriverModel) -> float:
+    """[m] the IDM's s* - s0 with the model's headway: v T + v dv / (2 sqrt(a_max b_comf))."""
+    return v * m.headway_s + v * dv / (2.0 * math.sqrt(m.a_max * m.b_comf))
 
 
 def follower_pace(v: float, accel: float, gap: float, dv: float, limit: float, m: DriverModel) -> float:
@@ -451,7 +455,7 @@ def follower_pace(v: float, accel: float, gap: float, dv: float, limit: float, m
     """
     if m.follow_pace <= 0 or v < 2.0 or not math.isfinite(gap) or gap <= 0:
         return 0.0
-    s_star = standstill_gap(v, accel, gap, m) + max(0.0, v * m.headway_s + v * dv / (2.0 * math.sqrt(m.a_max * m.b_comf)))
+    s_star = standstill_gap(v, accel, gap, m) + max(0.0, _gap_terms(v, dv, m))
     x = min(max(accel / m.a_max + (s_star / gap) ** 2, 0.0), m.follow_pace)
     return min(v / (1.0 - x) ** 0.25, max(limit, v))
 

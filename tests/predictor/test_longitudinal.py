@@ -420,20 +420,24 @@ def test_a_late_braker_closing_in_is_predicted_to_brake_later_and_never_to_hit_o
         DriverModel(closing_scale_min=1.5)
 
 
-def test_the_late_braker_calibration_is_for_fast_roads_only():
+def _road(limit: float | None):
+    """The straight test road, or (with `limit` [m/s]) one 300 m lane of that speed limit."""
     from tests.predictor.test_interpreter import _lane, _line
 
-    def road(limit: float):
-        return straight_road() if limit is None else type(straight_road())([_lane(0, _line(0, -1.75, 300, -1.75),
-                                                                                speed_limit=limit)], name="fast")
+    if limit is None:
+        return straight_road()
+    return type(straight_road())([_lane(0, _line(0, -1.75, 300, -1.75), speed_limit=limit)], name="fast")
+
+
+def test_the_late_braker_calibration_is_for_fast_roads_only():
     on = DriverModel(a_max=2.4, b_comf=2.45, headway_s=1.08, s0=0.25, headway_min_s=0.3, closing_scale_min=0.3)
     off = replace(on, closing_scale_min=0.0)
     lead = {7: np.stack([50.0 + 4.5 + 35.0 + 25.0 * H * np.arange(1, N + 1), np.full(N, -1.75)], axis=1)}
     hist = history(28.0, x_end=50.0)  # 3 m/s faster than the leader 35 m ahead, not braking
-    fast = {m.closing_scale_min: interpret(road(30.0), hist, None, scene=Scene(vehicles=lead, model=m)).speeds
+    fast = {m.closing_scale_min: interpret(_road(30.0), hist, None, scene=Scene(vehicles=lead, model=m)).speeds
             for m in (on, off)}
     assert abs(fast[0.3][4] - 28.0) < 0.3 < 28.0 - fast[0.0][4]
-    town = [interpret(road(None), hist, None, scene=Scene(vehicles=lead, model=m)).speeds for m in (on, off)]
+    town = [interpret(_road(None), hist, None, scene=Scene(vehicles=lead, model=m)).speeds for m in (on, off)]
     assert np.array_equal(town[0], town[1])  # a town street's limit: the model's own gap
 
 
@@ -620,17 +624,12 @@ def test_a_follower_held_back_by_a_slower_leader_is_predicted_at_the_pace_its_ac
 
 
 def test_the_follower_pace_is_for_fast_roads_only():
-    from tests.predictor.test_interpreter import _lane, _line
-
-    def road(limit: float):
-        return straight_road() if limit is None else type(straight_road())([_lane(0, _line(0, -1.75, 300, -1.75),
-                                                                                speed_limit=limit)], name="fast")
     on = DriverModel(a_max=2.4, b_comf=2.45, headway_s=1.08, s0=0.25, headway_min_s=0.3, free_headway_s=3.0,
                      follow_pace=0.9)  # in traffic (a leader within 3 s) the limit does not pull: its own pace
     off = replace(on, follow_pace=0.0)
     lead = {7: np.stack([50.0 + 4.5 + 60.0 + 23.0 * H * np.arange(1, N + 1), np.full(N, -1.75)], axis=1)}
     hist = history(25.0, x_end=50.0)  # 2 m/s faster than the leader 60 m ahead, not braking
-    fast = {m.follow_pace: interpret(road(33.0), hist, None, scene=Scene(vehicles=lead, model=m)).speeds for m in (on, off)}
+    fast = {m.follow_pace: interpret(_road(33.0), hist, None, scene=Scene(vehicles=lead, model=m)).speeds for m in (on, off)}
     assert abs(fast[0.9][9] - 25.0) < 0.2 < 25.0 - fast[0.0][9]
-    town = [interpret(road(None), hist, None, scene=Scene(vehicles=lead, model=m)).speeds for m in (on, off)]
+    town = [interpret(_road(None), hist, None, scene=Scene(vehicles=lead, model=m)).speeds for m in (on, off)]
     assert np.array_equal(town[0], town[1])  # a town street's limit: its own pace
