@@ -9,6 +9,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from shapely.geometry import LineString, Point
 
 from controllers.base import (
     DEFAULT_CAR,
@@ -32,6 +33,10 @@ _LEADER_REAR = DEFAULT_CAR.rear_overhang  # [m] leader rear axle to its rear bum
 DEFAULT_PARAMS = AutopilotParams()
 Traffic = tuple[list[tuple[float, float, AgentState]], float, float]  # see Autopilot._accel
 INTENT_POLICY = {"left": Policy.TURN_LEFT, "straight": Policy.FORWARD, "right": Policy.TURN_RIGHT}
+OVERTAKE_DV = 2.0  # [m/s] a leader this much slower than the cruise speed is worth passing (`overtake_s` > 0)
+OVERTAKE_MIN_SPEED = 8.0  # [m/s] slower than this the driver is in a queue, where nobody passes
+PASS_GAP_M = 10.0  # [m] bumper room kept to cars in the target lane of a pass or a return to the right
+PASS_GAP_S = 3.0  # [s] plus this long at the closing speed of a car ahead slower, or behind faster, than the driver
 
 
 class Autopilot:
@@ -125,6 +130,9 @@ class Autopilot:
         self.red_memo: dict[int, bool] = {}  # stop-line id -> decided to run this red
         self.lane_change: tuple[float, float, float] | None = None  # (start time [s], d0 [m], duration [s])
         self.pending_change: tuple[Policy, float] | None = None  # (direction, expiry time [s])
+        self.passing = 0.0  # [s] > 0: the pending change is a pass or a return to the right, and the target lane must
+        #                     be free of slower cars this long ahead (`_lane_free`)
+        self.widths: dict[int, float] = {}  # lane id -> mean width [m] (`_width`)
         self.v_override: float | None = None  # [m/s] scripted cruise speed
         self.brake_until = -1.0  # [s] scripted hard brake
         self.stop_lines = {}
@@ -141,6 +149,7 @@ class Autopilot:
     def request_lane_change(self, direction: Policy, now: float, patience_s: float = 10.0) -> None:
         """Change lanes (LANE_CHANGE_LEFT or _RIGHT) as soon as the marking allows, within `patience_s` [s]."""
         self.pending_change = (direction, now + patience_s)
+        self.passing = 0.0
 
     def act(self, obs: Observation) -> Command:
         """One frame of driving."""
@@ -202,10 +211,68 @@ class Autopilot:
         for a in obs.snapshot.agents:  # a car alongside in the target lane: wait for a gap
             if a.lane_id == nb and a.agent_id != me.agent_id and (a.x - me.x) ** 2 + (a.y - me.y) ** 2 < 12.0**2:
                 return
+        if self.passing and not self._lane_free(obs, me, 1.0 if left else -1.0, self._width(ln), self.passing):
+            return
         self._forget_plan(0)
         self.plan.switch_to(nb, me.x, me.y)
         self.lane_change = (now, self.plan.d, self.params.lane_change_s)
         self.pending_change = None
+
+    def _lane_free(self, obs: Observation, me: AgentState, side: float, width: float, ahead_s: float) -> bool:
+        """Whether the neighbour lane on `side` (+1 left, -1 right; lane `width` [m]) has room to move into: no car
+        within PASS_GAP_M + PASS_GAP_S at the closing speed of it, and no car slower than the cruise speed less
+        OVERTAKE_DV within `ahead_s` [s] at the driver's speed ahead (a lane to keep right in must stay free)."""
+        v = max(me.speed, 0.0)
+        limit = self.map.lane(self.plan.lanes[0]).speed_limit
+        slow = self._cruise_speed(limit) - OVERTAKE_DV
+        c, s = math.cos(me.yaw), math.sin(me.yaw)
+        for a in obs.snapshot.agents:
+            if a.agent_id == me.agent_id:
+                continue
+            dx, dy = a.x - me.x, a.y - me.y
+            lon, lat = dx * c + dy * s, -dx * s + dy * c
+            if abs(lat - side * width) > 0.5 * width or abs(lon) > 250.0:
+                continue
+            closing = v - a.speed if lon > 0 else a.speed - v
+            if abs(lon) < PASS_GAP_M + PASS_GAP_S * max(closing, 0.0) + DEFAULT_CAR.length:
+                return False
+            if lon > 0 and a.speed < slow and lon < ahead_s * v:
+                return False
+        return True
+
+    def _width(self, ln: Lane) -> float:
+        """[m] the lane's width at the middle of its centre line: twice the distance to the left bound (computed once
+        per lane; `Lane.width` pairs resampled bounds by index, which drifts apart on a long curved lane)."""
+        if ln.lane_id not in self.widths:
+            mid = ln.centerline[len(ln.centerline) // 2]
+            self.widths[ln.lane_id] = 2.0 * float(LineString(ln.left).distance(Point(mid)))
+        return self.widths[ln.lane_id]
+
+    def _consider_overtake(self, obs: Observation, me: AgentState, v0: float, cars: list) -> None:
+        """Pass a slower leader within `overtake_s` ahead in a neighbour lane free of slower cars as far (left lane
+        first), or keep right once the right lane is free for twice that long ahead; the lane change itself starts in
+        `_try_lane_change` once the target lane has room."""
+        p, v, now = self.params, max(me.speed, 0.0), obs.snapshot.time_s
+        if p.overtake_s <= 0 or v < OVERTAKE_MIN_SPEED or self.pending_change or self.lane_change is not None:
+            return
+        ln = self.map.lane(self.plan.lanes[0])
+        if ln.intersection_id != -1:
+            return
+        lanes = [(ln.left_neighbor, ln.left_type, Policy.LANE_CHANGE_LEFT, 1.0),
+                 (ln.right_neighbor, ln.right_type, Policy.LANE_CHANGE_RIGHT, -1.0)]
+        free = [(d, side) for nb, btype, d, side in lanes if nb is not None and btype == BoundaryType.BROKEN]
+        ahead = [(s, along) for s, along, _ in cars if s > 0]
+        s_lead, v_lead = min(ahead) if ahead else (math.inf, math.inf)
+        w = self._width(ln)
+        if s_lead < p.overtake_s * v + DEFAULT_CAR.length and v_lead < v0 - OVERTAKE_DV:
+            sides = [d for d, side in free if self._lane_free(obs, me, side, w, p.overtake_s)]
+            reach = p.overtake_s
+        else:
+            reach = 2.0 * p.overtake_s
+            sides = [d for d, side in free[-1:] if side < 0 and self._lane_free(obs, me, side, w, reach)]
+        if sides:
+            self.request_lane_change(sides[0], now, patience_s=2.0)
+            self.passing = reach
 
     def _change_offset(self, t: float) -> float:
         if self.lane_change is None:
@@ -275,6 +342,7 @@ class Autopilot:
             return min(a, -2.0) if gap < s0 + 1.5 and v < 2.0 else a
 
         accel = idm(math.inf, 0.0, 0.0)
+        self._consider_overtake(obs, me, v0, traffic[0])
         # Curves and lower limits ahead: the deceleration b_req needed to be at the allowed speed there enters
         # like IDM's interaction term, a_free - b_req^2 / b, so braking starts smoothly and only when needed.
         cars, s_ped, b_max = traffic  # b_max: `controllers.traffic.curve_braking_many`

@@ -18,7 +18,7 @@ from controllers.observer import Observer
 from controllers.script import ReplayDriver
 from sim.car import CarParams
 from sim.control import Controller
-from sim.driver_spec import VARIED_TRAFFIC, personality
+from sim.driver_spec import OVERTAKE_S, OVERTAKE_SHARE, VARIED_TRAFFIC, personality
 from sim.episode import Callback, Episode, EpisodeResult, run
 from sim.lane_graph import dead_ends, end_reach
 from sim.lanemap import LaneMap
@@ -84,8 +84,9 @@ def build_agents(scenario: Scenario, lm: LaneMap) -> tuple[WorldSpec, dict[int, 
             Autopilot(replace(AutopilotParams(), speed_factor=car.speed_factor), car.route)
         aid += 1
     rng = np.random.default_rng([scenario.seed, 77])
-    varied = scenario.traffic_drivers == "varied"  # each car its own IDM numbers, starting at its cruise speed
+    varied = scenario.traffic_drivers in ("varied", "overtaking")  # each car its own IDM numbers, at cruise speed
     vary = np.random.default_rng([scenario.seed, 79])  # its own stream: the placements do not depend on the mix
+    passing = np.random.default_rng([scenario.seed, 83])  # who overtakes: the IDM numbers do not depend on it
     dead = dead_ends(lm)
     lanes = [ln for ln in lm.lanes if ln.intersection_id == -1 and ln.length > 20.0]
     alive = [ln for ln in lanes if ln.lane_id not in dead]  # not on roads out of the map
@@ -110,6 +111,9 @@ def build_agents(scenario: Scenario, lm: LaneMap) -> tuple[WorldSpec, dict[int, 
         if varied:
             params = replace(params, **{k: round(float(vary.uniform(lo, hi)), 3) for k, (lo, hi) in VARIED_TRAFFIC.items()})
             speed = params.speed_factor * ln.speed_limit
+        if scenario.traffic_drivers == "overtaking":
+            share, gap_s = passing.random(), round(float(passing.uniform(*OVERTAKE_S)), 3)
+            params = replace(params, overtake_s=gap_s if share < OVERTAKE_SHARE else 0.0)
         cars.append(CarSpec(aid, AgentKind.AGENT, x, y, yaw, speed))
         ctrl[aid] = Autopilot(params)
         aid += 1

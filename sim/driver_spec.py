@@ -16,7 +16,7 @@ DRIVER_RANGES: dict[str, tuple[float, float, str]] = {  # field -> (lowest, high
     "lane_change_s": (0.5, 20.0, " s"), "speed_spread": (0.0, 0.5, ""), "reaction_s": (0.0, 3.0, " s"),
     "steer_lag_s": (0.0, 2.0, " s"), "steer_noise": (0.0, 0.1, " rad"), "steer_noise_tau_s": (0.01, 60.0, " s"),
     "wander_m": (0.0, 2.0, " m"), "wander_tau_s": (0.01, 60.0, " s"), "speed_wander": (0.0, 0.5, ""),
-    "speed_wander_tau_s": (0.01, 60.0, " s"),
+    "speed_wander_tau_s": (0.01, 60.0, " s"), "overtake_s": (0.0, 20.0, " s"),
 }
 
 
@@ -34,6 +34,9 @@ class AutopilotParams:
     min_preview: float = 4.0  # [m] shortest preview distance
     gap_accept_s: float = 5.0  # [s] oncoming-traffic time gap accepted for a left turn
     lane_change_s: float = 4.0  # [s] duration of a lane change
+    overtake_s: float = 0.0  # [s] on a road's through lanes, a leader slower than the cruise speed and within this
+    #                          time gap ahead is passed in a free neighbour lane, and the driver keeps right again
+    #                          once the right lane is clear (0: never overtakes; see `Autopilot._consider_overtake`)
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -92,7 +95,12 @@ PERSONALITIES: dict[str, HumanParams] = {
 VARIED_TRAFFIC: dict[str, tuple[float, float]] = {
     "headway_s": (0.8, 1.8), "max_accel": (1.0, 2.5), "comfort_decel": (1.5, 4.0),
 }
-TRAFFIC_DRIVERS = ("uniform", "varied")
+# An overtaking population (`Scenario.traffic_drivers = "overtaking"`): the varied IDM numbers above, and each car
+# passes slower traffic with probability OVERTAKE_SHARE, from a time gap drawn in OVERTAKE_S [s]. Real highway drivers
+# who close in on a slower car mostly pass it rather than settle behind it at the IDM's gap (set once, not fitted).
+OVERTAKE_SHARE = 0.7
+OVERTAKE_S = (2.0, 5.0)
+TRAFFIC_DRIVERS = ("uniform", "varied", "overtaking")
 
 
 def personality(name: str) -> HumanParams:

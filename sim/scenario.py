@@ -208,7 +208,8 @@ class Scenario:
     physics_dt: float = 0.01  # [s]
     traffic_drivers: str = "uniform"  # the random autopilots' IDM numbers: "uniform" (the defaults) or "varied"
     #                                   (drawn per car from `sim.driver_spec.VARIED_TRAFFIC`, each car starting at its
-    #                                   cruise speed instead of half the limit)
+    #                                   cruise speed instead of half the limit), or "overtaking" (varied, and most cars
+    #                                   pass slower ones: `sim.driver_spec.OVERTAKE_SHARE`)
 
     def __post_init__(self) -> None:
         _check("Scenario", "name", isinstance(self.name, str) and self.name != "", self.name, "a non-empty name")
@@ -623,6 +624,14 @@ def highway_traffic(seed: int = 0) -> Scenario:
     checked on it), not an evaluation one."""
     base = random_highway(seed)
     return replace(base, name="highway_traffic", traffic=min(2 * base.traffic, 40), traffic_drivers="varied")
+
+
+@register
+def highway_overtaking(seed: int = 0) -> Scenario:
+    """`highway_traffic` whose drivers pass slower cars (`Scenario.traffic_drivers = "overtaking"`): most autopilots
+    that close in on a slower leader change to a free neighbour lane instead of settling behind it, and keep right
+    again once the right lane is clear, as real highway drivers do. A training scene, not an evaluation one."""
+    return replace(highway_traffic(seed), name="highway_overtaking", traffic_drivers="overtaking")
 
 
 JAM_GAP_M = (9.0, 18.0)  # [m] rear axle to rear axle between neighbours of a queue at the start (bumper gap 4.5-13.5 m)

@@ -25,6 +25,7 @@ RUN_S = {
     "random_town": 10.0,
     "random_highway": 10.0,
     "highway_traffic": 10.0,
+    "highway_overtaking": 10.0,
     "highway_jam": 20.0,
 }
 FRONT = 3.6  # [m] rear axle to front bumper of the default car

@@ -1,5 +1,7 @@
 """The highway-speed training scenes: seeded highway maps and the random_highway scenario."""
 
+import math
+
 import numpy as np
 
 from sim.scenario import get_scenario, scenario_map
@@ -78,3 +80,54 @@ def test_highway_traffic_starts_clear_of_the_free_ends_and_towns_keep_their_plac
             assert left >= min(FREE_END_CLEAR_S * ln.speed_limit, 2.0 * reach[ln.lane_id] / 3.0) - 1.0, (name, aid, left)
     town = scenario_map(get_scenario("random_town", 3))  # a town has roads that do not end at the border: the rule is off
     assert len(dead_ends(town)) < len(town.lanes)
+
+
+def test_highway_overtaking_drivers_pass_slower_cars_in_a_free_lane_and_the_others_keep_theirs():
+    # highway_overtaking: the varied drivers of highway_traffic, of whom most pass a slower leader in a free
+    # neighbour lane (and keep right again). Invariants: only drivers with overtake_s > 0 ever leave their lane;
+    # several do, and some end ahead of a car they started behind in the same lane; nobody closes up to another
+    # car in its lane (a lane change waits for room); everyone finishes.
+    from dataclasses import replace
+
+    from controllers.autopilot import Autopilot
+    from controllers.build import build_agents, run_episode
+    from sim.driver_spec import OVERTAKE_S
+
+    sc = get_scenario("highway_overtaking", 9)
+    assert replace(sc, name="highway_traffic", traffic_drivers="varied") == get_scenario("highway_traffic", 9)
+    lm = scenario_map(sc)
+    _, ctrl = build_agents(sc, lm)
+    gaps = {aid: c.params.overtake_s for aid, c in ctrl.items() if type(c) is Autopilot}
+    passers = {aid for aid, g in gaps.items() if g > 0}
+    assert 0.4 * len(gaps) <= len(passers) < len(gaps)
+    assert all(OVERTAKE_S[0] <= gaps[aid] <= OVERTAKE_S[1] for aid in passers)
+    res = run_episode(sc, seconds=40.0)
+    assert res.completed, res.reason
+    lanes: dict[int, list[int]] = {}
+    for snap in res.snapshots:
+        for a in snap.agents:
+            lanes.setdefault(a.agent_id, []).append(a.lane_id)
+    neighbours = {ln.lane_id: {ln.left_neighbor, ln.right_neighbor} for ln in lm.lanes}
+    changed = {aid for aid in gaps if any(b in neighbours[a] for a, b in zip(lanes[aid], lanes[aid][1:]))}
+    assert changed and changed <= passers and len(changed) >= 3, (changed, passers)
+    first, last = res.snapshots[0], res.snapshots[-1]
+
+    def along(snap, aid):  # (state, arc length along its lane [m]; the road's lanes run side by side)
+        a = next(x for x in snap.agents if x.agent_id == aid)
+        return a, float(lm.project(np.array([[a.x, a.y]]), np.array([a.yaw]))[1][0])
+
+    passes = 0
+    for aid in changed:
+        a0, s0 = along(first, aid)
+        for b in first.agents:
+            if b.agent_id != aid and b.lane_id == a0.lane_id and b.agent_id in gaps:
+                _, sb0 = along(first, b.agent_id)
+                (_, s1), (_, sb1) = along(last, aid), along(last, b.agent_id)
+                passes += sb0 > s0 and sb1 < s1
+    assert passes >= 1
+    for snap in res.snapshots[::5]:  # bumper room to every car in the same lane
+        cars = [a for a in snap.agents if a.agent_id in gaps]
+        for i, a in enumerate(cars):
+            for b in cars[i + 1:]:
+                if a.lane_id == b.lane_id:
+                    assert math.hypot(a.x - b.x, a.y - b.y) > 6.0, (snap.time_s, a.agent_id, b.agent_id)
