@@ -12,6 +12,7 @@ from predictor.base import PredictContext, Prediction, check_horizon, stack_trac
 from predictor.costmap import build_costmap, red_stop_lines, stop_line_distance
 from predictor.features import map_contexts, project_local
 from predictor.interpreter import Interpretation, Scene, interpret_modes
+from predictor.lane_change import lane_change_probs
 from predictor.longitudinal import DriverModel
 from predictor.modes import ModeSpec, multimodal_set
 from predictor.optimizer import OptimizerParams, optimize_many
@@ -224,6 +225,13 @@ class OursPredictor:
             least 0.1 of the feasible probability) and return their probability-weighted mean (the
             least-squares point forecast; the modes are in `info["modes"]`); off: the most likely policy
             above the interpreter's MIN_POLICY_PROB gate alone.
+        lane_change_kinematics: a vehicle beyond the network's training range (a road faster than its towns) gets
+            lane-change probabilities from its lateral motion (`predictor.lane_change`) instead of FORWARD alone;
+            off by default (on the training highways it helps where drivers pass, and costs the scripted player's
+            reversed lane changes more; see the README).
+
+    A vehicle whose position lies outside every lane and junction polygon of the map (a real recording's lane that
+    the map leaves out) is predicted without the map: the map would pull it onto a lane it is not on.
     """
 
     policy_net: object | None = None
@@ -241,6 +249,7 @@ class OursPredictor:
     driver: DriverModel = field(default_factory=DriverModel)
     hedge: bool = True
     max_modes: int = 3
+    lane_change_kinematics: bool = False
     policy_temperature: float = 1.0
     anchor_tau_s: float = 0.5
     label: str = ""
@@ -308,6 +317,18 @@ class OursPredictor:
         return [None if float(np.max(h[-t_obs:, 3])) > v_max or fast else p
                 for h, p, fast in zip(histories, out, fast_road)]
 
+    def _kinematic(self, hist: np.ndarray, ctx: PredictContext) -> bool:
+        """Whether a vehicle without network probabilities gets `lane_change_probs` instead of FORWARD alone: with a
+        network (not the no-policy ablation) and `lane_change_kinematics`, on a lane faster than the network's training
+        range or seen faster than it (where `policy_probs` leaves it to FORWARD)."""
+        if not (self.lane_change_kinematics and self.use_policy and self.policy_net is not None and ctx.lanemap is not None):
+            return False
+        v_max = float(getattr(self.policy_net, "config", {}).get("max_speed", NET_MAX_SPEED))
+        if float(np.max(hist[:, 3])) > v_max:
+            return True
+        lanes, _, _ = project_local(ctx.lanemap, hist[-1:, :3])
+        return ctx.lanemap.lane(int(lanes[0])).speed_limit > v_max
+
     # ------------------------------------------------------------------ predict
     def predict(self, history: np.ndarray, horizon: int, ctx: PredictContext) -> Prediction:
         """Predict `horizon` points from a (T_obs, 4) history (the Predictor protocol)."""
@@ -359,12 +380,16 @@ class OursPredictor:
         """One vehicle's stages (a generator returning its Prediction): interpreter and cost maps, then it yields
         (dt, its optimization problems) and is sent (their results, its share of the solve time), then the forecast."""
         clock = _Clock()
+        if ctx.lanemap is not None and not bool(ctx.lanemap.inside_drivable(hist[-1:, :2])[0]):
+            ctx, probs = replace(ctx, lanemap=None), None  # the map does not cover where the car is: predicted without it
         scene = Scene(light_phases=tuple(ctx.light_phases) if self.use_context else (),
                       vehicles=ctx.others if self.use_moving else {},
                       pedestrians=ctx.pedestrians if self.use_moving else {}, model=self.driver,
                       light_ages=tuple(ctx.light_ages), pedestrian_ages=ctx.pedestrian_ages,
                       green_in=green_times(ctx) if self.use_context and self.use_spat else ())
         tempered = None if probs is None else np.asarray(probs, dtype=float) ** (1.0 / self.policy_temperature)
+        if probs is None and self._kinematic(hist, ctx):  # beyond the network: lane changes from the lateral motion
+            probs = tempered = lane_change_probs(ctx.lanemap, hist, ctx.dt)
         modes = interpret_modes(ctx.lanemap, hist, tempered, n=n, h=ctx.dt, speed_limit=self.use_context, scene=scene,
                                 gate=not self.hedge, max_modes=self.max_modes if self.hedge else 1)
         it: Interpretation = modes[0]

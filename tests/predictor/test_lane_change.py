@@ -1,0 +1,87 @@
+"""Lane changes from the lateral motion, for vehicles the policy network does not cover (roads faster than its
+training towns): `predictor.lane_change` and its use in ours."""
+
+from dataclasses import replace
+
+import numpy as np
+
+from predictor.base import PredictContext
+from predictor.lane_change import lane_change_probs, lateral_speed
+from predictor.registry import build_predictors
+from sim.types import Policy
+from tests.factories import straight_road
+from tests.paths import ROOT
+
+RIGHT, LEFT = -5.25, -1.75  # [m] centre lines of the eastbound lanes (right, left) of `straight_road`
+
+
+def _history(y_end: float, vy: float, v: float = 28.0, frames: int = 20, x_end: float = 100.0) -> np.ndarray:
+    t = (np.arange(frames) - (frames - 1)) * 0.1
+    return np.stack([x_end + v * t, y_end + vy * t, np.full(frames, np.arctan2(vy, v)), np.full(frames, v)], axis=1)
+
+
+def _highway():
+    return straight_road(lanes_per_dir=2, length=600.0, speed_limit=30.0).lanemap
+
+
+def test_the_lateral_motion_tells_a_lane_change_from_lane_keeping_and_from_one_just_finished():
+    lm = _highway()
+    d, d_start, vy = lateral_speed(lm, _history(RIGHT + 0.5, 0.8), 0.1)
+    assert abs(d - 0.5) < 0.05 and abs(d_start + 0.3) < 0.05 and abs(vy - 0.8) < 0.05
+    changing = lane_change_probs(lm, _history(RIGHT + 0.5, 0.8), 0.1)
+    keeping = lane_change_probs(lm, _history(RIGHT + 0.1, 0.0), 0.1)
+    crossed = lane_change_probs(lm, _history(LEFT - 1.2, 0.8), 0.1)  # in its new lane, still moving to its centre
+    rightwards = lane_change_probs(lm, _history(LEFT - 0.4, -0.7), 0.1)
+    for p in (changing, keeping, crossed, rightwards):
+        assert np.isclose(p.sum(), 1.0) and p[Policy.YIELD] == p[Policy.TURN_LEFT] == p[Policy.TURN_RIGHT] == 0.0
+    assert changing[Policy.LANE_CHANGE_LEFT] > 0.8
+    assert keeping[Policy.FORWARD] > 0.9
+    assert crossed[Policy.LANE_CHANGE_LEFT] == 0.0 and crossed[Policy.FORWARD] > 0.95
+    assert rightwards[Policy.LANE_CHANGE_RIGHT] > 0.5 > rightwards[Policy.LANE_CHANGE_LEFT]
+
+
+def test_ours_predicts_a_highway_lane_change_in_progress_and_keeps_a_steady_car_in_its_lane():
+    shipped = build_predictors(["ours"], ROOT / "assets" / "policy_net.pt")[0]
+    assert not shipped.lane_change_kinematics  # an option, off by default
+    ours = replace(shipped, lane_change_kinematics=True)
+    lm = _highway()
+    ctx = PredictContext(lanemap=lm)
+    hist = _history(RIGHT + 0.5, 0.8)
+    with_kin, without = (p.predict(hist, 40, ctx) for p in (ours, shipped))
+    assert with_kin.policy_probs is not None and with_kin.policy_probs[Policy.LANE_CHANGE_LEFT] > 0.8
+    assert without.policy_probs is None  # beyond the network's towns: FORWARD alone
+    assert abs(with_kin.points[-1, 1] - LEFT) < 1.0  # in the left lane at 4 s
+    assert abs(without.points[-1, 1] - RIGHT) < abs(with_kin.points[-1, 1] - RIGHT) - 1.5
+    steady = ours.predict(_history(RIGHT, 0.0), 40, ctx)
+    assert np.all(np.abs(steady.points[:, 1] - RIGHT) < 0.3)
+    town = straight_road(lanes_per_dir=2, length=600.0).lanemap  # a town street: the network's probabilities
+    slow = _history(RIGHT + 0.5, 0.8, v=10.0)
+    probs, = ours.policy_probs([slow], PredictContext(lanemap=town))
+    assert np.allclose(ours.predict(slow, 40, PredictContext(lanemap=town)).policy_probs, probs)
+
+
+def test_a_car_settling_fast_into_its_new_lane_is_keeping_it():
+    # Just across the line of a quick change to the right: 1.1 m left of the new lane's centre, moving right at 1.7
+    # m/s. Neither a change to the right (already across) nor one to the left (it moves the other way).
+    lm = _highway()
+    p = lane_change_probs(lm, _history(RIGHT + 1.1, -1.7), 0.1)
+    assert p[Policy.FORWARD] > 0.99
+    arrived = np.concatenate([_history(RIGHT + 1.0, -1.0, frames=10, x_end=72.0), _history(RIGHT, 0.0, frames=10)])
+    p = lane_change_probs(lm, arrived[-11:], 0.1)  # back at the centre after settling: its 1 s slope still -0.9 m/s
+    assert p[Policy.FORWARD] > 0.95
+
+
+def test_a_car_outside_every_mapped_lane_is_predicted_without_the_map():
+    # A recording whose map leaves out the lane a car drives on (here: 3.5 m right of the only mapped lane): the map
+    # would pull the car onto the mapped lane; without it the car keeps its line.
+    from tests.predictor.test_interpreter import _lane, _line
+
+    ours = build_predictors(["ours"], ROOT / "assets" / "policy_net.pt")[0]
+    one = type(_highway())([_lane(0, _line(0, -1.75, 600, -1.75), speed_limit=30.0)], name="one lane")
+    beside = _history(-5.25, 0.0)
+    assert not one.inside_drivable(beside[-1:, :2])[0]
+    pred = ours.predict(beside, 40, PredictContext(lanemap=one))
+    assert pred.info["status"] == "guess (no map)"
+    assert np.all(np.abs(pred.points[:, 1] + 5.25) < 0.1)
+    on = ours.predict(_history(-1.75, 0.0), 40, PredictContext(lanemap=one))  # on the lane: the map as before
+    assert on.info["status"] != "guess (no map)"
