@@ -346,6 +346,7 @@ class OursPredictor:
         probs = self.policy_probs(hists, ctxs[0]) if hists else []
         k = max(len(hists), 1)
         net = ((time.perf_counter() - t0) * 1e3 / k, (time.thread_time() - c0) * 1e3 / k)
+        ctxs, probs = off_map(hists, list(ctxs), probs)
         if "_low_level" in vars(self):  # an instance override (fit-weights records the problems): one at a time
             return [self._low_level(h, p, n, c, net) for h, p, c in zip(hists, probs, ctxs)]
         return self._round([self._stages(h, p, n, c, net) for h, p, c in zip(hists, probs, ctxs)])
@@ -380,8 +381,6 @@ class OursPredictor:
         """One vehicle's stages (a generator returning its Prediction): interpreter and cost maps, then it yields
         (dt, its optimization problems) and is sent (their results, its share of the solve time), then the forecast."""
         clock = _Clock()
-        if ctx.lanemap is not None and not bool(ctx.lanemap.inside_drivable(hist[-1:, :2])[0]):
-            ctx, probs = replace(ctx, lanemap=None), None  # the map does not cover where the car is: predicted without it
         scene = Scene(light_phases=tuple(ctx.light_phases) if self.use_context else (),
                       vehicles=ctx.others if self.use_moving else {},
                       pedestrians=ctx.pedestrians if self.use_moving else {}, model=self.driver,
@@ -447,6 +446,23 @@ class OursPredictor:
 
 
 STAGE_KEYS = ("network_ms", "interpreter_ms", "cost_map_ms", "optimization_ms", "forecast_ms", "total_ms")  # info[...]
+
+
+def off_map(hists: list[np.ndarray], ctxs: list[PredictContext], probs: list) -> tuple[list[PredictContext], list]:
+    """The round's contexts and network probabilities with the map (and the probabilities) taken away from each
+    vehicle whose position lies outside every lane and junction polygon of its map: the map does not cover where it
+    drives (a recording's lane that the map leaves out), and would pull it onto a lane it is not on. One polygon query
+    for the vehicles sharing a map."""
+    by_map: dict[int, list[int]] = {}
+    for i, c in enumerate(ctxs):
+        if c.lanemap is not None:
+            by_map.setdefault(id(c.lanemap), []).append(i)
+    for ids in by_map.values():
+        inside = ctxs[ids[0]].lanemap.inside_drivable(np.stack([hists[i][-1, :2] for i in ids]))
+        for i, ok in zip(ids, inside):
+            if not ok:
+                ctxs[i], probs[i] = replace(ctxs[i], lanemap=None), None
+    return ctxs, probs
 
 
 def stage_times(pred: Prediction) -> dict[str, float]:
