@@ -7,6 +7,7 @@ its hooks (`_choose`, `_perceive`, `_runs_red`, `_lateral_offset`, `_shape_steer
 from __future__ import annotations
 
 import math
+from collections import deque
 
 import numpy as np
 from shapely.geometry import LineString, Point
@@ -27,7 +28,7 @@ from controllers.traffic import act_many
 from sim.driver_spec import AutopilotParams
 from sim.geometry import heading_gap
 from sim.lanemap import Lane, LaneMap, StopLine
-from sim.types import AgentState, BoundaryType, Command, LightPhase, Policy, Snapshot
+from sim.types import FRAME_DT, AgentState, BoundaryType, Command, LightPhase, Policy, Snapshot
 
 _LEADER_REAR = DEFAULT_CAR.rear_overhang  # [m] leader rear axle to its rear bumper
 DEFAULT_PARAMS = AutopilotParams()
@@ -36,6 +37,7 @@ INTENT_POLICY = {"left": Policy.TURN_LEFT, "straight": Policy.FORWARD, "right": 
 OVERTAKE_DV = 2.0  # [m/s] a leader this much slower than the cruise speed is worth passing (`overtake_s` > 0)
 OVERTAKE_MIN_SPEED = 8.0  # [m/s] slower than this the driver is in a queue, where nobody passes
 PASS_GAP_M = 10.0  # [m] bumper room kept to cars in the target lane of a pass or a return to the right
+LAG_BYPASS_DECEL = 4.0  # [m/s^2] braking this hard is applied at once even by a lagged driver (`accel_lag_s`)
 PASS_GAP_S = 3.0  # [s] plus this long at the closing speed of a car ahead slower, or behind faster, than the driver
 
 
@@ -133,6 +135,7 @@ class Autopilot:
         self.passing = 0.0  # [s] > 0: the pending change is a pass or a return to the right, and the target lane must
         #                     be free of slower cars this long ahead (`_lane_free`)
         self.widths: dict[int, float] = {}  # lane id -> mean width [m] (`_width`)
+        self.decided: deque[float] = deque(maxlen=max(1, round(self.params.accel_lag_s / FRAME_DT) + 1))
         self.v_override: float | None = None  # [m/s] scripted cruise speed
         self.brake_until = -1.0  # [s] scripted hard brake
         self.stop_lines = {}
@@ -366,7 +369,16 @@ class Autopilot:
         ahead = self.plan.ahead_m()
         if ahead < self.plan.horizon_m - 1.0:
             accel = min(accel, stop(ahead - FRONT_OFFSET - 1.0, 0.5))
-        return float(min(max(accel, -MAX_DECEL), p.max_accel))
+        return self._lagged(float(min(max(accel, -MAX_DECEL), p.max_accel)))
+
+    def _lagged(self, accel: float) -> float:
+        """The command decided `accel_lag_s` ago (the first one until then), or `accel` when that brakes harder than
+        LAG_BYPASS_DECEL and harder than the old one; `accel` itself without a lag."""
+        if self.params.accel_lag_s <= 0:
+            return accel
+        self.decided.append(accel)
+        old = self.decided[0]
+        return accel if accel < -LAG_BYPASS_DECEL and accel < old else old
 
     def _limits_along(self, q: np.ndarray) -> np.ndarray:
         """Desired speed [m/s] from each lane's limit at each arc length `q` of the path."""

@@ -18,7 +18,7 @@ from controllers.observer import Observer
 from controllers.script import ReplayDriver
 from sim.car import CarParams
 from sim.control import Controller
-from sim.driver_spec import OVERTAKE_S, OVERTAKE_SHARE, VARIED_TRAFFIC, personality
+from sim.driver_spec import OVERTAKE_S, OVERTAKE_SHARE, REACTION_S, VARIED_TRAFFIC, personality
 from sim.episode import Callback, Episode, EpisodeResult, run
 from sim.lane_graph import dead_ends, end_reach
 from sim.lanemap import LaneMap
@@ -78,10 +78,17 @@ def build_agents(scenario: Scenario, lm: LaneMap) -> tuple[WorldSpec, dict[int, 
         cars.append(CarSpec(OBSERVER_ID, AgentKind.OBSERVER, *_placement_pose(lm, back), pl.start.speed))
         ctrl[OBSERVER_ID] = Observer(PLAYER_ID, scenario.observer.gap_m)
     aid = FIRST_TRAFFIC_ID
+    lagged = np.random.default_rng([scenario.seed, 89])  # reaction times ("reactive"): their own stream
+
+    def lag(params: AutopilotParams) -> AutopilotParams:
+        if scenario.traffic_drivers != "reactive":
+            return params
+        return replace(params, accel_lag_s=round(float(lagged.uniform(*REACTION_S)), 1))
+
     for car in scenario.cars:
         cars.append(CarSpec(aid, AgentKind.AGENT, *_placement_pose(lm, car.start), car.start.speed))
         ctrl[aid] = HumanDriver(personality("calm"), car.route, car.events) if car.events else \
-            Autopilot(replace(AutopilotParams(), speed_factor=car.speed_factor), car.route)
+            Autopilot(lag(replace(AutopilotParams(), speed_factor=car.speed_factor)), car.route)
         aid += 1
     rng = np.random.default_rng([scenario.seed, 77])
     varied = scenario.traffic_drivers in ("varied", "overtaking")  # each car its own IDM numbers, at cruise speed
@@ -115,7 +122,7 @@ def build_agents(scenario: Scenario, lm: LaneMap) -> tuple[WorldSpec, dict[int, 
             share, gap_s = passing.random(), round(float(passing.uniform(*OVERTAKE_S)), 3)
             params = replace(params, overtake_s=gap_s if share < OVERTAKE_SHARE else 0.0)
         cars.append(CarSpec(aid, AgentKind.AGENT, x, y, yaw, speed))
-        ctrl[aid] = Autopilot(params)
+        ctrl[aid] = Autopilot(lag(params))
         aid += 1
     walkers = []
     for k, w in enumerate(scenario.pedestrians):

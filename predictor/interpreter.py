@@ -405,7 +405,7 @@ def scene_speeds(lanemap: LaneMap | None, reference: Reference, policy: Policy, 
     if leader is not None:
         dv, v_des = v0 - float(leader.v[0]), v_free(0.0)
         t_gap, s0_lead = accepted_headway(v0, a0, gap, dv, v_des, m), standstill_gap(v0, a0, gap, m)
-        if limit >= m.hold_fast_limit:  # a fast road (nan: an unknown limit is not fast)
+        if limit >= m.hold_fast_limit and v0 >= m.hold_fast_limit:  # a fast road at free-flow speed (nan: not fast)
             scale = closing_scale(v0, a0, gap, dv, v_des, m)
     if policy == Policy.TURN_LEFT:  # a left turn gives way to oncoming traffic
         leader = nearer_leader(leader, left_turn_wait(lanemap, reference, scene.vehicles, n, h, m))

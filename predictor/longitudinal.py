@@ -97,7 +97,9 @@ class DriverModel:
     idm_pace: float = 0.0  # [-] a car speeding up shows its desired speed through the IDM's free-road law: a measured
     #                        a0 > 0 at speed v gives v / (1 - a0 / a_max)^(1/4), with a0 / a_max taken up to this
     #                        ratio (0: off; see `scene_speeds`)
-    closing_scale_min: float = 0.0  # [-] on a fast road (limit >= `hold_fast_limit`), a follower closing in on its
+    closing_scale_min: float = 0.0  # [-] on a fast road (limit >= `hold_fast_limit`) at free-flow speed (the car at
+    #                                 least `hold_fast_limit` fast: in a slow queue a follower that has not braked yet
+    #                                 has mostly not reacted yet), a follower closing in on its
     #                                 leader (faster by more than CALIBRATE_DV) that brakes less than the IDM asks at
     #                                 its gap accepts a shorter desired gap: the IDM's s* - s0 (headway and approach
     #                                 terms) is scaled down to what its measured acceleration shows, not below this

@@ -17,6 +17,7 @@ DRIVER_RANGES: dict[str, tuple[float, float, str]] = {  # field -> (lowest, high
     "steer_lag_s": (0.0, 2.0, " s"), "steer_noise": (0.0, 0.1, " rad"), "steer_noise_tau_s": (0.01, 60.0, " s"),
     "wander_m": (0.0, 2.0, " m"), "wander_tau_s": (0.01, 60.0, " s"), "speed_wander": (0.0, 0.5, ""),
     "speed_wander_tau_s": (0.01, 60.0, " s"), "overtake_s": (0.0, 20.0, " s"),
+    "accel_lag_s": (0.0, 3.0, " s"),
 }
 
 
@@ -37,6 +38,9 @@ class AutopilotParams:
     overtake_s: float = 0.0  # [s] on a road's through lanes, a leader slower than the cruise speed and within this
     #                          time gap ahead is passed in a free neighbour lane, and the driver keeps right again
     #                          once the right lane is clear (0: never overtakes; see `Autopilot._consider_overtake`)
+    accel_lag_s: float = 0.0  # [s] the car-following (longitudinal) command is applied this long after it is decided:
+    #                           a driver's reaction time; braking harder than LAG_BYPASS_DECEL is applied at once
+    #                           (0: no lag; the human driver's perception lag is `HumanParams.reaction_s` instead)
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -100,7 +104,12 @@ VARIED_TRAFFIC: dict[str, tuple[float, float]] = {
 # who close in on a slower car mostly pass it rather than settle behind it at the IDM's gap (set once, not fitted).
 OVERTAKE_SHARE = 0.7
 OVERTAKE_S = (2.0, 5.0)
-TRAFFIC_DRIVERS = ("uniform", "varied", "overtaking")
+# A reactive population (`Scenario.traffic_drivers = "reactive"`): every autopilot, random or placed (a queue's cars),
+# applies its longitudinal command after a reaction time drawn in REACTION_S [s] (`AutopilotParams.accel_lag_s`); the
+# range of brake reaction times in car following (about 0.5-1.5 s: Treiber & Kesting, Traffic Flow Dynamics, 2013,
+# ch. 12; Green, Transportation Human Factors 2000), set once, not fitted.
+REACTION_S = (0.5, 1.2)
+TRAFFIC_DRIVERS = ("uniform", "varied", "overtaking", "reactive")
 
 
 def personality(name: str) -> HumanParams:

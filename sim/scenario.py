@@ -209,7 +209,8 @@ class Scenario:
     traffic_drivers: str = "uniform"  # the random autopilots' IDM numbers: "uniform" (the defaults) or "varied"
     #                                   (drawn per car from `sim.driver_spec.VARIED_TRAFFIC`, each car starting at its
     #                                   cruise speed instead of half the limit), or "overtaking" (varied, and most cars
-    #                                   pass slower ones: `sim.driver_spec.OVERTAKE_SHARE`)
+    #                                   pass slower ones: `sim.driver_spec.OVERTAKE_SHARE`), or "reactive" (every
+    #                                   autopilot, placed ones too, with a reaction time: `sim.driver_spec.REACTION_S`)
 
     def __post_init__(self) -> None:
         _check("Scenario", "name", isinstance(self.name, str) and self.name != "", self.name, "a non-empty name")
@@ -688,3 +689,11 @@ def highway_jam(seed: int = 0) -> Scenario:
             cars += queue(lane, s_head, int(rng.integers(4, 9)), v_head)
     return Scenario("highway_jam", "highway", player, duration_s=duration, seed=seed, town_seed=seed,
                     observer=observer, cars=tuple(cars))
+
+
+@register
+def highway_jam_reactive(seed: int = 0) -> Scenario:
+    """`highway_jam` whose queued autopilots react with a lag (`Scenario.traffic_drivers = "reactive"`: each applies its
+    car-following command 0.5-1.2 s after deciding it, `sim.driver_spec.REACTION_S`), as human drivers do: a follower
+    whose leader brakes keeps its pace for a moment before it brakes too. A training scene, not an evaluation one."""
+    return replace(highway_jam(seed), name="highway_jam_reactive", traffic_drivers="reactive")

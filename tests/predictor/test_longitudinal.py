@@ -439,6 +439,12 @@ def test_the_late_braker_calibration_is_for_fast_roads_only():
     assert abs(fast[0.3][4] - 28.0) < 0.3 < 28.0 - fast[0.0][4]
     town = [interpret(_road(None), hist, None, scene=Scene(vehicles=lead, model=m)).speeds for m in (on, off)]
     assert np.array_equal(town[0], town[1])  # a town street's limit: the model's own gap
+    # In slow traffic on the same fast road (a queue: below hold_fast_limit) a follower that has not braked yet has
+    # mostly not reacted yet: the model's own gap (simulated queues of drivers with reaction times, highway_jam_reactive).
+    slow_lead = {7: np.stack([50.0 + 4.5 + 12.0 + 9.0 * H * np.arange(1, N + 1), np.full(N, -1.75)], axis=1)}
+    queue = [interpret(_road(30.0), history(12.0, x_end=50.0), None, scene=Scene(vehicles=slow_lead, model=m)).speeds
+             for m in (on, off)]
+    assert np.array_equal(queue[0], queue[1]) and queue[1][9] < 11.0
 
 
 def test_a_standing_follower_keeps_the_standstill_gap_it_stands_at():

@@ -27,6 +27,7 @@ RUN_S = {
     "highway_traffic": 10.0,
     "highway_overtaking": 10.0,
     "highway_jam": 20.0,
+    "highway_jam_reactive": 10.0,
 }
 FRONT = 3.6  # [m] rear axle to front bumper of the default car
 

@@ -131,3 +131,30 @@ def test_highway_overtaking_drivers_pass_slower_cars_in_a_free_lane_and_the_othe
             for b in cars[i + 1:]:
                 if a.lane_id == b.lane_id:
                     assert math.hypot(a.x - b.x, a.y - b.y) > 6.0, (snap.time_s, a.agent_id, b.agent_id)
+
+
+def test_reactive_queue_drivers_apply_their_car_following_after_a_reaction_time():
+    from dataclasses import replace
+
+    from controllers.autopilot import LAG_BYPASS_DECEL, Autopilot, AutopilotParams
+    from controllers.build import build_agents
+    from sim.driver_spec import REACTION_S
+    from tests.factories import straight_road
+
+    sc = get_scenario("highway_jam_reactive", 9)
+    assert replace(sc, name="highway_jam", traffic_drivers="uniform") == get_scenario("highway_jam", 9)
+    lm = scenario_map(sc)
+    lags = [c.params.accel_lag_s for c in build_agents(sc, lm)[1].values() if type(c) is Autopilot]
+    plain = [c.params.accel_lag_s for c in build_agents(get_scenario("highway_jam", 9), lm)[1].values()
+             if type(c) is Autopilot]
+    assert len(lags) >= 10 and all(REACTION_S[0] <= x <= REACTION_S[1] for x in lags) and len(set(lags)) > 2
+    assert set(plain) == {0.0}
+    driver = Autopilot(replace(AutopilotParams(), accel_lag_s=0.3))  # 3 frames
+    driver.reset(straight_road().lanemap, 5, seed=0)
+    decided = [1.0, 1.0, 1.0, 1.0, -1.0, -1.0, -1.0, -1.0, -LAG_BYPASS_DECEL - 1.0]
+    applied = [driver._lagged(a) for a in decided]
+    assert applied[:7] == [1.0] * 7 and applied[7] == -1.0  # the brake comes 3 frames after it was decided
+    assert applied[8] == -LAG_BYPASS_DECEL - 1.0  # a hard brake at once
+    at_once = Autopilot(AutopilotParams())
+    at_once.reset(straight_road().lanemap, 6, seed=0)
+    assert [at_once._lagged(a) for a in decided] == decided
