@@ -28,7 +28,7 @@ ASSETS = Path(__file__).resolve().parents[1] / "assets"
 TEMPERATURE_STEPS = (0.7, 1.5, 2.0, 3.0)  # multiplicative trial steps of the modes' policy temperature
 ANCHOR_STEPS = (0.5, 2.0)  # multiplicative trial steps of the heading anchor's time constant
 WEIGHT_STEPS = (0.25, 0.5, 2.0, 4.0)  # multiplicative trial steps of a term weight
-SCENARIOS = ("random_town", "random_highway", "highway_traffic", "highway_jam")  # the seeded training scenes fit-weights can collect problems on
+SCENARIOS = ("random_town", "random_highway", "highway_traffic", "highway_overtaking", "highway_jam", "highway_jam_reactive")  # the seeded training scenes fit-weights can collect problems on
 DRIVER_STEPS = {  # trial values relative to the current one (multiplicative), per driver-model field
     "cruise_factor": (0.9, 0.95, 1.05, 1.1),
     "limit_weight": (0.25, 0.5, 1.5, 2.0),
@@ -213,7 +213,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seconds", type=float, default=30.0, help="episode length [s]")
     p.add_argument("--passes", type=int, default=2, help="coordinate-search passes (0: only the objective of --start)")
     p.add_argument("--scenario", choices=SCENARIOS, default="random_town",
-                   help="the seeded training scenes: random towns, random highways (80-120 km/h) or stop-and-go highway queues")
+                   help="the seeded training scenes: random towns, random highways (80-120 km/h; busy, with passing "
+                        "drivers) or stop-and-go highway queues (with reaction times)")
     p.add_argument("--start", default=None, help="start from this fit's JSON (default: the hand-set values)")
     p.add_argument("--others", choices=("predicted", "cv"), default="predicted",
                    help="moving obstacles of the problems: the online predictor's previous-round predictions (default) "
