@@ -37,8 +37,8 @@ INTENT_POLICY = {"left": Policy.TURN_LEFT, "straight": Policy.FORWARD, "right": 
 OVERTAKE_DV = 2.0  # [m/s] a leader this much slower than the cruise speed is worth passing (`overtake_s` > 0)
 OVERTAKE_MIN_SPEED = 8.0  # [m/s] slower than this the driver is in a queue, where nobody passes
 PASS_GAP_M = 10.0  # [m] bumper room kept to cars in the target lane of a pass or a return to the right
-LAG_BYPASS_DECEL = 4.0  # [m/s^2] braking this hard is applied at once even by a lagged driver (`accel_lag_s`)
 PASS_GAP_S = 3.0  # [s] plus this long at the closing speed of a car ahead slower, or behind faster, than the driver
+LAG_BYPASS_DECEL = 4.0  # [m/s^2] braking this hard is applied at once even by a lagged driver (`accel_lag_s`)
 
 
 class Autopilot:
