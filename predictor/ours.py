@@ -308,26 +308,29 @@ class OursPredictor:
                    for i, h in enumerate(histories)]
         else:
             out = list(self.policy_net.predict_proba(batch, contexts))
-        v_max = float(getattr(self.policy_net, "config", {}).get("max_speed", NET_MAX_SPEED))
-        fast_road = [False] * len(histories)  # a town-trained network read a car behind a leader on a highway as YIELD
+        return [None if beyond else p for p, beyond in zip(out, self._beyond_network(histories, ctx))]
+
+    def _beyond_network(self, histories: list[np.ndarray], ctx: PredictContext) -> list[bool]:
+        """Per history: outside the network's training range, i.e. seen faster than its max_speed within its t_obs
+        frames, or on a lane whose limit is above it (a town-trained network read a car behind a leader on a highway
+        as YIELD). Lanes are projected only on maps with a lane that fast."""
+        config = getattr(self.policy_net, "config", {})
+        v_max = float(config.get("max_speed", NET_MAX_SPEED))
+        t_obs = int(config.get("t_obs", len(histories[0])))
+        fast_road = [False] * len(histories)
         lm = ctx.lanemap
         if lm is not None and lm.derived(("ours", "max_speed_limit"), lambda m: max(ln.speed_limit for ln in m.lanes)) > v_max:
             lanes, _, _ = project_local(lm, np.stack([h[-1, :3] for h in histories]))
             fast_road = [lm.lane(int(k)).speed_limit > v_max for k in lanes]
-        return [None if float(np.max(h[-t_obs:, 3])) > v_max or fast else p
-                for h, p, fast in zip(histories, out, fast_road)]
+        return [float(np.max(h[-t_obs:, 3])) > v_max or fast for h, fast in zip(histories, fast_road)]
 
     def _kinematic(self, hist: np.ndarray, ctx: PredictContext) -> bool:
         """Whether a vehicle without network probabilities gets `lane_change_probs` instead of FORWARD alone: with a
-        network (not the no-policy ablation) and `lane_change_kinematics`, on a lane faster than the network's training
-        range or seen faster than it (where `policy_probs` leaves it to FORWARD)."""
+        network (not the no-policy ablation) and `lane_change_kinematics`, beyond the network's range (where
+        `policy_probs` leaves it to FORWARD)."""
         if not (self.lane_change_kinematics and self.use_policy and self.policy_net is not None and ctx.lanemap is not None):
             return False
-        v_max = float(getattr(self.policy_net, "config", {}).get("max_speed", NET_MAX_SPEED))
-        if float(np.max(hist[:, 3])) > v_max:
-            return True
-        lanes, _, _ = project_local(ctx.lanemap, hist[-1:, :3])
-        return ctx.lanemap.lane(int(lanes[0])).speed_limit > v_max
+        return self._beyond_network([hist], ctx)[0]
 
     # ------------------------------------------------------------------ predict
     def predict(self, history: np.ndarray, horizon: int, ctx: PredictContext) -> Prediction:
