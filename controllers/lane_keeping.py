@@ -8,18 +8,11 @@ import numpy as np
 
 from controllers.base import LanePlan, Observation, pure_pursuit
 from sim.car import CarParams, speed_pedal
-from sim.lanemap import Lane, LaneMap
-from sim.types import Command, Policy
+from sim.lanemap import LaneMap
+from sim.types import Command
 
 _STOP_DECEL = 3.0  # [m/s^2] braking used to stop at a dead end
 _STOP_MARGIN = 5.0  # [m] stop this far before the end of the last lane
-
-
-def _forward(lane: Lane) -> int | None:
-    for sid, pol in zip(lane.successors, lane.successor_policies):
-        if pol == Policy.FORWARD:
-            return sid
-    return lane.successors[0] if lane.successors else None
 
 
 class LaneKeeping:
@@ -62,7 +55,7 @@ class LaneKeeping:
         """Steering [rad] and pedal [-1, 1] for the next frame."""
         me = observation.snapshot.agent(self.agent_id)
         if self._plan is None:
-            self._plan = LanePlan(self.lanemap, _forward)
+            self._plan = LanePlan(self.lanemap, lambda lane: self.lanemap.forward_successor(lane.lane_id))
             self._plan.start(me)
         else:
             self._plan.update(me.x, me.y)

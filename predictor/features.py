@@ -119,8 +119,8 @@ def _turn_gap(lanemap: LaneMap, table: dict, lane_id: int, policy: Policy) -> fl
         if policy in ln.successor_policies:
             val = 0.0
         else:
-            fwd = [sid for sid, pol in zip(ln.successors, ln.successor_policies) if pol == Policy.FORWARD]
-            nxt = lanemap.lane(fwd[0]) if fwd else None
+            fwd = lanemap.forward_successor(lane_id, straight_only=True)
+            nxt = lanemap.lane(fwd) if fwd is not None else None
             if nxt is None or nxt.intersection_id != -1:
                 val = np.inf
             else:

@@ -17,7 +17,7 @@ from typing import TypeVar
 
 import numpy as np
 
-from sim.geometry import PolygonSet, SegmentIndex, arc_length
+from sim.geometry import PolygonSet, SegmentIndex, arc_length, heading_gap
 from sim.lanes import Crosswalk, Lane, Reference, StopLine, TrafficLight, _as_polyline
 from sim.routes import LANE_CHANGE_S, RouteQueries
 from sim.types import BoundaryType, Policy
@@ -36,6 +36,7 @@ __all__ = [
 _LOCATE_CELL_M = 6.0  # [m] grid cell of `locate_many` (>= its max_offset)
 _QUERY_BATCH = 256  # points per vectorised nearest-segment query (bounds memory, keeps candidates local)
 QUERY_MEMO = 4096  # exact single-pose queries kept per map (`LaneMap.query_memo`)
+BRANCH_CHORD_M = 30.0  # [m] a successor's first stretch whose direction tells the straight branch at a split
 T = TypeVar("T")
 
 
@@ -99,6 +100,7 @@ class LaneMap(RouteQueries):
             for sid, pol in zip(ln.successors, ln.successor_policies):
                 if pol in (Policy.TURN_LEFT, Policy.TURN_RIGHT):
                     self._entry_policy[sid] = pol
+        self._straight = {ln.lane_id: self._straightest(ln) for ln in self.lanes}
         self._derived = {}
         self._polygons = [np.concatenate([ln.left, ln.right[::-1]]) for ln in self.lanes] + list(self.junctions)
         self._polygon_set = PolygonSet(self._polygons)
@@ -120,6 +122,34 @@ class LaneMap(RouteQueries):
             if lt.light_id == light_id:
                 return lt
         raise KeyError(f"light_id {light_id} not in map {self.name!r}")
+
+    def forward_successor(self, lane_id: int, straight_only: bool = False) -> int | None:
+        """The lane that straight on leads to from the end of `lane_id`: its FORWARD successor, at a split into
+        several FORWARD branches (a real map's lane that forks, e.g. at an exit) the one that turns least from the
+        lane's end direction over its first BRANCH_CHORD_M; without a FORWARD successor the first successor (None
+        with `straight_only`); None without successors."""
+        sid = self._straight[lane_id]
+        if sid is not None or straight_only:
+            return sid
+        succ = self.lane(lane_id).successors
+        return succ[0] if succ else None
+
+    def _straightest(self, ln: Lane) -> int | None:
+        fwd = [sid for sid, pol in zip(ln.successors, ln.successor_policies) if pol == Policy.FORWARD]
+        if len(fwd) < 2:
+            return fwd[0] if fwd else None
+
+        def direction(poly: np.ndarray, at_end: bool) -> float:
+            s = arc_length(poly)
+            if at_end:
+                a = np.array([np.interp(s[-1] - BRANCH_CHORD_M, s, poly[:, k]) for k in (0, 1)])
+                d = poly[-1] - a
+            else:
+                d = np.array([np.interp(BRANCH_CHORD_M, s, poly[:, k]) for k in (0, 1)]) - poly[0]
+            return math.atan2(d[1], d[0])
+
+        h = direction(ln.centerline, True)
+        return min(fwd, key=lambda sid: float(heading_gap(direction(self.lane(sid).centerline, False), h)))
 
     def predecessors(self, lane_id: int) -> list[int]:
         """Lanes whose successors include `lane_id`."""

@@ -65,10 +65,10 @@ class RouteQueries:
             for sid, pol in zip(ln.successors, ln.successor_policies):
                 if pol == policy:
                     return path + [sid]
-            fwd = [sid for sid, pol in zip(ln.successors, ln.successor_policies) if pol == Policy.FORWARD]
-            if not fwd:
+            fwd = self.forward_successor(ln.lane_id, straight_only=True)
+            if fwd is None:
                 return None
-            ln = self.lane(fwd[0])
+            ln = self.lane(fwd)
             path.append(ln.lane_id)
             if ln.intersection_id != -1:  # a straight connector: turns are only offered before it
                 return None
@@ -129,10 +129,7 @@ class RouteQueries:
         ln = self.lane(lane_id)
 
         def forward(lane: Lane):
-            for sid, pol in zip(lane.successors, lane.successor_policies):
-                if pol == Policy.FORWARD:
-                    return sid
-            return lane.successors[0] if lane.successors else None
+            return self.forward_successor(lane.lane_id)
 
         if policy in (Policy.FORWARD, Policy.YIELD):
             poly, ids = self._follow(lane_id, s0, length, forward)
@@ -196,6 +193,5 @@ class RouteQueries:
             dist += ln.length - s_on
             if not ln.successors:
                 return None
-            fwd = [sid for sid, pol in zip(ln.successors, ln.successor_policies) if pol == Policy.FORWARD]
-            cur, s_on = (fwd or list(ln.successors))[0], 0.0
+            cur, s_on = self.forward_successor(cur), 0.0
         return None

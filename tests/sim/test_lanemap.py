@@ -293,3 +293,38 @@ def test_into_drivable_moves_only_outside_points_and_never_farther_from_an_insid
     assert near.sum() > 50 and lm.inside_drivable(moved[~inside][near]).all()  # outside, within the search: moved in
     np.testing.assert_allclose(d_out[near], edge[near], atol=0.06)  # by the distance to the edge (+ the margin)
     assert np.array_equal(moved[~inside][edge > 21.0], pts[~inside][edge > 21.0])  # far off the map: left alone
+
+
+# ------------------------------------------------------------------------------------------- lane splits
+def _fork(exit_first: bool = True):
+    """A 3.5 m lane along +x that forks at x = 100 into a lane straight on and one drifting 3.7 m to the right
+    over 25 m (as a real map's lane splits at an exit); both successors are FORWARD (under 15 degrees)."""
+    from sim.lanemap import Lane, LaneMap
+
+    def lane(lid, pts, succ=()):
+        pts = np.asarray(pts, dtype=float)
+        d = np.gradient(pts, axis=0)
+        n = np.stack([-d[:, 1], d[:, 0]], axis=1) / np.hypot(d[:, 0], d[:, 1])[:, None]
+        return Lane(lid, pts, pts + 1.75 * n, pts - 1.75 * n, successors=succ,
+                    successor_policies=(Policy.FORWARD,) * len(succ), speed_limit=30.0)
+
+    xs = np.linspace(0.0, 25.0, 11)
+    straight = lane(2, np.stack([100.0 + xs, np.zeros_like(xs)], 1), (4,))
+    branch = lane(3, np.stack([100.0 + xs, -3.7 * (xs / 25.0) ** 2], 1), (5,))
+    return LaneMap([lane(1, [[0.0, 0.0], [50.0, 0.0], [100.0, 0.0]], (3, 2) if exit_first else (2, 3)),
+                    straight, branch, lane(4, [[125.0, 0.0], [300.0, 0.0]]),
+                    lane(5, [[125.0, -3.7], [200.0, -3.7 - 20.0]])])
+
+
+@pytest.mark.parametrize("exit_first", [True, False])
+def test_straight_on_at_a_lane_split_is_the_branch_that_keeps_the_direction_whatever_the_file_order(exit_first):
+    lm = _fork(exit_first)
+    assert lm.forward_successor(1) == 2
+    ref = lm.reference_line(60.0, 0.0, 0.0, Policy.FORWARD, 150.0)
+    assert ref.lane_ids[:2] == (1, 2)
+    assert np.abs(ref.points[:, 1]).max() < 1e-6  # never drifts into the exit
+    # A car already on the exit branch follows it.
+    on_exit = lm.reference_line(118.0, -2.0, -0.25, Policy.FORWARD, 60.0)
+    assert on_exit.lane_ids[0] == 3 and on_exit.points[-1, 1] < -10.0
+    # Without a FORWARD successor the first one; none at a dead end.
+    assert lm.forward_successor(4) is None and lm.forward_successor(4, straight_only=True) is None
