@@ -13,6 +13,7 @@ from sim.lanes import Lane, Reference, StopLine
 from sim.types import BoundaryType, Policy
 
 _LANE_CHANGE_MIN_M = 20.0  # [m] shortest lane-change reference
+_MERGE_MIN_M = 10.0  # [m] a neighbour that goes on at least this far beyond a lane's end takes its merging traffic
 LANE_CHANGE_S = 3.5  # [s] typical lane-change duration
 _TURN_SEARCH_M = 80.0  # [m] how far ahead a turn/lane option is looked for
 SIBLING_OFFSET_M = 1.5  # [m] a pose this close to a sibling connector (and heading along it) may be on it
@@ -75,6 +76,24 @@ class RouteQueries:
             to_end += ln.length
         return None
 
+    def _merge_target(self, lane_id: int, end: np.ndarray) -> int | None:
+        """For a lane without successors: the neighbour lane (left or right, same direction) that goes on at least
+        _MERGE_MIN_M beyond the lane's end point `end` (the farthest, a BROKEN boundary first), or None (the end of
+        every lane there: the map's border)."""
+        ln = self.lane(lane_id)
+        if ln.successors:
+            return None
+        best, best_key = None, None
+        for nb, btype in ((ln.left_neighbor, ln.left_type), (ln.right_neighbor, ln.right_type)):
+            if nb is None:
+                continue
+            _, s_end, _ = self.project(end[None], lane_id=nb)
+            ahead, _ = self._follow(nb, float(s_end[0]), 2.0 * _MERGE_MIN_M, lambda lane: self.forward_successor(lane.lane_id))
+            key = (btype == BoundaryType.BROKEN, float(arc_length(ahead)[-1]))
+            if key[1] >= _MERGE_MIN_M and (best_key is None or key > best_key):
+                best, best_key = nb, key
+        return best
+
     def sibling_connector(self, lane_id: int, x: float, y: float, yaw: float, policy: Policy) -> tuple[int, float] | None:
         """On a junction connector: the connector from the same approach lane that is entered by `policy` (FORWARD
         and YIELD: the straight one) and that the pose also lies on (within SIBLING_OFFSET_M, heading within
@@ -133,6 +152,14 @@ class RouteQueries:
 
         if policy in (Policy.FORWARD, Policy.YIELD):
             poly, ids = self._follow(lane_id, s0, length, forward)
+            blend = max(_LANE_CHANGE_MIN_M, LANE_CHANGE_S * speed)  # a merge starts this far before the lane's end
+            own, own_ids = self._follow(lane_id, s0, length + blend, forward)
+            merge = self._merge_target(own_ids[-1], own[-1]) if arc_length(own)[-1] < length + blend - step else None
+            if merge is not None:  # the lane ends beside one that goes on (a lane drop): merge into it
+                other, ids_nb = self._follow(merge, float(self.project(own[:1], lane_id=merge)[1][0]), length, forward)
+                poly = _merge(resample(own, step), resample(other, step), blend)
+                poly = poly[arc_length(poly) <= length]
+                ids = own_ids + ids_nb
         elif policy in (Policy.TURN_LEFT, Policy.TURN_RIGHT):
             path = self._turn_path(lane_id, policy, _TURN_SEARCH_M, s0)
             if path is None:
@@ -195,3 +222,16 @@ class RouteQueries:
                 return None
             cur, s_on = self.forward_successor(cur), 0.0
         return None
+
+
+def _merge(own: np.ndarray, other: np.ndarray, blend_m: float) -> np.ndarray:
+    """A path along `own` (a lane that ends) that moves over to the parallel `other` (both resampled at one step from
+    abreast starting points) over the last `blend_m` [m] before own's end (its whole length when shorter), then
+    follows `other`: a smoothstep of the arc length, point by point as the lane-change reference."""
+    end = float(arc_length(own)[-1])
+    blend = max(min(blend_m, end), 1e-6)
+    w = np.clip((arc_length(other) - (end - blend)) / blend, 0.0, 1.0)
+    w = w * w * (3 - 2 * w)
+    pad = np.concatenate([own, np.repeat(own[-1:], max(len(other) - len(own), 0), axis=0)])[: len(other)]
+    w[len(own):] = 1.0
+    return (1 - w)[:, None] * pad + w[:, None] * other

@@ -10,6 +10,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from sim.geometry import arc_length
 from sim.town import generate_town
 from sim.types import BoundaryType, LightPhase, Policy
 from tests.factories import arc_road, four_way, straight_road, t_junction
@@ -296,18 +297,23 @@ def test_into_drivable_moves_only_outside_points_and_never_farther_from_an_insid
 
 
 # ------------------------------------------------------------------------------------------- lane splits
+def _lane(lid, pts, succ=(), **kw):
+    """A 3.5 m lane along the polyline `pts` whose successors `succ` are all FORWARD."""
+    from sim.lanemap import Lane
+
+    pts = np.asarray(pts, dtype=float)
+    d = np.gradient(pts, axis=0)
+    n = np.stack([-d[:, 1], d[:, 0]], axis=1) / np.hypot(d[:, 0], d[:, 1])[:, None]
+    return Lane(lid, pts, pts + 1.75 * n, pts - 1.75 * n, successors=succ,
+                successor_policies=(Policy.FORWARD,) * len(succ), speed_limit=30.0, **kw)
+
+
 def _fork(exit_first: bool = True):
     """A 3.5 m lane along +x that forks at x = 100 into a lane straight on and one drifting 3.7 m to the right
     over 25 m (as a real map's lane splits at an exit); both successors are FORWARD (under 15 degrees)."""
-    from sim.lanemap import Lane, LaneMap
+    from sim.lanemap import LaneMap
 
-    def lane(lid, pts, succ=()):
-        pts = np.asarray(pts, dtype=float)
-        d = np.gradient(pts, axis=0)
-        n = np.stack([-d[:, 1], d[:, 0]], axis=1) / np.hypot(d[:, 0], d[:, 1])[:, None]
-        return Lane(lid, pts, pts + 1.75 * n, pts - 1.75 * n, successors=succ,
-                    successor_policies=(Policy.FORWARD,) * len(succ), speed_limit=30.0)
-
+    lane = _lane
     xs = np.linspace(0.0, 25.0, 11)
     straight = lane(2, np.stack([100.0 + xs, np.zeros_like(xs)], 1), (4,))
     branch = lane(3, np.stack([100.0 + xs, -3.7 * (xs / 25.0) ** 2], 1), (5,))
@@ -328,3 +334,26 @@ def test_straight_on_at_a_lane_split_is_the_branch_that_keeps_the_direction_what
     assert on_exit.lane_ids[0] == 3 and on_exit.points[-1, 1] < -10.0
     # Without a FORWARD successor the first one; none at a dead end.
     assert lm.forward_successor(4) is None and lm.forward_successor(4, straight_only=True) is None
+
+
+def test_a_lane_that_ends_beside_one_that_goes_on_merges_into_it_and_the_border_of_every_lane_is_still_an_end():
+    from predictor.base import PredictContext
+    from predictor.baselines import LaneCV
+    from sim.lanemap import LaneMap
+
+    broken = BoundaryType.BROKEN
+    lm = LaneMap([_lane(1, [[0.0, 0.0], [100.0, 0.0]], left_neighbor=2, left_type=broken),
+                  _lane(2, [[0.0, 3.5], [300.0, 3.5]], right_neighbor=1, right_type=broken)])
+    ref = lm.reference_line(40.0, 0.0, 0.0, Policy.FORWARD, 150.0, speed=15.0)
+    assert ref.lane_ids == (1, 2)
+    s = arc_length(ref.points)
+    assert s[-1] > 140.0 and ref.points[-1, 1] == pytest.approx(3.5, abs=1e-6)
+    assert np.abs(ref.points[s < 5.0, 1]).max() < 1e-6  # still on its own lane, then over before its end at x 100
+    assert np.interp(100.0, ref.points[:, 0], ref.points[:, 1]) == pytest.approx(3.5, abs=1e-3)
+    assert np.all(np.diff(ref.points[:, 1]) >= -1e-9)  # one way over, no wobble
+    # lane_cv (the map-aware constant-velocity baseline) keeps its speed through the merge instead of stopping.
+    hist = np.array([[40.0 - 1.5 * (19 - k), 0.0, 0.0, 15.0] for k in range(20)])
+    pred = LaneCV().predict(hist, 40, PredictContext(lanemap=lm))
+    assert pred.points[-1, 0] == pytest.approx(100.0, abs=1.5) and pred.points[-1, 1] == pytest.approx(3.5, abs=0.05)
+    # Where every lane ends (the map's border), the reference ends there.
+    assert arc_length(lm.reference_line(250.0, 3.5, 0.0, Policy.FORWARD, 150.0).points)[-1] == pytest.approx(50.0, abs=0.5)
