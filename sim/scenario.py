@@ -595,10 +595,25 @@ def random_town(seed: int = 0) -> Scenario:
                     red_light_run_prob=round(float(rng.uniform(0.05, 0.25)), 3))
 
 
+LANE_KEEP_MIN_S = 10.0  # [s] a highway driver's scripted lane changes start at least this far apart
+
+
+def _spaced(events: list[ScriptEvent], last_s: float) -> tuple[ScriptEvent, ...]:
+    """Timed lane changes moved later where needed so that each starts LANE_KEEP_MIN_S after the one before (a
+    3-5 s change, then several seconds in the new lane, as highway drivers do), dropping those past `last_s` [s]."""
+    out: list[ScriptEvent] = []
+    for ev in events:
+        t = ev.t if not out else max(ev.t, round(out[-1].t + LANE_KEEP_MIN_S, 1))
+        if t <= last_s:
+            out.append(replace(ev, t=t))
+    return tuple(out)
+
+
 @register
 def random_highway(seed: int = 0) -> Scenario:
     """A seeded highway (`generate_highway`, town seed = seed): the player at 75-100 % of an 80-120 km/h limit
-    with 2-4 lane changes, 12-20 autopilot cars at their own speed factors; the highway-speed training scenes."""
+    with 1-4 lane changes at least LANE_KEEP_MIN_S apart, 12-20 autopilot cars at their own speed factors; the
+    highway-speed training scenes."""
     town = scenario_town("highway", seed)
     lm = town.lanemap
     rng = np.random.default_rng([seed, 2020])
@@ -606,9 +621,9 @@ def random_highway(seed: int = 0) -> Scenario:
     start = lanes[int(rng.integers(len(lanes)))]
     limit = lm.lane(start).speed_limit
     duration = 40.0
-    events = tuple(sorted((ScriptEvent(round(float(rng.uniform(2, duration - 6)), 1),
-                                       str(rng.choice(["lane_change_left", "lane_change_right"])))
-                           for _ in range(int(rng.integers(2, 5)))), key=lambda e: e.t))
+    events = _spaced(sorted((ScriptEvent(round(float(rng.uniform(2, duration - 6)), 1),
+                                         str(rng.choice(["lane_change_left", "lane_change_right"])))
+                             for _ in range(int(rng.integers(2, 5)))), key=lambda e: e.t), duration - 6)
     player = PlayerSpec(Placement(start, round(float(rng.uniform(80.0, 300.0)), 2),
                                   round(float(rng.uniform(0.75, 1.0)) * limit, 2)),
                         personality=str(rng.choice(list(PERSONALITIES))), events=events)

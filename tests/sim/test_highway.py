@@ -24,6 +24,19 @@ def test_random_highway_scenario_and_its_map_from_an_episode_meta():
     assert np.allclose(lm.lanes[0].centerline, generate_highway(9).lanemap.lanes[0].centerline)
 
 
+def test_random_highway_lane_changes_start_at_least_the_keeping_time_apart_within_the_drive():
+    from sim.scenario import LANE_KEEP_MIN_S
+
+    counts = []
+    for seed in range(60):
+        sc = get_scenario("random_highway", seed)
+        t = np.array([e.t for e in sc.player.events])
+        assert np.all(np.diff(t) >= LANE_KEEP_MIN_S - 1e-9) and t.min() >= 2.0 and t.max() <= sc.duration_s - 6.0
+        assert {e.do for e in sc.player.events} <= {"lane_change_left", "lane_change_right"}
+        counts.append(len(t))
+    assert min(counts) >= 1 and max(counts) >= 3  # most drives keep two or more changes
+
+
 def test_highway_traffic_draws_each_autopilot_its_own_idm_numbers_and_starts_it_at_cruise_speed():
     import math
     from dataclasses import replace
