@@ -245,7 +245,7 @@ class Autopilot:
 
     def _width(self, ln: Lane) -> float:
         """[m] the lane's width at the middle of its centre line: twice the distance to the left bound (computed once
-        per lane; `Lane.width` pairs resampled bounds by index, which drifts apart on a long curved lane)."""
+        per lane; cheaper than `Lane.width`, the mean along the whole lane)."""
         if ln.lane_id not in self.widths:
             mid = ln.centerline[len(ln.centerline) // 2]
             self.widths[ln.lane_id] = 2.0 * float(LineString(ln.left).distance(Point(mid)))

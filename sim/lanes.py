@@ -7,6 +7,7 @@ from dataclasses import dataclass
 from functools import cached_property
 
 import numpy as np
+import shapely
 
 from sim.geometry import arc_length, drop_duplicates, resample
 from sim.types import BoundaryType, LightPhase, Policy
@@ -76,11 +77,12 @@ class Lane:
 
     @property
     def width(self) -> float:
-        """Mean lane width [m] from the boundaries."""
-        a = resample(self.left, max(self.length / 10, 0.5))
-        b = resample(self.right, max(self.length / 10, 0.5))
-        n = min(len(a), len(b))
-        return float(np.mean(np.linalg.norm(a[:n] - b[:n], axis=1)))
+        """Mean lane width [m]: the distance from each of about ten points along the centre line to the left bound
+        plus that to the right bound, averaged. (Pairing the resampled bounds point by point, as before session 27,
+        drifts apart wherever one bound is longer than the other, e.g. on a curve: 151 m on a curved highway lane.)"""
+        c = shapely.points(resample(self.centerline, max(self.length / 10, 0.5)))
+        left, right = shapely.LineString(self.left), shapely.LineString(self.right)
+        return float(np.mean(shapely.distance(c, left) + shapely.distance(c, right)))
 
 
 @dataclass(frozen=True)

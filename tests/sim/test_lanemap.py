@@ -357,3 +357,12 @@ def test_a_lane_that_ends_beside_one_that_goes_on_merges_into_it_and_the_border_
     assert pred.points[-1, 0] == pytest.approx(100.0, abs=1.5) and pred.points[-1, 1] == pytest.approx(3.5, abs=0.05)
     # Where every lane ends (the map's border), the reference ends there.
     assert arc_length(lm.reference_line(250.0, 3.5, 0.0, Policy.FORWARD, 150.0).points)[-1] == pytest.approx(50.0, abs=0.5)
+
+
+def test_lane_width_is_the_distance_between_the_bounds_on_curves_too():
+    from sim.scenario import scenario_town
+
+    assert STRAIGHT.lanemap.lanes[0].width == pytest.approx(3.5, abs=1e-9)
+    assert ARC.lanemap.lanes[0].width == pytest.approx(3.5, abs=0.01)
+    highway = scenario_town("highway", 5000).lanemap  # 3-6 km lanes with long curves
+    assert all(ln.width == pytest.approx(3.5, abs=0.01) for ln in highway.lanes)

@@ -217,3 +217,30 @@ def test_driver_parameters_have_physical_ranges():
     for field, value in (("reaction_s", 1e308), ("wander_m", 1e308), ("lat_accel", 1e-300), ("max_accel", 1e308)):
         with pytest.raises(ValueError, match=f"HumanParams.{field}"):
             HumanParams(**{field: value})
+
+
+def test_random_town_construction_sites_stand_on_their_lanes_right_edge():
+    """The cones stand 0.35 m inside the right edge of the site's lane and the barrier 0.5 m beyond it (before session
+    27 a wrong `Lane.width` put most sites several metres off the road)."""
+    import numpy as np
+    import shapely
+
+    from sim.scenario import random_town, scenario_town
+
+    checked = 0
+    for seed in range(12):
+        sc = random_town(seed)
+        if not sc.obstacles:
+            continue
+        lm = scenario_town("town", seed).lanemap
+        barrier = next(o for o in sc.obstacles if o.kind == "barrier")
+        cones = np.array([(o.x, o.y) for o in sc.obstacles if o.kind == "cone"])
+        ln = lm.lane(int(lm.project(cones[len(cones) // 2][None])[0][0]))
+        area, edge = shapely.Polygon(np.concatenate([ln.left, ln.right[::-1]])), shapely.LineString(ln.right)
+        pts = shapely.points(cones)
+        assert shapely.contains(area, pts).all(), seed
+        assert np.allclose(shapely.distance(pts, edge), 0.35, atol=0.1), (seed, shapely.distance(pts, edge))
+        b = shapely.Point(barrier.x, barrier.y)
+        assert not area.contains(b) and edge.distance(b) == pytest.approx(0.5, abs=0.1)
+        checked += 1
+    assert checked >= 6
