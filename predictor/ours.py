@@ -36,6 +36,7 @@ ABLATIONS = {
 # town street: a highway), is outside what the network has learned, and gets FORWARD as without a network (a
 # checkpoint trained on faster scenes states its own "max_speed" in its config).
 NET_MAX_SPEED = 20.0
+OFF_MAP_M = 1.0  # [m] a car centre this far outside every mapped lane (its body mostly beyond the edge) is off the map
 
 
 @dataclass(frozen=True)
@@ -453,17 +454,22 @@ STAGE_KEYS = ("network_ms", "interpreter_ms", "cost_map_ms", "optimization_ms", 
 
 def off_map(hists: list[np.ndarray], ctxs: list[PredictContext], probs: list) -> tuple[list[PredictContext], list]:
     """The round's contexts and network probabilities with the map (and the probabilities) taken away from each
-    vehicle whose position lies outside every lane and junction polygon of its map: the map does not cover where it
-    drives (a recording's lane that the map leaves out), and would pull it onto a lane it is not on. One polygon query
-    for the vehicles sharing a map."""
+    vehicle whose position lies more than OFF_MAP_M outside every lane and junction polygon of its map: the map does
+    not cover where it drives (a recording's lane that the map leaves out), and would pull it onto a lane it is not
+    on. A car just over its lane's edge (hugging the curb, or a noisy track) keeps the map. One polygon query for
+    the vehicles sharing a map (and a nearest-point search for those outside)."""
     by_map: dict[int, list[int]] = {}
     for i, c in enumerate(ctxs):
         if c.lanemap is not None:
             by_map.setdefault(id(c.lanemap), []).append(i)
     for ids in by_map.values():
-        inside = ctxs[ids[0]].lanemap.inside_drivable(np.stack([hists[i][-1, :2] for i in ids]))
-        for i, ok in zip(ids, inside):
-            if not ok:
+        lm = ctxs[ids[0]].lanemap
+        pts = np.stack([hists[i][-1, :2] for i in ids])
+        out = np.flatnonzero(~lm.inside_drivable(pts))
+        if len(out):
+            gap = np.hypot(*(lm.into_drivable(pts[out], margin=0.0) - pts[out]).T)
+            for k in out[(gap > OFF_MAP_M) | (gap == 0.0)].tolist():  # 0: no polygon within the search radius
+                i = ids[k]
                 ctxs[i], probs[i] = replace(ctxs[i], lanemap=None), None
     return ctxs, probs
 

@@ -85,3 +85,8 @@ def test_a_car_outside_every_mapped_lane_is_predicted_without_the_map():
     assert np.all(np.abs(pred.points[:, 1] + 5.25) < 0.1)
     on = ours.predict(_history(-1.75, 0.0), 40, PredictContext(lanemap=one))  # on the lane: the map as before
     assert on.info["status"] != "guess (no map)"
+    # Just over the edge (0.5 m beyond it: a car hugging the curb, or tracking noise) keeps the map and its lane.
+    edge = _history(-4.0, 0.0)
+    assert not one.inside_drivable(edge[-1:, :2])[0]
+    near = ours.predict(edge, 40, PredictContext(lanemap=one))
+    assert near.info["status"] != "guess (no map)" and near.points[-1, 1] > -3.5
