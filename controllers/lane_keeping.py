@@ -55,7 +55,7 @@ class LaneKeeping:
         """Steering [rad] and pedal [-1, 1] for the next frame."""
         me = observation.snapshot.agent(self.agent_id)
         if self._plan is None:
-            self._plan = LanePlan(self.lanemap, lambda lane: self.lanemap.forward_successor(lane.lane_id))
+            self._plan = LanePlan(self.lanemap, self.lanemap.straight_on)
             self._plan.start(me)
         else:
             self._plan.update(me.x, me.y)

@@ -76,6 +76,10 @@ class RouteQueries:
             to_end += ln.length
         return None
 
+    def straight_on(self, lane: Lane) -> int | None:
+        """`forward_successor` of a lane record: the choice of a walk along straight successors (`_follow`, `LanePlan`)."""
+        return self.forward_successor(lane.lane_id)
+
     def _merge_target(self, lane_id: int, end: np.ndarray) -> int | None:
         """For a lane without successors: the neighbour lane (left or right, same direction) that goes on at least
         _MERGE_MIN_M beyond the lane's end point `end` (the farthest, a BROKEN boundary first), or None (the end of
@@ -88,7 +92,7 @@ class RouteQueries:
             if nb is None:
                 continue
             _, s_end, _ = self.project(end[None], lane_id=nb)
-            ahead, _ = self._follow(nb, float(s_end[0]), 2.0 * _MERGE_MIN_M, lambda lane: self.forward_successor(lane.lane_id))
+            ahead, _ = self._follow(nb, float(s_end[0]), 2.0 * _MERGE_MIN_M, self.straight_on)
             key = (btype == BoundaryType.BROKEN, float(arc_length(ahead)[-1]))
             if key[1] >= _MERGE_MIN_M and (best_key is None or key > best_key):
                 best, best_key = nb, key
@@ -147,8 +151,7 @@ class RouteQueries:
             lane_id, s0 = sib
         ln = self.lane(lane_id)
 
-        def forward(lane: Lane):
-            return self.forward_successor(lane.lane_id)
+        forward = self.straight_on
 
         if policy in (Policy.FORWARD, Policy.YIELD):
             poly, ids = self._follow(lane_id, s0, length, forward)

@@ -34,7 +34,7 @@ def test_random_highway_lane_changes_start_at_least_the_keeping_time_apart_withi
         assert np.all(np.diff(t) >= LANE_KEEP_MIN_S - 1e-9) and t.min() >= 2.0 and t.max() <= sc.duration_s - 6.0
         assert {e.do for e in sc.player.events} <= {"lane_change_left", "lane_change_right"}
         counts.append(len(t))
-    assert min(counts) >= 1 and max(counts) >= 3  # most drives keep two or more changes
+    assert min(counts) >= 1 and max(counts) >= 3  # a change is dropped only when it would come too late
 
 
 def test_highway_traffic_draws_each_autopilot_its_own_idm_numbers_and_starts_it_at_cruise_speed():
