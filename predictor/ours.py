@@ -217,6 +217,9 @@ class OursPredictor:
         policy_temperature: the network's probabilities are taken to the power 1 / T (then renormalised over
             the feasible policies) before the modes are chosen and weighted (T > 1 flattens an over-confident
             network, so a likely FORWARD stays a mode beside a confident maneuver; fitted with the weights).
+        lane_change_scale: the tempered LANE_CHANGE_LEFT / RIGHT probabilities are multiplied by this (then
+            renormalised) before the modes are chosen: < 1 discounts the network's lane-change belief (chosen on
+            training towns, `assets/ours_params.json`; 1 leaves the network as it is).
         anchor_tau_s: [s] time constant of the measured-heading anchor at the start (`heading_anchor`).
         label: the name, when not derived from the flags (e.g. "ours_handset").
         mode_spec: how `Prediction.modes` is formed (`predictor.modes`): the policy modes (optimized, weighted as
@@ -252,11 +255,14 @@ class OursPredictor:
     max_modes: int = 3
     lane_change_kinematics: bool = False
     policy_temperature: float = 1.0
+    lane_change_scale: float = 1.0
     anchor_tau_s: float = 0.5
     label: str = ""
     mode_spec: ModeSpec = field(default_factory=ModeSpec)  # Prediction.modes: policy modes + longitudinal variants
 
     def __post_init__(self) -> None:
+        if not (math.isfinite(self.lane_change_scale) and self.lane_change_scale >= 0):
+            raise ValueError(f"OursPredictor lane_change_scale = {self.lane_change_scale!r}; expected a number >= 0")
         w = dict(self.params.weights)
         if not self.use_static:
             w["g"] = w["s"] = 0.0
@@ -325,6 +331,17 @@ class OursPredictor:
             fast_road = [lm.lane(int(k)).speed_limit > v_max for k in lanes]
         return [float(np.max(h[-t_obs:, 3])) > v_max or fast for h, fast in zip(histories, fast_road)]
 
+    def _tempered(self, probs: np.ndarray) -> np.ndarray:
+        """The network's probabilities as the interpreter weighs them: to the power 1 / policy_temperature, the lane
+        changes times lane_change_scale, renormalised (unchanged if that would leave nothing)."""
+        t = np.asarray(probs, dtype=float) ** (1.0 / self.policy_temperature)
+        if self.lane_change_scale == 1.0:
+            return t
+        scaled = t.copy()
+        scaled[[Policy.LANE_CHANGE_LEFT, Policy.LANE_CHANGE_RIGHT]] *= self.lane_change_scale
+        total = scaled.sum()
+        return scaled / total if total > 0 else t
+
     def _kinematic(self, hist: np.ndarray, ctx: PredictContext) -> bool:
         """Whether a vehicle without network probabilities gets `lane_change_probs` instead of FORWARD alone: with a
         network (not the no-policy ablation) and `lane_change_kinematics`, beyond the network's range (where
@@ -390,7 +407,7 @@ class OursPredictor:
                       pedestrians=ctx.pedestrians if self.use_moving else {}, model=self.driver,
                       light_ages=tuple(ctx.light_ages), pedestrian_ages=ctx.pedestrian_ages,
                       green_in=green_times(ctx) if self.use_context and self.use_spat else ())
-        tempered = None if probs is None else np.asarray(probs, dtype=float) ** (1.0 / self.policy_temperature)
+        tempered = None if probs is None else self._tempered(probs)
         if probs is None and self._kinematic(hist, ctx):  # beyond the network: lane changes from the lateral motion
             probs = tempered = lane_change_probs(ctx.lanemap, hist, ctx.dt)
         modes = interpret_modes(ctx.lanemap, hist, tempered, n=n, h=ctx.dt, speed_limit=self.use_context, scene=scene,

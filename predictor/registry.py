@@ -59,6 +59,11 @@ def load_fitted(path: str | os.PathLike | None = FITTED_PARAMS) -> dict:
                 if not (math.isfinite(v) and v > 0):
                     raise ValueError(f"{name} = {v!r}, expected > 0")
                 out[name] = v
+        if "lane_change_scale" in data:
+            v = float(data["lane_change_scale"])
+            if not (math.isfinite(v) and v >= 0):
+                raise ValueError(f"lane_change_scale = {v!r}, expected >= 0")
+            out["lane_change_scale"] = v
         return out
     except (OSError, UnicodeDecodeError, json.JSONDecodeError, KeyError, TypeError, ValueError) as exc:
         raise ValueError(f"{path}: fitted parameters unreadable ({exc}); expected the JSON of `trajpred fit-weights`"

@@ -235,6 +235,26 @@ def test_ours_modes_are_its_policies_and_their_variants_and_the_point_forecast_s
     assert np.linalg.norm(slow[-1] - hist[-1, :2]) < np.linalg.norm(p.modes.points[at["FORWARD"]][-1] - hist[-1, :2])
 
 
+def test_lane_change_scale_discounts_the_lane_change_mode_by_its_factor():
+    lm = straight_road().lanemap
+    hist = np.c_[np.linspace(40, 50, 40), np.full(40, -5.25), np.zeros(40), np.full(40, 10.0)]
+    probs = np.array([0.5, 0.0, 0.0, 0.0, 0.5, 0.0])  # FORWARD vs LANE_CHANGE_LEFT
+
+    def weights(scale):
+        p = OursPredictor(lane_change_scale=scale)._low_level(hist, probs, 40, PredictContext(lanemap=lm), (0.0, 0.0))
+        return {q: wk for q, wk, _ in p.info["modes"]}
+
+    full, half, none = weights(1.0), weights(0.5), weights(0.0)
+    ratio = full["FORWARD"] / full["LANE_CHANGE_LEFT"]
+    assert half["FORWARD"] / half["LANE_CHANGE_LEFT"] == pytest.approx(2.0 * ratio)
+    assert list(none) == ["FORWARD"]  # no lane-change belief left: FORWARD alone
+    only = np.array([0.0, 0.0, 0.0, 0.0, 1.0, 0.0])  # nothing but a lane change: kept rather than nothing at all
+    assert np.array_equal(OursPredictor(lane_change_scale=0.0)._tempered(only), only)
+    for bad in (-0.5, float("nan")):
+        with pytest.raises(ValueError, match="lane_change_scale"):
+            OursPredictor(lane_change_scale=bad)
+
+
 def test_speed_variant_retimes_the_path_and_never_reverses():
     state = np.array([0.0, 0.0, 0.0, 10.0])
     path = _line(10.0)
