@@ -234,8 +234,12 @@ class OursPredictor:
             off by default (on the training highways it helps where drivers pass, and costs the scripted player's
             reversed lane changes more; see the README).
 
-    A vehicle whose position lies outside every lane and junction polygon of the map (a real recording's lane that
-    the map leaves out) is predicted without the map: the map would pull it onto a lane it is not on.
+        off_map_hold_s: [s] a vehicle is predicted without the map (see below) only if it was already off the map this
+            long ago in its history (0: from the first frame it is off).
+
+    A vehicle whose position lies more than OFF_MAP_M outside every lane and junction polygon of the map (a real
+    recording's lane that the map leaves out), now and `off_map_hold_s` earlier, is predicted without the map: the
+    map would pull it onto a lane it is not on.
     """
 
     policy_net: object | None = None
@@ -257,12 +261,15 @@ class OursPredictor:
     policy_temperature: float = 1.0
     lane_change_scale: float = 1.0
     anchor_tau_s: float = 0.5
+    off_map_hold_s: float = 1.0
     label: str = ""
     mode_spec: ModeSpec = field(default_factory=ModeSpec)  # Prediction.modes: policy modes + longitudinal variants
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.lane_change_scale) and self.lane_change_scale >= 0):
             raise ValueError(f"OursPredictor lane_change_scale = {self.lane_change_scale!r}; expected a number >= 0")
+        if not (math.isfinite(self.off_map_hold_s) and self.off_map_hold_s >= 0):
+            raise ValueError(f"OursPredictor off_map_hold_s = {self.off_map_hold_s!r}; expected a number >= 0 [s]")
         w = dict(self.params.weights)
         if not self.use_static:
             w["g"] = w["s"] = 0.0
@@ -367,7 +374,7 @@ class OursPredictor:
         probs = self.policy_probs(hists, ctxs[0]) if hists else []
         k = max(len(hists), 1)
         net = ((time.perf_counter() - t0) * 1e3 / k, (time.thread_time() - c0) * 1e3 / k)
-        ctxs, probs = off_map(hists, list(ctxs), probs)
+        ctxs, probs = off_map(hists, list(ctxs), probs, self.off_map_hold_s)
         if "_low_level" in vars(self):  # an instance override (fit-weights records the problems): one at a time
             return [self._low_level(h, p, n, c, net) for h, p, c in zip(hists, probs, ctxs)]
         return self._round([self._stages(h, p, n, c, net) for h, p, c in zip(hists, probs, ctxs)])
@@ -469,25 +476,31 @@ class OursPredictor:
 STAGE_KEYS = ("network_ms", "interpreter_ms", "cost_map_ms", "optimization_ms", "forecast_ms", "total_ms")  # info[...]
 
 
-def off_map(hists: list[np.ndarray], ctxs: list[PredictContext], probs: list) -> tuple[list[PredictContext], list]:
+def off_map(hists: list[np.ndarray], ctxs: list[PredictContext], probs: list, hold_s: float = 0.0
+            ) -> tuple[list[PredictContext], list]:
     """The round's contexts and network probabilities with the map (and the probabilities) taken away from each
-    vehicle whose position lies more than OFF_MAP_M outside every lane and junction polygon of its map: the map does
-    not cover where it drives (a recording's lane that the map leaves out), and would pull it onto a lane it is not
-    on. A car just over its lane's edge (hugging the curb, or a noisy track) keeps the map. One polygon query for
-    the vehicles sharing a map (and a nearest-point search for those outside)."""
+    vehicle whose position lies more than OFF_MAP_M outside every lane and junction polygon of its map, now and
+    `hold_s` [s] earlier in its history (its oldest row if the history is shorter): the map does not cover where it
+    drives (a recording's lane that the map leaves out), and would pull it onto a lane it is not on. A car just over
+    its lane's edge (hugging the curb, or a noisy track), or one that has just left the mapped area (a wide turn), keeps
+    the map. One polygon query for the vehicles sharing a map (and a nearest-point search for those outside)."""
     by_map: dict[int, list[int]] = {}
     for i, c in enumerate(ctxs):
         if c.lanemap is not None:
             by_map.setdefault(id(c.lanemap), []).append(i)
     for ids in by_map.values():
         lm = ctxs[ids[0]].lanemap
-        pts = np.stack([hists[i][-1, :2] for i in ids])
-        out = np.flatnonzero(~lm.inside_drivable(pts))
-        if len(out):
-            gap = np.hypot(*(lm.into_drivable(pts[out], margin=0.0) - pts[out]).T)
-            for k in out[(gap > OFF_MAP_M) | (gap == 0.0)].tolist():  # 0: no polygon within the search radius
-                i = ids[k]
-                ctxs[i], probs[i] = replace(ctxs[i], lanemap=None), None
+        far = list(ids)
+        for back in (0.0, hold_s) if hold_s > 0 else (0.0,):
+            if not far:
+                break
+            rows = [min(round(back / ctxs[i].dt), len(hists[i]) - 1) for i in far]
+            pts = np.stack([hists[i][-1 - r, :2] for i, r in zip(far, rows)])
+            out = np.flatnonzero(~lm.inside_drivable(pts))
+            gap = np.hypot(*(lm.into_drivable(pts[out], margin=0.0) - pts[out]).T) if len(out) else np.zeros(0)
+            far = [far[k] for k in out[(gap > OFF_MAP_M) | (gap == 0.0)].tolist()]  # 0: no polygon within the radius
+        for i in far:
+            ctxs[i], probs[i] = replace(ctxs[i], lanemap=None), None
     return ctxs, probs
 
 

@@ -4,6 +4,7 @@ training towns): `predictor.lane_change` and its use in ours."""
 from dataclasses import replace
 
 import numpy as np
+import pytest
 
 from predictor.base import PredictContext
 from predictor.lane_change import lane_change_probs, lateral_speed
@@ -90,3 +91,12 @@ def test_a_car_outside_every_mapped_lane_is_predicted_without_the_map():
     assert not one.inside_drivable(edge[-1:, :2])[0]
     near = ours.predict(edge, 40, PredictContext(lanemap=one))
     assert near.info["status"] != "guess (no map)" and near.points[-1, 1] > -3.5
+    # Just left the mapped area (1.75 m beyond the edge now, on the lane 1 s ago: a wide turn, not an unmapped lane)
+    # keeps the map; without the hold (`off_map_hold_s` 0) the map goes at once.
+    left = _history(-5.25, -3.5)
+    assert one.inside_drivable(left[-11:-10, :2])[0] and not one.inside_drivable(left[-1:, :2])[0]
+    assert ours.predict(left, 40, PredictContext(lanemap=one)).info["status"] != "guess (no map)"
+    at_once = replace(ours, off_map_hold_s=0.0).predict(left, 40, PredictContext(lanemap=one))
+    assert at_once.info["status"] == "guess (no map)"
+    with pytest.raises(ValueError, match="off_map_hold_s"):
+        replace(ours, off_map_hold_s=-1.0)
