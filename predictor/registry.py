@@ -53,17 +53,12 @@ def load_fitted(path: str | os.PathLike | None = FITTED_PARAMS) -> dict:
     try:
         data = json.loads(Path(path).read_text(encoding="utf-8"))
         out = {"params": OptimizerParams(weights=dict(data["weights"])), "driver": DriverModel(**data["driver"])}
-        for name in ("policy_temperature", "anchor_tau_s"):
+        for name, zero_ok in (("policy_temperature", False), ("anchor_tau_s", False), ("lane_change_scale", True)):
             if name in data:
                 v = float(data[name])
-                if not (math.isfinite(v) and v > 0):
-                    raise ValueError(f"{name} = {v!r}, expected > 0")
+                if not (math.isfinite(v) and (v >= 0 if zero_ok else v > 0)):
+                    raise ValueError(f"{name} = {v!r}, expected {'>=' if zero_ok else '>'} 0")
                 out[name] = v
-        if "lane_change_scale" in data:
-            v = float(data["lane_change_scale"])
-            if not (math.isfinite(v) and v >= 0):
-                raise ValueError(f"lane_change_scale = {v!r}, expected >= 0")
-            out["lane_change_scale"] = v
         return out
     except (OSError, UnicodeDecodeError, json.JSONDecodeError, KeyError, TypeError, ValueError) as exc:
         raise ValueError(f"{path}: fitted parameters unreadable ({exc}); expected the JSON of `trajpred fit-weights`"
