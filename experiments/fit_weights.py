@@ -123,7 +123,7 @@ def objective(predictor, problems: list[tuple]) -> float:
 
 def fit(problems: list[tuple], base, passes: int = 2, log=print) -> tuple[dict, dict, dict, float, float]:
     """Coordinate search from `base` (an OursPredictor); returns (weights, driver fields, the predictor's fitted
-    fields (policy_temperature, anchor_tau_s; lane_change_scale carried from `base` unsearched), start J, final J)."""
+    fields (policy_temperature, anchor_tau_s; lane_change_scale and yield_scale carried from `base` unsearched), start J, final J)."""
     from predictor.longitudinal import DriverModel
     from predictor.optimizer import OptimizerParams
 
@@ -171,8 +171,9 @@ def fit(problems: list[tuple], base, passes: int = 2, log=print) -> tuple[dict, 
         if not improved:
             break
     OptimizerParams(weights=weights)  # validates
-    return weights, driver, {"policy_temperature": temp, "anchor_tau_s": anchor,
-                             "lane_change_scale": base.lane_change_scale}, j0, best  # the last one is carried, not searched
+    return (weights, driver, {"policy_temperature": temp, "anchor_tau_s": anchor,
+                             "lane_change_scale": base.lane_change_scale, "yield_scale": base.yield_scale},
+            j0, best)  # the scales are carried, not searched
 
 
 def _run(args: argparse.Namespace) -> int:

@@ -220,6 +220,7 @@ class OursPredictor:
         lane_change_scale: the tempered LANE_CHANGE_LEFT / RIGHT probabilities are multiplied by this (then
             renormalised) before the modes are chosen: < 1 discounts the network's lane-change belief (chosen on
             training towns, `assets/ours_params.json`; 1 leaves the network as it is).
+        yield_scale: the same for the tempered YIELD probability.
         anchor_tau_s: [s] time constant of the measured-heading anchor at the start (`heading_anchor`).
         label: the name, when not derived from the flags (e.g. "ours_handset").
         mode_spec: how `Prediction.modes` is formed (`predictor.modes`): the policy modes (optimized, weighted as
@@ -260,14 +261,16 @@ class OursPredictor:
     lane_change_kinematics: bool = False
     policy_temperature: float = 1.0
     lane_change_scale: float = 1.0
+    yield_scale: float = 1.0
     anchor_tau_s: float = 0.5
     off_map_hold_s: float = 1.0
     label: str = ""
     mode_spec: ModeSpec = field(default_factory=ModeSpec)  # Prediction.modes: policy modes + longitudinal variants
 
     def __post_init__(self) -> None:
-        if not (math.isfinite(self.lane_change_scale) and self.lane_change_scale >= 0):
-            raise ValueError(f"OursPredictor lane_change_scale = {self.lane_change_scale!r}; expected a number >= 0")
+        for name in ("lane_change_scale", "yield_scale"):
+            if not (math.isfinite(getattr(self, name)) and getattr(self, name) >= 0):
+                raise ValueError(f"OursPredictor {name} = {getattr(self, name)!r}; expected a number >= 0")
         if not (math.isfinite(self.off_map_hold_s) and self.off_map_hold_s >= 0):
             raise ValueError(f"OursPredictor off_map_hold_s = {self.off_map_hold_s!r}; expected a number >= 0 [s]")
         w = dict(self.params.weights)
@@ -340,12 +343,14 @@ class OursPredictor:
 
     def _tempered(self, probs: np.ndarray) -> np.ndarray:
         """The network's probabilities as the interpreter weighs them: to the power 1 / policy_temperature, the lane
-        changes times lane_change_scale, renormalised (unchanged if that would leave nothing)."""
+        changes times lane_change_scale and YIELD times yield_scale, renormalised (unchanged if that would leave
+        nothing)."""
         t = np.asarray(probs, dtype=float) ** (1.0 / self.policy_temperature)
-        if self.lane_change_scale == 1.0:
+        if self.lane_change_scale == 1.0 and self.yield_scale == 1.0:
             return t
         scaled = t.copy()
         scaled[[Policy.LANE_CHANGE_LEFT, Policy.LANE_CHANGE_RIGHT]] *= self.lane_change_scale
+        scaled[Policy.YIELD] *= self.yield_scale
         total = scaled.sum()
         return scaled / total if total > 0 else t
 

@@ -53,7 +53,8 @@ def load_fitted(path: str | os.PathLike | None = FITTED_PARAMS) -> dict:
     try:
         data = json.loads(Path(path).read_text(encoding="utf-8"))
         out = {"params": OptimizerParams(weights=dict(data["weights"])), "driver": DriverModel(**data["driver"])}
-        for name, zero_ok in (("policy_temperature", False), ("anchor_tau_s", False), ("lane_change_scale", True)):
+        for name, zero_ok in (("policy_temperature", False), ("anchor_tau_s", False), ("lane_change_scale", True),
+                              ("yield_scale", True)):
             if name in data:
                 v = float(data[name])
                 if not (math.isfinite(v) and (v >= 0 if zero_ok else v > 0)):

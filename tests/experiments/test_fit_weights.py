@@ -41,8 +41,8 @@ def test_start_from_a_missing_file_is_one_line(tmp_path, capsys):
 def test_the_shipped_fit_loads_and_records_its_provenance():
     data = json.loads(FITTED_PARAMS.read_text())
     assert data["towns"][1] < 100_000 and data["objective_fitted_m2"] <= data.get("objective_start_m2", data.get("objective_handset_m2"))
-    assert set(load_fitted()) >= {"params", "driver", "policy_temperature", "lane_change_scale"}
-    assert 0.0 <= load_fitted()["lane_change_scale"] <= 1.0
+    assert set(load_fitted()) >= {"params", "driver", "policy_temperature", "lane_change_scale", "yield_scale"}
+    assert 0.0 <= load_fitted()["lane_change_scale"] <= 1.0 and 0.0 <= load_fitted()["yield_scale"] <= 1.0
 
 
 def test_a_bad_lane_change_scale_is_one_line_naming_the_file_and_field(tmp_path):

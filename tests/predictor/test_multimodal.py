@@ -235,7 +235,7 @@ def test_ours_modes_are_its_policies_and_their_variants_and_the_point_forecast_s
     assert np.linalg.norm(slow[-1] - hist[-1, :2]) < np.linalg.norm(p.modes.points[at["FORWARD"]][-1] - hist[-1, :2])
 
 
-def test_lane_change_scale_discounts_the_lane_change_mode_by_its_factor():
+def test_lane_change_and_yield_scales_discount_their_modes_by_their_factors():
     lm = straight_road().lanemap
     hist = np.c_[np.linspace(40, 50, 40), np.full(40, -5.25), np.zeros(40), np.full(40, 10.0)]
     probs = np.array([0.5, 0.0, 0.0, 0.0, 0.5, 0.0])  # FORWARD vs LANE_CHANGE_LEFT
@@ -253,6 +253,11 @@ def test_lane_change_scale_discounts_the_lane_change_mode_by_its_factor():
     for bad in (-0.5, float("nan")):
         with pytest.raises(ValueError, match="lane_change_scale"):
             OursPredictor(lane_change_scale=bad)
+        with pytest.raises(ValueError, match="yield_scale"):
+            OursPredictor(yield_scale=bad)
+    probs3 = np.array([0.4, 0.2, 0.1, 0.1, 0.1, 0.1])  # FORWARD, YIELD, the turns, the lane changes
+    t = OursPredictor(yield_scale=0.5, lane_change_scale=0.5)._tempered(probs3)
+    assert t.sum() == pytest.approx(1.0) and t[1] / t[0] == pytest.approx(0.25) and t[4] / t[2] == pytest.approx(0.5)
 
 
 def test_speed_variant_retimes_the_path_and_never_reverses():
