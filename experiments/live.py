@@ -27,10 +27,15 @@ _PREDICTORS: dict = {}  # per process: config key -> predictor objects (loaded o
 
 
 def scenario_of(case: str, seed: int | None):
-    """The scenario of a case name ("random_town_<seed>" is the random town of `seed`)."""
+    """The scenario of a case name ("random_town_<seed>" is the random town of `seed`, "<preset>_<seed>" of a
+    validation scene the preset at `seed`)."""
     from sim import scenario as scn
 
-    return scn.get_scenario("random_town", seed) if case.startswith("random_town") else scn.get_scenario(case)
+    if case.startswith("random_town"):
+        return scn.get_scenario("random_town", seed)
+    if seed is not None and case.endswith(f"_{seed}"):
+        return scn.get_scenario(case.removesuffix(f"_{seed}"), seed)
+    return scn.get_scenario(case)
 
 
 def case_predictors(cfg, stride: int = 1) -> list:

@@ -55,6 +55,9 @@ PAPER_CASES = (
     "red_light_offence",
 )
 EXTRA_CASES = ("lane_change",)
+# Validation scenes of the paper cases' kinds on training towns (`sim.scenario`, seeds below EVAL_SEED0): a tuning run's
+# stand-in for the cases, `reproduce --validation N`; never an evaluation scene.
+VALIDATION_CASES = ("give_way_town", "red_light_town")
 TITLES = {
     "curved_road": "Curved road",
     "intersection_construction": "Intersection with road construction",
@@ -63,6 +66,8 @@ TITLES = {
     "red_light_offence": "Red light offence",
     "lane_change": "Lane change (multi-lane road)",
     "random_towns": "Held-out random towns",
+    "give_way_town": "Validation: left turn giving way to an oncoming car (training towns)",
+    "red_light_town": "Validation: red light, stop or run (training towns)",
 }
 EVAL_SEED0 = 100_000  # first held-out town seed; training uses seeds below it
 ASSETS = Path(__file__).resolve().parents[1] / "assets"
@@ -89,6 +94,8 @@ class ReproduceConfig:
             observer's camera (depth + segmentation, detector, tracker; `experiments.perception`) runs beside
             in the same episode, its rows named `<method>@camera` (CAMERA_METHODS), its perception scores in
             results.json.
+        validation_seeds: seeds of each VALIDATION_CASES scene (a tuning run: training town seeds only, with training
+            towns or none, the paper cases left out); each is scored like a paper case (the player, every frame).
         depth_noise: (sigma [m], relative sigma [-]) of the camera's depth per pixel, sigma = sigma_m + rel x depth
             (`sim.sensors.CameraSpec`; camera perception only); (0, 0): exact depth.
         exact_detections: the observer sees exact poses and speeds (the paper's set-up) instead of the
@@ -112,6 +119,7 @@ class ReproduceConfig:
     perception: str = "truth"
     residual: bool = False
     depth_noise: tuple[float, float] = (0.0, 0.0)  # ([m], [-]) the camera's per-pixel depth noise (camera perception)
+    validation_seeds: tuple[int, ...] = ()
 
     def __post_init__(self) -> None:
         check_perception(self.perception, "ReproduceConfig.perception")
@@ -128,6 +136,12 @@ class ReproduceConfig:
                 raise ValueError(f"ReproduceConfig.{name} = {getattr(self, name)!r}; expected >= 1 [frames]")
         if not self.methods or self.methods[0] != "ours":
             raise ValueError(f"ReproduceConfig.methods = {self.methods!r}; expected 'ours' first")
+        if self.validation_seeds:
+            bad = [s for s in self.validation_seeds if not (isinstance(s, int) and 0 <= s < EVAL_SEED0)]
+            if bad or (self.n_towns and self.town_seed0 >= EVAL_SEED0) or self.cases:
+                raise ValueError(f"ReproduceConfig.validation_seeds = {self.validation_seeds!r}; expected training seeds "
+                                 f"in [0, {EVAL_SEED0}), with training towns only (town_seed0 < {EVAL_SEED0} or no towns) "
+                                 "and no paper cases: a validation run is a tuning run")
         unknown = sorted(set(self.cases) - set(PAPER_CASES + EXTRA_CASES))
         if unknown:
             raise ValueError(f"ReproduceConfig.cases: unknown {unknown}; expected some of {PAPER_CASES + EXTRA_CASES}")
@@ -138,8 +152,10 @@ class ReproduceConfig:
         return self.methods + (camera_method_names(self.methods) if self.perception == "camera" else ())
 
     @classmethod
-    def make(cls, quick: bool = False, seeds: int | None = None, **kw) -> ReproduceConfig:
-        """The full or quick preset, with `seeds` held-out towns when given."""
+    def make(cls, quick: bool = False, seeds: int | None = None, validation: int = 0, validation_seed0: int = 6000,
+             **kw) -> ReproduceConfig:
+        """The full or quick preset, with `seeds` held-out towns when given; `validation` > 0: a tuning run of that many
+        seeds (from `validation_seed0`) of each validation scene in place of the paper cases."""
         if quick:
             base = {
                 "quick": True,
@@ -154,6 +170,8 @@ class ReproduceConfig:
             base = {}
         if seeds is not None:
             base["n_towns"] = seeds
+        if validation:
+            base.update(cases=(), validation_seeds=tuple(range(validation_seed0, validation_seed0 + validation)))
         base.update(kw)
         return cls(**base)
 
@@ -188,7 +206,7 @@ EVENT_KIND = {
 def _run_job(job: tuple) -> EpisodeLog:
     """One episode, or its validated cached log from an earlier interrupted run of the same config."""
     case, seed, media, cfg, out_dir, key = job
-    seconds = cfg.town_seconds if seed is not None else None
+    seconds = cfg.town_seconds if case.startswith("random_town") else None
     return cached_or_run(cache_path(out_dir, key, case), key, case,
                          lambda: run_case_episode(case, seed, cfg, out_dir if media else None, seconds=seconds))
 
@@ -241,12 +259,13 @@ def reproduce(
     out.mkdir(parents=True, exist_ok=True)
     cfg = config or ReproduceConfig.make(quick=quick, seeds=seeds)
     town_seeds = list(range(cfg.town_seed0, cfg.town_seed0 + cfg.n_towns))
-    held_out = cfg.town_seed0 >= EVAL_SEED0
+    held_out = cfg.town_seed0 >= EVAL_SEED0 and not cfg.validation_seeds
     town_note = (f"{len(town_seeds)} held-out towns, seeds >= {EVAL_SEED0} (training collections use seeds from 0 upward)"
                  if held_out else f"{len(town_seeds)} TRAINING towns (seeds < {EVAL_SEED0}): a tuning run, not an evaluation")
     key = cfg.key()  # once per run: code edited mid-run does not split the cache
     jobs = [(c, None, True, cfg, out, key) for c in cfg.cases]
     jobs += [(f"random_town_{s}", s, i == 0, cfg, out, key) for i, s in enumerate(town_seeds)]
+    jobs += [(f"{v}_{s}", s, False, cfg, out, key) for v in VALIDATION_CASES for s in cfg.validation_seeds]
     logs = run_jobs(jobs, _run_job, workers, progress, desc="reproduce", unit="episode", backend=backend,
                     address=address)
     ordered = [logs[j[0]] for j in jobs]
@@ -291,6 +310,19 @@ def reproduce(
             f"every observed vehicle, scored every {cfg.town_stride * FRAME_DT:.1f} s.",
             **{k: v for k, v in summ.items() if k != "inst_series"},
         }
+    for name in VALIDATION_CASES if cfg.validation_seeds else ():
+        vl = [logs[f"{name}_{s}"] for s in cfg.validation_seeds]
+        summ = summarize(vl, cfg.scored_methods)
+        cases[name] = {
+            "title": TITLES[name],
+            "kind": "validation",
+            "n_episodes": len(vl),
+            "seeds": [cfg.validation_seeds[0], cfg.validation_seeds[-1]],
+            "files": case_figures(out, name, TITLES[name], vl, summ, None),
+            "note": f"validation scenes on training towns (tuning only); seeds {cfg.validation_seeds[0]}.."
+            f"{cfg.validation_seeds[-1]}; the player, scored every frame.",
+            **{k: v for k, v in summ.items() if k != "inst_series"},
+        }
     runtime = metrics.runtime_summary([lg.timings for lg in ordered], STAGES + ("interpreter_ms", "total_ms"))
     n_rows = _write_csv(out / "predictions.csv", ordered, cfg.scored_methods)
     n_multi = _write_csv(out / "predictions_multi.csv", ordered, cfg.methods, multi=True)
@@ -300,7 +332,9 @@ def reproduce(
         + (f" --town-seed0 {cfg.town_seed0}" if not held_out else "") + f" --workers {workers}"
         + (" --exact-detections" if cfg.exact_detections else "")
         + (f" --perception {cfg.perception}" if cfg.perception != "truth" else "")
-        + (f" --depth-noise {cfg.depth_noise[0]:g},{cfg.depth_noise[1]:g}" if any(cfg.depth_noise) else ""),
+        + (f" --depth-noise {cfg.depth_noise[0]:g},{cfg.depth_noise[1]:g}" if any(cfg.depth_noise) else "")
+        + (f" --validation {len(cfg.validation_seeds)} --validation-seed0 {cfg.validation_seeds[0]}"
+           if cfg.validation_seeds else ""),
         "detections": "exact (simulator poses and speeds)" if cfg.exact_detections else
         "sensor model: position sigma 0.2 m, heading sigma 3 deg, 2 % missed, no speed measured; Kalman filter",
         **perception_results(cfg, logs, town_seeds),
@@ -344,6 +378,11 @@ def _parse_args(args: argparse.Namespace) -> int:
     if any(args.depth_noise):
         camera_spec(args.perception, args.depth_noise)  # a flag error names the flag
         kw["depth_noise"] = tuple(args.depth_noise)
+    if args.validation and args.seeds != 0 and (args.town_seed0 is None or args.town_seed0 >= EVAL_SEED0):
+        raise ValueError(f"--validation = {args.validation}: a tuning run on training seeds; expected --town-seed0 below "
+                         f"{EVAL_SEED0} for its towns, or --seeds 0 (the held-out towns are evaluation scenes)")
+    if args.validation:
+        kw.update(validation=args.validation, validation_seed0=args.validation_seed0)
     cfg = ReproduceConfig.make(quick=args.quick, seeds=args.seeds, **kw)
     res = reproduce(args.out, workers=args.workers, config=cfg, backend=args.backend, address=args.address)
     print(f"trajpred reproduce: wrote {res['files']['results_md']}")
@@ -355,7 +394,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("reproduce", help="the paper's experiments end to end: tables, figures, videos, runtime")
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--quick", action="store_true", help="reduced run (about 3 minutes)")
-    p.add_argument("--seeds", type=int, default=None, help="number of held-out random towns (default 50; quick 2)")
+    p.add_argument("--seeds", type=int, default=None, help="number of random towns (default 50 held-out; quick 2; 0: none)")
     p.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1),
                    help="parallel episode processes (default: min(2, cores)); results do not depend on it")
     p.add_argument("--policy-net", default=None, help="policy network checkpoint (default assets/policy_net.pt)")
@@ -368,5 +407,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "evaluate-real); off (default): the plain two-level predictor")
     p.add_argument("--town-seed0", type=int, default=None,
                    help=f"first town seed (default {EVAL_SEED0}, held out); below it: training towns, for tuning")
+    p.add_argument("--validation", type=int, default=0,
+                   help=f"tuning run: this many seeds of each validation scene ({', '.join(VALIDATION_CASES)}; training "
+                        "towns) in place of the paper cases; with --town-seed0 below the evaluation seeds, or --seeds 0")
+    p.add_argument("--validation-seed0", type=int, default=6000, help="first seed of the validation scenes (default 6000)")
     add_backend_args(p)
     p.set_defaults(func=_parse_args)

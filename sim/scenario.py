@@ -595,6 +595,95 @@ def random_town(seed: int = 0) -> Scenario:
                     red_light_run_prob=round(float(rng.uniform(0.05, 0.25)), 3))
 
 
+# -------------------------------------------------------------------------- validation scenes of the paper cases' kinds
+# On generated training towns (seeds below the evaluation seeds), with their own geometry, speeds and timings: the
+# kinds of situation the paper cases test, for choosing predictor settings without the evaluation scenes.
+_OPPOSITE = {"E": "W", "W": "E", "N": "S", "S": "N"}
+_LEFT_OF = {"W": "N", "N": "E", "E": "S", "S": "W"}  # the exit arm of a left turn from each approach arm
+
+
+def _arm_choices(town: Town, ok: Callable[[int, str], bool]) -> list[tuple[int, str]]:
+    """(node, approach arm) pairs of the town's intersections that pass `ok`, in a fixed order."""
+    return [(n.node_id, a) for n in town.spec.intersections for a in n.arms if ok(n.node_id, a)]
+
+
+def _approach_len(town: Town, node: int, arm: str) -> float:
+    """Length [m] of the rightmost lane entering `node` from `arm` (0 where there is none)."""
+    try:
+        lanes = town.approach(node, arm)
+    except KeyError:
+        return 0.0
+    return town.lanemap.lane(lanes[0]).length if lanes else 0.0
+
+
+def _signalised(town: Town, node: int, arm: str) -> bool:
+    return _approach_len(town, node, arm) > 0 and town.light_id(node, arm) >= 0
+
+
+@register
+def give_way_town(seed: int = 0) -> Scenario:
+    """A validation scene like `intersection_construction` on training town `seed`: the player turns left at a
+    4-way junction across an oncoming car that goes straight (both on GREEN), so it gives way first; start
+    distances, speeds and the oncoming car's pace are drawn from the seed."""
+    town = scenario_town("town", seed)
+    rng = np.random.default_rng([seed, 7101])
+
+    def ok(node: int, arm: str) -> bool:
+        opp = _OPPOSITE[arm]
+        return (town.connectors(node, arm, _LEFT_OF[arm]) != () and town.connectors(node, opp, arm) != ()
+                and _approach_len(town, node, arm) >= 90.0 and _approach_len(town, node, opp) >= 100.0)
+
+    choices = _arm_choices(town, ok)
+    if not choices:
+        raise ValueError(f"give_way_town: town {seed} has no 4-way junction with long enough approaches; "
+                         "expected another seed")
+    node, arm = choices[int(rng.integers(len(choices)))]
+    opp = _OPPOSITE[arm]
+    app, onc = town.approach(node, arm)[0], town.approach(node, opp)[0]
+    la, lo = town.lanemap.lane(app).length, town.lanemap.lane(onc).length
+    d_player = float(rng.uniform(55.0, min(85.0, la - 25.0)))
+    d_onc = d_player + float(rng.uniform(-5.0, 25.0))
+    green = [LightTiming(town.light_id(node, a), 40.0, 3.0, 40.0, 0.0) for a in (arm, opp) if _signalised(town, node, a)]
+    red = [LightTiming(town.light_id(node, a), 40.0, 3.0, 40.0, 43.0)
+           for a in (_LEFT_OF[arm], _LEFT_OF[opp]) if _signalised(town, node, a)]
+    player = PlayerSpec(Placement(app, round(la - d_player, 2), round(float(rng.uniform(8.0, 11.0)), 2)),
+                        personality=str(rng.choice(list(PERSONALITIES))), route=("left", "straight"))
+    oncoming = TrafficCar(Placement(onc, round(max(lo - d_onc, 5.0), 2), round(float(rng.uniform(8.0, 12.0)), 2)),
+                          speed_factor=round(float(rng.uniform(0.7, 1.0)), 2), route=("straight",))
+    return Scenario("give_way_town", "town", player, duration_s=24.0, seed=seed, town_seed=seed,
+                    observer=ObserverSpec(gap_m=12.0), cars=(oncoming,), lights=tuple(green + red),
+                    traffic=int(rng.integers(2, 6)))
+
+
+@register
+def red_light_town(seed: int = 0) -> Scenario:
+    """A validation scene like the two red-light cases on training town `seed`: the player approaches a junction
+    whose light is RED when it arrives and turns GREEN after a drawn wait; with a drawn chance (0.3) it is a
+    sporty driver who runs the red light instead."""
+    town = scenario_town("town", seed)
+    rng = np.random.default_rng([seed, 7102])
+    choices = _arm_choices(town, lambda node, arm: _signalised(town, node, arm) and _approach_len(town, node, arm) >= 100.0)
+    if not choices:
+        raise ValueError(f"red_light_town: town {seed} has no signalised approach of 100 m; expected another seed")
+    node, arm = choices[int(rng.integers(len(choices)))]
+    app = town.approach(node, arm)[0]
+    la = town.lanemap.lane(app).length
+    runs = bool(rng.random() < 0.3)
+    v0 = float(rng.uniform(9.0, 12.5))
+    red_for = float(rng.uniform(10.0, 16.0))  # [s] from the start until the light turns GREEN
+    # own arm: RED for t in [0, red_for) (phase = (t + offset) mod cycle, GREEN first); the crossing arms the opposite
+    lights = [LightTiming(town.light_id(node, a), 15.0, 3.0, red_for, 18.0)
+              for a in (arm, _OPPOSITE[arm]) if _signalised(town, node, a)]
+    lights += [LightTiming(town.light_id(node, a), red_for - 3.0, 3.0, 18.0, 0.0)
+               for a in (_LEFT_OF[arm], _OPPOSITE[_LEFT_OF[arm]]) if _signalised(town, node, a)]
+    player = PlayerSpec(Placement(app, round(la - float(rng.uniform(75.0, min(110.0, la - 25.0))), 2), round(v0, 2)),
+                        personality="sporty" if runs else str(rng.choice(list(PERSONALITIES))),
+                        route=("straight", "straight"),
+                        events=(ScriptEvent(0.0, "run_red_light"),) if runs else ())
+    return Scenario("red_light_town", "town", player, duration_s=24.0, seed=seed, town_seed=seed,
+                    lights=tuple(lights), traffic=int(rng.integers(2, 6)), red_light_run_prob=1.0 if runs else 0.0)
+
+
 LANE_KEEP_MIN_S = 10.0  # [s] a highway driver's scripted lane changes start at least this far apart
 
 

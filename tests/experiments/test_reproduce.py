@@ -147,3 +147,24 @@ def test_residual_flag_corrects_the_live_predictors_and_the_camera_gets_its_own(
     assert isinstance(cam, ResidualCorrected) and cam is not live[0] and cam.calib is not live[0].calib
     assert cam.inner is live[0].inner and cam.name == "ours"
     assert rp.ReproduceConfig.make(quick=True, residual=True).residual
+
+
+def test_validation_run_is_a_tuning_run_on_training_seeds(tmp_path, checkpoints):
+    for bad in ({"validation_seeds": (rp.EVAL_SEED0,), "cases": (), "n_towns": 0},  # an evaluation seed
+                {"validation_seeds": (6000,), "cases": ()},  # beside the held-out towns
+                {"validation_seeds": (6000,), "n_towns": 0}):  # beside the paper cases
+        with pytest.raises(ValueError, match="validation_seeds"):
+            rp.ReproduceConfig(**bad)
+    cfg = rp.ReproduceConfig.make(validation=1, validation_seed0=6001, seeds=0, methods=("ours", "cv"),
+                                  policy_net=checkpoints[0], rnn=checkpoints[1])
+    assert cfg.cases == () and cfg.validation_seeds == (6001,)
+    rp.reproduce(tmp_path, config=cfg, progress=False)
+    data = json.loads((tmp_path / "results.json").read_text())
+    assert set(data["cases"]) == set(rp.VALIDATION_CASES)
+    for name in rp.VALIDATION_CASES:
+        c = data["cases"][name]
+        assert c["kind"] == "validation" and c["seeds"] == [6001, 6001] and c["methods"]["ours"]["rmse_4s"] > 0
+    rows = [r.split(",") for r in (tmp_path / "predictions.csv").read_text().splitlines()[1:]]
+    assert {r[0] for r in rows} == {f"{n}_6001" for n in rp.VALIDATION_CASES}
+    assert {int(r[3]) for r in rows} == {0}  # the player only, as in the paper cases
+    assert "--validation 1 --validation-seed0 6001" in data["command"]

@@ -244,3 +244,44 @@ def test_random_town_construction_sites_stand_on_their_lanes_right_edge():
         assert not area.contains(b) and edge.distance(b) == pytest.approx(0.5, abs=0.1)
         checked += 1
     assert checked >= 6
+
+
+def _light_of_lane(lm, lane_id: int):
+    """The TrafficLight at the stop line that ends `lane_id`."""
+    lid = next(sl.light_id for sl in lm.stop_lines if sl.lane_id == lane_id)
+    return next(lt for lt in lm.lights if lt.light_id == lid)
+
+
+@pytest.mark.parametrize("seed", [6000, 6001, 6002, 7003])
+def test_give_way_scene_turns_left_across_an_oncoming_car_on_green(seed):
+    from sim.scenario import scenario_lanemap, scenario_town
+    from sim.types import LightPhase
+
+    sc = get_scenario("give_way_town", seed)
+    town = scenario_town("town", seed)
+    lm = scenario_lanemap(sc)
+    node, arm = next((n.node_id, a) for n in town.spec.intersections for a in n.arms
+                     if sc.player.start.lane in town.approach(n.node_id, a))
+    opposite = {"E": "W", "W": "E", "N": "S", "S": "N"}[arm]
+    assert sc.player.route[0] == "left" and town.connectors(node, arm, sc_mod._LEFT_OF[arm])
+    (oncoming,) = sc.cars
+    assert oncoming.start.lane in town.approach(node, opposite) and oncoming.route == ("straight",)
+    for lane in (sc.player.start.lane, oncoming.start.lane):  # both GREEN for the whole scene
+        light = _light_of_lane(lm, lane)
+        assert {light.phase(k) for k in range(0, int(sc.duration_s * 10), 5)} == {LightPhase.GREEN}
+    assert sc.town_seed == seed and sc.map == "town"
+
+
+@pytest.mark.parametrize("seed", range(6000, 6008))
+def test_red_light_scene_is_red_on_arrival_then_green_and_runs_only_when_scripted(seed):
+    from sim.scenario import scenario_lanemap
+    from sim.types import LightPhase
+
+    sc = get_scenario("red_light_town", seed)
+    light = _light_of_lane(scenario_lanemap(sc), sc.player.start.lane)
+    assert light.phase(0) == LightPhase.RED
+    green_at = light.time_to_green(0)
+    assert 10.0 <= green_at <= 16.0
+    assert light.phase(int(round(green_at * 10)) + 1) == LightPhase.GREEN
+    runs = any(e.do == "run_red_light" for e in sc.player.events)
+    assert (sc.red_light_run_prob == 1.0) == runs and (not runs or sc.player.personality == "sporty")
