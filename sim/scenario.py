@@ -684,6 +684,46 @@ def red_light_town(seed: int = 0) -> Scenario:
                     lights=tuple(lights), traffic=int(rng.integers(2, 6)), red_light_run_prob=1.0 if runs else 0.0)
 
 
+
+@register
+def crosswalk_town(seed: int = 0) -> Scenario:
+    """A validation scene like `pedestrian_crossing` on training town `seed`: the player drives straight through a
+    junction on GREEN while a pedestrian walks over the crosswalk at the box's entry, timed to step into the player's
+    lane when it is 15-35 m away (start distance, speed, the walker's pace and side drawn from the seed)."""
+    town = scenario_town("town", seed)
+    lm = town.lanemap
+    rng = np.random.default_rng([seed, 7103])
+    choices = []
+    for node, arm in _arm_choices(town, lambda n, a: _signalised(town, n, a) and _approach_len(town, n, a) >= 100.0):
+        for conn in town.connectors(node, arm, _OPPOSITE[arm])[:1]:
+            for cw in lm.crosswalks:
+                mid = np.add(cw.p0, cw.p1)[None] / 2
+                _, s_c, d_c = lm.project(mid, lane_id=conn)
+                if abs(float(d_c[0])) < 2.5 and float(s_c[0]) < 0.5 * lm.lane(conn).length:
+                    choices.append((node, arm, conn, cw, float(s_c[0])))
+    if not choices:
+        raise ValueError(f"crosswalk_town: town {seed} has no crosswalk at a signalised straight entry; expected another seed")
+    node, arm, conn, cw, s_c = choices[int(rng.integers(len(choices)))]
+    app = town.approach(node, arm)[0]
+    la = lm.lane(app).length
+    d_line = float(rng.uniform(60.0, min(90.0, la - 25.0)))  # [m] player start before the end of its approach lane
+    v0, walk = float(rng.uniform(9.0, 12.5)), float(rng.uniform(1.0, 1.8))
+    reverse = bool(rng.integers(2))
+    start = np.asarray(cw.p1 if reverse else cw.p0, dtype=float)
+    meet = lm.frenet_to_xy(conn, [s_c], [0.0])[0]
+    to_lane = max(float(np.hypot(*(meet - start))) - 1.75, 0.0)  # [m] the walker's way to the near edge of the lane
+    gap = float(rng.uniform(15.0, 35.0))  # [m] the player's distance to the crosswalk when the walker steps in
+    t_walk = max((d_line + s_c - gap) / v0 - to_lane / walk, 0.0)
+    lights = [LightTiming(town.light_id(node, a), 40.0, 3.0, 40.0, 0.0) for a in (arm, _OPPOSITE[arm])
+              if _signalised(town, node, a)]
+    lights += [LightTiming(town.light_id(node, a), 40.0, 3.0, 40.0, 43.0) for a in (_LEFT_OF[arm], _LEFT_OF[_OPPOSITE[arm]])
+               if _signalised(town, node, a)]
+    player = PlayerSpec(Placement(app, round(la - d_line, 2), round(v0, 2)),
+                        personality=str(rng.choice(list(PERSONALITIES))), route=("straight", "straight"))
+    walker = Walker(start_time_s=round(t_walk, 1), speed=round(walk, 2), crosswalk=cw.crosswalk_id, reverse=reverse)
+    return Scenario("crosswalk_town", "town", player, duration_s=20.0, seed=seed, town_seed=seed,
+                    pedestrians=(walker,), lights=tuple(lights), traffic=int(rng.integers(2, 6)))
+
 LANE_KEEP_MIN_S = 10.0  # [s] a highway driver's scripted lane changes start at least this far apart
 
 

@@ -160,7 +160,7 @@ def test_validation_run_is_a_tuning_run_on_training_seeds(tmp_path, checkpoints)
     assert cfg.cases == () and cfg.validation_seeds == (6001,)
     rp.reproduce(tmp_path, config=cfg, progress=False)
     data = json.loads((tmp_path / "results.json").read_text())
-    assert set(data["cases"]) == set(rp.VALIDATION_CASES)
+    assert set(data["cases"]) == set(rp.VALIDATION_CASES) and "crosswalk_town" in rp.VALIDATION_CASES
     for name in rp.VALIDATION_CASES:
         c = data["cases"][name]
         assert c["kind"] == "validation" and c["seeds"] == [6001, 6001] and c["methods"]["ours"]["rmse_4s"] > 0

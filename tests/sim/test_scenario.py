@@ -285,3 +285,23 @@ def test_red_light_scene_is_red_on_arrival_then_green_and_runs_only_when_scripte
     assert light.phase(int(round(green_at * 10)) + 1) == LightPhase.GREEN
     runs = any(e.do == "run_red_light" for e in sc.player.events)
     assert (sc.red_light_run_prob == 1.0) == runs and (not runs or sc.player.personality == "sporty")
+
+
+@pytest.mark.parametrize("seed", [6000, 6001, 6002, 7003])
+def test_crosswalk_scene_puts_a_walker_across_the_players_straight_way_on_green(seed):
+    from sim.scenario import scenario_lanemap, scenario_town
+    from sim.types import LightPhase
+
+    sc = get_scenario("crosswalk_town", seed)
+    town = scenario_town("town", seed)
+    lm = scenario_lanemap(sc)
+    node, arm = next((n.node_id, a) for n in town.spec.intersections for a in n.arms
+                     if sc.player.start.lane in town.approach(n.node_id, a))
+    (walker,) = sc.pedestrians
+    cw = lm.crosswalks[walker.crosswalk]
+    (conn, *_) = town.connectors(node, arm, {"E": "W", "W": "E", "N": "S", "S": "N"}[arm])
+    _, s_c, d_c = lm.project(np.add(cw.p0, cw.p1)[None] / 2, lane_id=conn)
+    assert abs(d_c[0]) < 2.5 and 0 <= s_c[0] < lm.lane(conn).length / 2  # across the way straight on, at the box's entry
+    assert sc.player.route[0] == "straight" and walker.start_time_s >= 0 and 1.0 <= walker.speed <= 1.8
+    light = _light_of_lane(lm, sc.player.start.lane)
+    assert {light.phase(k) for k in range(0, int(sc.duration_s * 10), 5)} == {LightPhase.GREEN}
