@@ -620,6 +620,13 @@ def _signalised(town: Town, node: int, arm: str) -> bool:
     return _approach_len(town, node, arm) > 0 and town.light_id(node, arm) >= 0
 
 
+def _green_for(town: Town, node: int, arm: str) -> list[LightTiming]:
+    """Light timings holding `arm` and its opposite GREEN for 40 s and the crossing arms RED meanwhile."""
+    along, across = (arm, _OPPOSITE[arm]), (_LEFT_OF[arm], _LEFT_OF[_OPPOSITE[arm]])
+    return [LightTiming(town.light_id(node, a), 40.0, 3.0, 40.0, offset)
+            for arms, offset in ((along, 0.0), (across, 43.0)) for a in arms if _signalised(town, node, a)]
+
+
 @register
 def give_way_town(seed: int = 0) -> Scenario:
     """A validation scene like `intersection_construction` on training town `seed`: the player turns left at a
@@ -643,15 +650,12 @@ def give_way_town(seed: int = 0) -> Scenario:
     la, lo = town.lanemap.lane(app).length, town.lanemap.lane(onc).length
     d_player = float(rng.uniform(55.0, min(85.0, la - 25.0)))
     d_onc = d_player + float(rng.uniform(-5.0, 25.0))
-    green = [LightTiming(town.light_id(node, a), 40.0, 3.0, 40.0, 0.0) for a in (arm, opp) if _signalised(town, node, a)]
-    red = [LightTiming(town.light_id(node, a), 40.0, 3.0, 40.0, 43.0)
-           for a in (_LEFT_OF[arm], _LEFT_OF[opp]) if _signalised(town, node, a)]
     player = PlayerSpec(Placement(app, round(la - d_player, 2), round(float(rng.uniform(8.0, 11.0)), 2)),
                         personality=str(rng.choice(list(PERSONALITIES))), route=("left", "straight"))
     oncoming = TrafficCar(Placement(onc, round(max(lo - d_onc, 5.0), 2), round(float(rng.uniform(8.0, 12.0)), 2)),
                           speed_factor=round(float(rng.uniform(0.7, 1.0)), 2), route=("straight",))
     return Scenario("give_way_town", "town", player, duration_s=24.0, seed=seed, town_seed=seed,
-                    observer=ObserverSpec(gap_m=12.0), cars=(oncoming,), lights=tuple(green + red),
+                    observer=ObserverSpec(gap_m=12.0), cars=(oncoming,), lights=tuple(_green_for(town, node, arm)),
                     traffic=int(rng.integers(2, 6)))
 
 
@@ -684,7 +688,6 @@ def red_light_town(seed: int = 0) -> Scenario:
                     lights=tuple(lights), traffic=int(rng.integers(2, 6)), red_light_run_prob=1.0 if runs else 0.0)
 
 
-
 @register
 def crosswalk_town(seed: int = 0) -> Scenario:
     """A validation scene like `pedestrian_crossing` on training town `seed`: the player drives straight through a
@@ -714,15 +717,12 @@ def crosswalk_town(seed: int = 0) -> Scenario:
     to_lane = max(float(np.hypot(*(meet - start))) - 1.75, 0.0)  # [m] the walker's way to the near edge of the lane
     gap = float(rng.uniform(15.0, 35.0))  # [m] the player's distance to the crosswalk when the walker steps in
     t_walk = max((d_line + s_c - gap) / v0 - to_lane / walk, 0.0)
-    lights = [LightTiming(town.light_id(node, a), 40.0, 3.0, 40.0, 0.0) for a in (arm, _OPPOSITE[arm])
-              if _signalised(town, node, a)]
-    lights += [LightTiming(town.light_id(node, a), 40.0, 3.0, 40.0, 43.0) for a in (_LEFT_OF[arm], _LEFT_OF[_OPPOSITE[arm]])
-               if _signalised(town, node, a)]
     player = PlayerSpec(Placement(app, round(la - d_line, 2), round(v0, 2)),
                         personality=str(rng.choice(list(PERSONALITIES))), route=("straight", "straight"))
     walker = Walker(start_time_s=round(t_walk, 1), speed=round(walk, 2), crosswalk=cw.crosswalk_id, reverse=reverse)
     return Scenario("crosswalk_town", "town", player, duration_s=20.0, seed=seed, town_seed=seed,
-                    pedestrians=(walker,), lights=tuple(lights), traffic=int(rng.integers(2, 6)))
+                    pedestrians=(walker,), lights=tuple(_green_for(town, node, arm)), traffic=int(rng.integers(2, 6)))
+
 
 LANE_KEEP_MIN_S = 10.0  # [s] a highway driver's scripted lane changes start at least this far apart
 
