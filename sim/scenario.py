@@ -646,14 +646,16 @@ def give_way_town(seed: int = 0) -> Scenario:
                          "expected another seed")
     node, arm = choices[int(rng.integers(len(choices)))]
     opp = _OPPOSITE[arm]
-    app, onc = town.approach(node, arm)[0], town.approach(node, opp)[0]
-    la, lo = town.lanemap.lane(app).length, town.lanemap.lane(onc).length
+    lm = town.lanemap  # the lanes that lead into the left turn and into the oncoming car's straight way
+    app = lm.predecessors(town.connectors(node, arm, _LEFT_OF[arm])[0])[0]
+    onc = lm.predecessors(town.connectors(node, opp, arm)[0])[0]
+    la, lo = lm.lane(app).length, lm.lane(onc).length
     d_player = float(rng.uniform(55.0, min(85.0, la - 25.0)))
-    d_onc = d_player + float(rng.uniform(-5.0, 25.0))
+    d_onc = d_player * float(rng.uniform(0.55, 0.85))  # the oncoming car reaches the box first: the player waits
     player = PlayerSpec(Placement(app, round(la - d_player, 2), round(float(rng.uniform(8.0, 11.0)), 2)),
                         personality=str(rng.choice(list(PERSONALITIES))), route=("left", "straight"))
-    oncoming = TrafficCar(Placement(onc, round(max(lo - d_onc, 5.0), 2), round(float(rng.uniform(8.0, 12.0)), 2)),
-                          speed_factor=round(float(rng.uniform(0.7, 1.0)), 2), route=("straight",))
+    oncoming = TrafficCar(Placement(onc, round(max(lo - d_onc, 5.0), 2), round(float(rng.uniform(9.0, 12.0)), 2)),
+                          speed_factor=round(float(rng.uniform(0.8, 1.0)), 2), route=("straight",))
     return Scenario("give_way_town", "town", player, duration_s=24.0, seed=seed, town_seed=seed,
                     observer=ObserverSpec(gap_m=12.0), cars=(oncoming,), lights=tuple(_green_for(town, node, arm)),
                     traffic=int(rng.integers(2, 6)))

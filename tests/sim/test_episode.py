@@ -28,7 +28,13 @@ RUN_S = {
     "highway_overtaking": 10.0,
     "highway_jam": 20.0,
     "highway_jam_reactive": 10.0,
+    "give_way_town": 24.0,
+    "red_light_town": 24.0,
+    "crosswalk_town": 20.0,
 }
+# The validation scenes run at the first seed of their range (at seed 0 the give-way draw lets the player turn before
+# the oncoming car arrives: not every seed forces a give-way, see the README).
+RUN_SEED = {"give_way_town": 6000, "red_light_town": 6000, "crosswalk_town": 6000}
 FRONT = 3.6  # [m] rear axle to front bumper of the default car
 
 
@@ -53,7 +59,7 @@ def runs():
     out = {}
     for name in sorted(PRESETS):
         contacts = ConeContacts()
-        res = run_episode(get_scenario(name, 0), seconds=RUN_S[name], callbacks=[contacts])
+        res = run_episode(get_scenario(name, RUN_SEED.get(name, 0)), seconds=RUN_S[name], callbacks=[contacts])
         out[name] = (res, contacts)
     return out
 
@@ -80,7 +86,7 @@ def test_preset_runs_to_completion(runs, name):
 @pytest.mark.parametrize("name", sorted(RUN_S))
 def test_same_seed_gives_bit_identical_snapshots(runs, name):
     res, _ = runs[name]
-    again = run_episode(get_scenario(name, 0), seconds=3.0)
+    again = run_episode(get_scenario(name, RUN_SEED.get(name, 0)), seconds=3.0)
     assert again.snapshots == res.snapshots[: len(again.snapshots)]
 
 
@@ -277,3 +283,48 @@ def test_runner_hooks_and_streaming_without_records():
     streamed = run_episode(get_scenario("curved_road"), seconds=1.0, keep_records=False)
     assert streamed.snapshots == () and streamed.player_commands == () and streamed.n_frames == 10
     assert streamed.last == kept.snapshots[-1] == kept.last  # same run, nothing kept in memory
+
+
+def _node_arm(town, lane: int) -> tuple[int, str]:
+    return next((n.node_id, a) for n in town.spec.intersections for a in n.arms if lane in town.approach(n.node_id, a))
+
+
+def test_give_way_scene_player_turns_left_after_the_oncoming_car(runs):
+    from sim.scenario import _LEFT_OF
+
+    res, _ = runs["give_way_town"]
+    town = scenario_town("town", res.scenario.town_seed)
+    node, arm = _node_arm(town, res.scenario.player.start.lane)
+    conns, exits = set(town.connectors(node, arm, _LEFT_OF[arm])), set(town.exit(node, arm))
+    player_enters = next(s.frame for s in res.snapshots if s.agent(0).lane_id in conns)
+    oncoming_out = next(s.frame for s in res.snapshots if s.agent(2).lane_id in exits)  # past the box, straight on
+    assert player_enters > oncoming_out - 5
+
+
+def test_red_light_scene_player_stops_at_red_then_goes(runs):
+    res, _ = runs["red_light_town"]
+    assert not res.scenario.player.events  # this seed draws a driver who stops
+    lane = res.scenario.player.start.lane
+    stop = res.lanemap.stop_lines_on(lane)[0]
+    for snap in res.snapshots:
+        p = snap.agent(0)
+        if p.lane_id == lane and snap.light_phases[stop.light_id] == LightPhase.RED:
+            _, s_p, _ = res.lanemap.project(np.array([[p.x, p.y]]), lane_id=lane)
+            assert s_p[0] + FRONT < stop.s + 0.5
+    assert min(s.agent(0).speed for s in res.snapshots) < 0.3
+    assert res.snapshots[-1].agent(0).lane_id != lane  # went on at green
+
+
+def test_crosswalk_scene_player_stops_for_the_walker_then_goes(runs):
+    res, _ = runs["crosswalk_town"]
+    cw = res.lanemap.crosswalks[res.scenario.pedestrians[0].crosswalk]
+    p0, p1 = np.array(cw.p0), np.array(cw.p1)
+    normal = np.array([-(p1 - p0)[1], (p1 - p0)[0]]) / np.linalg.norm(p1 - p0)
+    player = [s.agent(0) for s in res.snapshots]
+    front = np.array([[a.x + FRONT * math.cos(a.yaw), a.y + FRONT * math.sin(a.yaw)] for a in player])
+    side = (front - p0) @ normal * np.sign((front[0] - p0) @ normal)  # > 0 before the crosswalk's centre line
+    crossed = int(np.argmax(side < 0))
+    assert crossed > 0, "the player never crossed the crosswalk"
+    v = np.array([a.speed for a in player])
+    assert v[:crossed].min() < 0.3 * v[0]  # it braked hard for the walker first
+    assert side[int(np.argmin(v[:crossed]))] > cw.width / 2  # short of the crosswalk while slow
