@@ -13,6 +13,7 @@ from sim import episode as episode_mod
 from sim.scenario import JAM_SPEED_MAX, PRESETS, get_scenario, scenario_town
 from sim.types import AgentKind, LightPhase
 from sim.world import Divergence
+from tests.sim.test_scenario import node_arm
 
 # Seconds each preset is run for its behaviour check (long enough for its event, short for the suite).
 RUN_S = {
@@ -285,16 +286,12 @@ def test_runner_hooks_and_streaming_without_records():
     assert streamed.last == kept.snapshots[-1] == kept.last  # same run, nothing kept in memory
 
 
-def _node_arm(town, lane: int) -> tuple[int, str]:
-    return next((n.node_id, a) for n in town.spec.intersections for a in n.arms if lane in town.approach(n.node_id, a))
-
-
 def test_give_way_scene_player_turns_left_after_the_oncoming_car(runs):
     from sim.scenario import _LEFT_OF
 
     res, _ = runs["give_way_town"]
     town = scenario_town("town", res.scenario.town_seed)
-    node, arm = _node_arm(town, res.scenario.player.start.lane)
+    node, arm = node_arm(town, res.scenario.player.start.lane)
     conns, exits = set(town.connectors(node, arm, _LEFT_OF[arm])), set(town.exit(node, arm))
     player_enters = next(s.frame for s in res.snapshots if s.agent(0).lane_id in conns)
     oncoming_out = next(s.frame for s in res.snapshots if s.agent(2).lane_id in exits)  # past the box, straight on

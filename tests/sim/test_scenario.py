@@ -252,23 +252,35 @@ def _light_of_lane(lm, lane_id: int):
     return next(lt for lt in lm.lights if lt.light_id == lid)
 
 
-@pytest.mark.parametrize("seed", [6000, 6001, 6002, 7003])
-def test_give_way_scene_turns_left_across_an_oncoming_car_on_green(seed):
+def node_arm(town, lane: int) -> tuple[int, str]:
+    """(junction, approach arm) that `lane` enters."""
+    return next((n.node_id, a) for n in town.spec.intersections for a in n.arms if lane in town.approach(n.node_id, a))
+
+
+def _town_scene(name: str, seed: int):
+    """A validation scene with its town, lane map (its lights applied) and the player's (junction, arm)."""
     from sim.scenario import scenario_lanemap, scenario_town
+
+    sc = get_scenario(name, seed)
+    town = scenario_town("town", seed)
+    return sc, town, scenario_lanemap(sc), *node_arm(town, sc.player.start.lane)
+
+
+def _green_throughout(lm, lane: int, sc) -> bool:
     from sim.types import LightPhase
 
-    sc = get_scenario("give_way_town", seed)
-    town = scenario_town("town", seed)
-    lm = scenario_lanemap(sc)
-    node, arm = next((n.node_id, a) for n in town.spec.intersections for a in n.arms
-                     if sc.player.start.lane in town.approach(n.node_id, a))
-    opposite = {"E": "W", "W": "E", "N": "S", "S": "N"}[arm]
+    light = _light_of_lane(lm, lane)
+    return {light.phase(k) for k in range(0, int(sc.duration_s * 10), 5)} == {LightPhase.GREEN}
+
+
+@pytest.mark.parametrize("seed", [6000, 6001, 6002, 7003])
+def test_give_way_scene_turns_left_across_an_oncoming_car_on_green(seed):
+    sc, town, lm, node, arm = _town_scene("give_way_town", seed)
     assert sc.player.route[0] == "left" and town.connectors(node, arm, sc_mod._LEFT_OF[arm])
     (oncoming,) = sc.cars
-    assert oncoming.start.lane in town.approach(node, opposite) and oncoming.route == ("straight",)
+    assert oncoming.start.lane in town.approach(node, sc_mod._OPPOSITE[arm]) and oncoming.route == ("straight",)
     for lane in (sc.player.start.lane, oncoming.start.lane):  # both GREEN for the whole scene
-        light = _light_of_lane(lm, lane)
-        assert {light.phase(k) for k in range(0, int(sc.duration_s * 10), 5)} == {LightPhase.GREEN}
+        assert _green_throughout(lm, lane, sc)
     assert sc.town_seed == seed and sc.map == "town"
 
 
@@ -289,19 +301,11 @@ def test_red_light_scene_is_red_on_arrival_then_green_and_runs_only_when_scripte
 
 @pytest.mark.parametrize("seed", [6000, 6001, 6002, 7003])
 def test_crosswalk_scene_puts_a_walker_across_the_players_straight_way_on_green(seed):
-    from sim.scenario import scenario_lanemap, scenario_town
-    from sim.types import LightPhase
-
-    sc = get_scenario("crosswalk_town", seed)
-    town = scenario_town("town", seed)
-    lm = scenario_lanemap(sc)
-    node, arm = next((n.node_id, a) for n in town.spec.intersections for a in n.arms
-                     if sc.player.start.lane in town.approach(n.node_id, a))
+    sc, town, lm, node, arm = _town_scene("crosswalk_town", seed)
     (walker,) = sc.pedestrians
     cw = lm.crosswalks[walker.crosswalk]
-    (conn, *_) = town.connectors(node, arm, {"E": "W", "W": "E", "N": "S", "S": "N"}[arm])
+    (conn, *_) = town.connectors(node, arm, sc_mod._OPPOSITE[arm])
     _, s_c, d_c = lm.project(np.add(cw.p0, cw.p1)[None] / 2, lane_id=conn)
     assert abs(d_c[0]) < 2.5 and 0 <= s_c[0] < lm.lane(conn).length / 2  # across the way straight on, at the box's entry
     assert sc.player.route[0] == "straight" and walker.start_time_s >= 0 and 1.0 <= walker.speed <= 1.8
-    light = _light_of_lane(lm, sc.player.start.lane)
-    assert {light.phase(k) for k in range(0, int(sc.duration_s * 10), 5)} == {LightPhase.GREEN}
+    assert _green_throughout(lm, sc.player.start.lane, sc)
