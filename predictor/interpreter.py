@@ -257,6 +257,27 @@ def yield_reach(v0: float, m: DriverModel) -> float:
     return 2.0 * stop_reach(v0, m) + 10.0
 
 
+def yield_spot(lanemap: LaneMap, pose: np.ndarray, light_phases=(), reach_m: float = 60.0) -> str:
+    """What a YIELD of a car at `pose` (x, y, yaw) would be: "give_way" to others with right of way (on a junction-box
+    lane, or within `reach_m` [m] of the first stop line ahead on its lane when that line is unsignalised or its light,
+    `light_phases[light_id]`, is GREEN), "red" (that line's light is RED or AMBER: the stop its light explains), or ""
+    (no line within reach, or off the map)."""
+    lane = lanemap.locate(float(pose[0]), float(pose[1]), float(pose[2]))
+    if lane < 0:
+        return ""
+    if lanemap.lane(lane).intersection_id >= 0:
+        return "give_way"
+    _, s, _ = lanemap.project(np.asarray(pose[:2], dtype=float)[None], lane_id=lane)
+    ahead = sorted((sl.s - float(s[0]), sl.light_id) for sl in lanemap.stop_lines_on(lane) if sl.s > float(s[0]))
+    if not ahead or ahead[0][0] >= reach_m:
+        return ""
+    light = ahead[0][1]
+    if not 0 <= light < len(light_phases):
+        return "give_way"
+    phase = LightPhase(int(light_phases[light]))
+    return "red" if phase in (LightPhase.RED, LightPhase.AMBER) else "give_way" if phase == LightPhase.GREEN else ""
+
+
 def yield_has_reason(lanemap: LaneMap | None, reference: Reference, v0: float, a0: float, h: float,
                      scene: Scene, leader=None) -> bool:
     """Whether the context explains a stop (YIELD) on `reference`: the car is standing or braking, or a stop line,

@@ -11,7 +11,7 @@ import numpy as np
 from predictor.base import PredictContext, Prediction, check_horizon, stack_tracks, validate_history
 from predictor.costmap import build_costmap, red_stop_lines, stop_line_distance
 from predictor.features import map_contexts, project_local
-from predictor.interpreter import Interpretation, Scene, interpret_modes
+from predictor.interpreter import Interpretation, Scene, interpret_modes, yield_spot
 from predictor.lane_change import lane_change_probs
 from predictor.longitudinal import DriverModel
 from predictor.modes import ModeSpec, multimodal_set
@@ -221,6 +221,10 @@ class OursPredictor:
             renormalised) before the modes are chosen: < 1 discounts the network's lane-change belief (chosen on
             training towns, `assets/ours_params.json`; 1 leaves the network as it is).
         yield_scale: the same for the tempered YIELD probability.
+        give_way_yield_scale: the YIELD scale where a yield is a give-way (`yield_spot`: on a junction-box lane or
+            within 60 m of a green or unsignalised stop line ahead); None: yield_scale there too.
+        red_yield_scale: the YIELD scale within 60 m of a RED or AMBER stop line ahead (where the light explains
+            the stop and the run-or-stop split decides it); None: yield_scale there too.
         anchor_tau_s: [s] time constant of the measured-heading anchor at the start (`heading_anchor`).
         label: the name, when not derived from the flags (e.g. "ours_handset").
         mode_spec: how `Prediction.modes` is formed (`predictor.modes`): the policy modes (optimized, weighted as
@@ -262,15 +266,18 @@ class OursPredictor:
     policy_temperature: float = 1.0
     lane_change_scale: float = 1.0
     yield_scale: float = 1.0
+    give_way_yield_scale: float | None = None
+    red_yield_scale: float | None = None
     anchor_tau_s: float = 0.5
     off_map_hold_s: float = 1.0
     label: str = ""
     mode_spec: ModeSpec = field(default_factory=ModeSpec)  # Prediction.modes: policy modes + longitudinal variants
 
     def __post_init__(self) -> None:
-        for name in ("lane_change_scale", "yield_scale"):
-            if not (math.isfinite(getattr(self, name)) and getattr(self, name) >= 0):
-                raise ValueError(f"OursPredictor {name} = {getattr(self, name)!r}; expected a number >= 0")
+        for name in ("lane_change_scale", "yield_scale", "give_way_yield_scale", "red_yield_scale"):
+            v = getattr(self, name)
+            if not (v is None and name.endswith("_yield_scale")) and not (math.isfinite(v) and v >= 0):
+                raise ValueError(f"OursPredictor {name} = {v!r}; expected a number >= 0")
         if not (math.isfinite(self.off_map_hold_s) and self.off_map_hold_s >= 0):
             raise ValueError(f"OursPredictor off_map_hold_s = {self.off_map_hold_s!r}; expected a number >= 0 [s]")
         w = dict(self.params.weights)
@@ -341,16 +348,18 @@ class OursPredictor:
             fast_road = [lm.lane(int(k)).speed_limit > v_max for k in lanes]
         return [float(np.max(h[-t_obs:, 3])) > v_max or fast for h, fast in zip(histories, fast_road)]
 
-    def _tempered(self, probs: np.ndarray) -> np.ndarray:
+    def _tempered(self, probs: np.ndarray, spot: str = "") -> np.ndarray:
         """The network's probabilities as the interpreter weighs them: to the power 1 / policy_temperature, the lane
-        changes times lane_change_scale and YIELD times yield_scale, renormalised (unchanged if that would leave
-        nothing)."""
+        changes times lane_change_scale and YIELD times yield_scale (give_way_yield_scale / red_yield_scale, when set,
+        at such a `yield_spot`), renormalised (unchanged if that would leave nothing)."""
         t = np.asarray(probs, dtype=float) ** (1.0 / self.policy_temperature)
-        if self.lane_change_scale == 1.0 and self.yield_scale == 1.0:
+        y = {"give_way": self.give_way_yield_scale, "red": self.red_yield_scale}.get(spot)
+        y = self.yield_scale if y is None else y
+        if self.lane_change_scale == 1.0 and y == 1.0:
             return t
         scaled = t.copy()
         scaled[[Policy.LANE_CHANGE_LEFT, Policy.LANE_CHANGE_RIGHT]] *= self.lane_change_scale
-        scaled[Policy.YIELD] *= self.yield_scale
+        scaled[Policy.YIELD] *= y
         total = scaled.sum()
         return scaled / total if total > 0 else t
 
@@ -419,7 +428,9 @@ class OursPredictor:
                       pedestrians=ctx.pedestrians if self.use_moving else {}, model=self.driver,
                       light_ages=tuple(ctx.light_ages), pedestrian_ages=ctx.pedestrian_ages,
                       green_in=green_times(ctx) if self.use_context and self.use_spat else ())
-        tempered = None if probs is None else self._tempered(probs)
+        situational = self.give_way_yield_scale is not None or self.red_yield_scale is not None
+        spot = yield_spot(ctx.lanemap, hist[-1, :3], ctx.light_phases) if situational and ctx.lanemap is not None else ""
+        tempered = None if probs is None else self._tempered(probs, spot)
         if probs is None and self._kinematic(hist, ctx):  # beyond the network: lane changes from the lateral motion
             probs = tempered = lane_change_probs(ctx.lanemap, hist, ctx.dt)
         modes = interpret_modes(ctx.lanemap, hist, tempered, n=n, h=ctx.dt, speed_limit=self.use_context, scene=scene,

@@ -3,10 +3,12 @@
 import numpy as np
 import pytest
 
-from predictor.interpreter import BRAKE_FLOOR_S, Scene, interpret, velocity_trend
+from predictor.interpreter import BRAKE_FLOOR_S, Scene, interpret, velocity_trend, yield_spot
 from predictor.longitudinal import DriverModel
+from predictor.ours import OursPredictor
 from sim.lanemap import Lane, LaneMap, StopLine, TrafficLight
-from sim.types import BoundaryType, Policy
+from sim.types import BoundaryType, LightPhase, Policy
+from tests.factories import four_way
 
 W = 3.5  # [m] lane width
 LIMIT = Scene(model=DriverModel(limit_weight=1.0))  # the desired speed is the speed limit alone
@@ -243,3 +245,32 @@ def test_on_overlapping_connectors_the_policy_picks_the_connector():
     # well into the right turn (on connector 12, heading south-east) the left connector is no longer under the car
     p = m.lane(12).centerline[len(m.lane(12).centerline) // 2]
     assert m.sibling_connector(12, float(p[0]), float(p[1]), -np.pi / 4, Policy.TURN_LEFT) is None
+
+
+def test_yield_spot_tells_a_give_way_from_a_red_line_stop():
+    lm = four_way().lanemap
+    line = next(sl for sl in lm.stop_lines if sl.light_id >= 0)
+
+    def pose(lane_id, s):
+        xy = lm.frenet_to_xy(lane_id, np.array([s]), np.zeros(1))[0]
+        return np.array([xy[0], xy[1], float(lm.lane_heading(lane_id, np.array([s]))[0])])
+
+    phases = [LightPhase.GREEN] * len(lm.lights)
+    near, far = pose(line.lane_id, line.s - 30.0), pose(line.lane_id, line.s - 80.0)
+    assert yield_spot(lm, near, phases) == "give_way"  # a green line ahead: others may have right of way
+    assert yield_spot(lm, far, phases) == ""  # beyond the reach
+    assert yield_spot(lm, near, ()) == "give_way"  # no phase known: as unsignalised
+    for phase in (LightPhase.RED, LightPhase.AMBER):
+        phases[line.light_id] = phase
+        assert yield_spot(lm, near, phases) == "red"
+    box = next(ln for ln in lm.lanes if ln.intersection_id >= 0)
+    assert yield_spot(lm, pose(box.lane_id, 0.5 * box.length), phases) == "give_way"
+    assert yield_spot(lm, np.array([500.0, 500.0, 0.0]), phases) == ""  # off the map
+    probs = np.array([0.4, 0.2, 0.1, 0.1, 0.1, 0.1])  # FORWARD, YIELD, the turns, the lane changes
+    ours = OursPredictor(yield_scale=0.5, give_way_yield_scale=1.0, red_yield_scale=0.0)
+    assert ours._tempered(probs, "give_way")[1] / ours._tempered(probs, "give_way")[0] == pytest.approx(0.5)
+    assert ours._tempered(probs, "red")[1] == 0.0
+    assert ours._tempered(probs, "")[1] / ours._tempered(probs, "")[0] == pytest.approx(0.25)
+    assert np.array_equal(OursPredictor(yield_scale=0.5)._tempered(probs, "red"), OursPredictor(yield_scale=0.5)._tempered(probs))
+    with pytest.raises(ValueError, match="red_yield_scale"):
+        OursPredictor(red_yield_scale=-1.0)
