@@ -57,7 +57,7 @@ PAPER_CASES = (
 EXTRA_CASES = ("lane_change",)
 # Validation scenes of the paper cases' kinds on training towns (`sim.scenario`, seeds below EVAL_SEED0): a tuning run's
 # stand-in for the cases, `reproduce --validation N`; never an evaluation scene.
-VALIDATION_CASES = ("give_way_town", "red_light_town", "crosswalk_town")
+VALIDATION_CASES = ("give_way_town", "red_light_town", "crosswalk_town", "curvy_road", "overtake_road")
 TITLES = {
     "curved_road": "Curved road",
     "intersection_construction": "Intersection with road construction",
@@ -69,6 +69,8 @@ TITLES = {
     "give_way_town": "Validation: left turn giving way to an oncoming car (training towns)",
     "red_light_town": "Validation: red light, stop or run (training towns)",
     "crosswalk_town": "Validation: a pedestrian on the crosswalk ahead (training towns)",
+    "curvy_road": "Validation: a drawn road of strong curves",
+    "overtake_road": "Validation: passing a slow car on a drawn multi-lane road",
 }
 EVAL_SEED0 = 100_000  # first held-out town seed; training uses seeds below it
 ASSETS = Path(__file__).resolve().parents[1] / "assets"

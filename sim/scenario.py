@@ -36,7 +36,9 @@ from sim.town import (
     Town,
     crossing_town,
     curved_road_town,
+    generate_curvy_road,
     generate_highway,
+    generate_multilane_road,
     generate_town,
     intersection_town,
     multilane_town,
@@ -44,7 +46,8 @@ from sim.town import (
 from sim.types import FRAME_DT
 from sim.world import OBSTACLE_SIZE
 
-# Map name -> builder of the preset Town; the seeded maps ("town", "highway") are built from town_seed.
+# Map name -> builder of the preset Town; the seeded maps ("town", "highway", "curvy_road", "multilane_road") are built
+# from town_seed.
 MAPS: dict[str, Callable[[], Town]] = {
     "curved_road": curved_road_town,
     "intersection": lambda: intersection_town(lanes=1),
@@ -54,7 +57,9 @@ MAPS: dict[str, Callable[[], Town]] = {
 }
 
 
-SEEDED_MAPS: dict[str, Callable[[int], Town]] = {"town": generate_town, "highway": generate_highway}
+SEEDED_MAPS: dict[str, Callable[[int], Town]] = {"town": generate_town, "highway": generate_highway,
+                                                 "curvy_road": generate_curvy_road,
+                                                 "multilane_road": generate_multilane_road}
 
 
 def _check(owner: str, name: str, ok: bool, value: object, expected: str) -> None:
@@ -193,7 +198,7 @@ class Scenario:
     """One reproducible episode (see the module docstring)."""
 
     name: str
-    map: str  # a key of MAPS, or a seeded map: "town" (generate_town(town_seed)), "highway" (generate_highway)
+    map: str  # a key of MAPS or of SEEDED_MAPS ("town": generate_town(town_seed), "highway", ...)
     player: PlayerSpec
     duration_s: float = 30.0  # [s]
     seed: int = 0
@@ -724,6 +729,51 @@ def crosswalk_town(seed: int = 0) -> Scenario:
     walker = Walker(start_time_s=round(t_walk, 1), speed=round(walk, 2), crosswalk=cw.crosswalk_id, reverse=reverse)
     return Scenario("crosswalk_town", "town", player, duration_s=20.0, seed=seed, town_seed=seed,
                     pedestrians=(walker,), lights=tuple(_green_for(town, node, arm)), traffic=int(rng.integers(2, 6)))
+
+
+@register
+def curvy_road(seed: int = 0) -> Scenario:
+    """A validation scene like `curved_road` on a drawn road of strong curves (`generate_curvy_road`, seed `seed`):
+    the player follows it with two oncoming cars; start, speed and personality drawn from the seed."""
+    town = scenario_town("curvy_road", seed)
+    rng = np.random.default_rng([seed, 7104])
+    back = town.road_lanes(0, -1)[0]
+    back_len = town.lanemap.lane(back).length
+    cars = tuple(TrafficCar(Placement(back, round(float(rng.uniform(lo, hi)) * back_len, 2),
+                                      round(float(rng.uniform(8.0, 11.0)), 2)))
+                 for lo, hi in ((0.2, 0.4), (0.55, 0.75)))
+    player = PlayerSpec(Placement(town.road_lanes(0, 1)[0], round(float(rng.uniform(20.0, 40.0)), 2),
+                                  round(float(rng.uniform(8.0, 12.0)), 2)),
+                        personality=str(rng.choice(list(PERSONALITIES))))
+    return Scenario("curvy_road", "curvy_road", player, duration_s=40.0, seed=seed, town_seed=seed, cars=cars)
+
+
+@register
+def overtake_road(seed: int = 0) -> Scenario:
+    """A validation scene like `lane_change` on a drawn multi-lane road (`generate_multilane_road`, seed `seed`): the
+    player closes in on a slow car in the right lane, changes left to pass it (on three lanes sometimes once more)
+    and back right once past it, on three lanes with another car in the leftmost lane; gaps, speeds and timings drawn from the seed."""
+    town = scenario_town("multilane_road", seed)
+    rng = np.random.default_rng([seed, 7105])
+    lanes = town.road_lanes(0, 1)  # right to left
+    limit = town.lanemap.lane(lanes[0]).speed_limit
+    s0, v0 = float(rng.uniform(40.0, 60.0)), float(rng.uniform(11.0, 14.0))
+    gap, slow = float(rng.uniform(45.0, 75.0)), float(rng.uniform(0.45, 0.6))
+    t_left = float(rng.uniform(2.5, 5.0))
+    events = [ScriptEvent(round(t_left, 1), "lane_change_left")]
+    if len(lanes) > 2 and rng.random() < 0.5:
+        events.append(ScriptEvent(round(t_left + float(rng.uniform(6.0, 9.0)), 1), "lane_change_left"))
+    # back to the right once past the slow car with 10 m to spare (closing at about 0.9 - slow of the limit)
+    t_back = t_left + (gap + 10.0) / ((0.9 - slow) * limit) + float(rng.uniform(0.5, 2.0))
+    events.append(ScriptEvent(round(max(t_back, events[-1].t + 6.0), 1), "lane_change_right"))
+    player = PlayerSpec(Placement(lanes[0], round(s0, 2), round(v0, 2)), events=tuple(events))
+    cars = [TrafficCar(Placement(lanes[0], round(s0 + gap, 2), round(slow * limit, 2)), speed_factor=round(slow, 2))]
+    if len(lanes) > 2:  # a car in the leftmost lane behind the player (on two lanes it would block the pass)
+        cars.append(TrafficCar(Placement(lanes[-1], round(float(rng.uniform(15.0, 35.0)), 2),
+                                         round(float(rng.uniform(10.0, 13.0)), 2)),
+                               speed_factor=round(float(rng.uniform(0.65, 0.8)), 2)))
+    return Scenario("overtake_road", "multilane_road", player, duration_s=34.0, seed=seed, town_seed=seed,
+                    cars=tuple(cars))
 
 
 LANE_KEEP_MIN_S = 10.0  # [s] a highway driver's scripted lane changes start at least this far apart

@@ -26,6 +26,8 @@ __all__ = [
     "build_town",
     "generate_town",
     "generate_highway",
+    "generate_curvy_road",
+    "generate_multilane_road",
     "curved_road_town",
     "intersection_town",
     "multilane_town",
@@ -204,6 +206,45 @@ def generate_highway(seed: int, length: float = 3200.0) -> Town:
     road = RoadSpec(0, (0.0, 0.0, 0.0), tuple(segs), lanes, lanes, float(rng.choice([3.5, 3.75])),
                     float(rng.choice(HIGHWAY_LIMITS)))
     return build_town(TownSpec((road,), (), f"highway_{seed}"))
+
+
+def generate_curvy_road(seed: int, length: float = 600.0) -> Town:
+    """A seeded two-way road of strong curves, like `curved_road_town` but drawn (validation scenes, `curvy_road`).
+
+    Straights of 30-90 m alternate with arcs of radius 40-110 m turning 40-120 deg, left and right in turn (the side
+    of the first drawn), until the road is at least `length` [m] long; 1+1 lanes of 3.5 m, a limit of 11.1-13.9 m/s.
+    """
+    rng = np.random.default_rng([seed, 4343])
+    segs: list[Segment] = [Segment.straight(float(rng.uniform(60.0, 90.0)))]
+    side, total = float(rng.choice([-1, 1])), segs[0].arc_length
+    while total < length:
+        radius, turn = float(rng.uniform(40.0, 110.0)), math.radians(float(rng.uniform(40.0, 120.0)))
+        segs += [Segment.arc(radius, side * turn), Segment.straight(float(rng.uniform(30.0, 90.0)))]
+        total += radius * turn + segs[-1].arc_length
+        side = -side
+    road = RoadSpec(0, (0.0, 0.0, 0.0), tuple(segs) + (Segment.straight(60.0),), 1, 1, 3.5,
+                    float(rng.choice([11.1, 12.5, 13.9])))
+    return build_town(TownSpec((road,), (), f"curvy_road_{seed}"))
+
+
+def generate_multilane_road(seed: int, length: float = 850.0) -> Town:
+    """A seeded multi-lane road, like `multilane_town` but drawn (validation scenes, `overtake_road`).
+
+    Straights of 120-250 m alternate with gentle arcs (radius 300-700 m, up to 25 deg each way) until the road is at
+    least `length` [m] long; 2-3 lanes each way, 3.5 m wide, a limit of 13.9-16.7 m/s.
+    """
+    rng = np.random.default_rng([seed, 4444])
+    segs: list[Segment] = []
+    total = 0.0
+    while total < length:
+        straight, radius = float(rng.uniform(120.0, 250.0)), float(rng.uniform(300.0, 700.0))
+        turn = float(rng.choice([-1, 1])) * math.radians(float(rng.uniform(5.0, 25.0)))
+        segs += [Segment.straight(straight), Segment.arc(radius, turn)]
+        total += straight + radius * abs(turn)
+    lanes = int(rng.integers(2, 4))
+    road = RoadSpec(0, (0.0, 0.0, 0.0), tuple(segs) + (Segment.straight(150.0),), lanes, lanes, 3.5,
+                    float(rng.choice([13.9, 15.3, 16.7])))
+    return build_town(TownSpec((road,), (), f"multilane_road_{seed}"))
 
 
 def intersection_town(lanes: int = 1, approach_length: float = 150.0) -> Town:

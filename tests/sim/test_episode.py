@@ -32,10 +32,13 @@ RUN_S = {
     "give_way_town": 24.0,
     "red_light_town": 24.0,
     "crosswalk_town": 20.0,
+    "curvy_road": 20.0,
+    "overtake_road": 22.0,
 }
 # The validation scenes run at the first seed of their range (at seed 0 the give-way draw lets the player turn before
 # the oncoming car arrives: not every seed forces a give-way, see the README).
-RUN_SEED = {"give_way_town": 6000, "red_light_town": 6000, "crosswalk_town": 6000}
+RUN_SEED = {"give_way_town": 6000, "red_light_town": 6000, "crosswalk_town": 6000, "curvy_road": 6000,
+            "overtake_road": 6000}
 FRONT = 3.6  # [m] rear axle to front bumper of the default car
 
 
@@ -325,3 +328,24 @@ def test_crosswalk_scene_player_stops_for_the_walker_then_goes(runs):
     v = np.array([a.speed for a in player])
     assert v[:crossed].min() < 0.3 * v[0]  # it braked hard for the walker first
     assert side[int(np.argmin(v[:crossed]))] > cw.width / 2  # short of the crosswalk while slow
+
+
+def test_curvy_road_scene_player_keeps_its_lane_through_the_curves(runs):
+    res, _ = runs["curvy_road"]
+    lane = res.scenario.player.start.lane
+    heading = [s.agent(0).yaw for s in res.snapshots]
+    assert np.ptp(np.unwrap(heading)) > math.radians(40)  # it drove through at least one strong curve
+    for snap in res.snapshots:
+        p = snap.agent(0)
+        _, _, d = res.lanemap.project(np.array([[p.x, p.y]]), lane_id=lane)
+        assert abs(float(d[0])) < 1.0 and p.speed > 4.0
+
+
+def test_overtake_scene_player_passes_the_slow_car_and_changes_back(runs):
+    res, _ = runs["overtake_road"]
+    right = res.scenario.player.start.lane
+    lanes = [s.agent(0).lane_id for s in res.snapshots]
+    assert res.lanemap.lane(right).left_neighbor in lanes  # changed left
+    s_of = [res.lanemap.project(np.array([[a.x, a.y]]), lane_id=right)[1][0] for a in (
+        res.snapshots[-1].agent(0), res.snapshots[-1].agent(2))]
+    assert s_of[0] > s_of[1] + 5.0  # ahead of the slow car at the end

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import numpy as np
@@ -309,3 +310,33 @@ def test_crosswalk_scene_puts_a_walker_across_the_players_straight_way_on_green(
     assert abs(d_c[0]) < 2.5 and 0 <= s_c[0] < lm.lane(conn).length / 2  # across the way straight on, at the box's entry
     assert sc.player.route[0] == "straight" and walker.start_time_s >= 0 and 1.0 <= walker.speed <= 1.8
     assert _green_throughout(lm, sc.player.start.lane, sc)
+
+
+@pytest.mark.parametrize("seed", [6000, 6001, 7003])
+def test_curvy_road_scene_is_a_drawn_road_of_strong_curves(seed):
+    from sim.scenario import scenario_town
+
+    sc = get_scenario("curvy_road", seed)
+    town = scenario_town(sc.map, sc.town_seed)
+    assert sc.map == "curvy_road" and sc.town_seed == seed and town.lanemap.name == f"curvy_road_{seed}"
+    arcs = [g for g in town.spec.roads[0].segments if g.radius > 0]
+    assert len(arcs) >= 3 and min(g.radius for g in arcs) <= 110.0
+    assert {math.copysign(1.0, g.angle) for g in arcs} == {-1.0, 1.0}  # curves both ways
+    assert town.lanemap.lane(sc.player.start.lane).length > 600.0
+    assert scenario_town("curvy_road", seed + 1).lanemap.name != town.lanemap.name
+
+
+@pytest.mark.parametrize("seed", [6000, 6001, 6007, 7003])
+def test_overtake_scene_passes_a_slow_car_ahead_in_the_players_lane(seed):
+    from sim.scenario import scenario_town
+
+    sc = get_scenario("overtake_road", seed)
+    town = scenario_town(sc.map, sc.town_seed)
+    lanes = town.road_lanes(0, 1)
+    assert sc.map == "multilane_road" and 2 <= len(lanes) <= 3 and sc.player.start.lane == lanes[0]
+    slow = sc.cars[0]
+    assert slow.start.lane == lanes[0] and slow.start.s > sc.player.start.s + 40.0 and slow.speed_factor <= 0.6
+    does = [e.do for e in sc.player.events]
+    assert does[0] == "lane_change_left" and does[-1] == "lane_change_right" and set(does[1:-1]) <= {"lane_change_left"}
+    assert len(sc.cars) == (2 if len(lanes) > 2 else 1) and all(c.start.lane in lanes for c in sc.cars)
+    assert sc.player.events[-1].t < sc.duration_s - 5.0  # time to score the change back
