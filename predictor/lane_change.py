@@ -28,6 +28,7 @@ CHANGE_SIGMA = 0.4  # [m/s]
 CHANGE_PRIOR = 0.05  # [-] prior of a lane change towards each side
 CROSSED_M = 0.5  # [m] a car this far on the far side of its lane's centre (seen from the side it moves to) has crossed
 SETTLE_S = 1.0  # [s] a car keeping its lane returns to the centre line from its offset within about this time
+MOVING = 2.0 * KEEP_SIGMA  # [m/s] a lateral speed beyond a lane keeper's wander: the car is moving sideways
 
 
 def _normal(x: float, mu: float, sigma: float) -> float:
@@ -66,4 +67,26 @@ def lane_change_probs(lanemap: LaneMap, history: np.ndarray, h: float) -> np.nda
     return out
 
 
-__all__ = ["lane_change_probs", "lateral_speed"]
+def lateral_consistent(lanemap: LaneMap, history: np.ndarray, h: float, probs: np.ndarray) -> np.ndarray:
+    """Policy probabilities (N_POLICIES,) made consistent with the measured lateral motion (`lateral_speed`): a car
+    moving sideways faster than MOVING does not change lanes towards the other side (that share goes to FORWARD), and
+    one that is also at least CROSSED_M off its lane's centre on the side it moves to, with a lane change open that way
+    (`LaneMap.lane_options`), is changing lanes: FORWARD's share goes to that change. Unchanged without such motion,
+    so a change anticipated before the car moves sideways keeps its probability."""
+    out = np.asarray(probs, dtype=float).copy()
+    d, _, vy = lateral_speed(lanemap, history, h)
+    if abs(vy) <= MOVING:
+        return out
+    toward, away = ((Policy.LANE_CHANGE_LEFT, Policy.LANE_CHANGE_RIGHT) if vy > 0
+                    else (Policy.LANE_CHANGE_RIGHT, Policy.LANE_CHANGE_LEFT))
+    out[Policy.FORWARD] += out[away]
+    out[away] = 0.0
+    pose = history[-1]
+    lane = int(lanemap.project(pose[None, :2], np.array([pose[2]]))[0][0])
+    if math.copysign(1.0, vy) * d >= CROSSED_M and any(p == toward for _, p in lanemap.lane_options(lane)):
+        out[toward] += out[Policy.FORWARD]
+        out[Policy.FORWARD] = 0.0
+    return out
+
+
+__all__ = ["lane_change_probs", "lateral_consistent", "lateral_speed"]

@@ -12,7 +12,7 @@ from predictor.base import PredictContext, Prediction, check_horizon, stack_trac
 from predictor.costmap import build_costmap, red_stop_lines, stop_line_distance
 from predictor.features import map_contexts, project_local
 from predictor.interpreter import Interpretation, Scene, interpret_modes, yield_spot
-from predictor.lane_change import lane_change_probs
+from predictor.lane_change import lane_change_probs, lateral_consistent
 from predictor.longitudinal import DriverModel
 from predictor.modes import ModeSpec, multimodal_set
 from predictor.optimizer import OptimizerParams, optimize_many
@@ -223,6 +223,9 @@ class OursPredictor:
         yield_scale: the same for the tempered YIELD probability.
         give_way_yield_scale: the YIELD scale where a yield is a give-way (`yield_spot`: on a junction-box lane or
             within 60 m of a green or unsignalised stop line ahead); None: yield_scale there too.
+        lateral_consistency: the network's probabilities are made consistent with the measured lateral motion
+            (`lateral_consistent`: no change against a clear sideways motion; a car clearly moving off its lane's
+            centre towards an open lane change is changing lanes) before they are tempered.
         red_yield_scale: the YIELD scale within 60 m of a RED or AMBER stop line ahead (where the light explains
             the stop and the run-or-stop split decides it); None: yield_scale there too.
         anchor_tau_s: [s] time constant of the measured-heading anchor at the start (`heading_anchor`).
@@ -268,6 +271,7 @@ class OursPredictor:
     yield_scale: float = 1.0
     give_way_yield_scale: float | None = None
     red_yield_scale: float | None = None
+    lateral_consistency: bool = True
     anchor_tau_s: float = 0.5
     off_map_hold_s: float = 1.0
     label: str = ""
@@ -430,6 +434,8 @@ class OursPredictor:
                       green_in=green_times(ctx) if self.use_context and self.use_spat else ())
         situational = self.give_way_yield_scale is not None or self.red_yield_scale is not None
         spot = yield_spot(ctx.lanemap, hist[-1, :3], ctx.light_phases) if situational and ctx.lanemap is not None else ""
+        if probs is not None and self.lateral_consistency and ctx.lanemap is not None:
+            probs = lateral_consistent(ctx.lanemap, hist, ctx.dt, probs)
         tempered = None if probs is None else self._tempered(probs, spot)
         if probs is None and self._kinematic(hist, ctx):  # beyond the network: lane changes from the lateral motion
             probs = tempered = lane_change_probs(ctx.lanemap, hist, ctx.dt)

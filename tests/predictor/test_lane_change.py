@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from predictor.base import PredictContext
-from predictor.lane_change import lane_change_probs, lateral_speed
+from predictor.lane_change import lane_change_probs, lateral_consistent, lateral_speed
 from predictor.registry import build_predictors
 from sim.types import Policy
 from tests.factories import straight_road
@@ -58,7 +58,10 @@ def test_ours_predicts_a_highway_lane_change_in_progress_and_keeps_a_steady_car_
     town = straight_road(lanes_per_dir=2, length=600.0).lanemap  # a town street: the network's probabilities
     slow = _history(RIGHT + 0.5, 0.8, v=10.0)
     probs, = ours.policy_probs([slow], PredictContext(lanemap=town))
-    assert np.allclose(ours.predict(slow, 40, PredictContext(lanemap=town)).policy_probs, probs)
+    fused = lateral_consistent(town, slow, 0.1, probs)  # consistent with its motion: moving off-centre to the left
+    assert np.allclose(ours.predict(slow, 40, PredictContext(lanemap=town)).policy_probs, fused)
+    assert fused[Policy.LANE_CHANGE_LEFT] == pytest.approx(probs[[Policy.FORWARD, Policy.LANE_CHANGE_LEFT,
+                                                                  Policy.LANE_CHANGE_RIGHT]].sum())
 
 
 def test_a_car_settling_fast_into_its_new_lane_is_keeping_it():
@@ -100,3 +103,23 @@ def test_a_car_outside_every_mapped_lane_is_predicted_without_the_map():
     assert at_once.info["status"] == "guess (no map)"
     with pytest.raises(ValueError, match="off_map_hold_s"):
         replace(ours, off_map_hold_s=-1.0)
+
+
+def test_lateral_consistency_follows_a_clear_sideways_motion_and_leaves_the_rest():
+    lm = _highway()
+    net = np.zeros(len(Policy))
+    net[[Policy.FORWARD, Policy.YIELD, Policy.LANE_CHANGE_LEFT, Policy.LANE_CHANGE_RIGHT]] = 0.5, 0.1, 0.3, 0.1
+
+    def fused(y_end, vy):
+        return lateral_consistent(lm, _history(y_end, vy), 0.1, net)
+
+    assert np.array_equal(fused(RIGHT + 0.1, 0.0), net)  # no sideways motion: the network as it is
+    assert np.array_equal(fused(RIGHT + 0.8, 0.3), net)  # within a lane keeper's wander
+    out = fused(RIGHT + 0.8, 0.9)  # well off the centre, moving left: changing left
+    assert out[Policy.LANE_CHANGE_LEFT] == pytest.approx(0.9) and out[Policy.FORWARD] == out[Policy.LANE_CHANGE_RIGHT] == 0
+    assert out[Policy.YIELD] == net[Policy.YIELD] and out.sum() == pytest.approx(net.sum())
+    crossed = fused(LEFT - 1.0, 0.9)  # in the new lane, still moving to its centre: no change back, no further one
+    assert crossed[Policy.LANE_CHANGE_RIGHT] == 0 and crossed[Policy.FORWARD] == pytest.approx(0.6)
+    assert crossed[Policy.LANE_CHANGE_LEFT] == net[Policy.LANE_CHANGE_LEFT]  # no lane to its left: left to feasibility
+    early = fused(RIGHT + 0.3, 0.9)  # moving, but not yet off the centre: only the change against it goes
+    assert early[Policy.FORWARD] == pytest.approx(0.6) and early[Policy.LANE_CHANGE_LEFT] == pytest.approx(0.3)
