@@ -223,11 +223,12 @@ class OursPredictor:
         yield_scale: the same for the tempered YIELD probability.
         give_way_yield_scale: the YIELD scale where a yield is a give-way (`yield_spot`: on a junction-box lane or
             within 60 m of a green or unsignalised stop line ahead); None: yield_scale there too.
-        lateral_consistency: the network's probabilities are made consistent with the measured lateral motion
-            (`lateral_consistent`: no change against a clear sideways motion; a car clearly moving off its lane's
-            centre towards an open lane change is changing lanes) before they are tempered.
         red_yield_scale: the YIELD scale within 60 m of a RED or AMBER stop line ahead (where the light explains
             the stop and the run-or-stop split decides it); None: yield_scale there too.
+        lateral_consistency: the network's probabilities are made consistent with the measured lateral motion
+            (`lateral_consistent`: no change against a clear sideways motion; a car clearly moving off its lane's
+            centre towards an open lane change is changing lanes) before they are tempered (chosen on
+            training towns and validation scenes, session 31).
         anchor_tau_s: [s] time constant of the measured-heading anchor at the start (`heading_anchor`).
         label: the name, when not derived from the flags (e.g. "ours_handset").
         mode_spec: how `Prediction.modes` is formed (`predictor.modes`): the policy modes (optimized, weighted as

@@ -752,7 +752,8 @@ def curvy_road(seed: int = 0) -> Scenario:
 def overtake_road(seed: int = 0) -> Scenario:
     """A validation scene like `lane_change` on a drawn multi-lane road (`generate_multilane_road`, seed `seed`): the
     player closes in on a slow car in the right lane, changes left to pass it (on three lanes sometimes once more)
-    and back right once past it, on three lanes with another car in the leftmost lane; gaps, speeds and timings drawn from the seed."""
+    and back right once past it; on three lanes another car drives in the leftmost lane. Gaps, speeds and timings
+    are drawn from the seed."""
     town = scenario_town("multilane_road", seed)
     rng = np.random.default_rng([seed, 7105])
     lanes = town.road_lanes(0, 1)  # right to left
