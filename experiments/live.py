@@ -28,14 +28,14 @@ _PREDICTORS: dict = {}  # per process: config key -> predictor objects (loaded o
 
 def scenario_of(case: str, seed: int | None):
     """The scenario of a case name ("random_town_<seed>" is the random town of `seed`, "<preset>_<seed>" of a
-    validation scene the preset at `seed`)."""
+    validation scene the preset at `seed`); a bare preset name is that preset at `seed` (its own default without)."""
     from sim import scenario as scn
 
     if case.startswith("random_town"):
         return scn.get_scenario("random_town", seed)
     if seed is not None and case.endswith(f"_{seed}"):
         return scn.get_scenario(case.removesuffix(f"_{seed}"), seed)
-    return scn.get_scenario(case)
+    return scn.get_scenario(case) if seed is None else scn.get_scenario(case, seed)
 
 
 def case_predictors(cfg, stride: int = 1) -> list:

@@ -168,3 +168,11 @@ def test_validation_run_is_a_tuning_run_on_training_seeds(tmp_path, checkpoints)
     assert {r[0] for r in rows} == {f"{n}_6001" for n in rp.VALIDATION_CASES}
     assert {int(r[3]) for r in rows} == {0}  # the player only, as in the paper cases
     assert "--validation 1 --validation-seed0 6001" in data["command"]
+
+
+def test_a_case_name_selects_its_scene_and_seed():
+    from experiments.live import scenario_of
+
+    assert scenario_of("overtake_road_6006", 6006) == scenario_of("overtake_road", 6006)  # named or bare: seed 6006
+    assert scenario_of("overtake_road", 6006).town_seed == 6006 != scenario_of("overtake_road", None).town_seed
+    assert scenario_of("random_town_7", 7).town_seed == 7 and scenario_of("curved_road", None).seed == 0
