@@ -81,8 +81,8 @@ def test_registry_holds_the_paper_cases_and_more():
 
 def test_unknown_scenario_lists_the_known_ones():
     with pytest.raises(ValueError) as err:
-        get_scenario("curvy_road")
-    assert "curvy_road" in str(err.value) and "curved_road" in str(err.value) and "random_town" in str(err.value)
+        get_scenario("curved_roads")
+    assert "curved_roads" in str(err.value) and "curved_road" in str(err.value) and "random_town" in str(err.value)
 
 
 def test_duplicate_registration_is_refused(monkeypatch):
