@@ -80,6 +80,8 @@ class Scene:
         pedestrian_ages: [s] per pedestrian id, how long its predicted walk has reached the road; missing: old.
         green_in: [s] per light id, the time until it turns GREEN (the signal timing, SPaT); missing or inf: unknown
             (a RED line then holds over the whole horizon).
+        yield_release: a YIELD's stop at (or, standing, just over) a signalised line is released as the light's own
+            stop is (`scene_speeds`); off: it holds over the whole horizon.
     """
 
     light_phases: tuple = ()
@@ -89,6 +91,7 @@ class Scene:
     light_ages: tuple = ()
     pedestrian_ages: dict = field(default_factory=dict)
     green_in: tuple = ()
+    yield_release: bool = False
 
 
 @dataclass(frozen=True)
@@ -329,6 +332,21 @@ def _shares(p_go: float, split: bool) -> tuple[float, float]:
     return (0.0, 1.0) if p_go >= 0.5 else (1.0, 0.0)
 
 
+STAND_PAST_M = 1.0  # [m] a car whose front bumper is at most this far over a stop line is standing at it
+
+
+def _yield_release(light: int, scene: Scene) -> float:
+    """[s] when a YIELD's stop at a line of light `light` stops holding, as the light's own stop does: RED/AMBER when it
+    turns GREEN (`scene.green_in`) plus `green_start_s` (inf without the timing); GREEN at once (the light gives no
+    reason to stop there); inf at an unsignalised line."""
+    if not 0 <= light < len(scene.light_phases):
+        return math.inf
+    if LightPhase(int(scene.light_phases[light])) == LightPhase.GREEN:
+        return 0.0
+    green = scene.green_in[light] if light < len(scene.green_in) else math.inf
+    return green + scene.model.green_start_s if math.isfinite(green) else math.inf
+
+
 def scene_speeds(lanemap: LaneMap | None, reference: Reference, policy: Policy, v0: float, a0: float, n: int,
                  h: float, scene: Scene, leader: Leader | None, speed_limit: bool = True, v_seen: float = 0.0,
                  split: bool = False, past: tuple = ()
@@ -412,8 +430,11 @@ def scene_speeds(lanemap: LaneMap | None, reference: Reference, policy: Policy, 
         # about that stop outweighs a network that has learned "red light ahead -> stop".
         if policy == Policy.YIELD and not (runs and not branches[0][1]):
             ahead = [s_line for s_line, _, _ in lines if s_line > CAR_FRONT + 0.5]
-            branches[0][1].append(ahead[0] if ahead and ahead[0] < yield_reach(v0, m) else stop_reach(v0, m))
-            branches[0][3].append(math.inf)
+            reach = yield_reach(v0, m)
+            branches[0][1].append(ahead[0] if ahead and ahead[0] < reach else stop_reach(v0, m))
+            # the line it stops at, or stands at (front bumper at most STAND_PAST_M over it), decides the release
+            at = [light for s_line, _, light in lines if CAR_FRONT - STAND_PAST_M < s_line < reach]
+            branches[0][3].append(_yield_release(at[0], scene) if at and scene.yield_release else math.inf)
     s_ped, who = pedestrian_hit(reference, scene.pedestrians, h)
     if math.isfinite(s_ped):  # a pedestrian on the path: stop for it, or (weighed on the braking) drive on
         age = scene.pedestrian_ages.get(who, math.inf)

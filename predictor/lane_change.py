@@ -18,6 +18,7 @@ import math
 import numpy as np
 
 from predictor.base import N_POLICIES
+from sim.geometry import heading_gap
 from sim.lanemap import LaneMap
 from sim.types import Policy
 
@@ -29,6 +30,9 @@ CHANGE_PRIOR = 0.05  # [-] prior of a lane change towards each side
 CROSSED_M = 0.5  # [m] a car this far on the far side of its lane's centre (seen from the side it moves to) has crossed
 SETTLE_S = 1.0  # [s] a car keeping its lane returns to the centre line from its offset within about this time
 MOVING = 2.0 * KEEP_SIGMA  # [m/s] a lateral speed beyond a lane keeper's wander: the car is moving sideways
+# In a junction box, the spread of a car's lateral offset [m] and heading [rad] about the connector it drives: the
+# sibling-connector gate (`sim.routes.SIBLING_OFFSET_M` 1.5 m, `SIBLING_HEADING` 0.5 rad) as a 1.5- and 2.5-sigma cut.
+TURN_SIGMA = (1.0, 0.2)
 
 
 def _normal(x: float, mu: float, sigma: float) -> float:
@@ -89,4 +93,40 @@ def lateral_consistent(lanemap: LaneMap, history: np.ndarray, h: float, probs: n
     return out
 
 
-__all__ = ["lane_change_probs", "lateral_consistent", "lateral_speed"]
+def turn_consistent(lanemap: LaneMap, pose: np.ndarray, probs: np.ndarray,
+                    sigma: tuple[float, float] = TURN_SIGMA) -> np.ndarray:
+    """Policy probabilities (N_POLICIES,) made consistent with where a car in a junction box is: on a connector, the
+    junction's ways out from the car's approach lane (FORWARD and YIELD the straight connector, TURN_LEFT, TURN_RIGHT)
+    are weighted by the likelihood of the pose (x, y, yaw) on each, exp(-(d / sigma_d)^2 / 2 - (psi / sigma_psi)^2 / 2)
+    of its lateral offset d and heading gap psi there; their summed probability is kept. Unchanged off connectors
+    (a turn anticipated before the box keeps its probability) and where the connectors still coincide."""
+    out = np.asarray(probs, dtype=float).copy()
+    xy, yaw = np.asarray(pose[:2], dtype=float)[None], float(pose[2])
+    lane = int(lanemap.project(xy, np.array([yaw]))[0][0])
+    if lanemap.lane(lane).intersection_id == -1:
+        return out
+    ways: dict[Policy, int] = {}
+    for pred in sorted(lanemap.predecessors(lane)):
+        ln = lanemap.lane(pred)
+        for sid, pol in zip(ln.successors, ln.successor_policies):
+            if pol in (Policy.FORWARD, Policy.TURN_LEFT, Policy.TURN_RIGHT) and lanemap.lane(sid).intersection_id != -1:
+                ways.setdefault(Policy(pol), sid)
+    if len(ways) < 2:
+        return out
+    like = {}
+    for pol, sid in ways.items():
+        _, s_on, d_on = lanemap.project(xy, lane_id=sid)
+        psi = float(heading_gap(yaw, float(lanemap.lane_heading(sid, s_on)[0])))
+        like[pol] = math.exp(-0.5 * ((float(d_on[0]) / sigma[0]) ** 2 + (psi / sigma[1]) ** 2))
+    if Policy.FORWARD in like:
+        like[Policy.YIELD] = like[Policy.FORWARD]
+    mass = sum(out[q] for q in like)
+    weighted = sum(out[q] * v for q, v in like.items())
+    if weighted <= 0.0:
+        return out
+    for q, v in like.items():
+        out[q] = mass * out[q] * v / weighted
+    return out
+
+
+__all__ = ["TURN_SIGMA", "lane_change_probs", "lateral_consistent", "lateral_speed", "turn_consistent"]

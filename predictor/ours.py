@@ -12,7 +12,7 @@ from predictor.base import PredictContext, Prediction, check_horizon, stack_trac
 from predictor.costmap import build_costmap, red_stop_lines, stop_line_distance
 from predictor.features import map_contexts, project_local
 from predictor.interpreter import Interpretation, Scene, interpret_modes, yield_spot
-from predictor.lane_change import lane_change_probs, lateral_consistent
+from predictor.lane_change import TURN_SIGMA, lane_change_probs, lateral_consistent, turn_consistent
 from predictor.longitudinal import DriverModel
 from predictor.modes import ModeSpec, multimodal_set
 from predictor.optimizer import OptimizerParams, optimize_many
@@ -273,6 +273,8 @@ class OursPredictor:
     give_way_yield_scale: float | None = None
     red_yield_scale: float | None = None
     lateral_consistency: bool = True
+    turn_consistency: tuple[float, float] | None = None
+    yield_follows_light: bool = False
     anchor_tau_s: float = 0.5
     off_map_hold_s: float = 1.0
     label: str = ""
@@ -432,11 +434,14 @@ class OursPredictor:
                       vehicles=ctx.others if self.use_moving else {},
                       pedestrians=ctx.pedestrians if self.use_moving else {}, model=self.driver,
                       light_ages=tuple(ctx.light_ages), pedestrian_ages=ctx.pedestrian_ages,
-                      green_in=green_times(ctx) if self.use_context and self.use_spat else ())
+                      green_in=green_times(ctx) if self.use_context and self.use_spat else (),
+                      yield_release=self.yield_follows_light)
         situational = self.give_way_yield_scale is not None or self.red_yield_scale is not None
         spot = yield_spot(ctx.lanemap, hist[-1, :3], ctx.light_phases) if situational and ctx.lanemap is not None else ""
         if probs is not None and self.lateral_consistency and ctx.lanemap is not None:
             probs = lateral_consistent(ctx.lanemap, hist, ctx.dt, probs)
+        if probs is not None and self.turn_consistency is not None and ctx.lanemap is not None:
+            probs = turn_consistent(ctx.lanemap, hist[-1, :3], probs, self.turn_consistency)
         tempered = None if probs is None else self._tempered(probs, spot)
         if probs is None and self._kinematic(hist, ctx):  # beyond the network: lane changes from the lateral motion
             probs = tempered = lane_change_probs(ctx.lanemap, hist, ctx.dt)

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from predictor.base import PredictContext
-from predictor.lane_change import lane_change_probs, lateral_consistent, lateral_speed
+from predictor.lane_change import lane_change_probs, lateral_consistent, lateral_speed, turn_consistent
 from predictor.registry import build_predictors
 from sim.types import Policy
 from tests.factories import straight_road
@@ -123,3 +123,24 @@ def test_lateral_consistency_follows_a_clear_sideways_motion_and_leaves_the_rest
     assert crossed[Policy.LANE_CHANGE_LEFT] == net[Policy.LANE_CHANGE_LEFT]  # no lane to its left: left to feasibility
     early = fused(RIGHT + 0.3, 0.9)  # moving, but not yet off the centre: only the change against it goes
     assert early[Policy.FORWARD] == pytest.approx(0.6) and early[Policy.LANE_CHANGE_LEFT] == pytest.approx(0.3)
+
+
+def test_in_a_junction_box_the_turn_beliefs_follow_where_the_car_is():
+    from tests.predictor.test_interpreter import W, intersection
+
+    lm = intersection()  # connectors 10 straight, 11 left, 12 right from approach lane 0; the box from x = -10
+    net = np.zeros(len(Policy))
+    net[[Policy.FORWARD, Policy.YIELD, Policy.TURN_LEFT, Policy.TURN_RIGHT, Policy.LANE_CHANGE_LEFT]] = (
+        0.3, 0.1, 0.25, 0.25, 0.1)
+    approach = turn_consistent(lm, np.array([-20.0, -W / 2, 0.0]), net)  # before the box: the anticipation stays
+    entry = turn_consistent(lm, np.array([-9.8, -W / 2, 0.0]), net)  # the connectors still coincide
+    straight = turn_consistent(lm, np.array([-2.0, -W / 2, 0.0]), net)  # 8 m into the box, heading straight on
+    a = np.pi / 4  # half-way round the left connector (radius 10 + W / 2 about (-10, 10)), heading along it
+    left = turn_consistent(lm, np.array([-10 + 11.75 * np.sin(a), 10 - 11.75 * np.cos(a), a]), net)
+    assert np.array_equal(approach, net)
+    assert np.allclose(entry, net, atol=0.02)
+    for p in (entry, straight, left):
+        assert p.sum() == pytest.approx(1.0) and p[Policy.LANE_CHANGE_LEFT] == pytest.approx(0.1)
+    assert straight[Policy.FORWARD] + straight[Policy.YIELD] > 0.85 and straight[Policy.TURN_LEFT] < 0.01
+    assert straight[Policy.FORWARD] / straight[Policy.YIELD] == pytest.approx(3.0)  # the same line: the same weight
+    assert left[Policy.TURN_LEFT] > 0.85 and left[Policy.TURN_RIGHT] < 1e-6

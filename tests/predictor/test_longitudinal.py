@@ -639,3 +639,22 @@ def test_the_follower_pace_is_for_fast_roads_only():
     assert abs(fast[0.9][9] - 25.0) < 0.2 < 25.0 - fast[0.0][9]
     town = [interpret(_road(None), hist, None, scene=Scene(vehicles=lead, model=m)).speeds for m in (on, off)]
     assert np.array_equal(town[0], town[1])  # a town street's limit: its own pace
+
+
+def test_a_yield_at_a_signalised_line_can_be_released_as_the_lights_own_stop():
+    lm = straight_road(red_at=90.0)
+    standing = history(0.0, x_end=86.0)  # 0.5 m behind the line (front bumper)
+
+    def guess(policy, phase, green_in, release):
+        scene = Scene(light_phases=(phase,), green_in=green_in, yield_release=release)
+        return interpret(lm, standing, np.eye(6)[policy], scene=scene).guess
+
+    assert guess(Policy.YIELD, LightPhase.RED, (1.5,), False)[-1, 0] < 86.6  # the YIELD holds over the whole horizon
+    assert guess(Policy.YIELD, LightPhase.GREEN, (0.0,), False)[-1, 0] < 86.6
+    assert guess(Policy.YIELD, LightPhase.RED, (), True)[-1, 0] < 86.6  # without the signal timing RED holds
+    for phase, green_in in ((LightPhase.RED, (1.5,)), (LightPhase.GREEN, (0.0,))):  # released: sets off as FORWARD
+        released = guess(Policy.YIELD, phase, green_in, True)
+        assert released[-1, 0] > 88.0 and np.array_equal(released, guess(Policy.FORWARD, phase, green_in, True))
+    over = history(0.0, x_end=87.0)  # front bumper 0.5 m over the line: still standing at it
+    scene = Scene(light_phases=(LightPhase.RED,), green_in=(1.5,), yield_release=True)
+    assert interpret(lm, over, np.eye(6)[Policy.YIELD], scene=scene).guess[-1, 0] > 89.0
