@@ -229,6 +229,11 @@ class OursPredictor:
             (`lateral_consistent`: no change against a clear sideways motion; a car clearly moving off its lane's
             centre towards an open lane change is changing lanes) before they are tempered (chosen on
             training towns and validation scenes, session 31).
+        turn_consistency: (sigma_d [m], sigma_psi [rad]) of `lane_change.turn_consistent`: in a junction box the
+            network's straight, left and right beliefs are weighed by how well the pose fits each way out (after
+            `lateral_consistent`, before tempering); None: off.
+        yield_follows_light: a YIELD's stop at a signalised line is released as the light's own stop is (RED: when it
+            turns GREEN, with the signal timing; GREEN: at once; `Scene.yield_release`); off: it holds all horizon.
         anchor_tau_s: [s] time constant of the measured-heading anchor at the start (`heading_anchor`).
         label: the name, when not derived from the flags (e.g. "ours_handset").
         mode_spec: how `Prediction.modes` is formed (`predictor.modes`): the policy modes (optimized, weighted as
