@@ -82,6 +82,8 @@ class Scene:
             (a RED line then holds over the whole horizon).
         yield_release: a YIELD's stop at (or, standing, just over) a signalised line is released as the light's own
             stop is (`scene_speeds`); off: it holds over the whole horizon.
+        lane_change_leader: a lane-change mode follows the nearest vehicle ahead on its target lane's line
+            (`LaneMap.target_lane_line`); off: on its blended reference, whose first metres are the old lane's.
     """
 
     light_phases: tuple = ()
@@ -92,6 +94,7 @@ class Scene:
     pedestrian_ages: dict = field(default_factory=dict)
     green_in: tuple = ()
     yield_release: bool = False
+    lane_change_leader: bool = False
 
 
 @dataclass(frozen=True)
@@ -575,7 +578,10 @@ def interpret_modes(
         reference = ref_of(q)
         if reference is None:  # no lane at all: drive straight
             reference = straight_reference(pose, length)
-        branches = scene_speeds(lanemap, reference, q, v0, a0, n, h, scene, leader_of(reference), speed_limit,
+        lead = reference
+        if scene.lane_change_leader and lanemap is not None and q in (Policy.LANE_CHANGE_LEFT, Policy.LANE_CHANGE_RIGHT):
+            lead = lanemap.target_lane_line(*pose, q, length) or reference  # not the car it pulls out to pass
+        branches = scene_speeds(lanemap, reference, q, v0, a0, n, h, scene, leader_of(lead), speed_limit,
                                 v_seen=float(np.max(hist[:, 3])), split=not gate, past=past)
         for share, speeds, stop_ids, stop_release in branches:
             guess, tangent = trajectory_along(reference, pose, speeds, v0, h)

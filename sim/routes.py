@@ -142,15 +142,41 @@ class RouteQueries:
                 ref.points.flags.writeable = False  # shared by every caller with these arguments
         return memo[key]
 
+    def target_lane_line(self, x: float, y: float, yaw: float, policy: Policy, length: float,
+                         step: float = 0.5) -> Reference | None:
+        """The line of a lane change's target lane from abreast of the pose (LANE_CHANGE_LEFT / RIGHT), resampled
+        every `step` m: where the changing car drives once across (its leader is ahead on it); None when
+        infeasible or for other policies."""
+        if policy not in (Policy.LANE_CHANGE_LEFT, Policy.LANE_CHANGE_RIGHT):
+            return None
+        key = ("target_lane_line", np.array([x, y, yaw, length, step], dtype=float).tobytes(), Policy(policy))
+        memo = self.query_memo()
+        if key not in memo:
+            ref = memo[key] = self._reference_line(x, y, yaw, policy, length, step, 0.0, False, target_only=True)
+            if ref is not None:
+                ref.points.flags.writeable = False
+        return memo[key]
+
+    def _target_lane(self, lane_id: int, s0: float, policy: Policy, length: float):
+        """For a lane change from (lane_id, s0): (own lane's line, the target lane's line from abreast of its start,
+        the target's lane ids), each `length` m; None without a neighbour across a BROKEN boundary that way."""
+        ln = self.lane(lane_id)
+        nb = ln.left_neighbor if policy == Policy.LANE_CHANGE_LEFT else ln.right_neighbor
+        btype = ln.left_type if policy == Policy.LANE_CHANGE_LEFT else ln.right_type
+        if nb is None or btype != BoundaryType.BROKEN:
+            return None
+        own, _ = self._follow(lane_id, s0, length, self.straight_on)
+        _, s_nb, _ = self.project(own[:1], lane_id=nb)
+        other, ids_nb = self._follow(nb, float(s_nb[0]), length, self.straight_on)
+        return own, other, ids_nb
+
     def _reference_line(self, x: float, y: float, yaw: float, policy: Policy, length: float, step: float,
-                        speed: float, siblings: bool) -> Reference | None:
+                        speed: float, siblings: bool, target_only: bool = False) -> Reference | None:
         lid, s, d = self.project(np.array([[x, y]]), np.array([yaw]))
         lane_id, s0 = int(lid[0]), float(s[0])
         sib = self.sibling_connector(lane_id, x, y, yaw, policy) if siblings else None
         if sib is not None:
             lane_id, s0 = sib
-        ln = self.lane(lane_id)
-
         forward = self.straight_on
 
         if policy in (Policy.FORWARD, Policy.YIELD):
@@ -174,14 +200,14 @@ class RouteQueries:
 
             poly, ids = self._follow(lane_id, s0, length, along)
         else:
-            nb = ln.left_neighbor if policy == Policy.LANE_CHANGE_LEFT else ln.right_neighbor
-            btype = ln.left_type if policy == Policy.LANE_CHANGE_LEFT else ln.right_type
-            if nb is None or btype != BoundaryType.BROKEN:
+            target = self._target_lane(lane_id, s0, policy, length)
+            if target is None:
                 return None
-            own, _ = self._follow(lane_id, s0, length, forward)
-            p0 = own[0]
-            _, s_nb, _ = self.project(p0[None], lane_id=nb)
-            other, ids_nb = self._follow(nb, float(s_nb[0]), length, forward)
+            own, other, ids_nb = target
+            if target_only:
+                line = resample(other, step) if arc_length(other)[-1] > step else other
+                return Reference(policy=policy, points=line, lane_ids=tuple(ids_nb),
+                                 speed_limit=min(self.lane(i).speed_limit for i in ids_nb))
             own = resample(own, step)
             other = resample(other, step)
             n = min(len(own), len(other))

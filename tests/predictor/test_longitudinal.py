@@ -658,3 +658,27 @@ def test_a_yield_at_a_signalised_line_can_be_released_as_the_lights_own_stop():
     over = history(0.0, x_end=87.0)  # front bumper 0.5 m over the line: still standing at it
     scene = Scene(light_phases=(LightPhase.RED,), green_in=(1.5,), yield_release=True)
     assert interpret(lm, over, np.eye(6)[Policy.YIELD], scene=scene).guess[-1, 0] > 89.0
+
+
+def test_a_lane_change_mode_can_follow_its_target_lanes_leader_instead_of_the_car_it_passes():
+    lm = straight_road()  # lanes 0 (y = -1.75) and 1 (y = +1.75), eastbound, a broken line between
+    t = H * np.arange(1, N + 1)
+
+    def car(x0, y, v):
+        return np.stack([x0 + v * t, np.full(N, y)], axis=1)
+
+    change = np.eye(6)[Policy.LANE_CHANGE_LEFT]
+    hist = history(10.0)  # x = 50 in lane 0 at 10 m/s
+
+    def end_x(vehicles, own_leader):
+        scene = Scene(vehicles=vehicles, lane_change_leader=own_leader)
+        it = interpret(lm, hist, change, scene=scene)
+        assert it.policy == Policy.LANE_CHANGE_LEFT
+        return it.guess[-1, 0]
+
+    slow_ahead = {1: car(62.0, -1.75, 3.0)}  # the slow car it pulls out to pass, 12 m ahead in the old lane
+    free = end_x({}, True)
+    assert end_x(slow_ahead, False) < 70.0  # held behind it
+    assert end_x(slow_ahead, True) == pytest.approx(free)  # passes it as on a free road
+    in_target = {2: car(62.0, 1.75, 3.0)}  # a slow car ahead on the target lane is followed either way
+    assert end_x(in_target, True) < 70.0 and lm.target_lane_line(50.0, -1.75, 0.0, Policy.FORWARD, 50.0) is None
