@@ -12,7 +12,7 @@ from predictor.base import PredictContext, Prediction, check_horizon, stack_trac
 from predictor.costmap import build_costmap, red_stop_lines, stop_line_distance
 from predictor.features import map_contexts, project_local
 from predictor.interpreter import Interpretation, Scene, interpret_modes, yield_spot
-from predictor.lane_change import TURN_SIGMA, lane_change_probs, lateral_consistent, turn_consistent
+from predictor.lane_change import lane_change_probs, lateral_consistent, turn_consistent
 from predictor.longitudinal import DriverModel
 from predictor.modes import ModeSpec, multimodal_set
 from predictor.optimizer import OptimizerParams, optimize_many
