@@ -86,9 +86,9 @@ def load_files(files: Sequence[str | os.PathLike]) -> tuple[list[CommonRoadScena
         p = Path(f)
         try:
             if p.is_dir():
-                raise ValueError(f"FILES {p}: is a folder; expected a CommonRoad XML file")
+                raise ValueError(f"FILES {p}: is a folder; expected a CommonRoad file (.xml, or a 2024 .pb dynamic file)")
             if not p.exists():
-                raise ValueError(f"FILES {p}: no such file; expected a CommonRoad XML file")
+                raise ValueError(f"FILES {p}: no such file; expected a CommonRoad file (.xml, or a 2024 .pb dynamic file)")
             sc = load_commonroad(p)
         except (ValueError, OSError) as exc:
             skipped[str(p)] = (str(exc).splitlines() or [type(exc).__name__])[0]
@@ -129,7 +129,7 @@ def evaluate_real(files: Sequence[str | os.PathLike], out_dir: str | os.PathLike
     """Evaluate predictors on CommonRoad files and write predictions.csv, results.json, results.md, figures.
 
     Args:
-        files: CommonRoad XML files; those that cannot be read are listed in results["skipped"].
+        files: CommonRoad files (XML, or 2024 protobuf dynamic files with their map beside them); those that cannot be read are listed in results["skipped"].
         out_dir: output folder (created).
         obs_s: [s] observation window (history length).
         horizon_s: [s] longest look-ahead.
@@ -155,7 +155,7 @@ def evaluate_real(files: Sequence[str | os.PathLike], out_dir: str | os.PathLike
         ValueError: no file could be evaluated (naming each file's reason), bad window lengths or predictors.
     """
     if not files:
-        raise ValueError("evaluate_real: no files given; expected at least one CommonRoad XML file")
+        raise ValueError("evaluate_real: no files given; expected at least one CommonRoad file")
     check_window(obs_s, horizon_s)
     if tracker not in TRACKERS:
         raise ValueError(f"--tracker = {tracker!r}; expected one of {TRACKERS}")
@@ -391,7 +391,7 @@ def evaluate_real_finetuned(files: Sequence[str | os.PathLike], out_dir: str | o
     from predictor.residual import ResidualCorrected
 
     if not files:
-        raise ValueError("evaluate_real_finetuned: no files given; expected at least one CommonRoad XML file")
+        raise ValueError("evaluate_real_finetuned: no files given; expected at least one CommonRoad file")
     if fold not in (0, 1):
         raise ValueError(f"--finetune-fold = {fold!r}; expected 0 or 1")
     cfg = cfg if cfg is not None else FinetuneConfig(seed=seed)
@@ -519,7 +519,7 @@ def register(subparsers) -> None:
                               description=__doc__.split("\n")[0])
     # dest "scenario_files", not "files": a file that cannot be read is skipped with its reason, not fatal
     p.add_argument("scenario_files", nargs="*", metavar="FILES",
-                   help="CommonRoad XML files (default: the NGSIM files shipped in assets/data/commonroad)")
+                   help="CommonRoad files: XML (2018b, 2020a) or 2024 protobuf dynamic files (.pb, their map file beside them); default: the NGSIM files shipped in assets/data/commonroad")
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--obs-s", type=float, default=2.0, help="observation window [s] (default 2)")
     p.add_argument("--horizon-s", type=float, default=4.0, help="longest look-ahead [s] (default 4)")

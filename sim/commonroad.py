@@ -1,6 +1,9 @@
-"""CommonRoad scenarios through commonroad-io: read (2020a, 2018b) into `LaneMap` + tracks, write 2020a, figure.
+"""CommonRoad scenarios through commonroad-io: read (2020a, 2018b XML; 2024 protobuf) into `LaneMap` + tracks, write
+2020a, figure.
 
-commonroad-io (`commonroad.common.reader.file_reader_xml`) builds the scenario; `sim.commonroad_read` first
+commonroad-io (`commonroad.common.reader.file_reader_xml`) builds the scenario; for a 2024 protobuf recording
+(`.pb`: a dynamic file, its map file beside it) `sim.commonroad_split` finds the map and commonroad-io reads both;
+for XML `sim.commonroad_read` first
 refuses DTDs and entities and oversized files and repairs what would make commonroad-io give up on the whole
 file; `sim.commonroad_adapt` turns its objects into ours; `sim.commonroad_write` builds a commonroad-io
 scenario for its writer. What could not be used is skipped or defaulted, each time a `LoadWarning` in
@@ -41,6 +44,8 @@ import math
 import os
 import warnings
 import xml.etree.ElementTree as ET
+from collections.abc import Sequence
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -56,6 +61,8 @@ from sim.commonroad_adapt import static_polygon as _static_polygon
 from sim.commonroad_adapt import track as _track
 from sim.commonroad_model import CommonRoadScenario, LoadWarning, Track
 from sim.commonroad_read import MAX_FILE_BYTES, MAX_OBSTACLES, READ_VERSIONS, read_bytes, repair, safe_parse
+from sim.commonroad_split import SPLIT_XML_VERSION, merge_xml, open_pb
+from sim.commonroad_split import SUFFIX as PB_SUFFIX
 from sim.commonroad_write import LANELET_ID_SHIFT, commonroad_xml  # noqa: F401  (re-exported)
 
 __all__ = [
@@ -70,14 +77,10 @@ _QUIET = ("deprecated format", "After 2020a format")  # commonroad-io's notes on
 
 
 # ---------------------------------------------------------------------------------------------------- reader
-def _cr_open(root: ET.Element, warn) -> object:
-    """commonroad-io's Scenario of a repaired tree; its log records and warnings become LoadWarnings."""
-    from commonroad.common.reader.file_reader_xml import XMLFileReader
-
-    class _TreeReader(XMLFileReader):
-        def _parse_file(self) -> None:  # the tree is parsed and repaired already
-            self._tree = ET.ElementTree(root)
-
+@contextmanager
+def _captured(warn, bid: str):
+    """commonroad-io's log records (logger "commonroad", WARNING and up) and Python warnings while inside become
+    LoadWarnings of kind "commonroad-io" (its notes on 2020a intersections and crossings left out)."""
     records: list[logging.LogRecord] = []
 
     class _Keep(logging.Handler):
@@ -91,13 +94,25 @@ def _cr_open(root: ET.Element, warn) -> object:
     try:
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
-            sc, _ = _TreeReader(b"").open()
+            yield
     finally:
         log.removeHandler(handler)
         log.propagate = propagate
-    for msg in [r.getMessage() for r in records] + [str(w.message) for w in caught]:
-        if not any(q in msg for q in _QUIET):
-            warn("commonroad-io", f'<commonRoad benchmarkID="{root.get("benchmarkID", "")}">', msg.splitlines()[0])
+        for msg in [r.getMessage() for r in records] + [str(w.message) for w in caught]:
+            if not any(q in msg for q in _QUIET):
+                warn("commonroad-io", f'<commonRoad benchmarkID="{bid}">', msg.splitlines()[0])
+
+
+def _cr_open(root: ET.Element, warn) -> object:
+    """commonroad-io's Scenario of a repaired tree; its log records and warnings become LoadWarnings."""
+    from commonroad.common.reader.file_reader_xml import XMLFileReader
+
+    class _TreeReader(XMLFileReader):
+        def _parse_file(self) -> None:  # the tree is parsed and repaired already
+            self._tree = ET.ElementTree(root)
+
+    with _captured(warn, root.get("benchmarkID", "")):
+        sc, _ = _TreeReader(b"").open()
     return sc
 
 
@@ -131,13 +146,15 @@ def _read_cr(root: ET.Element, warn) -> object:
     return sc
 
 
-def parse_commonroad(root: ET.Element, source: str = "", max_obstacles: int = MAX_OBSTACLES) -> CommonRoadScenario:
+def parse_commonroad(root: ET.Element, source: str = "", max_obstacles: int = MAX_OBSTACLES,
+                     earlier: Sequence[LoadWarning] = ()) -> CommonRoadScenario:
     """Build a `CommonRoadScenario` from a parsed `<commonRoad>` element (see the module docstring).
 
-    The element is repaired in place. Raises ValueError naming `source` when nothing usable can be read.
+    The element is repaired in place; `earlier`: warnings of what was done before (a 3.0 pair merged). Raises
+    ValueError naming `source` when nothing usable can be read.
     """
     src = source or "<buffer>"
-    found: list[LoadWarning] = []
+    found: list[LoadWarning] = list(earlier)
 
     def warn(kind: str, element: str, message: str) -> None:
         found.append(LoadWarning(kind, element, message))
@@ -147,11 +164,19 @@ def parse_commonroad(root: ET.Element, source: str = "", max_obstacles: int = MA
         sc = _read_cr(root, warn)
     except ValueError as exc:
         raise ValueError(f"{src}: {exc}") from None
-    bid = root.get("benchmarkID", "")
+    return _adapt(sc, root.get("benchmarkID", ""), source, found, no_speed)
+
+
+def _adapt(sc, bid: str, source: str, found: list[LoadWarning], no_speed: set[int]) -> CommonRoadScenario:
+    """Our `CommonRoadScenario` of commonroad-io's scenario `sc` (warnings appended to `found`); `no_speed`: the
+    obstacles whose initial state records no velocity."""
+    def warn(kind: str, element: str, message: str) -> None:
+        found.append(LoadWarning(kind, element, message))
+
     try:
         lm, light_ids = _lanemap(sc, float(sc.dt), bid, warn)
     except ValueError as exc:
-        raise ValueError(f"{src}: {exc}") from None
+        raise ValueError(f"{source or '<buffer>'}: {exc}") from None
     tracks = []
     for o in sc.dynamic_obstacles:
         try:
@@ -171,9 +196,26 @@ def parse_commonroad(root: ET.Element, source: str = "", max_obstacles: int = MA
                               tuple(statics), light_ids, source, tuple(found))
 
 
+def load_pb(path: Path, max_bytes: int = MAX_FILE_BYTES, max_obstacles: int = MAX_OBSTACLES) -> CommonRoadScenario:
+    """Read a CommonRoad 2024 protobuf recording: its dynamic file `path`, the map file beside it and the scenario
+    file if there is one (`sim.commonroad_split`); ValueError naming the file as `load_commonroad`."""
+    found: list[LoadWarning] = []
+    with _captured(lambda *a: found.append(LoadWarning(*a)), path.stem):
+        sc = open_pb(path, max_bytes)
+    n_obst = len(sc.dynamic_obstacles) + len(sc.static_obstacles)
+    if n_obst > max_obstacles:
+        raise ValueError(f"{path}: {n_obst} obstacles exceed the limit of {max_obstacles}; expected a smaller scenario")
+    dt = float(sc.dt)
+    if not (dt > 0 and math.isfinite(dt)):
+        raise ValueError(f"{path}: time step size = {sc.dt!r}; expected a finite step > 0 [s]")
+    return _adapt(sc, str(sc.scenario_id), str(path), found, set())
+
+
 def load_commonroad(path: str | os.PathLike, max_bytes: int = MAX_FILE_BYTES,
                     max_obstacles: int = MAX_OBSTACLES) -> CommonRoadScenario:
-    """Read a CommonRoad XML file (2020a or 2018b layout; 2018a read as 2018b) through commonroad-io.
+    """Read a CommonRoad XML file (2020a or 2018b layout; 2018a read as 2018b; a 3.0 dynamic file with its map file
+    beside it, merged as 2020a by `sim.commonroad_split.merge_xml`) or a 2024 protobuf recording (a `.pb` dynamic
+    file with its map file beside it, `load_pb`) through commonroad-io.
 
     Args:
         path: the file.
@@ -183,11 +225,17 @@ def load_commonroad(path: str | os.PathLike, max_bytes: int = MAX_FILE_BYTES,
         FileNotFoundError: the file does not exist (the message names it).
         ValueError: a directory, unreadable, too large, not well-formed XML, a DTD or entity declaration, an
             unknown commonRoadVersion, a bad timeStepSize, no usable lanelet, or commonroad-io failing on what
-            the repair did not catch; one line naming the file.
+            the repair did not catch; for `.pb`: a map or scenario file given alone, a missing map file, or
+            commonroad-io failing on it; one line naming the file.
     """
     path = Path(path)
+    if path.suffix == PB_SUFFIX:
+        return load_pb(path, max_bytes, max_obstacles)
     root = safe_parse(read_bytes(path, max_bytes), str(path))
-    return parse_commonroad(root, str(path), max_obstacles)
+    merged: list[LoadWarning] = []
+    if root.get("commonRoadVersion") == SPLIT_XML_VERSION:
+        root = merge_xml(root, path, lambda *a: merged.append(LoadWarning(*a)), max_bytes)
+    return parse_commonroad(root, str(path), max_obstacles, merged)
 
 
 def warning_lines(sc: CommonRoadScenario) -> list[str]:
