@@ -80,7 +80,8 @@ _QUIET = ("deprecated format", "After 2020a format")  # commonroad-io's notes on
 @contextmanager
 def _captured(warn, bid: str):
     """commonroad-io's log records (logger "commonroad", WARNING and up) and Python warnings while inside become
-    LoadWarnings of kind "commonroad-io" (its notes on 2020a intersections and crossings left out)."""
+    LoadWarnings of kind "commonroad-io" (its notes on 2020a intersections and crossings left out), unless the block
+    raised."""
     records: list[logging.LogRecord] = []
 
     class _Keep(logging.Handler):
@@ -98,9 +99,9 @@ def _captured(warn, bid: str):
     finally:
         log.removeHandler(handler)
         log.propagate = propagate
-        for msg in [r.getMessage() for r in records] + [str(w.message) for w in caught]:
-            if not any(q in msg for q in _QUIET):
-                warn("commonroad-io", f'<commonRoad benchmarkID="{bid}">', msg.splitlines()[0])
+    for msg in [r.getMessage() for r in records] + [str(w.message) for w in caught]:  # only after a read that worked
+        if not any(q in msg for q in _QUIET):
+            warn("commonroad-io", f'<commonRoad benchmarkID="{bid}">', msg.splitlines()[0])
 
 
 def _cr_open(root: ET.Element, warn) -> object:
