@@ -84,6 +84,8 @@ class Scene:
             stop is (`scene_speeds`); off: it holds over the whole horizon.
         lane_change_leader: a lane-change mode follows the nearest vehicle ahead on its target lane's line
             (`LaneMap.target_lane_line`); off: on its blended reference, whose first metres are the old lane's.
+        turn_speed: the turn beliefs are weighed by whether the car slows enough for the turn (`turn_speed_likelihood`);
+            off: the network's (tempered) beliefs as they are.
     """
 
     light_phases: tuple = ()
@@ -95,6 +97,7 @@ class Scene:
     green_in: tuple = ()
     yield_release: bool = False
     lane_change_leader: bool = False
+    turn_speed: bool = False
 
 
 @dataclass(frozen=True)
@@ -166,6 +169,16 @@ def curve_envelope(points: np.ndarray, smooth_m: float = 4.0) -> tuple[np.ndarra
     The cap sqrt(A_LAT / |kappa|) (curvature smoothed over about `smooth_m` [m]) with braking at CURVE_DECEL
     ahead of it: env(s) = min over s' >= s of sqrt(cap(s')^2 + 2 CURVE_DECEL (s' - s)).
     """
+    cs, cap2 = curve_caps(points, smooth_m)
+    if len(points) < 3:
+        return cs, np.full(len(cs), np.inf)
+    reach = np.minimum.accumulate((cap2 + 2.0 * CURVE_DECEL * cs)[::-1])[::-1]
+    return cs, np.sqrt(np.maximum(reach - 2.0 * CURVE_DECEL * cs, 0.0))
+
+
+def curve_caps(points: np.ndarray, smooth_m: float = 4.0) -> tuple[np.ndarray, np.ndarray]:
+    """Arc lengths (K,) of a reference polyline and the square of its comfortable curve speed (K,) [m^2/s^2],
+    A_LAT / |kappa| with the curvature smoothed over about `smooth_m` [m] (inf on a polyline of < 3 points)."""
     cs = arc_length(points)
     if len(points) < 3:
         return cs, np.full(len(cs), np.inf)
@@ -176,9 +189,22 @@ def curve_envelope(points: np.ndarray, smooth_m: float = 4.0) -> tuple[np.ndarra
     kappa[1:-1] = np.abs(np.diff(heading)) / np.maximum(0.5 * (ds[1:] + ds[:-1]), 1e-6)
     k = min(len(points), max(1, int(round(smooth_m / max(float(np.median(ds)), 1e-3)))))  # 'same' keeps len <= points
     kappa = np.convolve(kappa, np.ones(k) / k, mode="same")
-    cap2 = A_LAT / np.maximum(kappa, 1e-9)
-    reach = np.minimum.accumulate((cap2 + 2.0 * CURVE_DECEL * cs)[::-1])[::-1]
-    return cs, np.sqrt(np.maximum(reach - 2.0 * CURVE_DECEL * cs, 0.0))
+    return cs, A_LAT / np.maximum(kappa, 1e-9)
+
+
+def turn_speed_likelihood(reference: Reference, v0: float, a0: float, m: DriverModel) -> float:
+    """How well a car at `v0` [m/s], measured accelerating at `a0` [m/s^2], fits a turn along `reference`: the turn
+    needs the constant deceleration need = max over its points ahead of (v0^2 - cap^2) / (2 s) to reach each point's
+    comfortable curve speed cap (`curve_caps`, smoothed as `scene_speeds` smooths); a driver brakes about that hard,
+    so the braking still missing, max(need + a0, 0), is weighed as the red-light model weighs a stop:
+    exp(-(missing / run_sigma)^2 / 2) (1 where the car already slows enough, or the turn needs no braking)."""
+    cs, cap2 = curve_caps(reference.points, max(4.0, CURVE_SMOOTH_S * v0))
+    ahead = cs > 0.5
+    if not np.any(ahead):
+        return 1.0
+    need = float(np.max((v0 * v0 - cap2[ahead]) / (2.0 * cs[ahead]), initial=0.0))
+    missing = max(need + a0, 0.0)
+    return math.exp(-0.5 * (missing / m.run_sigma) ** 2)
 
 
 def _sample(points: np.ndarray, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -557,6 +583,13 @@ def interpret_modes(
                 probs = probs.copy()
                 probs[Policy.FORWARD] += probs[Policy.YIELD]
             feasible = [q for q in feasible if q != Policy.YIELD]
+    if scene.turn_speed and lanemap is not None:
+        turns = [q for q in (Policy.TURN_LEFT, Policy.TURN_RIGHT) if q in feasible and probs[q] > 0]
+        if turns:
+            probs = probs.copy()
+            for q in turns:
+                if ref_of(q) is not None:
+                    probs[q] *= turn_speed_likelihood(ref_of(q), v0, a0, scene.model)
     order = sorted(feasible, key=lambda q: (-probs[q], int(q)))
 
     usable = [q for q in order if ref_of(q) is not None] if not gate else []

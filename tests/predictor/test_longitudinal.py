@@ -682,3 +682,30 @@ def test_a_lane_change_mode_can_follow_its_target_lanes_leader_instead_of_the_ca
     assert end_x(slow_ahead, True) == pytest.approx(free)  # passes it as on a free road
     in_target = {2: car(62.0, 1.75, 3.0)}  # a slow car ahead on the target lane is followed either way
     assert end_x(in_target, True) < 70.0 and lm.target_lane_line(50.0, -1.75, 0.0, Policy.FORWARD, 50.0) is None
+
+
+def test_turn_beliefs_can_be_weighed_by_whether_the_car_slows_enough_for_the_turn():
+    from predictor.interpreter import turn_speed_likelihood
+
+    lm = intersection()  # the left turn's radius is 11.75 m, the right turn's 8.25 m: about 5.4 and 4.5 m/s
+    m = DriverModel(run_sigma=1.5)
+    p = np.array([0.5, 0.0, 0.25, 0.25, 0.0, 0.0])  # FORWARD, TURN_LEFT, TURN_RIGHT
+
+    def weights(v, x_end, accel, on):
+        modes = interpret_modes(lm, approach(x_end, -1.75, v, accel=accel), p, scene=Scene(model=m, turn_speed=on),
+                                max_modes=3)
+        return {c.policy: c.probability for c in modes[0].candidates if c.probability > 0}
+
+    slow = weights(4.0, -40.0, 0.0, True)  # slow enough for either turn: the network's beliefs stand
+    assert slow == pytest.approx(weights(4.0, -40.0, 0.0, False))
+    fast = weights(12.0, -30.0, 0.0, True)  # 20 m before the box at 12 m/s, not braking: a turn is unlikely
+    base = weights(12.0, -30.0, 0.0, False)
+    assert fast[Policy.TURN_RIGHT] < fast[Policy.TURN_LEFT] < 0.6 * base[Policy.TURN_LEFT]  # the tighter turn less
+    assert fast[Policy.FORWARD] > base[Policy.FORWARD] and sum(fast.values()) == pytest.approx(1.0)
+    braking = weights(12.0, -30.0, -3.5, True)  # braking hard enough for the turn: no penalty
+    assert braking == pytest.approx(weights(12.0, -30.0, -3.5, False))
+    ref = lm.reference_line(-30.0, -1.75, 0.0, Policy.TURN_LEFT, 60.0)
+    like = [turn_speed_likelihood(ref, v, 0.0, m) for v in (0.0, 4.0, 8.0, 12.0, 16.0)]
+    assert like[:2] == [1.0, 1.0] and like[1] > like[2] > like[3] > like[4] > 0.0  # falls with speed
+    straight = lm.reference_line(-30.0, -1.75, 0.0, Policy.FORWARD, 60.0)
+    assert turn_speed_likelihood(straight, 16.0, 0.0, m) == 1.0  # no curve ahead
