@@ -45,8 +45,11 @@ def map_file(dynamic: Path) -> Path:
         if p.is_file():
             return p
     tried = " or ".join(str(dynamic.with_name(n + dynamic.suffix)) for n in names) or "a map named by its benchmark id"
-    what = "2024" if dynamic.suffix == SUFFIX else "3.0"
-    raise ValueError(f"{dynamic}: CommonRoad {what} dynamic file without its map file; expected {tried} beside it")
+    what, older = ("2024", " (a single-file protobuf of the 2020a format, map and traffic in one, is not read: "
+                           "commonroad-io 2026.1 reads only the split 2024 protobuf files)") \
+        if dynamic.suffix == SUFFIX else ("3.0", "")
+    raise ValueError(f"{dynamic}: CommonRoad {what} dynamic file without its map file; expected {tried} beside it"
+                     f"{older}")
 
 
 def open_pb(path: Path, max_bytes: int = MAX_FILE_BYTES):
