@@ -352,19 +352,22 @@ def left_turn_wait(lanemap: LaneMap | None, reference: Reference, vehicles: dict
     approach = math.atan2(d[1], d[0])
     centre = _junction_centres(lanemap)[conn.intersection_id]
     blocked = np.zeros(n, dtype=bool)
+    full, short = [], []  # tracks of the whole horizon are judged together, (rare) shorter ones on their own
     for aid in sorted(vehicles):
         tr = np.asarray(vehicles[aid], dtype=float)[:n]
         if tr.ndim != 2 or len(tr) < 2 or not np.isfinite(tr).all():
             continue
-        vel = np.gradient(tr, h, axis=0)
-        speed = np.linalg.norm(vel, axis=1)
-        yaw = np.arctan2(vel[:, 1], vel[:, 0])
+        (full if len(tr) == n else short).append(tr)
+    for tr in ([np.stack(full)] if full else []) + [t[None] for t in short]:  # (V, steps, 2)
+        vel = np.gradient(tr, h, axis=1)
+        speed = np.linalg.norm(vel, axis=-1)
+        yaw = np.arctan2(vel[..., 1], vel[..., 0])
         rel = centre - tr
-        dist = np.linalg.norm(rel, axis=1)
+        dist = np.linalg.norm(rel, axis=-1)
         oncoming = (heading_gap(yaw, approach) >= ONCOMING_HEADING) & (speed > 0.5)
-        arriving = (dist < ONCOMING_RANGE_M) & (np.sum(rel * vel, axis=1) > 0) & (
+        arriving = (dist < ONCOMING_RANGE_M) & (np.sum(rel * vel, axis=-1) > 0) & (
             (dist - JUNCTION_NEAR_M) / np.maximum(speed, 0.5) < m.gap_accept_s)
-        blocked[: len(tr)] |= oncoming & ((dist < JUNCTION_NEAR_M) | arriving)
+        blocked[: tr.shape[1]] |= (oncoming & ((dist < JUNCTION_NEAR_M) | arriving)).any(axis=0)
     if not blocked.any():
         return None
     s = np.where(blocked, s_entry + CAR_REAR, math.inf)

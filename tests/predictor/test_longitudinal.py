@@ -500,6 +500,14 @@ def test_a_left_turn_waits_for_oncoming_traffic_then_goes():
     assert waits.speeds[19] < 1.0 < goes.speeds[19]  # still waiting after 2 s while the oncoming car passes
     assert waits.speeds[-1] > 1.0  # then it turns
     assert np.allclose(off.speeds, goes.speeds)  # gap_accept_s 0: left turns never wait
+    from predictor.longitudinal import left_turn_wait
+
+    ref = waits.reference
+    alone = left_turn_wait(lm, ref, oncoming, N, H, m).s
+    short = left_turn_wait(lm, ref, {8: oncoming[7][:10]}, N, H, m).s  # a track of 10 steps blocks those steps only
+    assert np.isfinite(alone[:10]).all() and np.array_equal(short[:10], alone[:10]) and np.isinf(short[10:]).all()
+    mixed = left_turn_wait(lm, ref, {**departing, 8: oncoming[7][:10], 9: oncoming[7] + [0.0, 60.0]}, N, H, m).s
+    assert np.array_equal(mixed, short)  # the departing and the far car block nothing; tracks judged together
 
 
 def test_a_whole_approach_without_braking_is_stronger_evidence_of_running_than_one_moment():
