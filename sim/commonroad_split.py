@@ -28,10 +28,11 @@ _NAME = re.compile(r"(?P<map>.+?-\d+)(?P<config>_\d+)?(?P<prediction>_[A-Z]+-\d+
 
 def pb_kind(path: Path) -> str:
     """"dynamic", "map" or "scenario" from a 2024 file's name (`_NAME`): a prediction part (`_T-1`) makes it a
-    recording's dynamic file, a `-SC` suffix its scenario file, neither a map."""
+    recording's dynamic file, a `-SC` suffix its scenario file, neither a map; "unknown" for a name that is no
+    benchmark id (its companions cannot be found by name)."""
     m = _NAME.fullmatch(path.stem)
     if m is None:
-        return "map"
+        return "unknown"
     return "scenario" if m["scenario"] else ("dynamic" if m["prediction"] else "map")
 
 
@@ -60,6 +61,9 @@ def open_pb(path: Path, max_bytes: int = MAX_FILE_BYTES):
     from commonroad.common.file_reader import CommonRoadFileReader
 
     kind = pb_kind(path)
+    if kind == "unknown":
+        raise ValueError(f"{path}: the name {path.stem!r} is no CommonRoad benchmark id; expected a 2024 dynamic file "
+                         "named by its id (e.g. USA_Lanker-1_1_T-1.pb), whose map file is found beside it by name")
     if kind != "dynamic":
         raise ValueError(f"{path}: a CommonRoad 2024 {kind} file, no recorded traffic; expected the dynamic file "
                          "(<benchmark id>.pb, e.g. USA_Lanker-1_1_T-1.pb) with its map beside it")

@@ -67,6 +67,10 @@ def test_names_say_which_file_is_the_recording(tmp_path):
     assert pb_kind(Path("USA_Lanker-1_1_T-1-SC.pb")) == "scenario"
     assert pb_kind(Path("USA_Lanker-1.pb")) == "map"
     assert pb_kind(Path("DEU_Starnberg-1_1.pb")) == "map"
+    assert pb_kind(Path("C-DEU_B471-2_1_T-1.pb")) == "dynamic" and pb_kind(Path("recording.pb")) == "unknown"
+    (tmp_path / "recording.pb").write_bytes(b"")
+    with pytest.raises(ValueError, match="'recording' is no CommonRoad benchmark id"):
+        load_commonroad(tmp_path / "recording.pb")
     (tmp_path / "DEU_Starnberg-1_1.pb").write_bytes(b"")
     assert map_file(tmp_path / "DEU_Starnberg-1_1_T-1.pb") == tmp_path / "DEU_Starnberg-1_1.pb"  # the older layout
     (tmp_path / "DEU_Starnberg-1.pb").write_bytes(b"")
