@@ -86,6 +86,8 @@ class Scene:
             (`LaneMap.target_lane_line`); off: on its blended reference, whose first metres are the old lane's.
         turn_speed: the turn beliefs are weighed by whether the car slows enough for the turn (`turn_speed_likelihood`);
             off: the network's (tempered) beliefs as they are.
+        turn_run_speed: a turn mode's branch that runs a RED / AMBER line ahead is weighed by whether the car slows
+            enough for the turn (`turn_speed_likelihood`); its stopping branch and every other mode as they are.
     """
 
     light_phases: tuple = ()
@@ -98,6 +100,7 @@ class Scene:
     yield_release: bool = False
     lane_change_leader: bool = False
     turn_speed: bool = False
+    turn_run_speed: bool = False
 
 
 @dataclass(frozen=True)
@@ -447,6 +450,11 @@ def scene_speeds(lanemap: LaneMap | None, reference: Reference, policy: Policy, 
             p_stop, p_run = _shares(run_probability(s_line - CAR_FRONT, v0, a0, phase, m, age, past),
                                     split and policy != Policy.YIELD and len(branches) == 1)
             runs = runs or p_run > 0
+            if scene.turn_run_speed and split and p_run and policy in (Policy.TURN_LEFT, Policy.TURN_RIGHT):
+                # running the line into a turn still needs the braking for the turn: the run branch is weighed by it
+                p_run *= max(turn_speed_likelihood(reference, v0, a0, m), 1e-9)  # never 0: the branches keep their shares
+                if not p_stop:  # the whole mode runs the line
+                    branches[-1] = (w_go * p_run, *branches[-1][1:])
             green = scene.green_in[light] if light < len(scene.green_in) else math.inf
             release = green + m.green_start_s if math.isfinite(green) else math.inf  # SPaT: it turns GREEN then
             if p_stop and p_run:

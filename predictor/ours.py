@@ -238,6 +238,7 @@ class OursPredictor:
             (`Scene.lane_change_leader`), not the car it pulls out to pass; off: the leader on its blended reference.
         turn_speed: the turn beliefs are weighed by whether the car slows enough for each turn
             (`interpreter.turn_speed_likelihood`, `Scene.turn_speed`); off: the network's beliefs as they are.
+        turn_run_speed: only a turn mode's branch that runs a RED / AMBER line is weighed so (`Scene.turn_run_speed`).
         anchor_tau_s: [s] time constant of the measured-heading anchor at the start (`heading_anchor`).
         label: the name, when not derived from the flags (e.g. "ours_handset").
         mode_spec: how `Prediction.modes` is formed (`predictor.modes`): the policy modes (optimized, weighted as
@@ -286,6 +287,7 @@ class OursPredictor:
     yield_follows_light: bool = False
     lane_change_leader: bool = False
     turn_speed: bool = False
+    turn_run_speed: bool = False
     anchor_tau_s: float = 0.5
     off_map_hold_s: float = 1.0
     label: str = ""
@@ -447,7 +449,7 @@ class OursPredictor:
                       light_ages=tuple(ctx.light_ages), pedestrian_ages=ctx.pedestrian_ages,
                       green_in=green_times(ctx) if self.use_context and self.use_spat else (),
                       yield_release=self.yield_follows_light, lane_change_leader=self.lane_change_leader,
-                      turn_speed=self.turn_speed)
+                      turn_speed=self.turn_speed, turn_run_speed=self.turn_run_speed)
         situational = self.give_way_yield_scale is not None or self.red_yield_scale is not None
         spot = yield_spot(ctx.lanemap, hist[-1, :3], ctx.light_phases) if situational and ctx.lanemap is not None else ""
         if probs is not None and self.lateral_consistency and ctx.lanemap is not None:

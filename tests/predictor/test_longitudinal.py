@@ -717,3 +717,24 @@ def test_turn_beliefs_can_be_weighed_by_whether_the_car_slows_enough_for_the_tur
     assert like[:2] == [1.0, 1.0] and like[1] > like[2] > like[3] > like[4] > 0.0  # falls with speed
     straight = lm.reference_line(-30.0, -1.75, 0.0, Policy.FORWARD, 60.0)
     assert turn_speed_likelihood(straight, 16.0, 0.0, m) == 1.0  # no curve ahead
+
+
+def test_a_turn_modes_run_branch_at_a_red_line_can_be_weighed_by_the_braking_the_turn_needs():
+    lm = intersection()
+    m = DriverModel(run_prior=0.1, run_sigma=1.5)
+    p = np.array([0.5, 0.0, 0.25, 0.25, 0.0, 0.0])  # FORWARD, TURN_LEFT, TURN_RIGHT
+    hist = approach(-30.0, -1.75, 12.0)  # 20 m before the box at 12 m/s, not braking: it may run the light
+
+    def branches(phase, on):
+        modes = interpret_modes(lm, hist, p, scene=Scene(light_phases=(phase,), model=m, turn_run_speed=on),
+                                max_modes=3)
+        return [(mo.policy, bool(mo.stop_ids), mo.weight) for mo in modes]
+
+    off, on = branches(LightPhase.RED, False), branches(LightPhase.RED, True)
+    assert [b[:2] for b in off] == [b[:2] for b in on] and len(off) == 6  # three policies, each stopping or running
+    for (policy, stops, w_off), (_, _, w_on) in zip(off, on):
+        if policy == Policy.FORWARD or stops:
+            assert w_on == w_off  # the straight modes and every stopping branch as they were
+        else:
+            assert 0.0 < w_on < 0.6 * w_off  # running the red into a turn at 12 m/s without braking: unlikely
+    assert branches(LightPhase.GREEN, True) == branches(LightPhase.GREEN, False)  # no line to run: unchanged
