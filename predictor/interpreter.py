@@ -367,10 +367,10 @@ def _shares(p_go: float, split: bool) -> tuple[float, float]:
 STAND_PAST_M = 1.0  # [m] a car whose front bumper is at most this far over a stop line is standing at it
 
 
-def _yield_release(light: int, scene: Scene) -> float:
-    """[s] when a YIELD's stop at a line of light `light` stops holding, as the light's own stop does: RED/AMBER when it
-    turns GREEN (`scene.green_in`) plus `green_start_s` (inf without the timing); GREEN at once (the light gives no
-    reason to stop there); inf at an unsignalised line."""
+def _light_release(light: int, scene: Scene) -> float:
+    """[s] when a stop at a line of light `light` stops holding (the light's own stop, and a YIELD's there with
+    `yield_release`): RED/AMBER when it turns GREEN (`scene.green_in`) plus `green_start_s` (inf without the timing);
+    GREEN at once (the light gives no reason to stop there); inf at an unsignalised line."""
     if not 0 <= light < len(scene.light_phases):
         return math.inf
     if LightPhase(int(scene.light_phases[light])) == LightPhase.GREEN:
@@ -455,8 +455,7 @@ def scene_speeds(lanemap: LaneMap | None, reference: Reference, policy: Policy, 
                 p_run *= max(turn_speed_likelihood(reference, v0, a0, m), 1e-9)  # never 0: the branches keep their shares
                 if not p_stop:  # the whole mode runs the line
                     branches[-1] = (w_go * p_run, *branches[-1][1:])
-            green = scene.green_in[light] if light < len(scene.green_in) else math.inf
-            release = green + m.green_start_s if math.isfinite(green) else math.inf  # SPaT: it turns GREEN then
+            release = _light_release(light, scene)  # SPaT: it turns GREEN then
             if p_stop and p_run:
                 branches = [(w_go * p_stop, [s_line], [sid], [release]), (w_go * p_run, [], [], [])]
             elif p_stop:
@@ -471,7 +470,7 @@ def scene_speeds(lanemap: LaneMap | None, reference: Reference, policy: Policy, 
             branches[0][1].append(ahead[0] if ahead and ahead[0] < reach else stop_reach(v0, m))
             # the line it stops at, or stands at (front bumper at most STAND_PAST_M over it), decides the release
             at = [light for s_line, _, light in lines if CAR_FRONT - STAND_PAST_M < s_line < reach]
-            branches[0][3].append(_yield_release(at[0], scene) if at and scene.yield_release else math.inf)
+            branches[0][3].append(_light_release(at[0], scene) if at and scene.yield_release else math.inf)
     s_ped, who = pedestrian_hit(reference, scene.pedestrians, h)
     if math.isfinite(s_ped):  # a pedestrian on the path: stop for it, or (weighed on the braking) drive on
         age = scene.pedestrian_ages.get(who, math.inf)
@@ -596,8 +595,8 @@ def interpret_modes(
         if turns:
             probs = probs.copy()
             for q in turns:
-                if ref_of(q) is not None:
-                    probs[q] *= turn_speed_likelihood(ref_of(q), v0, a0, scene.model)
+                if (ref := ref_of(q)) is not None:
+                    probs[q] *= turn_speed_likelihood(ref, v0, a0, scene.model)
     order = sorted(feasible, key=lambda q: (-probs[q], int(q)))
 
     usable = [q for q in order if ref_of(q) is not None] if not gate else []

@@ -77,6 +77,14 @@ _QUIET = ("deprecated format", "After 2020a format")  # commonroad-io's notes on
 
 
 # ---------------------------------------------------------------------------------------------------- reader
+def _collector(found: list[LoadWarning]):
+    """warn(kind, element, message): appends a LoadWarning to `found`."""
+    def warn(kind: str, element: str, message: str) -> None:
+        found.append(LoadWarning(kind, element, message))
+
+    return warn
+
+
 @contextmanager
 def _captured(warn, bid: str):
     """commonroad-io's log records (logger "commonroad", WARNING and up) and Python warnings while inside become
@@ -156,10 +164,7 @@ def parse_commonroad(root: ET.Element, source: str = "", max_obstacles: int = MA
     """
     src = source or "<buffer>"
     found: list[LoadWarning] = list(earlier)
-
-    def warn(kind: str, element: str, message: str) -> None:
-        found.append(LoadWarning(kind, element, message))
-
+    warn = _collector(found)
     no_speed = repair(root, src, warn, max_obstacles)
     try:
         sc = _read_cr(root, warn)
@@ -171,9 +176,7 @@ def parse_commonroad(root: ET.Element, source: str = "", max_obstacles: int = MA
 def _adapt(sc, bid: str, source: str, found: list[LoadWarning], no_speed: set[int]) -> CommonRoadScenario:
     """Our `CommonRoadScenario` of commonroad-io's scenario `sc` (warnings appended to `found`); `no_speed`: the
     obstacles whose initial state records no velocity."""
-    def warn(kind: str, element: str, message: str) -> None:
-        found.append(LoadWarning(kind, element, message))
-
+    warn = _collector(found)
     try:
         lm, light_ids = _lanemap(sc, float(sc.dt), bid, warn)
     except ValueError as exc:
@@ -201,7 +204,7 @@ def load_pb(path: Path, max_bytes: int = MAX_FILE_BYTES, max_obstacles: int = MA
     """Read a CommonRoad 2024 protobuf recording: its dynamic file `path`, the map file beside it and the scenario
     file if there is one (`sim.commonroad_split`); ValueError naming the file as `load_commonroad`."""
     found: list[LoadWarning] = []
-    with _captured(lambda *a: found.append(LoadWarning(*a)), path.stem):
+    with _captured(_collector(found), path.stem):
         sc = open_pb(path, max_bytes)
     n_obst = len(sc.dynamic_obstacles) + len(sc.static_obstacles)
     if n_obst > max_obstacles:
@@ -235,7 +238,7 @@ def load_commonroad(path: str | os.PathLike, max_bytes: int = MAX_FILE_BYTES,
     root = safe_parse(read_bytes(path, max_bytes), str(path))
     merged: list[LoadWarning] = []
     if root.get("commonRoadVersion") == SPLIT_XML_VERSION:
-        root = merge_xml(root, path, lambda *a: merged.append(LoadWarning(*a)), max_bytes)
+        root = merge_xml(root, path, _collector(merged), max_bytes)
     return parse_commonroad(root, str(path), max_obstacles, merged)
 
 

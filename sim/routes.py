@@ -135,11 +135,15 @@ class RouteQueries:
         """
         key = ("reference_line", np.array([x, y, yaw, length, step, speed], dtype=float).tobytes(), Policy(policy),
                bool(siblings))
+        return self._memo_reference(key, lambda: self._reference_line(x, y, yaw, policy, length, step, speed, siblings))
+
+    def _memo_reference(self, key: tuple, build) -> Reference | None:
+        """`build()` memoised under `key` in the query memo; its points read-only (shared by every caller)."""
         memo = self.query_memo()
         if key not in memo:
-            ref = memo[key] = self._reference_line(x, y, yaw, policy, length, step, speed, siblings)
+            ref = memo[key] = build()
             if ref is not None:
-                ref.points.flags.writeable = False  # shared by every caller with these arguments
+                ref.points.flags.writeable = False
         return memo[key]
 
     def target_lane_line(self, x: float, y: float, yaw: float, policy: Policy, length: float,
@@ -150,12 +154,8 @@ class RouteQueries:
         if policy not in (Policy.LANE_CHANGE_LEFT, Policy.LANE_CHANGE_RIGHT):
             return None
         key = ("target_lane_line", np.array([x, y, yaw, length, step], dtype=float).tobytes(), Policy(policy))
-        memo = self.query_memo()
-        if key not in memo:
-            ref = memo[key] = self._reference_line(x, y, yaw, policy, length, step, 0.0, False, target_only=True)
-            if ref is not None:
-                ref.points.flags.writeable = False
-        return memo[key]
+        return self._memo_reference(key, lambda: self._reference_line(x, y, yaw, policy, length, step, 0.0, False,
+                                                                      target_only=True))
 
     def _target_lane(self, lane_id: int, s0: float, policy: Policy, length: float):
         """For a lane change from (lane_id, s0): (own lane's line, the target lane's line from abreast of its start,
